@@ -81,7 +81,9 @@ class EstimatorParams:
                 if value != int(value) or value < 1:
                     raise ValueError(f"order: must be an integer >= 1, got {value!r}")
                 if value > 8:
-                    raise ValueError(f"order: at most 8 terms (phidot^15) are supported, got {value}")
+                    raise ValueError(
+                        f"order: at most 8 terms (phidot^15) are supported, got {value}"
+                    )
                 object.__setattr__(self, "order", int(value))
                 continue
             if isinstance(value, bool) or not isinstance(value, int | float):

@@ -1,0 +1,394 @@
+r"""Recursive least-squares damping estimator with directional and variable forgetting.
+
+The dissipation torque is modelled as an odd polynomial of the damper velocity
+:math:`\dot\phi` (eqs. 3-4) and its coefficients are tracked by RLS (eqs. 11-14) with the
+Bittanti-modified exponential and directional forgetting covariance update (eqs. 17-18) and a
+variable forgetting factor (eqs. 19-21). The damping is the polynomial's slope (eqs. 5-6).
+
+For each joint and each sample :math:`i`:
+
+.. math::
+
+    v_j(i) &= \dot\phi(i)^{2j-1}, \quad v'_j(i) = (2j-1)\,\dot\phi(i)^{2j-2},
+        \quad j = 1..n                                                        && (4), (6) \\
+    \epsilon(i) &= \tau_d(i) - v^T(i)\,\hat w(i-1)                            && (11) \\
+    \sigma(i) &= \lambda_c\,\sigma(i-1) + \epsilon^2(i)                       && (21) \\
+    L(i) &= -\mathrm{round}\big(\rho\,\epsilon^2(i) / \sigma(i)\big)           && (20) \\
+    \lambda(i) &= \lambda_{min} + (1 - \lambda_{min})\,2^{L(i)}               && (19) \\
+    r(i) &= v^T(i)\,P(i-1)\,v(i)                                              && (12) \\
+    k(i) &= P(i-1)\,v(i) / (1 + r(i))                                         && (13) \\
+    \hat w(i) &= \hat w(i-1) + k(i)\,\epsilon(i)                              && (14) \\
+    P(i) &= P(i-1) - c(i)\,\big(P(i-1) v(i)\big)\big(P(i-1) v(i)\big)^T + \delta I   && (17) \\
+    D(i) &= v'^T(i)\,\hat w(i)                                                && (5)
+
+with :math:`c = 1/(\beta^{-1} + r)`. Substituting eq. 18,
+:math:`\beta = \lambda - (1-\lambda)/r`, gives the same update without the inverse of
+:math:`\beta`, which is exactly zero when :math:`r = (1-\lambda)/\lambda` (NOTES.md):
+
+.. math::
+
+    c = \frac{\lambda (1 + r) - 1}{\lambda\, r\, (1 + r)} \quad (r > 0), \qquad
+    c = \frac{1}{1 + r} = 1 \quad (r = 0,\ \beta = 1).
+
+The order of eqs. 19-21 follows the paper: :math:`\sigma(i)` is updated with
+:math:`\epsilon(i)` before it normalises :math:`\epsilon^2(i)` in eq. 20. ``round`` rounds half to
+even (numpy's ``rint``).
+
+Variants
+--------
+``"paper"`` is the recursion above and nothing else. ``"robust"`` (the default) adds:
+
+1. **Rejected samples.** A non-finite velocity or torque, or one beyond ``v_max``/``tau_max``
+   (a sensor spike or a broken cable), leaves ``w``, ``P`` and ``sigma`` untouched. The paper's
+   recursion would put NaN into the state for ever.
+2. **Dead zone around zero velocity** (``v_hold``). When the link is held still or reverses, the
+   regressor :math:`v(i)` is nearly zero, so the sample carries no information on the slope, and
+   the torque there is stiction, not the modelled odd polynomial (Fig. 4 of the paper). Worse, with
+   :math:`r \to 0`, :math:`c \to -(1-\lambda)/(\lambda r)` and eq. 17 multiplies :math:`P` by
+   :math:`1/\lambda` along :math:`v` at every sample whatever the size of :math:`v`: the classic
+   covariance wind-up of exponential forgetting under poor excitation (NOTES.md: damping of order
+   1e12 after seconds of holding). Samples with :math:`|\dot\phi| <` ``v_hold`` are therefore not
+   used (a dead-zone modification, Ioannou & Sun, *Robust Adaptive Control*, Sec. 8.5.4).
+3. **Bounded covariance** (``p_max``). While :math:`\mathrm{tr}\,P >` ``p_max`` the covariance is
+   updated with :math:`\lambda = 1` (no forgetting), so :math:`P` cannot grow without bound under
+   any excitation (bounded-trace forgetting: Salgado, Goodwin & Middleton, *Int. J. Control*
+   47(2), 1988; Kulhavý & Zarrop, *Int. J. Control* 58(4), 1993).
+4. **Clipped error** (``outlier``). The a-priori error used to update :math:`\hat w` and
+   :math:`\sigma` is clipped to ``outlier`` times its running RMS
+   :math:`\sqrt{(1-\lambda_c)\,\sigma}`, a Huber-type M-estimator step (Huber, *Robust Statistics*,
+   1981) that bounds the effect of a torque spike while a genuine change in damping still gets
+   through within a few samples.
+5. **Numerics for long runs.** :math:`P` is kept exactly symmetric (the upper triangle is computed
+   and mirrored), and :math:`\sigma` is floored at 1e-300 so that eq. 20 never divides 0 by 0 after
+   hours of exactly zero error. Both are float64 throughout.
+
+Uncertainty
+-----------
+``damping_std`` is :math:`\sqrt{s^2\, v'^T P v'}` with :math:`s^2 = (1-\lambda_c)\,\sigma`, the
+running mean square of the a-priori error: :math:`s^2 P` approximates the covariance of
+:math:`\hat w` (Ljung, *System Identification*, 2nd ed., Sec. 11.2), so this is an approximate
+1-sigma band of the damping estimate.
+
+References
+----------
+N. Kashiri et al., "Real-Time Damping Estimation for Variable Impedance Actuators", IIT
+(shared/paper/real-time-damping-estimation.txt).
+S. Bittanti, P. Bolzern, M. Campi, "Exponential convergence of a modified directional forgetting
+identification algorithm", Systems & Control Letters 14(2), 1990.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from estimator.params import RESET_FIELDS, EstimatorParams
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+_SIGMA_FLOOR = 1e-300
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What the estimator says about one sample (shape (J,)) or a block (shape (T, J)).
+
+    Attributes
+    ----------
+    damping : D(i) = v'(i)^T w(i), eq. 5, in N·m·s/rad.
+    torque_est : v(i)^T w(i), the model's dissipation torque after the update, in N·m.
+    weights : w(i), n coefficients per joint (shape (..., n)); w_j in N·m·(s/rad)^(2j-1).
+    forgetting : lambda(i), eq. 19 (1.0 where the sample did not update the estimator).
+    error : epsilon(i), the a-priori prediction error of eq. 11, in N·m.
+    damping_std : approximate 1-sigma uncertainty of ``damping`` (module docstring).
+    updated : whether the sample updated w and P (always True for variant "paper").
+    """
+
+    damping: FloatArray
+    torque_est: FloatArray
+    weights: FloatArray
+    forgetting: FloatArray
+    error: FloatArray
+    damping_std: FloatArray
+    updated: BoolArray
+
+
+@numba.njit(cache=True, nogil=True)
+def _rls_block(  # noqa: PLR0913 - a kernel: flat arguments are what numba compiles fast
+    vel,
+    tau,
+    w,
+    P,
+    sigma,
+    last_v,
+    robust,
+    lambda_min,
+    lambda_c,
+    rho,
+    delta,
+    v_hold,
+    p_max,
+    outlier,
+    v_max,
+    tau_max,
+    out_d,
+    out_t,
+    out_w,
+    out_l,
+    out_e,
+    out_s,
+    out_u,
+):
+    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v)."""
+    T, J = vel.shape
+    n = w.shape[1]
+    v = np.empty(n)
+    vp = np.empty(n)
+    pv = np.empty(n)
+    for i in range(T):
+        for j in range(J):
+            x = vel[i, j]
+            y = tau[i, j]
+            use = True
+            if robust:
+                if not (np.isfinite(x) and np.isfinite(y)) or abs(x) > v_max or abs(y) > tau_max:
+                    x = last_v[j]
+                    y = np.nan
+                    use = False
+                elif abs(x) < v_hold:
+                    use = False
+                if use or np.isfinite(y):
+                    last_v[j] = x
+            # Regressors, eqs. 4 and 6.
+            x2 = x * x
+            p_odd = x
+            p_even = 1.0
+            for q in range(n):
+                v[q] = p_odd
+                vp[q] = (2 * q + 1) * p_even
+                p_odd *= x2
+                p_even *= x2
+            # A-priori error, eq. 11.
+            pred = 0.0
+            for q in range(n):
+                pred += v[q] * w[j, q]
+            eps = y - pred
+            lam = 1.0
+            if use:
+                e_u = eps
+                if robust and outlier > 0.0:
+                    bound = outlier * np.sqrt((1.0 - lambda_c) * sigma[j])
+                    if e_u > bound:
+                        e_u = bound
+                    elif e_u < -bound:
+                        e_u = -bound
+                # Eqs. 21, 20, 19.
+                sig = lambda_c * sigma[j] + e_u * e_u
+                if robust and sig < _SIGMA_FLOOR:
+                    sig = _SIGMA_FLOOR
+                sigma[j] = sig
+                L = -np.rint(rho * e_u * e_u / sig)
+                lam = lambda_min + (1.0 - lambda_min) * 2.0**L
+                # Eqs. 12-14.
+                r = 0.0
+                for a in range(n):
+                    acc = 0.0
+                    for b in range(n):
+                        acc += P[j, a, b] * v[b]
+                    pv[a] = acc
+                    r += v[a] * acc
+                for a in range(n):
+                    w[j, a] += pv[a] / (1.0 + r) * e_u
+                # Eqs. 17-18 without beta^-1 (module docstring).
+                if r > 0.0:
+                    c = (lam * (1.0 + r) - 1.0) / (lam * r * (1.0 + r))
+                else:
+                    c = 1.0
+                if robust:
+                    trace = 0.0
+                    for a in range(n):
+                        trace += P[j, a, a]
+                    if trace > p_max and c < 1.0 / (1.0 + r):
+                        c = 1.0 / (1.0 + r)
+                        lam = 1.0
+                    for a in range(n):
+                        for b in range(a, n):
+                            val = P[j, a, b] - c * pv[a] * pv[b]
+                            if a == b:
+                                val += delta
+                            P[j, a, b] = val
+                            P[j, b, a] = val
+                else:
+                    for a in range(n):
+                        for b in range(n):
+                            P[j, a, b] -= c * pv[a] * pv[b]
+                        P[j, a, a] += delta
+            # Outputs: eq. 5, the a-posteriori torque, the uncertainty.
+            d = 0.0
+            t_est = 0.0
+            for q in range(n):
+                d += vp[q] * w[j, q]
+                t_est += v[q] * w[j, q]
+                out_w[i, j, q] = w[j, q]
+            quad = 0.0
+            for a in range(n):
+                acc = 0.0
+                for b in range(n):
+                    acc += P[j, a, b] * vp[b]
+                quad += vp[a] * acc
+            s2 = (1.0 - lambda_c) * sigma[j]
+            out_d[i, j] = d
+            out_t[i, j] = t_est
+            out_l[i, j] = lam
+            out_e[i, j] = eps if np.isfinite(y) else 0.0
+            out_s[i, j] = np.sqrt(s2 * quad) if quad > 0.0 else 0.0
+            out_u[i, j] = use
+
+
+class DampingEstimator:
+    """Real-time damping estimator of the paper (module docstring), vectorised over J joints.
+
+    Parameters
+    ----------
+    params : EstimatorParams, optional
+        Defaults to ``EstimatorParams()`` (the paper's settings, variant "robust").
+    joints : int
+        Number of independent joints J, each with its own w, P and sigma.
+
+    Examples
+    --------
+    >>> est = DampingEstimator(EstimatorParams(), joints=1)
+    >>> out = est.run(velocity, torque)      # arrays (T,) or (T, J)
+    >>> out.damping[-1]
+    """
+
+    def __init__(self, params: EstimatorParams | None = None, joints: int = 1) -> None:
+        if isinstance(joints, bool) or not isinstance(joints, int | np.integer) or joints < 1:
+            raise ValueError(f"joints: must be an integer >= 1, got {joints!r}")
+        self._params = params if params is not None else EstimatorParams()
+        if not isinstance(self._params, EstimatorParams):
+            raise ValueError("params: must be an EstimatorParams")
+        self.joints = int(joints)
+        self.reset()
+
+    # -- state -------------------------------------------------------------------------------
+    @property
+    def params(self) -> EstimatorParams:
+        return self._params
+
+    @property
+    def weights(self) -> FloatArray:
+        """Current w, shape (J, n) (a copy)."""
+        return self._w.copy()
+
+    @property
+    def covariance(self) -> FloatArray:
+        """Current P, shape (J, n, n) (a copy)."""
+        return self._P.copy()
+
+    @property
+    def sigma(self) -> FloatArray:
+        """Current error energy sigma of eq. 21, shape (J,) (a copy)."""
+        return self._sigma.copy()
+
+    def reset(self) -> None:
+        """Back to w(0) = w0, P(0) = p0 I, sigma(0) = sigma0 for every joint."""
+        p, n, J = self._params, self._params.order, self.joints
+        self._w = np.full((J, n), p.w0, dtype=np.float64)
+        self._P = np.tile(np.eye(n) * p.p0, (J, 1, 1))
+        self._sigma = np.full(J, p.sigma0, dtype=np.float64)
+        self._last_v = np.zeros(J, dtype=np.float64)
+
+    def set_params(self, params: EstimatorParams | None = None, **changes: object) -> bool:
+        """Change parameters live; returns True if the state had to be reset.
+
+        Either a whole ``params`` or keyword ``changes`` (validated by
+        :meth:`EstimatorParams.replace`, which raises ValueError naming a bad field; the current
+        parameters are then kept). The state (w, P, sigma) is kept unless the ``order`` changes,
+        which changes its size. ``p0``, ``w0`` and ``sigma0`` take effect at the next reset.
+        """
+        new = params if params is not None else self._params.replace(**changes)
+        if not isinstance(new, EstimatorParams):
+            raise ValueError("params: must be an EstimatorParams")
+        needs_reset = any(getattr(new, f) != getattr(self._params, f) for f in RESET_FIELDS)
+        self._params = new
+        if needs_reset:
+            self.reset()
+        return needs_reset
+
+    # -- estimation --------------------------------------------------------------------------
+    def update(self, velocity: npt.ArrayLike, torque: npt.ArrayLike) -> Estimate:
+        """One sample of J joints (arrays of shape (J,), or scalars when J = 1)."""
+        vel = np.asarray(velocity, dtype=np.float64).reshape(1, -1)
+        tau = np.asarray(torque, dtype=np.float64).reshape(1, -1)
+        self._check_block(vel, tau)
+        out = self._run(vel, tau)
+        return Estimate(*(a[0] for a in out))
+
+    def run(self, velocity: npt.ArrayLike, torque: npt.ArrayLike) -> Estimate:
+        """A block of T samples, arrays (T,) or (T, J), continuing from the current state.
+
+        Returns arrays with a leading T axis: (T, J) (weights (T, J, n)), or (T,) (weights (T, n))
+        when the inputs are one-dimensional.
+        """
+        vel = np.asarray(velocity, dtype=np.float64)
+        tau = np.asarray(torque, dtype=np.float64)
+        flat = vel.ndim == 1
+        if flat:
+            vel = vel[:, None]
+            tau = tau[:, None] if tau.ndim == 1 else tau
+        self._check_block(vel, tau)
+        out = self._run(vel, tau)
+        if flat:
+            out = tuple(a[:, 0] for a in out)
+        return Estimate(*out)
+
+    def _check_block(self, vel: FloatArray, tau: FloatArray) -> None:
+        if vel.ndim != 2 or vel.shape != tau.shape:
+            raise ValueError(
+                f"velocity and torque: shapes must match, got {vel.shape} and {tau.shape}"
+            )
+        if vel.shape[1] != self.joints:
+            raise ValueError(f"velocity: {vel.shape[1]} joints, the estimator has {self.joints}")
+
+    def _run(self, vel: FloatArray, tau: FloatArray) -> tuple[np.ndarray, ...]:
+        p = self._params
+        T, J = vel.shape
+        n = p.order
+        out_d = np.empty((T, J))
+        out_t = np.empty((T, J))
+        out_w = np.empty((T, J, n))
+        out_l = np.empty((T, J))
+        out_e = np.empty((T, J))
+        out_s = np.empty((T, J))
+        out_u = np.empty((T, J), dtype=np.bool_)
+        _rls_block(
+            np.ascontiguousarray(vel),
+            np.ascontiguousarray(tau),
+            self._w,
+            self._P,
+            self._sigma,
+            self._last_v,
+            p.variant == "robust",
+            p.lambda_min,
+            p.lambda_c,
+            p.rho,
+            p.delta,
+            p.v_hold,
+            p.p_max,
+            p.outlier,
+            p.v_max,
+            p.tau_max,
+            out_d,
+            out_t,
+            out_w,
+            out_l,
+            out_e,
+            out_s,
+            out_u,
+        )
+        return out_d, out_t, out_w, out_l, out_e, out_s, out_u
