@@ -16,6 +16,8 @@ import argparse
 import importlib
 import sys
 
+from vdamp_dash.errors import CliError
+
 #: subcommand name -> module that implements it
 COMMANDS: dict[str, str] = {
     "estimate": "vdamp_dash.estimate_cmd",
@@ -28,12 +30,8 @@ COMMANDS: dict[str, str] = {
     "replay": "vdamp_dash.replay",
     "report": "vdamp_dash.report",
     "identify": "vdamp_dash.identify_cmd",
-    "bench": "vdamp_dash.bench",
+    "bench": "vdamp_dash.bench.cli",
 }
-
-
-class CliError(Exception):
-    """An error the user can fix: printed as ``vdamp: error: ...`` with exit code 2, no traceback."""
 
 
 def _load(name: str):
@@ -51,7 +49,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     # Only import the module of the subcommand asked for; list the others by name.
     wanted = next((a for a in argv if not a.startswith("-")), None)
-    for name, modname in COMMANDS.items():
+    for name in COMMANDS:
         if name == wanted:
             mod = _load(name)
             p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)

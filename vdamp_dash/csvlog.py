@@ -1,0 +1,156 @@
+"""Reading logged samples from CSV: ``t,velocity,torque`` plus any other columns.
+
+A malformed file raises :class:`CsvError` naming the line and the column; nothing is guessed.
+Rows are read in blocks so a file of hours at 1 kHz needs little memory.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+REQUIRED = ("t", "velocity", "torque")
+
+
+class CsvError(ValueError):
+    """A malformed CSV file: the message names the file, line and column."""
+
+
+@dataclass
+class CsvBlock:
+    """Up to ``block`` rows: the raw cells (for carrying columns through) and parsed numbers."""
+
+    rows: list[list[str]]
+    lines: list[int]
+    t: np.ndarray
+    velocity: np.ndarray
+    torque: np.ndarray
+    extra: dict[str, np.ndarray]
+
+
+def _number(cell: str, path: str, line: int, column: str) -> float:
+    try:
+        value = float(cell)
+    except ValueError:
+        shown = cell if len(cell) <= 40 else cell[:40] + "..."
+        raise CsvError(f"{path}: line {line}, column {column!r}: not a number: {shown!r}") from None
+    if math.isinf(value):
+        raise CsvError(f"{path}: line {line}, column {column!r}: infinite value {cell!r}")
+    return value
+
+
+def read_header(path: str) -> list[str]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise CsvError(
+                f"{path}: the file is empty (expected a header with t,velocity,torque)"
+            ) from None
+        except UnicodeDecodeError:
+            raise CsvError(f"{path}: line 1: not UTF-8 text (is it a CSV file?)") from None
+        except csv.Error as exc:
+            raise CsvError(f"{path}: line 1: not a CSV file ({exc})") from None
+    return _check_header(path, header)
+
+
+def _check_header(path: str, header: list[str]) -> list[str]:
+    header = [h.strip() for h in header]
+    missing = [c for c in REQUIRED if c not in header]
+    if missing:
+        raise CsvError(
+            f"{path}: line 1: the header lacks column(s) {', '.join(missing)} "
+            f"(found: {', '.join(header[:12])})"
+        )
+    seen = set()
+    for h in header:
+        if h in seen:
+            raise CsvError(f"{path}: line 1: column {h!r} appears twice")
+        seen.add(h)
+    return header
+
+
+def read_blocks(
+    path: str, block: int = 50_000, numeric: tuple[str, ...] = ()
+) -> Iterator[tuple[list[str], CsvBlock]]:
+    """Yield ``(header, block)``; ``numeric`` names extra columns to parse as numbers."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = _check_header(path, next(reader))
+        except StopIteration:
+            raise CsvError(
+                f"{path}: the file is empty (expected a header with t,velocity,torque)"
+            ) from None
+        except UnicodeDecodeError:
+            raise CsvError(f"{path}: line 1: not UTF-8 text (is it a CSV file?)") from None
+        except csv.Error as exc:
+            raise CsvError(f"{path}: line 1: not a CSV file ({exc})") from None
+        idx = {c: header.index(c) for c in REQUIRED}
+        extra_idx = {c: header.index(c) for c in numeric if c in header}
+        width = len(header)
+        rows: list[list[str]] = []
+        lines: list[int] = []
+        line = 1
+        try:
+            for row in reader:
+                line = reader.line_num
+                if not row or (len(row) == 1 and not row[0].strip()):
+                    continue  # blank line
+                if len(row) != width:
+                    raise CsvError(
+                        f"{path}: line {line}: {len(row)} columns, the header has {width}"
+                    )
+                rows.append(row)
+                lines.append(line)
+                if len(rows) >= block:
+                    yield header, _parse(path, rows, lines, idx, extra_idx)
+                    rows, lines = [], []
+        except UnicodeDecodeError as exc:
+            raise CsvError(f"{path}: after line {line}: not UTF-8 text ({exc.reason})") from None
+        except csv.Error as exc:
+            raise CsvError(f"{path}: line {line + 1}: {exc}") from None
+        if rows:
+            yield header, _parse(path, rows, lines, idx, extra_idx)
+
+
+def _parse(path, rows, lines, idx, extra_idx) -> CsvBlock:
+    wanted = {**idx, **extra_idx}
+    cols = {c: np.empty(len(rows)) for c in wanted}
+    try:
+        for c, i in wanted.items():
+            cols[c][:] = [float(r[i]) for r in rows]
+        bad = any(np.isinf(cols[c]).any() for c in wanted)
+    except ValueError:
+        bad = True
+    if bad:  # find and name the first bad cell
+        for r, line in zip(rows, lines, strict=True):
+            for c, i in wanted.items():
+                _number(r[i], path, line, c)
+    return CsvBlock(
+        rows=rows,
+        lines=lines,
+        t=cols["t"],
+        velocity=cols["velocity"],
+        torque=cols["torque"],
+        extra={c: cols[c] for c in extra_idx},
+    )
+
+
+def count_lines(path: str) -> int:
+    """Cheap line count for a progress bar (bytes read in 1 MiB chunks)."""
+    n = 0
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            n += chunk.count(b"\n")
+    return n
+
+
+def file_size(path: str) -> int:
+    return os.path.getsize(path)
