@@ -1,0 +1,1 @@
+"""Benchmarks: ``vdamp bench paper|speed|soak|pipeline|dash``. Each prints a table; none is a test."""
