@@ -753,31 +753,36 @@ class Estimate:
 _ESTIMATE_FIELDS = frozenset(f.name for f in fields(Estimate)) - {"extra"}
 _ESTIMATE_REQUIRED = tuple(f.name for f in fields(Estimate) if f.name not in ("error", "extra"))
 
-# name -> (kind of value, required); kinds: "damping" [0, 100], "frequency" [0, 500] Hz,
-# "duration" (0, 1e6] s, "dampings" a list of 1..1000 damping values
+#: parameters of each reference profile: name -> (kind of value, required). Kinds: "damping",
+#: a damping in [0, 100] N m s/rad; "signed", an amplitude in [-100, 100]; "frequency", in
+#: [0, 500] Hz; "duration", in (0, 1e6] s; "dampings", a list of 1 to 1000 damping values.
 PROFILES: dict[str, dict[str, tuple[str, bool]]] = {
     "constant": {"value": ("damping", True)},
     "eq31": {
         "a0": ("damping", False),
-        "a1": ("damping", False),
+        "a1": ("signed", False),
         "f1": ("frequency", False),
-        "a2": ("damping", False),
+        "a2": ("signed", False),
         "f2": ("frequency", False),
     },
     "steps": {"values": ("dampings", True), "period": ("duration", True)},
     "sine": {
         "mean": ("damping", True),
-        "amplitude": ("damping", True),
+        "amplitude": ("signed", True),
         "frequency": ("frequency", True),
     },
     "ramp": {"start": ("damping", True), "end": ("damping", True), "duration": ("duration", True)},
 }
+#: the paper's eq. 31, used by the actuator for the eq31 parameters left out
+EQ31_DEFAULTS: dict[str, float] = {"a0": 1.0, "a1": 1.4, "f1": 0.05, "a2": 1.7, "f2": 0.1}
 MAX_STEPS = 1000
 
 
 def _profile_value(name: str, what: str, x: Any) -> float | tuple[float, ...]:
     if what == "damping":
         return _number(name, x, 0.0, LIMIT_DAMPING)
+    if what == "signed":
+        return _number(name, x, -LIMIT_DAMPING, LIMIT_DAMPING)
     if what == "frequency":
         return _number(name, x, 0.0, LIMIT_FREQUENCY)
     if what == "duration":
@@ -789,6 +794,33 @@ def _profile_value(name: str, what: str, x: Any) -> float | tuple[float, ...]:
     return tuple(float(v) for v in values)
 
 
+def _profile_range(profile: str, p: Mapping[str, Any]) -> None:
+    """Check the damping stays within [0, 100] over the whole profile (as ``sim.profiles`` does).
+
+    eq31 is :math:`D_d(t) = a_0 + a_1 \\sin^2(f_1 \\pi t) + a_2 \\sin^2(f_2 \\pi t)`, the sine
+    :math:`D_d(t) = \\bar D + A \\sin(2 \\pi f t)`; the other profiles only take values that
+    were checked one by one.
+    """
+    if profile == "eq31":
+        q = {**EQ31_DEFAULTS, **p}
+        terms = [q[a] if q[f] > 0 else 0.0 for a, f in (("a1", "f1"), ("a2", "f2"))]
+        lo = q["a0"] + sum(min(0.0, t) for t in terms)
+        hi = q["a0"] + sum(max(0.0, t) for t in terms)
+        names = "a0, a1, a2"
+    elif profile == "sine":
+        a = abs(p["amplitude"]) if p["frequency"] > 0 else 0.0
+        lo, hi = p["mean"] - a, p["mean"] + a
+        names = "amplitude"
+    else:
+        return
+    if lo < 0.0 or hi > LIMIT_DAMPING:
+        _fail(
+            names,
+            f"the damping reaches {lo if lo < 0.0 else hi:g} N m s/rad, "
+            f"outside [0, {LIMIT_DAMPING:g}]",
+        )
+
+
 @dataclass(frozen=True)
 class Reference:
     """A desired damping profile, on ``vdamp/D/reference``; the actuator's controller obeys it.
@@ -798,9 +830,10 @@ class Reference:
     profile : str
         One of :data:`PROFILES`: ``"constant"``, ``"eq31"``, ``"steps"``, ``"sine"``, ``"ramp"``.
     params : mapping
-        The profile's parameters (see :data:`PROFILES` and ``docs/wire.md``); damping values in
-        N m s/rad within [0, 100], frequencies in Hz within [0, 500], durations in s.
-        A sine must stay within [0, 100]: ``mean - amplitude >= 0``, ``mean + amplitude <= 100``.
+        The profile's parameters (see :data:`PROFILES` and ``docs/wire.md``): damping values in
+        N m s/rad, frequencies in Hz, durations in s. The damping must stay within [0, 100] over
+        the whole profile (eq31: ``a0 + a1 sin^2(f1 pi t) + a2 sin^2(f2 pi t)``; sine:
+        ``mean +- |amplitude|``), which is the rule of ``sim.profiles``.
     joint : int, optional
         Apply the profile to this joint only (0-based); None: to every joint.
 
@@ -828,10 +861,7 @@ class Reference:
         for name, (_, required) in spec.items():
             if required and name not in out:
                 _fail(name, f"required parameter of profile {self.profile!r} is missing")
-        if self.profile == "sine":
-            mean, amplitude = out["mean"], out["amplitude"]
-            if mean - amplitude < 0.0 or mean + amplitude > LIMIT_DAMPING:
-                _fail("amplitude", f"mean +- amplitude must stay within [0, {LIMIT_DAMPING:g}]")
+        _profile_range(self.profile, out)
         object.__setattr__(self, "params", MappingProxyType(out))
         if self.joint is not None:
             object.__setattr__(self, "joint", _integer("joint", self.joint, 0, MAX_JOINTS - 1))
