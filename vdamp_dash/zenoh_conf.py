@@ -1,0 +1,270 @@
+"""Zenoh configuration shared by every ``vdamp`` command: flags to :class:`zenoh.Config`.
+
+Every command that talks on Zenoh calls :func:`add_zenoh_arguments` on its parser and opens its
+session with :func:`open_session`::
+
+    with open_session(args) as session:
+        ...
+
+Defaults are safe: with no flags a process is a peer that listens only on
+``tcp/127.0.0.1:0`` (a free port on loopback; zenoh's own default is every interface) and keeps
+multicast scouting on, so processes on one machine find each other with no configuration. For
+several machines, run a router (``zenohd -l tcp/0.0.0.0:7447`` or
+``vdamp ... --mode router --listen tcp/0.0.0.0:7447``) and ``--connect tcp/HOST:7447`` from the
+others (see ``docs/wire.md``, "Several machines").
+
+Precedence: flags override ``--zenoh-config FILE``, which overrides these defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import socket
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+
+import zenoh
+
+from vdamp_dash.errors import CliError
+
+MODES = ("peer", "client", "router")
+#: where a peer listens when neither a flag nor the config file says
+DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+#: where a router listens when neither a flag nor the config file says
+DEFAULT_ROUTER_LISTEN = "tcp/127.0.0.1:7447"
+#: protocols whose address is ``host:port``
+_HOST_PORT_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+_ENDPOINT_RE = re.compile(r"(?P<proto>[a-z][a-z0-9+-]*)/(?P<addr>[^?#]+)(?P<rest>[?#].*)?")
+_HOST_PORT_RE = re.compile(r"(?P<host>\[[0-9A-Fa-f:.%\w]+\]|[^:\[\]/]+):(?P<port>\d{1,5})")
+# zenoh appends "at /path/to/file.rs:123." to its errors; users need the first part only
+_RUST_LOCATION_RE = re.compile(r"\s+at \S+\.rs:\d+\.?")
+#: zenoh's own listen default (every interface), which a config file that says nothing keeps
+_ZENOH_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--mode``, ``--connect``, ``--listen``, ``--zenoh-config`` and ``--no-multicast``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The parser of a ``vdamp`` subcommand; the flags go in their own argument group.
+    """
+    group = parser.add_argument_group(
+        "zenoh",
+        "How this process joins the Zenoh network. With no flags it listens on loopback only "
+        "and finds the other vdamp processes on this machine by multicast scouting. "
+        "Flags override --zenoh-config.",
+    )
+    group.add_argument(
+        "--mode",
+        choices=MODES,
+        default=None,
+        help="zenoh mode (default: peer, or the mode of --zenoh-config)",
+    )
+    group.add_argument(
+        "--connect",
+        metavar="EP",
+        action="append",
+        default=[],
+        help="endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--listen",
+        metavar="EP",
+        action="append",
+        default=[],
+        help=f"endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; default {DEFAULT_LISTEN}, "
+        f"and {DEFAULT_ROUTER_LISTEN} for a router)",
+    )
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        default=None,
+        help="zenoh configuration file (.json5, .json or .yaml), loaded first",
+    )
+    group.add_argument(
+        "--no-multicast",
+        action="store_true",
+        help="turn multicast scouting off (closed set-ups, tests); then use --connect/--listen",
+    )
+
+
+def check_endpoint(endpoint: str, flag: str) -> str:
+    """Return ``endpoint`` if it looks like a zenoh endpoint, else raise :class:`CliError`.
+
+    An endpoint is ``<protocol>/<address>[?<metadata>][#<config>]``; for tcp, udp, tls, quic and
+    ws the address is ``host:port`` with a port in 0..65535 (an IPv6 host in brackets).
+
+    Parameters
+    ----------
+    endpoint : str
+        The endpoint, e.g. ``"tcp/127.0.0.1:7447"``.
+    flag : str
+        The flag it came from, named in the error (``"--connect"``).
+    """
+    m = _ENDPOINT_RE.fullmatch(endpoint) if isinstance(endpoint, str) else None
+    if m is None:
+        raise CliError(
+            f"{flag} {endpoint!r}: not a zenoh endpoint; expected <protocol>/<address>, "
+            "e.g. tcp/192.168.1.10:7447"
+        )
+    if m["proto"] in _HOST_PORT_PROTOCOLS:
+        hp = _HOST_PORT_RE.fullmatch(m["addr"])
+        if hp is None:
+            raise CliError(
+                f"{flag} {endpoint!r}: the address must be host:port, e.g. {m['proto']}/127.0.0.1:7447"
+            )
+        if int(hp["port"]) > 65535:
+            raise CliError(f"{flag} {endpoint!r}: port {hp['port']} is not in 0..65535")
+    return endpoint
+
+
+def _clean(exc: BaseException) -> str:
+    return _RUST_LOCATION_RE.sub("", str(exc)).strip()
+
+
+def _insert(conf: zenoh.Config, key: str, value: object, flag: str) -> None:
+    try:
+        conf.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise CliError(f"{flag} {value!r}: {_clean(exc)}") from None
+
+
+def make_config(
+    *,
+    mode: str | None = None,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    config_file: str | os.PathLike[str] | None = None,
+    multicast: bool = True,
+) -> zenoh.Config:
+    """Build a :class:`zenoh.Config` from the values of the zenoh flags.
+
+    Parameters
+    ----------
+    mode : {"peer", "client", "router"}, optional
+        None: the config file's mode, else ``"peer"``.
+    connect, listen : sequence of str
+        Endpoints; they replace the config file's. With no listen endpoint from either, a peer
+        listens on :data:`DEFAULT_LISTEN` and a router on :data:`DEFAULT_ROUTER_LISTEN`; a client
+        does not listen.
+    config_file : path, optional
+        A zenoh configuration file, loaded with :meth:`zenoh.Config.from_file`.
+    multicast : bool
+        False turns multicast scouting off; True leaves it as the config file has it (zenoh's
+        default: on).
+
+    Raises
+    ------
+    CliError
+        An invalid endpoint or mode, or a config file that cannot be read; the message names
+        the flag.
+    """
+    if config_file is not None:
+        path = os.fspath(config_file)
+        if not os.path.isfile(path):
+            raise CliError(f"--zenoh-config {path}: no such file")
+        try:
+            conf = zenoh.Config.from_file(path)
+        except zenoh.ZError as exc:
+            raise CliError(f"--zenoh-config {path}: {_clean(exc)}") from None
+    else:
+        conf = zenoh.Config()
+    if mode is None:
+        mode = json.loads(conf.get_json("mode")) or "peer"
+    if mode not in MODES:
+        raise CliError(f"--mode {mode!r}: must be one of {', '.join(MODES)}")
+    _insert(conf, "mode", mode, "--mode")
+
+    for endpoint in connect:
+        check_endpoint(endpoint, "--connect")
+    for endpoint in listen:
+        check_endpoint(endpoint, "--listen")
+    if connect:
+        _insert(conf, "connect/endpoints", list(connect), "--connect")
+    if listen:
+        if mode == "client":
+            raise CliError("--listen: a client does not listen; use --mode peer or router")
+        _insert(conf, "listen/endpoints", list(listen), "--listen")
+    elif conf.get_json("listen/endpoints") == _ZENOH_DEFAULT_LISTEN:
+        # nothing said where to listen: loopback only, never zenoh's all-interfaces default
+        default = {"peer": [DEFAULT_LISTEN], "router": [DEFAULT_ROUTER_LISTEN], "client": []}
+        _insert(conf, "listen/endpoints", default[mode], "--listen")
+    if not multicast:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """The :class:`zenoh.Config` of parsed :func:`add_zenoh_arguments` flags (see :func:`make_config`)."""
+    return make_config(
+        mode=getattr(args, "mode", None),
+        connect=getattr(args, "connect", None) or (),
+        listen=getattr(args, "listen", None) or (),
+        config_file=getattr(args, "zenoh_config", None),
+        multicast=not getattr(args, "no_multicast", False),
+    )
+
+
+def test_config(
+    listen: Sequence[str] | str | None = None,
+    connect: Sequence[str] | str | None = None,
+    mode: str = "peer",
+) -> zenoh.Config:
+    """A config for tests: multicast scouting off, loopback only.
+
+    Parameters
+    ----------
+    listen, connect : str or sequence of str, optional
+        Endpoints. With neither, the process listens on :data:`DEFAULT_LISTEN`; with only
+        ``connect``, it does not listen.
+    mode : str
+        Zenoh mode.
+    """
+    listen = [listen] if isinstance(listen, str) else list(listen or [])
+    connect = [connect] if isinstance(connect, str) else list(connect or [])
+    conf = make_config(mode=mode, connect=connect, listen=listen, multicast=False)
+    if connect and not listen:
+        conf.insert_json5("listen/endpoints", "[]")
+    return conf
+
+
+test_config.__test__ = False  # type: ignore[attr-defined]  # not a pytest test
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """``tcp/<host>:<port>`` with a port that is free right now (for tests).
+
+    The port is found by binding port 0 and closing the socket, so another process could take
+    it before zenoh does; on loopback in a test run that does not happen in practice.
+    """
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        port = sock.getsockname()[1]
+    return f"tcp/{host}:{port}"
+
+
+@contextmanager
+def open_session(args: argparse.Namespace | zenoh.Config) -> Iterator[zenoh.Session]:
+    """Open a zenoh session from parsed flags (or a config) and close it on exit.
+
+    Raises
+    ------
+    CliError
+        If the flags are invalid or the session cannot be opened (e.g. the listen port is taken,
+        or a client finds no router).
+    """
+    conf = args if isinstance(args, zenoh.Config) else config_from_args(args)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise CliError(
+            f"cannot open the zenoh session: {_clean(exc)} "
+            "(check --listen, --connect, --mode and --zenoh-config)"
+        ) from None
+    with session:
+        yield session
