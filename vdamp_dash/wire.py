@@ -498,7 +498,7 @@ def parse_payload(payload: Any) -> Any:
         data = payload.tobytes()
     elif isinstance(payload, str):
         data = payload.encode("utf-8", "surrogatepass")
-    elif hasattr(payload, "to_bytes"):  # zenoh.ZBytes
+    elif hasattr(payload, "to_bytes") and not isinstance(payload, int):  # zenoh.ZBytes
         data = payload.to_bytes()
     else:
         _fail("payload", f"must be bytes, got {type(payload).__name__}")
