@@ -495,6 +495,9 @@ MALFORMED: list[tuple[str, bytes, str, bool]] = [
     ("sample", mutate("sample", stamp_ns=None), "stamp_ns", True),
     ("sample", mutate("sample", stamp_ns=-5), "stamp_ns", True),
     ("sample", raw("sample", "note", "NaN"), "note", False),
+    ("sample", raw("sample", "note", '"\\ud800"'), "note", False),
+    ("status", raw("status", "last_error", '"bad \\udc00"'), "last_error", False),
+    ("status", raw("status", "service", '"\\ud800x"'), "service", False),
     # estimate
     ("estimate", mutate("estimate", config_rev=_MISSING), "config_rev", True),
     ("estimate", mutate("estimate", damping_std=_MISSING), "damping_std", True),
@@ -862,9 +865,10 @@ def test_property_every_valid_reference_is_accepted_by_the_simulator(d):
 def test_property_garbage_raises_only_wire_errors(payload):
     for kind in wire.KINDS:
         try:
-            wire.decode(kind, payload)
+            message = wire.decode(kind, payload)
         except WireError:
-            pass
+            continue
+        assert wire.decode(kind, message.to_json()) == message  # what decodes, re-encodes
 
 
 _FIELDS_OF = {

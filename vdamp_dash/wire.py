@@ -358,14 +358,27 @@ def _matrix(name: str, value: Any, lo: float, hi: float) -> FloatArray:
     return _frozen(np.array(rows, dtype=np.float64).reshape(len(rows), width))
 
 
+def _text(name: str, value: str) -> str:
+    """``value`` if it can be written as UTF-8 (JSON's ``"\\ud800"`` escapes decode to lone
+    surrogates, which cannot)."""
+    if not value.isascii():
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            _fail(name, "must be valid Unicode text (it holds a lone surrogate)")
+    return value
+
+
 def _free_json(name: str, value: Any, depth: int) -> Any:
     """Check a free-form JSON value (unknown fields, ``params``); ``depth`` is its nesting level.
 
     Returns the value with numpy arrays and scalars turned into lists and Python numbers.
     """
     t = type(value)
-    if t is str or t is int or t is bool or value is None:
+    if t is int or t is bool or value is None:
         return value
+    if t is str:
+        return _text(name, value)
     if t is float:
         if not math.isfinite(value):
             _fail(name, f"must be finite, got {value!r}")
@@ -380,7 +393,7 @@ def _free_json(name: str, value: Any, depth: int) -> Any:
             for k, v in value.items():
                 if not isinstance(k, str):
                     _fail(name, f"object keys must be strings, got {_show(k)}")
-                out[k] = _free_json(f"{name}.{k}", v, depth + 1)
+                out[_text(name, k)] = _free_json(f"{name}.{k}", v, depth + 1)
             return out
         return [_free_json(f"{name}[{i}]", v, depth + 1) for i, v in enumerate(value)]
     for base in (bool, int, float, str):  # subclasses (IntEnum, StrEnum, ...)
@@ -399,7 +412,7 @@ def _extra(known: frozenset[str], extra: Mapping[str, Any]) -> Mapping[str, Any]
             _fail("extra", f"field names must be strings, got {_show(k)}")
         if k in known or k == "v":
             _fail(k, "is a field of the message, not an extra field")
-        out[k] = _free_json(k, v, 2)
+        out[_text("extra", k)] = _free_json(k, v, 2)
     return MappingProxyType(out)
 
 
@@ -1000,6 +1013,7 @@ def _counts(name: str, value: Any, what: str, limit: float) -> Mapping[str, Any]
     for k, v in value.items():
         if not isinstance(k, str) or not 0 < len(k) <= 64:
             _fail(name, f"keys must be strings of 1 to 64 characters, got {_show(k)}")
+        _text(name, k)
         if what == "int":
             out[k] = _integer(f"{name}.{k}", v)
         else:
@@ -1056,6 +1070,7 @@ class Status:
         put = object.__setattr__
         if not isinstance(self.service, str) or not 0 < len(self.service) <= 64:
             _fail("service", f"must be a string of 1 to 64 characters, got {_show(self.service)}")
+        _text("service", self.service)
         check_device(self.device)
         put(self, "stamp_ns", _integer("stamp_ns", self.stamp_ns))
         put(self, "pid", _integer("pid", self.pid))
@@ -1068,8 +1083,10 @@ class Status:
             if not isinstance(self.params, Mapping):
                 _fail("params", f"must be an object, got {_typename(self.params)}")
             put(self, "params", MappingProxyType(_free_json("params", self.params, 2)))
-        if self.last_error is not None and not isinstance(self.last_error, str):
-            _fail("last_error", f"must be a string or null, got {_typename(self.last_error)}")
+        if self.last_error is not None:
+            if not isinstance(self.last_error, str):
+                _fail("last_error", f"must be a string or null, got {_typename(self.last_error)}")
+            _text("last_error", self.last_error)
         put(self, "extra", _extra(_STATUS_FIELDS, self.extra))
 
     def to_dict(self) -> dict[str, Any]:
