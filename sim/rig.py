@@ -1,0 +1,670 @@
+"""The simulated CompAct VPDA rig: hand, friction damper, damping controller and sensors.
+
+Signal flow of every sample (Sec. III of the paper; all vectorised over J joints)::
+
+    hand phi(t) --> encoder (12 bit) --> differentiator s/(tau s+1)^2 --> measured velocity v_m
+       |                                                                       |
+       |  damping reference D_d(t) --> F_nd = eq. 25 (v_m), clamp [0, F_max] --+--> piezo lag --> F_n
+       v                                                                                          |
+    damper tau_c(phidot, F_n) = eq. 23 + Stribeck + pre-sliding  <--------------------------------+
+       |
+    torque sensor tau_t = K phi + tau_c + noise  -->  reported tau_d = tau_t - K phi_encoder (eq. 22)
+
+The hand is a stiff position source (:mod:`sim.excitation`), so nothing feeds back into the
+motion and the motor, held still, does not appear. The reported torque is eq. 22 applied to the
+measured signals exactly as the real rig computes it, so the encoder's quantisation (times ``K``)
+and the torque sensor's noise reach the estimator.
+
+Timing within a sample ``k`` (``t = k / rate``): the controller reads ``v_m[k]`` and commands
+``F_nd[k]``; the piezo force follows ``F_n[k] = F_n[k-1] + a (F_nd[k] - F_n[k-1])`` with
+``a = 1 - exp(-dt / force_lag)`` (``F_n[k] = F_nd[k]`` without lag); the sensors then read the
+torque produced by ``F_n[k]`` at ``phidot[k]``.
+
+Tick and batch APIs share one engine that computes blocks of :data:`BLOCK` samples ahead; a live
+change (reference, excitation, force) discards the samples computed past the current one and
+recomputes from there, so ``step()`` called ``n`` times and ``run(n)`` give identical arrays.
+
+References
+----------
+.. [1] N. Kashiri et al., "Real-Time Damping Estimation for Variable Impedance Actuators",
+   Sec. III, eqs. 22-27, Tables I and II.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from sim import friction
+from sim.excitation import Blend, Excitation, Trajectory, as_excitation, start_motion
+from sim.profiles import Profile, as_profile
+from sim.sensors import Differentiator, DiffState, lag_coefficient, quantise
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+#: samples computed per engine block (fixed: results must not depend on how the rig is driven)
+BLOCK = 200
+#: samples per block of sensor noise drawn from each joint's noise stream
+NOISE_BLOCK = 1000
+#: below this true speed (rad/s) ``true_damping`` reports the damping reference instead of tau/phidot
+TRUE_DAMPING_V_MIN = 1e-2
+
+DEFAULT_REFERENCE: dict[str, Any] = {"profile": "constant", "value": 3.0}
+
+
+@dataclass(frozen=True)
+class RigParams:
+    """Physical and sensor parameters of the simulated rig.
+
+    The controller inverts eq. 23 with the same Table I parameters the plant uses; the plant adds
+    Stribeck friction and pre-sliding (:mod:`sim.friction`), the piezo lag and the sensors. Each
+    non-ideal effect can be switched off; :meth:`ideal` switches them all off.
+
+    Parameters
+    ----------
+    K : float
+        Spring stiffness, Nm/rad (eq. 22), >= 0. 30 Nm/rad: a plausible value for the CompAct's
+        series spring; with the hand's 0.3-1 rad excursions the spring dominates the transmission
+        torque, so ``K`` times the encoder step (0.046 Nm) is a real error source of eq. 22.
+    C_p, C_a, mu_p, mu_a : float
+        Eq. 23's friction parameters, Nms/rad, m s/rad, Nm, m (Table I). ``mu_a > 0``.
+    stiction : float
+        Stribeck excess, static friction ``(1 + stiction)`` times Coulomb's, >= 0; 0 disables.
+    v_stribeck : float
+        Stribeck velocity, rad/s, > 0.
+    presliding : float
+        Pre-sliding displacement ``delta`` of the bristle state, rad, >= 0; 0 makes friction
+        memoryless, ``(mu_p + mu_a F_n) r(v) sign(v)``: exactly eq. 23 when ``stiction = 0``.
+    relax_time : float
+        s, > 0. Time constant with which a stuck (held) friction torque relaxes.
+    F_max : float
+        Largest normal force the piezo stack produces, N, > 0 (the paper tests 0-230 N).
+    force_lag : float
+        Time constant of the piezo force tracking, s, >= 0; 0 = the command is met at once.
+    encoder_bits : int
+        Encoder resolution, ``2 pi / 2^bits`` rad per count; 0 = ideal angle sensor.
+    torque_noise : float
+        Standard deviation of the torque sensor's Gaussian noise, Nm, >= 0.
+    spike_rate : float
+        Mean rate of torque-sensor spikes, 1/s, >= 0 (0: off).
+    spike_amplitude : float
+        Size of a spike, Nm (random sign), >= 0.
+    velocity_tau : float
+        Time constant of the velocity differentiator, s, >= 0; 0 = the true velocity is measured.
+    """
+
+    K: float = 30.0
+    spring_error: float = 0.0
+    C_p: float = friction.C_P
+    C_a: float = friction.C_A
+    mu_p: float = friction.MU_P
+    mu_a: float = friction.MU_A
+    stiction: float = 1.0
+    v_stribeck: float = 0.05
+    presliding: float = 5e-5
+    relax_time: float = 2.0
+    F_max: float = 250.0
+    force_lag: float = 0.003
+    encoder_bits: int = 12
+    torque_noise: float = 0.015
+    spike_rate: float = 0.0
+    spike_amplitude: float = 2.0
+    velocity_tau: float = 0.01
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{f.name}: must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"{f.name}: must be finite, got {value!r}")
+            if f.name == "encoder_bits":
+                if value != int(value) or not 0 <= value <= 31:
+                    raise ValueError(f"encoder_bits: must be an integer in [0, 31], got {value}")
+                object.__setattr__(self, f.name, int(value))
+            else:
+                object.__setattr__(self, f.name, float(value))
+        for name in ("mu_a", "v_stribeck", "relax_time", "F_max"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+        for name in (
+            "K", "C_p", "C_a", "mu_p", "stiction", "presliding", "force_lag",
+            "torque_noise", "spike_rate", "spike_amplitude", "velocity_tau",
+        ):  # fmt: skip
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+
+    @classmethod
+    def ideal(cls, **changes: Any) -> RigParams:
+        """The rig eq. 23 describes: no Stribeck, pre-sliding, lag, noise, quantisation or filter.
+
+        With it, wherever the force is not clamped, ``true_torque == damping_ref * true_velocity``.
+        """
+        base = dict(
+            stiction=0.0,
+            presliding=0.0,
+            force_lag=0.0,
+            encoder_bits=0,
+            torque_noise=0.0,
+            spike_rate=0.0,
+            velocity_tau=0.0,
+        )
+        base.update(changes)
+        return cls(**base)
+
+    def replace(self, **changes: Any) -> RigParams:
+        """A copy with ``changes`` applied and validated; unknown names raise ValueError."""
+        for key in changes:
+            if key not in _PARAM_FIELDS:
+                raise ValueError(f"{key}: not a RigParams field")
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> RigParams:
+        """From a dict of fields; missing fields take their defaults, unknown ones raise."""
+        return cls().replace(**d)
+
+
+_PARAM_FIELDS = frozenset(f.name for f in fields(RigParams))
+
+
+@dataclass(frozen=True, slots=True)
+class RigSample:
+    """One sample of every joint. Arrays have shape ``(J,)``.
+
+    Measured (what the rig reports): ``position`` (encoder, rad), ``velocity`` (differentiator,
+    rad/s), ``torque`` (dissipation torque ``tau_d`` of eq. 22 from the measured signals, Nm),
+    ``normal_force`` (the piezo force ``F_n`` acting on the plates, N; not noisy),
+    ``damping_ref`` (the reference ``D_d``, Nms/rad).
+
+    Ground truth: ``true_position`` (rad), ``true_velocity`` (rad/s), ``true_torque`` (the damper's
+    torque, Nm), ``true_damping`` (equivalent viscous damping ``true_torque / true_velocity``,
+    Nms/rad, or ``damping_ref`` where ``|true_velocity| < TRUE_DAMPING_V_MIN``), ``saturated``
+    (the controller clamped the desired force of eq. 25 at 0 or ``F_max``: the rig cannot produce
+    ``damping_ref`` there, cf. eq. 27).
+    """
+
+    seq: int
+    t: float
+    position: FloatArray
+    velocity: FloatArray
+    torque: FloatArray
+    normal_force: FloatArray
+    damping_ref: FloatArray
+    true_position: FloatArray
+    true_velocity: FloatArray
+    true_torque: FloatArray
+    true_damping: FloatArray
+    saturated: BoolArray
+
+
+#: the per-joint signals of a sample, in order
+SIGNALS = tuple(f.name for f in fields(RigSample))[2:]
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """A run of the rig: ``t``, ``seq`` of shape ``(T,)`` and every signal of
+    :class:`RigSample` with shape ``(T, J)``; ``params`` and ``rate`` of the rig that made it."""
+
+    t: FloatArray
+    seq: npt.NDArray[np.int64]
+    position: FloatArray
+    velocity: FloatArray
+    torque: FloatArray
+    normal_force: FloatArray
+    damping_ref: FloatArray
+    true_position: FloatArray
+    true_velocity: FloatArray
+    true_torque: FloatArray
+    true_damping: FloatArray
+    saturated: BoolArray
+    params: RigParams
+    rate: float
+
+
+class _State(NamedTuple):
+    diff: DiffState
+    force: FloatArray
+    z: FloatArray
+
+
+@dataclass
+class _Block:
+    k0: int
+    rows: dict[str, np.ndarray]
+    state0: _State
+    state_end: _State
+
+    @property
+    def stop(self) -> int:
+        return self.k0 + self.rows["torque"].shape[0]
+
+    def state_before(self, k: int) -> _State:
+        """Engine state just before sample ``k`` (``k0 <= k <= stop``)."""
+        if k == self.k0:
+            return self.state0
+        r, i = self.rows, k - self.k0 - 1
+        if i == 0:
+            d0 = self.state0.diff
+            diff = DiffState(r["position"][0], d0.u1, r["velocity"][0], d0.y1)
+        else:
+            diff = DiffState(
+                r["position"][i], r["position"][i - 1], r["velocity"][i], r["velocity"][i - 1]
+            )
+        return _State(diff, r["normal_force"][i], r["_z"][i])
+
+
+class Rig:
+    """The simulated rig, advanced one sample at a time (:meth:`step`) or in batches (:meth:`run`).
+
+    Parameters
+    ----------
+    params : RigParams, optional
+        Physics and sensors (default :class:`RigParams()`).
+    joints : int
+        Number of independent joints J (each its own hand and sensor noise streams).
+    seed : int
+        Seed of every random stream; joint ``j``'s streams depend only on ``(seed, j)``.
+    rate : float
+        Sample rate, Hz (the paper's 1 kHz).
+    excitation : Excitation or dict, optional
+        Initial hand motion (default :class:`Excitation()`, manual).
+    reference : Profile or dict, optional
+        Initial damping reference for every joint (a ``"joint"`` key restricts it; the other joints
+        then get the default, constant 3 Nms/rad).
+    force : float or array_like, optional
+        Start in constant-force mode (see :meth:`set_force`).
+    """
+
+    def __init__(
+        self,
+        params: RigParams | None = None,
+        joints: int = 1,
+        seed: int = 0,
+        rate: float = 1000.0,
+        excitation: Excitation | Mapping[str, Any] | None = None,
+        reference: Profile | Mapping[str, Any] | None = None,
+        force: npt.ArrayLike | None = None,
+    ) -> None:
+        self.params = params if params is not None else RigParams()
+        if not isinstance(self.params, RigParams):
+            raise ValueError(f"params: expected RigParams, got {type(self.params).__name__}")
+        if isinstance(joints, bool) or not isinstance(joints, int | np.integer) or joints < 1:
+            raise ValueError(f"joints: must be an integer >= 1, got {joints!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"seed: must be an integer >= 0, got {seed!r}")
+        if (
+            isinstance(rate, bool)
+            or not isinstance(rate, int | float)
+            or not (math.isfinite(rate) and rate > 0)
+        ):
+            raise ValueError(f"rate: must be a finite number > 0, got {rate!r}")
+        self.joints = int(joints)
+        self.seed = int(seed)
+        self.rate = float(rate)
+        self.dt = 1.0 / self.rate
+        p = self.params
+        self._diff = Differentiator(p.velocity_tau, self.dt) if p.velocity_tau > 0 else None
+        self._lag = lag_coefficient(p.force_lag, self.dt)
+        j = self.joints
+        self._noise_rngs = [
+            np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(i, 0)))
+            for i in range(j)
+        ]
+        self._hand_seeds = [np.random.SeedSequence(self.seed, spawn_key=(i, 1)) for i in range(j)]
+        self._noise_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        self._noise_next = 0
+        self._seq = 0
+        self._block: _Block | None = None
+        self._resume: _State | None = None
+        # timelines of live settings: (first sample, setting)
+        self._excitation = as_excitation(excitation)
+        zero = np.zeros(j)
+        start = np.full(j, self._excitation.offset)
+        first = start_motion(self._excitation, 0.0, start, zero, self._spawn_hand_rngs)
+        self._hand: list[tuple[int, Trajectory]] = [(0, first)]
+        all_joints = np.arange(j)
+        self._refs: list[tuple[int, Profile, npt.NDArray[np.intp]]] = [
+            (0, as_profile(DEFAULT_REFERENCE), all_joints)
+        ]
+        if reference is not None:
+            self.set_reference(reference)
+        self._forces: list[tuple[int, FloatArray | None]] = [(0, None)]
+        if force is not None:
+            self.set_force(force)
+
+    # ---------------------------------------------------------------- live settings
+
+    @property
+    def seq(self) -> int:
+        """Sequence number of the next sample."""
+        return self._seq
+
+    @property
+    def t(self) -> float:
+        """Time of the next sample, s."""
+        return self._seq / self.rate
+
+    @property
+    def excitation(self) -> Excitation:
+        return self._excitation
+
+    @property
+    def references(self) -> tuple[Profile, ...]:
+        """The damping reference each joint follows from the next sample on."""
+        out: list[Profile | None] = [None] * self.joints
+        for _, prof, idx in self._refs:
+            for i in idx:
+                out[i] = prof
+        return tuple(out)  # type: ignore[arg-type]
+
+    @property
+    def force(self) -> FloatArray | None:
+        """The constant normal force (J,) in force mode, None under damping control."""
+        return self._forces[-1][1]
+
+    def set_reference(self, profile: Profile | Mapping[str, Any], joint: int | None = None) -> None:
+        """Follow ``profile`` from the next sample on; its time restarts at 0 there.
+
+        Applies to ``joint`` if given, else to the profile's ``joint`` if set, else to every joint.
+        """
+        prof = as_profile(profile)
+        if joint is not None and prof.joint is not None and joint != prof.joint:
+            raise ValueError(
+                f"joint: argument {joint} contradicts the profile's joint {prof.joint}"
+            )
+        target = joint if joint is not None else prof.joint
+        if target is None:
+            idx = np.arange(self.joints)
+        else:
+            if isinstance(target, bool) or not isinstance(target, int | np.integer):
+                raise ValueError(f"joint: must be an integer, got {target!r}")
+            if not 0 <= target < self.joints:
+                raise ValueError(f"joint: must be in [0, {self.joints - 1}], got {target}")
+            idx = np.array([int(target)])
+        self._invalidate()
+        self._refs.append((self._seq, prof, idx))
+
+    def set_excitation(self, excitation: Excitation | Mapping[str, Any]) -> None:
+        """Change the hand motion from the next sample on, smoothly (``excitation.blend`` s)."""
+        exc = as_excitation(excitation)
+        self._invalidate()
+        n = self._seq
+        t = np.array([n / self.rate])
+        phi, vel = self._hand_eval(n, t)
+        current = self._hand_at(n)
+        if self._hand[-1][0] == n and isinstance(current, Blend):
+            current = current.old  # replaced before it took effect
+        current = current.simplify(float(t[0]))
+        new = start_motion(exc, float(t[0]), phi[0], vel[0], self._spawn_hand_rngs)
+        self._hand = [e for e in self._hand if e[0] < n]
+        self._hand.append((n, Blend(current, new, float(t[0]), exc.blend)))
+        self._excitation = exc
+
+    def set_force(self, value: npt.ArrayLike | None) -> None:
+        """Constant-force mode from the next sample on, bypassing the damping controller.
+
+        ``value`` (N, scalar or shape ``(J,)``) is clamped to ``[0, F_max]`` (``saturated`` where it
+        had to be); the piezo lag still applies. ``None`` returns to damping control. For the
+        identification experiments of Tables I and II.
+        """
+        if value is None:
+            f = None
+        else:
+            f = np.array(np.broadcast_to(np.asarray(value, dtype=np.float64), (self.joints,)))
+            if not np.all(np.isfinite(f)):
+                raise ValueError(f"force: must be finite, got {value!r}")
+        self._invalidate()
+        self._forces = [e for e in self._forces if e[0] < self._seq]
+        self._forces.append((self._seq, f))
+
+    # ---------------------------------------------------------------- stepping
+
+    def step(self) -> RigSample:
+        """The next sample (advances one sample period)."""
+        block = self._ensure()
+        i = self._seq - block.k0
+        r = block.rows
+        sample = RigSample(
+            self._seq, self._seq / self.rate, *(r[name][i].copy() for name in SIGNALS)
+        )
+        self._seq += 1
+        return sample
+
+    def run(self, n: int) -> SimResult:
+        """The next ``n`` samples as arrays (same values as ``n`` calls of :meth:`step`)."""
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
+            raise ValueError(f"n: must be an integer >= 0, got {n!r}")
+        chunks: dict[str, list[np.ndarray]] = {name: [] for name in SIGNALS}
+        k0 = self._seq
+        end = k0 + int(n)
+        while self._seq < end:
+            block = self._ensure()
+            i0 = self._seq - block.k0
+            i1 = min(block.stop, end) - block.k0
+            for name in SIGNALS:
+                chunks[name].append(block.rows[name][i0:i1])
+            self._seq += i1 - i0
+        seq = np.arange(k0, end, dtype=np.int64)
+        j = self.joints
+        arrays = {
+            name: (
+                np.concatenate(c) if c else np.empty((0, j), bool if name == "saturated" else float)
+            )
+            for name, c in chunks.items()
+        }
+        return SimResult(t=seq / self.rate, seq=seq, params=self.params, rate=self.rate, **arrays)
+
+    # ---------------------------------------------------------------- engine
+
+    def _spawn_hand_rngs(self) -> list[np.random.Generator]:
+        return [np.random.default_rng(ss.spawn(1)[0]) for ss in self._hand_seeds]
+
+    def _invalidate(self) -> None:
+        """Forget the samples computed past the current one (a setting changes from here)."""
+        b = self._block
+        if b is not None and self._seq < b.stop:
+            self._resume = b.state_before(self._seq)
+            self._block = None
+
+    def _ensure(self) -> _Block:
+        b = self._block
+        if b is not None and b.k0 <= self._seq < b.stop:
+            return b
+        state = b.state_end if b is not None else self._resume
+        self._block = self._compute(self._seq, BLOCK, state)
+        self._resume = None
+        return self._block
+
+    def _hand_at(self, k: int) -> Trajectory:
+        return [traj for k_start, traj in self._hand if k_start <= k][-1]
+
+    def _hand_eval(self, k0: int, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+        n = t.shape[0]
+        starts = [k for k, _ in self._hand]
+        parts = []
+        for e, (k_start, traj) in enumerate(self._hand):
+            lo = max(k_start - k0, 0)
+            hi = min(starts[e + 1] - k0, n) if e + 1 < len(starts) else n
+            if hi > lo:
+                parts.append(traj.evaluate(t[lo:hi]))
+        if len(parts) == 1:
+            return parts[0]
+        return np.concatenate([p for p, _ in parts]), np.concatenate([v for _, v in parts])
+
+    def _reference(self, k0: int, n: int) -> FloatArray:
+        d = np.empty((n, self.joints))
+        for k_start, prof, idx in self._refs:
+            lo = max(k_start - k0, 0)
+            if lo < n:
+                tp = (np.arange(k0 + lo, k0 + n) - k_start) / self.rate
+                d[lo:, idx] = prof.value(tp)[:, None]
+        return d
+
+    def _command(self, k0: int, n: int, d: FloatArray, v_meas: FloatArray) -> FloatArray:
+        p = self.params
+        raw = np.empty((n, self.joints))
+        starts = [k for k, _ in self._forces]
+        for e, (k_start, f) in enumerate(self._forces):
+            lo = max(k_start - k0, 0)
+            hi = min(starts[e + 1] - k0, n) if e + 1 < len(starts) else n
+            if hi <= lo:
+                continue
+            if f is None:
+                raw[lo:hi] = friction.desired_force(
+                    d[lo:hi], v_meas[lo:hi], p.C_p, p.C_a, p.mu_p, p.mu_a
+                )
+            else:
+                raw[lo:hi] = f
+        return raw
+
+    def _noise(self, k0: int, n: int) -> FloatArray:
+        p = self.params
+        out = np.zeros((n, self.joints))
+        if p.torque_noise == 0 and p.spike_rate == 0:
+            return out
+        b0, b1 = k0 // NOISE_BLOCK, (k0 + n - 1) // NOISE_BLOCK
+        while self._noise_next <= b1:  # every joint's stream draws its blocks in order
+            draws = [
+                (g.standard_normal(NOISE_BLOCK), g.random(NOISE_BLOCK), g.random(NOISE_BLOCK))
+                for g in self._noise_rngs
+            ]
+            self._noise_cache[self._noise_next] = tuple(  # type: ignore[assignment]
+                np.stack([d[i] for d in draws], axis=1) for i in range(3)
+            )
+            self._noise_next += 1
+        for b in [b for b in self._noise_cache if b < b0]:
+            del self._noise_cache[b]
+        gauss, u_spike, u_sign = (
+            np.concatenate([self._noise_cache[b][i] for b in range(b0, b1 + 1)]) for i in range(3)
+        )
+        s = k0 - b0 * NOISE_BLOCK
+        gauss, u_spike, u_sign = gauss[s : s + n], u_spike[s : s + n], u_sign[s : s + n]
+        out = p.torque_noise * gauss
+        if p.spike_rate > 0:
+            spike = np.where(u_sign < 0.5, -p.spike_amplitude, p.spike_amplitude)
+            out = out + np.where(u_spike < p.spike_rate * self.dt, spike, 0.0)
+        return out
+
+    def _prune(self, k0: int) -> None:
+        """Drop settings superseded before sample ``k0`` and trajectory pieces before it."""
+        t0 = k0 / self.rate
+        live = [e for e in self._hand if e[0] <= k0]
+        self._hand = [e for e in self._hand if e[0] > k0]
+        if live:
+            self._hand.insert(0, (live[-1][0], live[-1][1].simplify(t0)))
+        for _, traj in self._hand:
+            traj.forget_before(t0)
+        forces = [e for e in self._forces if e[0] <= k0]
+        self._forces = forces[-1:] + [e for e in self._forces if e[0] > k0]
+        covered: set[int] = set()
+        keep = []
+        for entry in reversed(self._refs):
+            k_start, _, idx = entry
+            if k_start > k0:
+                keep.append(entry)
+                continue
+            new = set(idx.tolist()) - covered
+            if new:
+                keep.append(entry)
+                covered |= new
+        self._refs = keep[::-1]
+
+    def _compute(self, k0: int, n: int, state: _State | None) -> _Block:
+        """Samples ``k0 .. k0 + n - 1`` from the engine state just before ``k0``."""
+        p = self.params
+        self._prune(k0)
+        k = np.arange(k0, k0 + n)
+        t = k / self.rate
+        phi, vel = self._hand_eval(k0, t)
+        enc = quantise(phi, p.encoder_bits)
+        if state is None:  # power-up: filter at rest at the first reading, plates released
+            zero = np.zeros(self.joints)
+            diff0 = DiffState(enc[0].copy(), enc[0].copy(), zero, zero.copy())
+            state = _State(diff0, zero.copy(), zero.copy())
+        # measured velocity
+        if self._diff is not None:
+            v_meas, diff_end = self._diff.run(enc, state.diff)
+        else:
+            v_meas = vel.copy()
+            d0 = state.diff
+            u2 = enc[-2] if n > 1 else d0.u1
+            y2 = v_meas[-2] if n > 1 else d0.y1
+            diff_end = DiffState(enc[-1].copy(), u2.copy(), v_meas[-1].copy(), y2.copy())
+        # damping controller (eq. 25) or constant force, clamped; piezo lag
+        d_ref = self._reference(k0, n)
+        raw = self._command(k0, n, d_ref, v_meas)
+        saturated = (raw < 0.0) | (raw > p.F_max)
+        cmd = np.minimum(np.maximum(raw, 0.0), p.F_max)
+        if self._lag == 1.0:
+            force = cmd
+        else:
+            force = np.empty_like(cmd)
+            a, f = self._lag, state.force
+            for i in range(n):
+                f = f + a * (cmd[i] - f)
+                force[i] = f
+        # friction state: normalised bristle deflection z
+        if p.presliding > 0:
+            a_z, b_z = friction.presliding_step(
+                vel, self.dt, p.presliding, p.relax_time, p.stiction, p.v_stribeck
+            )
+            z = np.empty_like(vel)
+            zi = state.z
+            for i in range(n):
+                zi = a_z[i] * zi + b_z[i]
+                z[i] = zi
+        else:
+            z = friction.stribeck_ratio(vel, p.stiction, p.v_stribeck) * np.sign(vel)
+        # the damper's torque and the sensors
+        tau_c = (p.mu_p + p.mu_a * force) * z + (p.C_p + p.C_a * force) * vel
+        tau_t = (p.K * (1.0 + p.spring_error)) * phi + tau_c + self._noise(k0, n)
+        torque = tau_t - p.K * enc
+        moving = np.abs(vel) >= TRUE_DAMPING_V_MIN
+        true_damping = np.where(moving, tau_c / np.where(moving, vel, 1.0), d_ref)
+        rows = dict(
+            position=enc,
+            velocity=v_meas,
+            torque=torque,
+            normal_force=force,
+            damping_ref=d_ref,
+            true_position=phi,
+            true_velocity=vel,
+            true_torque=tau_c,
+            true_damping=true_damping,
+            saturated=saturated,
+            _z=z,
+        )
+        end = _State(diff_end, force[-1].copy(), z[-1].copy())
+        return _Block(k0, rows, state, end)
+
+
+def simulate(
+    duration: float,
+    joints: int = 1,
+    seed: int = 0,
+    excitation: Excitation | Mapping[str, Any] | None = None,
+    reference: Profile | Mapping[str, Any] | None = None,
+    params: RigParams | None = None,
+    force: npt.ArrayLike | None = None,
+    rate: float = 1000.0,
+) -> SimResult:
+    """Run a fresh :class:`Rig` for ``duration`` s (``round(duration * rate)`` samples)."""
+    if (
+        isinstance(duration, bool)
+        or not isinstance(duration, int | float)
+        or not (math.isfinite(duration) and duration >= 0)
+    ):
+        raise ValueError(f"duration: must be a finite number >= 0, got {duration!r}")
+    rig = Rig(params, joints, seed, rate, excitation, reference, force)
+    return rig.run(round(duration * rate))
