@@ -1,0 +1,1180 @@
+"""Estimation from MCAP recordings: the re-estimation core, array loading, ``vdamp estimate REC.mcap``.
+
+:class:`Reestimator` is a sans-IO replica of what the estimator service does with the messages of
+a device: it decodes samples as the wire does (rejects what the wire rejects), ignores the
+duplicate and late ones (:class:`vdamp_dash.service.SeqTracker`), runs a
+:class:`estimator.DampingEstimator`, and applies ``vdamp/D/estimator/config`` messages. Fed
+with a recording, starting from the estimator state the recorder snapshot at the start
+(``vdamp.session`` metadata), it reproduces the recorded estimates.
+
+Configs and the samples they apply to
+-------------------------------------
+The recorder sees a config message at some point between two samples, but the estimator
+applied it at some other point (its queue, its thread). Each estimate carries the
+configuration revision ``config_rev`` it was computed with, so while a config is pending the
+re-estimator holds the following samples back until the recorded estimate of one of them says
+whether it was computed before or after the config, and applies it exactly there. Without
+recorded estimates for the device (or after :data:`PENDING_LIMIT` samples without one) a config
+applies where it was recorded.
+
+Speed
+-----
+Samples are decoded with a typed ``msgspec`` decoder whose constraints are those of
+:func:`vdamp_dash.wire.decode_sample` (anything it does not accept goes to the wire's decoder,
+which has the last word), the recursion runs on blocks (:meth:`DampingEstimator.run`), and
+estimate payloads are encoded from block arrays in exactly the bytes of
+:meth:`vdamp_dash.wire.Estimate.to_json`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import tempfile
+from collections import deque
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
+from estimator import Estimate as BlockEstimate
+from vdamp_dash import mcap_io, wire
+from vdamp_dash.errors import CliError
+from vdamp_dash.service import Seq, SeqTracker
+
+FloatArray = npt.NDArray[np.float64]
+
+#: samples held back behind a pending config before it is applied where it was recorded
+PENDING_LIMIT = 2000
+#: samples estimated in one call of the recursion
+BLOCK = 4096
+
+# --------------------------------------------------------------------------------------------
+# Decoding samples and estimates fast, with the wire's rules
+# --------------------------------------------------------------------------------------------
+
+try:
+    import msgspec
+except ImportError:  # pragma: no cover - msgspec comes with viser
+    msgspec = None
+
+_ACCEPTED = (Seq.FIRST, Seq.NEXT, Seq.GAP, Seq.RESTART)
+
+if msgspec is not None:
+    from typing import Annotated, Literal
+
+    _Meta = msgspec.Meta
+    _Int = Annotated[int, _Meta(ge=0, le=wire.INT64_MAX)]
+    _Jn = _Meta(min_length=1, max_length=wire.MAX_JOINTS)
+
+    def _vec(lo: float, hi: float):
+        return Annotated[list[Annotated[float, _Meta(ge=lo, le=hi)]], _Jn]
+
+    _Motion = _vec(-wire.LIMIT_MOTION, wire.LIMIT_MOTION)
+    _Unset = msgspec.UnsetType
+    _UNSET = msgspec.UNSET
+
+    class _FastSample(msgspec.Struct, forbid_unknown_fields=True):
+        """The wire's sample with the wire's bounds; unknown fields (other than ``boot``) and
+        everything else the wire would have to look at closer go to the wire's decoder."""
+
+        seq: _Int
+        stamp_ns: _Int
+        position: _Motion
+        velocity: _Motion
+        torque: _Motion
+        v: Literal[1] = 1
+        normal_force: _vec(-wire.LIMIT_FORCE, wire.LIMIT_FORCE) | _Unset = _UNSET
+        damping_ref: _vec(0.0, wire.LIMIT_DAMPING) | _Unset = _UNSET
+        true_velocity: _Motion | _Unset = _UNSET
+        true_torque: _Motion | _Unset = _UNSET
+        true_damping: _Motion | _Unset = _UNSET
+        saturated: Annotated[list[bool], _Jn] | _Unset = _UNSET
+        boot: Annotated[str, _Meta(max_length=64)] | _Unset = _UNSET
+
+    _E = wire.LIMIT_ESTIMATE
+    _Est = _vec(-_E, _E)
+
+    class _FastEstimate(msgspec.Struct, forbid_unknown_fields=True):
+        seq: _Int
+        stamp_ns: _Int
+        damping: _Est
+        torque_est: _Est
+        forgetting: _vec(0.0, 1.0)
+        weights: Annotated[
+            list[
+                Annotated[
+                    list[Annotated[float, _Meta(ge=-_E, le=_E)]],
+                    _Meta(min_length=1, max_length=wire.MAX_ORDER),
+                ]
+            ],
+            _Jn,
+        ]
+        damping_std: _vec(0.0, _E)
+        updated: Annotated[list[bool], _Jn]
+        config_rev: _Int
+        v: Literal[1] = 1
+        error: _Est | _Unset = _UNSET
+
+    _sample_decoder = msgspec.json.Decoder(_FastSample)
+    _estimate_decoder = msgspec.json.Decoder(_FastEstimate)
+    _SAMPLE_OPTIONAL = (
+        "normal_force",
+        "damping_ref",
+        "true_velocity",
+        "true_torque",
+        "true_damping",
+        "saturated",
+    )
+
+
+@dataclass
+class DecodedSample:
+    """The fields of a sample the re-estimation and the reports use (lists or arrays)."""
+
+    seq: int
+    stamp_ns: int
+    position: Any
+    velocity: Any
+    torque: Any
+    normal_force: Any = None
+    damping_ref: Any = None
+    true_velocity: Any = None
+    true_torque: Any = None
+    true_damping: Any = None
+    saturated: Any = None
+    boot: str | None = None
+
+    @property
+    def joints(self) -> int:
+        return len(self.velocity)
+
+
+def decode_sample(data: bytes) -> DecodedSample:
+    """Decode a sample payload with exactly the wire's verdict, fast when it is plainly valid.
+
+    Raises
+    ------
+    vdamp_dash.wire.WireError
+        Whenever :func:`vdamp_dash.wire.decode_sample` would.
+    """
+    if msgspec is not None and len(data) <= wire.MAX_PAYLOAD_BYTES:
+        try:
+            s = _sample_decoder.decode(data)
+        except (msgspec.ValidationError, msgspec.DecodeError):
+            s = None
+        if s is not None:
+            j = len(s.position)
+            ok = len(s.velocity) == j and len(s.torque) == j
+            boot = None if s.boot is _UNSET else s.boot
+            if ok:
+                for name in _SAMPLE_OPTIONAL:
+                    value = getattr(s, name)
+                    if value is not _UNSET and len(value) != j:
+                        ok = False
+                        break
+            if ok and boot is not None:
+                try:
+                    boot.encode("utf-8")
+                except UnicodeEncodeError:
+                    ok = False
+            if ok:
+                return DecodedSample(
+                    s.seq,
+                    s.stamp_ns,
+                    s.position,
+                    s.velocity,
+                    s.torque,
+                    *(None if getattr(s, n) is _UNSET else getattr(s, n) for n in _SAMPLE_OPTIONAL),
+                    boot,
+                )
+    m = wire.decode_sample(data)
+    from vdamp_dash.service import boot_of
+
+    return DecodedSample(
+        m.seq,
+        m.stamp_ns,
+        m.position,
+        m.velocity,
+        m.torque,
+        m.normal_force,
+        m.damping_ref,
+        m.true_velocity,
+        m.true_torque,
+        m.true_damping,
+        m.saturated,
+        boot_of(m.extra),
+    )
+
+
+@dataclass
+class DecodedEstimate:
+    seq: int
+    stamp_ns: int
+    damping: Any
+    torque_est: Any
+    forgetting: Any
+    weights: Any
+    damping_std: Any
+    updated: Any
+    config_rev: int
+    error: Any = None
+
+
+def decode_estimate(data: bytes) -> DecodedEstimate:
+    """Decode an estimate payload with the wire's verdict (see :func:`decode_sample`)."""
+    if msgspec is not None and len(data) <= wire.MAX_PAYLOAD_BYTES:
+        try:
+            e = _estimate_decoder.decode(data)
+        except (msgspec.ValidationError, msgspec.DecodeError):
+            e = None
+        if e is not None:
+            j = len(e.damping)
+            n = len(e.weights[0])
+            ok = all(
+                len(x) == j
+                for x in (e.torque_est, e.forgetting, e.weights, e.damping_std, e.updated)
+            )
+            ok = ok and all(len(row) == n for row in e.weights) and min(e.forgetting) > 0.0
+            ok = ok and (e.error is _UNSET or len(e.error) == j)
+            if ok:
+                return DecodedEstimate(
+                    e.seq,
+                    e.stamp_ns,
+                    e.damping,
+                    e.torque_est,
+                    e.forgetting,
+                    e.weights,
+                    e.damping_std,
+                    e.updated,
+                    e.config_rev,
+                    None if e.error is _UNSET else e.error,
+                )
+    m = wire.decode_estimate(data)
+    return DecodedEstimate(
+        m.seq,
+        m.stamp_ns,
+        m.damping,
+        m.torque_est,
+        m.forgetting,
+        m.weights,
+        m.damping_std,
+        m.updated,
+        m.config_rev,
+        m.error,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Encoding estimates fast (the bytes of wire.Estimate.to_json)
+# --------------------------------------------------------------------------------------------
+
+_ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+
+
+def _valid_rows(out: BlockEstimate) -> npt.NDArray[np.bool_]:
+    """Rows (samples) whose every number is within the wire's bounds for an estimate."""
+    e = wire.LIMIT_ESTIMATE
+    ok = np.all(np.abs(out.damping) <= e, axis=1)
+    ok &= np.all(np.abs(out.torque_est) <= e, axis=1)
+    ok &= np.all((out.forgetting > 0.0) & (out.forgetting <= 1.0), axis=1)
+    ok &= np.all((out.damping_std >= 0.0) & (out.damping_std <= e), axis=1)
+    ok &= np.all(np.abs(out.error) <= e, axis=1)
+    ok &= np.all(np.abs(out.weights) <= e, axis=(1, 2))
+    return ok
+
+
+def encode_estimates(
+    seq: Sequence[int], stamp_ns: Sequence[int], out: BlockEstimate, config_rev: int
+) -> list[bytes | None]:
+    """The estimate payloads of a block, each the bytes ``wire.Estimate(...).to_json()`` gives.
+
+    A row with a number out of the wire's bounds (a diverging estimator) is ``None``.
+    """
+    ok = _valid_rows(out).tolist()
+    d, te, lam = out.damping.tolist(), out.torque_est.tolist(), out.forgetting.tolist()
+    w, sd, up, err = (
+        out.weights.tolist(),
+        out.damping_std.tolist(),
+        out.updated.tolist(),
+        out.error.tolist(),
+    )
+    enc = _ENCODER.encode
+    res: list[bytes | None] = []
+    for k, good in enumerate(ok):
+        if not good:
+            res.append(None)
+            continue
+        res.append(
+            enc(
+                {
+                    "v": 1,
+                    "seq": int(seq[k]),
+                    "stamp_ns": int(stamp_ns[k]),
+                    "damping": d[k],
+                    "torque_est": te[k],
+                    "forgetting": lam[k],
+                    "weights": w[k],
+                    "damping_std": sd[k],
+                    "updated": up[k],
+                    "config_rev": config_rev,
+                    "error": err[k],
+                }
+            ).encode("utf-8")
+        )
+    return res
+
+
+# --------------------------------------------------------------------------------------------
+# The re-estimator
+# --------------------------------------------------------------------------------------------
+
+
+def params_from_dict(
+    obj: Mapping[str, Any] | None, base: EstimatorParams | None = None
+) -> EstimatorParams:
+    """EstimatorParams from a recorded dict (unknown keys ignored); ``base`` for the others."""
+    base = base or EstimatorParams()
+    if not isinstance(obj, Mapping):
+        return base
+    known = {k: v for k, v in obj.items() if k in FIELD_NAMES}
+    try:
+        return base.replace(**known)
+    except (ValueError, TypeError):
+        return base
+
+
+def restore_state(est: DampingEstimator, state: Mapping[str, Any]) -> bool:
+    """Put a recorded estimator state (weights, covariance, sigma, last_v) into ``est``.
+
+    Returns False (and leaves ``est`` as it is) if the state does not fit its shape.
+    """
+    try:
+        w = np.array(state["weights"], dtype=np.float64)
+        P = np.array(state["covariance"], dtype=np.float64)
+        sigma = np.array(state["sigma"], dtype=np.float64).reshape(-1)
+        last_v = np.array(state.get("last_v", np.zeros(est.joints)), dtype=np.float64).reshape(-1)
+    except (KeyError, TypeError, ValueError):
+        return False
+    J, n = est.joints, est.params.order
+    if w.shape != (J, n) or P.shape != (J, n, n) or sigma.shape != (J,) or last_v.shape != (J,):
+        return False
+    setter = getattr(est, "set_state", None)
+    if callable(setter):  # a public API, if the estimator grows one
+        setter(weights=w, covariance=P, sigma=sigma, last_v=last_v)
+        return True
+    est._w[...] = w
+    est._P[...] = P
+    est._sigma[...] = sigma
+    est._last_v[...] = last_v
+    return True
+
+
+@dataclass
+class Reestimates:
+    """Re-estimates of a block of one device's samples, all with the same configuration.
+
+    Indices count every message fed to the :class:`Reestimator` since it was made (or since
+    :attr:`Reestimator.fed` was set): ``index[k]`` is that of sample ``k``, ``at[k]`` that of the
+    message after which its estimate became known (its own sample, or a later message when it
+    waited for a pending config).
+    """
+
+    device: str
+    index: list[int]
+    at: list[int]
+    log_time: list[int]
+    seq: list[int]
+    stamp_ns: list[int]
+    velocity: FloatArray  # (T, J)
+    torque: FloatArray  # (T, J)
+    out: BlockEstimate  # (T, J) arrays, weights (T, J, n)
+    config_rev: int
+    samples: list[DecodedSample] = field(default_factory=list, repr=False)
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def payloads(self) -> list[bytes | None]:
+        """The estimate payloads (see :func:`encode_estimates`)."""
+        return encode_estimates(self.seq, self.stamp_ns, self.out, self.config_rev)
+
+
+@dataclass
+class _Device:
+    params: EstimatorParams
+    rev: int | None = None
+    snapshot: Mapping[str, Any] | None = None
+    est: DampingEstimator | None = None
+    tracker: SeqTracker = field(default_factory=SeqTracker)
+    queue: list[tuple[int, int, DecodedSample]] = field(default_factory=list)
+    configs: deque = field(default_factory=deque)
+    follow_revs: bool = True
+
+
+class Reestimator:
+    """Re-run the estimator service on recorded messages (module docstring).
+
+    Parameters
+    ----------
+    params : EstimatorParams, optional
+        The parameters of every device without a state snapshot (default ``EstimatorParams()``).
+    states : mapping of str to dict, optional
+        Per device, the estimator state recorded at the start (``seq``, ``params``,
+        ``config_rev``, ``weights``, ``covariance``, ``sigma``, ``last_v``): samples up to
+        ``seq`` are skipped (the estimator had them) and the recursion continues from it.
+    follow_configs : bool
+        Apply recorded config messages (True reproduces the session; False keeps ``params``).
+    estimate_devices : iterable of str, optional
+        Devices whose estimates were recorded (their ``config_rev`` places the configs); None:
+        assume every device's were.
+    devices : iterable of str, optional
+        Only these devices.
+
+    Attributes
+    ----------
+    rejected, ignored : int
+        Samples the wire rejects, and duplicate or late samples.
+    warnings : list of str
+        Things that make an exact reproduction impossible (e.g. a config that was not recorded).
+    """
+
+    def __init__(
+        self,
+        params: EstimatorParams | None = None,
+        states: Mapping[str, Mapping[str, Any]] | None = None,
+        *,
+        follow_configs: bool = True,
+        estimate_devices: Iterable[str] | None = None,
+        devices: Iterable[str] | None = None,
+    ) -> None:
+        self.params = params or EstimatorParams()
+        self.states = dict(states or {})
+        self.follow_configs = follow_configs
+        self.estimate_devices = None if estimate_devices is None else set(estimate_devices)
+        self.devices = None if devices is None else set(devices)
+        self._dev: dict[str, _Device] = {}
+        self._kinds: dict[str, tuple[str | None, str | None]] = {}
+        self.rejected = 0
+        self.ignored = 0
+        self.samples = 0
+        self.warnings: list[str] = []
+        #: messages fed so far (the base of the indices in :class:`Reestimates`)
+        self.fed = 0
+
+    @classmethod
+    def for_recording(
+        cls,
+        rec: mcap_io.Recording,
+        params: EstimatorParams | None = None,
+        *,
+        reproduce: bool = True,
+        devices: Iterable[str] | None = None,
+    ) -> Reestimator:
+        """A re-estimator for ``rec``: with ``reproduce``, the recorded state, parameters and
+        configs; else ``params`` from a fresh state with the configs ignored."""
+        if not reproduce:
+            return cls(params, None, follow_configs=False, devices=devices)
+        states = rec.session.get("estimator_state") or {}
+        recorded = recorded_params(rec)
+        est_devices = {d for d in rec.devices if rec.counts.get(wire.estimate_key(d))}
+        r = cls(params, states, follow_configs=True, estimate_devices=est_devices, devices=devices)
+        r._recorded_params = recorded
+        return r
+
+    _recorded_params: dict[str, EstimatorParams] = {}
+
+    # -- state ---------------------------------------------------------------------------------
+    def _device(self, device: str) -> _Device:
+        st = self._dev.get(device)
+        if st is None:
+            snap = self.states.get(device)
+            base = self._recorded_params.get(device, self.params)
+            if isinstance(snap, Mapping):
+                st = _Device(params_from_dict(snap.get("params"), base), snapshot=snap)
+                rev = snap.get("config_rev")
+                st.rev = rev if isinstance(rev, int) and not isinstance(rev, bool) else None
+                seq = snap.get("seq")
+                if isinstance(seq, int) and not isinstance(seq, bool) and seq >= 0:
+                    st.tracker.last = seq
+            else:
+                st = _Device(base)
+            st.follow_revs = self.estimate_devices is None or device in self.estimate_devices
+            self._dev[device] = st
+        return st
+
+    def estimator(self, device: str) -> DampingEstimator | None:
+        """The estimator of ``device`` (None before its first sample)."""
+        st = self._dev.get(device)
+        return None if st is None else st.est
+
+    def config_rev(self, device: str) -> int | None:
+        st = self._dev.get(device)
+        return None if st is None else st.rev
+
+    def checkpoint(self) -> dict[str, Any]:
+        """A copy of the whole state (for seeking in a replay); see :meth:`restore`."""
+        snap: dict[str, Any] = {}
+        for device, st in self._dev.items():
+            est = st.est
+            snap[device] = {
+                "params": st.params,
+                "rev": st.rev,
+                "tracker": (st.tracker.last, st.tracker.boot),
+                "queue": list(st.queue),
+                "configs": list(st.configs),
+                "follow_revs": st.follow_revs,
+                "est": None
+                if est is None
+                else (
+                    est.joints,
+                    est.params,
+                    est.weights,
+                    est.covariance,
+                    est.sigma,
+                    est._last_v.copy(),
+                ),
+            }
+        return {"devices": snap, "counts": (self.rejected, self.ignored, self.samples, self.fed)}
+
+    def restore(self, cp: Mapping[str, Any]) -> None:
+        """Back to a :meth:`checkpoint`."""
+        self._dev = {}
+        for device, d in cp["devices"].items():
+            st = _Device(d["params"], rev=d["rev"], follow_revs=d["follow_revs"])
+            st.tracker.last, st.tracker.boot = d["tracker"]
+            st.queue = list(d["queue"])
+            st.configs = deque(d["configs"])
+            if d["est"] is not None:
+                joints, params, w, P, sigma, last_v = d["est"]
+                st.est = DampingEstimator(params, joints)
+                restore_state(
+                    st.est, {"weights": w, "covariance": P, "sigma": sigma, "last_v": last_v}
+                )
+            self._dev[device] = st
+        self.rejected, self.ignored, self.samples, self.fed = cp["counts"]
+
+    # -- feeding ---------------------------------------------------------------------------------
+    def _kind(self, topic: str) -> tuple[str | None, str | None]:
+        dk = self._kinds.get(topic)
+        if dk is None:
+            try:
+                dk = wire.parse_key(topic)
+            except wire.WireError:
+                dk = (None, None)
+            if dk[0] is not None and self.devices is not None and dk[0] not in self.devices:
+                dk = (None, None)
+            self._kinds[topic] = dk
+        return dk
+
+    def feed(self, messages: Sequence[mcap_io.RecordedMessage]) -> list[Reestimates]:
+        """Process recorded messages in order; returns the re-estimates that became known."""
+        blocks: list[Reestimates] = []
+        base = self.fed
+        for i, m in enumerate(messages, base):
+            device, kind = self._kind(m.topic)
+            if kind is None:
+                continue
+            if kind == "sample":
+                self._on_sample(device, i, m.log_time, m.data, blocks)
+            elif kind == "estimate":
+                st = self._dev.get(device)
+                if st is not None:
+                    self._on_estimate(st, device, i, m.data, blocks)
+            elif kind == "config" and self.follow_configs:
+                self._on_config(device, m.data, blocks)
+        self.fed = base + len(messages)
+        for device, st in self._dev.items():
+            if st.queue and not st.configs:
+                self._run(st, device, st.queue, blocks)
+                st.queue = []
+            elif st.queue and len(st.queue) > PENDING_LIMIT:
+                self._give_up_waiting(st, device, self.fed - 1, blocks)
+        return blocks
+
+    def finish(self) -> list[Reestimates]:
+        """Apply what is pending and estimate the samples held back (end of the recording)."""
+        blocks: list[Reestimates] = []
+        for device, st in self._dev.items():
+            if st.queue or st.configs:
+                self._give_up_waiting(st, device, self.fed - 1, blocks)
+        return blocks
+
+    def _on_sample(
+        self, device: str, i: int, log_time: int, data: bytes, blocks: list[Reestimates]
+    ) -> None:
+        try:
+            s = decode_sample(data)
+        except wire.WireError:
+            self.rejected += 1
+            return
+        st = self._device(device)
+        verdict, _ = st.tracker.check(s.seq, s.boot)
+        if verdict not in _ACCEPTED:
+            self.ignored += 1
+            return
+        self.samples += 1
+        st.queue.append((i, log_time, s))
+        if len(st.queue) >= BLOCK and not st.configs:
+            self._run(st, device, st.queue, blocks)
+            st.queue = []
+
+    def _on_config(self, device: str, data: bytes, blocks: list[Reestimates]) -> None:
+        try:
+            cfg = wire.decode_config(data)
+        except wire.WireError:
+            return  # the estimator rejects it too: no new revision
+        st = self._device(device)
+        if not st.follow_revs:
+            if st.queue:
+                self._run(st, device, st.queue, blocks)
+                st.queue = []
+            self._apply(st, cfg)
+            return
+        if st.queue and not st.configs:
+            self._run(st, device, st.queue, blocks)
+            st.queue = []
+        st.configs.append(cfg)
+
+    def _on_estimate(
+        self, st: _Device, device: str, i: int, data: bytes, blocks: list[Reestimates]
+    ) -> None:
+        if not st.follow_revs:
+            return
+        rev = mcap_io.int_field(data, b"config_rev")
+        seq = mcap_io.int_field(data, b"seq")
+        if rev is None or seq is None:
+            try:
+                e = decode_estimate(data)
+            except wire.WireError:
+                return
+            rev, seq = e.config_rev, e.seq
+        if not st.configs:
+            if st.rev is None:
+                st.rev = rev
+            elif rev != st.rev and st.est is not None:
+                self._warn(
+                    f"{device}: config_rev went from {st.rev} to {rev} without a recorded config "
+                    f"(at seq {seq}); the re-estimate may differ from there"
+                )
+                st.rev = rev
+            return
+        if st.rev is None:
+            st.rev = max(0, rev - len(st.configs))
+        # samples before this estimate's were computed with the configuration as it is now
+        k = 0
+        queue = st.queue
+        while k < len(queue) and queue[k][2].seq < seq:
+            k += 1
+        if k:
+            self._run(st, device, queue[:k], blocks, at=i)
+        rest = queue[k:]
+        while st.configs and st.rev < rev:
+            self._apply(st, st.configs.popleft())
+        if st.rev < rev:
+            self._warn(
+                f"{device}: config_rev {rev} at seq {seq} but only {st.rev} configs were "
+                "recorded; the re-estimate may differ from there"
+            )
+            st.rev = rev
+        if rest and rest[0][2].seq == seq:
+            self._run(st, device, rest[:1], blocks, at=i)
+            rest = rest[1:]
+        if not st.configs and rest:
+            self._run(st, device, rest, blocks, at=i)
+            rest = []
+        st.queue = rest
+
+    def _give_up_waiting(
+        self, st: _Device, device: str, at: int, blocks: list[Reestimates]
+    ) -> None:
+        while st.configs:
+            self._apply(st, st.configs.popleft())
+        if st.queue:
+            self._run(st, device, st.queue, blocks, at=at)
+            st.queue = []
+
+    def _apply(self, st: _Device, cfg: wire.Config) -> None:
+        params = dict(cfg.params)
+        try:
+            if st.est is not None:
+                st.est.set_params(**params)
+                if cfg.reset:
+                    st.est.reset()
+                st.params = st.est.params
+            else:
+                st.params = st.params.replace(**params)
+                st.snapshot = None if cfg.reset else st.snapshot
+        except ValueError as exc:
+            self._warn(f"config {dict(params)} not applied: {exc}")
+            return
+        st.rev = (st.rev or 0) + 1
+
+    def _warn(self, text: str) -> None:
+        if text not in self.warnings and len(self.warnings) < 100:
+            self.warnings.append(text)
+
+    def _run(
+        self,
+        st: _Device,
+        device: str,
+        items: Sequence[tuple[int, int, DecodedSample]],
+        blocks: list[Reestimates],
+        at: int | None = None,
+    ) -> None:
+        start = 0
+        n = len(items)
+        while start < n:
+            joints = items[start][2].joints
+            stop = start + 1
+            while stop < n and items[stop][2].joints == joints:
+                stop += 1
+            part = items[start:stop]
+            if st.est is None or st.est.joints != joints:
+                st.est = DampingEstimator(st.params, joints)
+                if st.snapshot is not None:
+                    if not restore_state(st.est, st.snapshot):
+                        self._warn(f"{device}: the recorded estimator state does not fit; reset")
+                    st.snapshot = None
+            vel = np.array([s.velocity for _, _, s in part], dtype=np.float64)
+            tau = np.array([s.torque for _, _, s in part], dtype=np.float64)
+            out = st.est.run(vel, tau)
+            index = [i for i, _, _ in part]
+            blocks.append(
+                Reestimates(
+                    device,
+                    index,
+                    index if at is None else [max(i, at) for i in index],
+                    [t for _, t, _ in part],
+                    [s.seq for _, _, s in part],
+                    [s.stamp_ns for _, _, s in part],
+                    vel,
+                    tau,
+                    out,
+                    st.rev or 0,
+                    [s for _, _, s in part],
+                )
+            )
+            start = stop
+
+
+def recorded_params(rec: mcap_io.Recording) -> dict[str, EstimatorParams]:
+    """Per device, the estimator parameters the recording says were in use at its start.
+
+    From the state snapshot (``vdamp.session``), else from the first estimator status in the
+    recording that names them.
+    """
+    out: dict[str, EstimatorParams] = {}
+    for device, state in (rec.session.get("estimator_state") or {}).items():
+        if isinstance(state, Mapping) and isinstance(state.get("params"), Mapping):
+            out[device] = params_from_dict(state["params"])
+    for device, params in (rec.session.get("estimator_params") or {}).items():
+        if device not in out and isinstance(params, Mapping):
+            out[device] = params_from_dict(params)
+    missing = [d for d in rec.devices if d not in out and rec.counts.get(wire.status_key(d))]
+    for device in missing:
+        for m in rec.messages([wire.status_key(device)]):
+            try:
+                status = wire.decode_status(m.data)
+            except wire.WireError:
+                continue
+            if status.service == "estimator" and status.params:
+                out[device] = params_from_dict(status.params)
+                break
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Arrays of a device's samples and estimates
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SampleArrays:
+    """A device's recorded samples: ``t`` in s from the recording's start, the rest (T, J)."""
+
+    t: FloatArray
+    seq: npt.NDArray[np.int64]
+    stamp_ns: npt.NDArray[np.int64]
+    position: FloatArray
+    velocity: FloatArray
+    torque: FloatArray
+    optional: dict[str, np.ndarray]  # normal_force, damping_ref, true_*, saturated (if recorded)
+    rejected: int = 0
+
+    @property
+    def joints(self) -> int:
+        return self.velocity.shape[1] if self.velocity.ndim == 2 else 0
+
+    def get(self, name: str) -> np.ndarray | None:
+        if name in ("position", "velocity", "torque"):
+            return getattr(self, name)
+        return self.optional.get(name)
+
+
+@dataclass
+class EstimateArrays:
+    """A device's estimates (recorded or re-estimated): ``t`` in s, the rest (T, J)."""
+
+    t: FloatArray
+    seq: npt.NDArray[np.int64]
+    stamp_ns: npt.NDArray[np.int64]
+    damping: FloatArray
+    torque_est: FloatArray
+    forgetting: FloatArray
+    weights: FloatArray  # (T, J, n)
+    damping_std: FloatArray
+    updated: npt.NDArray[np.bool_]
+    config_rev: npt.NDArray[np.int64]
+    error: FloatArray | None = None
+    rejected: int = 0
+
+
+def _progress(total: int, what: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        unit="msg",
+        desc=what,
+        disable=not enabled,
+        file=sys.stderr,
+        mininterval=0.5,
+        delay=1.0,
+        leave=False,
+    )
+
+
+def load_samples(
+    rec: mcap_io.Recording, device: str, *, t0_ns: int | None = None, progress: bool = False
+) -> SampleArrays:
+    """Every valid sample of ``device``, in recorded order (``t`` from the receive time)."""
+    topic = wire.sample_key(device)
+    t0 = rec.start_ns if t0_ns is None else t0_ns
+    t, samples, rejected = [], [], 0
+    joints = None
+    with _progress(rec.counts.get(topic, 0), f"samples {device}", progress) as bar:
+        for m in rec.messages([topic]):
+            bar.update()
+            try:
+                s = decode_sample(m.data)
+            except wire.WireError:
+                rejected += 1
+                continue
+            if joints is None:
+                joints = s.joints
+            if s.joints != joints:
+                rejected += 1
+                continue
+            t.append((m.log_time - t0) / 1e9)
+            samples.append(s)
+    J = joints or 0
+
+    def stack(name: str, dtype=np.float64) -> np.ndarray:
+        return np.array([getattr(s, name) for s in samples], dtype=dtype).reshape(len(samples), J)
+
+    optional = {}
+    for name in ("normal_force", "damping_ref", "true_velocity", "true_torque", "true_damping"):
+        if samples and all(getattr(s, name) is not None for s in samples):
+            optional[name] = stack(name)
+    if samples and all(s.saturated is not None for s in samples):
+        optional["saturated"] = stack("saturated", np.bool_)
+    return SampleArrays(
+        np.array(t, dtype=np.float64),
+        np.array([s.seq for s in samples], dtype=np.int64),
+        np.array([s.stamp_ns for s in samples], dtype=np.int64),
+        stack("position"),
+        stack("velocity"),
+        stack("torque"),
+        optional,
+        rejected,
+    )
+
+
+def load_estimates(
+    rec: mcap_io.Recording, device: str, *, t0_ns: int | None = None, progress: bool = False
+) -> EstimateArrays | None:
+    """Every valid recorded estimate of ``device`` (None if there are none)."""
+    topic = wire.estimate_key(device)
+    if not rec.counts.get(topic):
+        return None
+    t0 = rec.start_ns if t0_ns is None else t0_ns
+    t, ests, rejected = [], [], 0
+    shape = None
+    with _progress(rec.counts.get(topic, 0), f"estimates {device}", progress) as bar:
+        for m in rec.messages([topic]):
+            bar.update()
+            try:
+                e = decode_estimate(m.data)
+            except wire.WireError:
+                rejected += 1
+                continue
+            sh = (len(e.damping), len(e.weights[0]))
+            shape = shape or sh
+            if sh != shape:
+                rejected += 1
+                continue
+            t.append((m.log_time - t0) / 1e9)
+            ests.append(e)
+    if not ests:
+        return None
+    J, n = shape
+
+    def stack(name: str, dtype=np.float64) -> np.ndarray:
+        return np.array([getattr(e, name) for e in ests], dtype=dtype).reshape(len(ests), J)
+
+    error = stack("error") if all(e.error is not None for e in ests) else None
+    return EstimateArrays(
+        np.array(t, dtype=np.float64),
+        np.array([e.seq for e in ests], dtype=np.int64),
+        np.array([e.stamp_ns for e in ests], dtype=np.int64),
+        stack("damping"),
+        stack("torque_est"),
+        stack("forgetting"),
+        np.array([e.weights for e in ests], dtype=np.float64).reshape(len(ests), J, n),
+        stack("damping_std"),
+        stack("updated", np.bool_),
+        np.array([e.config_rev for e in ests], dtype=np.int64),
+        error,
+        rejected,
+    )
+
+
+def reestimate(
+    rec: mcap_io.Recording,
+    params: EstimatorParams | None = None,
+    *,
+    reproduce: bool = True,
+    devices: Iterable[str] | None = None,
+    progress: bool = False,
+) -> tuple[dict[str, EstimateArrays], Reestimator]:
+    """Re-estimate a whole recording; per device, the estimates as arrays (``t`` from the
+    receive time of each sample), and the :class:`Reestimator` (for its counts and warnings)."""
+    r = Reestimator.for_recording(rec, params, reproduce=reproduce, devices=devices)
+    topics = None
+    if devices is not None:
+        topics = [wire.key(kind, d) for d in devices for kind in ("sample", "estimate", "config")]
+    per: dict[str, list[Reestimates]] = {}
+    with _progress(rec.message_count, "re-estimating", progress) as bar:
+        for chunk in rec.readable_chunks():
+            msgs = rec.chunk_messages(chunk)
+            if topics is not None:
+                msgs = [m for m in msgs if m.topic in topics]
+            for b in r.feed(msgs):
+                per.setdefault(b.device, []).append(b)
+            bar.update(len(msgs))
+        for b in r.finish():
+            per.setdefault(b.device, []).append(b)
+    return {d: _stack_reestimates(blocks, rec.start_ns) for d, blocks in per.items()}, r
+
+
+def _stack_reestimates(blocks: list[Reestimates], t0: int) -> EstimateArrays:
+    """One device's blocks as arrays (blocks of another joint count than the first are left
+    out; a change of order pads the weights with NaN)."""
+    J = blocks[0].out.damping.shape[1]
+    blocks = [b for b in blocks if b.out.damping.shape[1] == J]
+    n = max(b.out.weights.shape[-1] for b in blocks)
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(b.out, name) for b in blocks])
+
+    weights = np.concatenate(
+        [
+            np.pad(
+                b.out.weights,
+                ((0, 0), (0, 0), (0, n - b.out.weights.shape[-1])),
+                constant_values=np.nan,
+            )
+            for b in blocks
+        ]
+    )
+    times = np.concatenate([np.array(b.log_time, dtype=np.int64) for b in blocks])
+    return EstimateArrays(
+        (times - t0) / 1e9,
+        np.concatenate([np.array(b.seq, dtype=np.int64) for b in blocks]),
+        np.concatenate([np.array(b.stamp_ns, dtype=np.int64) for b in blocks]),
+        cat("damping"),
+        cat("torque_est"),
+        cat("forgetting"),
+        weights,
+        cat("damping_std"),
+        cat("updated"),
+        np.concatenate([np.full(len(b), b.config_rev, dtype=np.int64) for b in blocks]),
+        cat("error"),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# vdamp estimate REC.mcap -o OUT.csv
+# --------------------------------------------------------------------------------------------
+
+_OPTIONAL_COLUMNS = ("normal_force", "damping_ref", "true_damping")
+
+
+def pick_device(rec: mcap_io.Recording, device: str | None) -> str:
+    """``device`` if the recording has its samples, else the only device with samples."""
+    with_samples = [d for d in rec.devices if rec.counts.get(wire.sample_key(d))]
+    if device is not None:
+        if device not in with_samples:
+            raise CliError(
+                f"--device {device}: no samples of it in {rec.name} "
+                f"(devices with samples: {', '.join(with_samples) or 'none'})"
+            )
+        return device
+    if not with_samples:
+        raise CliError(f"{rec.name}: the recording holds no samples")
+    if len(with_samples) > 1:
+        raise CliError(
+            f"{rec.name} has samples of {len(with_samples)} devices "
+            f"({', '.join(with_samples)}); choose one with --device"
+        )
+    return with_samples[0]
+
+
+def _explicit_params(args: argparse.Namespace) -> dict[str, Any]:
+    return {
+        f.name: getattr(args, f.name)
+        for f in fields(EstimatorParams)
+        if getattr(args, f.name, None) is not None
+    }
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.10g}"
+
+
+def run(args: argparse.Namespace, params: EstimatorParams) -> int:
+    """``vdamp estimate REC.mcap -o OUT.csv``: re-estimate a recording into a CSV file.
+
+    With no estimator flag the recording is re-estimated as it was estimated live (recorded
+    parameters, state and configs); estimator flags start from a fresh state with the recorded
+    parameters overridden by the flags and the recorded configs ignored.
+    """
+    progress = not getattr(args, "no_progress", False)
+    try:
+        rec = mcap_io.open_recording(args.input)
+    except mcap_io.RecordingError as exc:
+        raise CliError(str(exc)) from None
+    with rec:
+        if rec.problem:
+            print(
+                f"{rec.name}: {rec.problem} (vdamp record --repair {args.input} writes a fixed copy)",
+                file=sys.stderr,
+            )
+        device = pick_device(rec, getattr(args, "device", None))
+        explicit = _explicit_params(args)
+        if explicit:
+            base = recorded_params(rec).get(device, EstimatorParams())
+            try:
+                params = base.replace(**explicit)
+            except ValueError as exc:
+                raise CliError(f"--{str(exc).split(':', 1)[0].replace('_', '-')}: {exc}") from None
+        r = Reestimator.for_recording(rec, params, reproduce=not explicit, devices=[device])
+        joint = getattr(args, "joint", None)
+        try:
+            rows = _write_csv(rec, r, device, joint, args.output, progress)
+        except OSError as exc:
+            raise CliError(f"{exc.filename or args.output}: {exc.strerror}") from None
+    for w in r.warnings[:5]:
+        print(f"warning: {w}", file=sys.stderr)
+    how = "with the recorded parameters and state" if not explicit else "with the given parameters"
+    print(
+        f"wrote {args.output}: {rows} rows of {device} re-estimated {how}"
+        + (f" ({r.rejected} samples rejected)" if r.rejected else ""),
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _write_csv(
+    rec: mcap_io.Recording,
+    r: Reestimator,
+    device: str,
+    joint: int | None,
+    output: str,
+    progress: bool,
+) -> int:
+    topics = [wire.key(kind, device) for kind in ("sample", "estimate", "config")]
+    out_dir = os.path.dirname(os.path.abspath(output))
+    fd, tmp = tempfile.mkstemp(prefix=".vdamp-estimate-", suffix=".csv", dir=out_dir)
+    rows = 0
+    header: list[str] | None = None
+    columns: tuple[list[str], list[int]] | None = None
+    try:
+        with (
+            os.fdopen(fd, "w", newline="", encoding="utf-8") as fh,
+            _progress(sum(rec.counts.get(t, 0) for t in topics), "estimating", progress) as bar,
+        ):
+            writer = csv.writer(fh)
+
+            def emit(blocks: list[Reestimates]) -> None:
+                nonlocal rows, header, columns
+                for b in blocks:
+                    J, n = b.out.damping.shape[1], b.out.weights.shape[-1]
+                    if columns is None:
+                        if joint is not None and not 0 <= joint < J:
+                            raise CliError(f"--joint {joint}: {device} has joints 0 to {J - 1}")
+                        js = [joint] if joint is not None else list(range(J))
+                        opt = [c for c in _OPTIONAL_COLUMNS if getattr(b.samples[0], c) is not None]
+                        per = [
+                            "position",
+                            "velocity",
+                            "torque",
+                            *opt,
+                            "damping",
+                            "torque_est",
+                            "forgetting",
+                            *[f"w{q + 1}" for q in range(n)],
+                            "damping_std",
+                            "error",
+                            "updated",
+                        ]
+                        suffix = (lambda c, j: c) if len(js) == 1 else (lambda c, j: f"{c}_{j}")
+                        header = ["t", "seq", "stamp_ns"] + [suffix(c, j) for j in js for c in per]
+                        columns = (opt, js)
+                        writer.writerow(header)
+                    opt, js = columns
+                    o = b.out
+                    for k, s in enumerate(b.samples):
+                        if len(s.velocity) != J or max(js) >= J:
+                            continue
+                        row = [_fmt((b.log_time[k] - rec.start_ns) / 1e9), s.seq, s.stamp_ns]
+                        for j in js:
+                            row += [_fmt(s.position[j]), _fmt(s.velocity[j]), _fmt(s.torque[j])]
+                            for c in opt:
+                                v = getattr(s, c)
+                                row.append("" if v is None else _fmt(v[j]))
+                            row += [
+                                _fmt(o.damping[k, j]),
+                                _fmt(o.torque_est[k, j]),
+                                _fmt(o.forgetting[k, j]),
+                            ]
+                            row += [_fmt(x) for x in o.weights[k, j]]
+                            row += ["" for _ in range(n - o.weights.shape[-1])]
+                            row += [
+                                _fmt(o.damping_std[k, j]),
+                                _fmt(o.error[k, j]),
+                                "1" if o.updated[k, j] else "0",
+                            ]
+                        writer.writerow(row)
+                        rows += 1
+
+            for chunk in rec.readable_chunks():
+                msgs = [m for m in rec.chunk_messages(chunk) if m.topic in topics]
+                emit(r.feed(msgs))
+                bar.update(len(msgs))
+            emit(r.finish())
+        if rows == 0:
+            raise CliError(f"{rec.name}: no valid sample of {device} to estimate")
+        os.replace(tmp, output)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return rows
