@@ -72,6 +72,9 @@ class RigParams:
         Spring stiffness, Nm/rad (eq. 22), >= 0. 30 Nm/rad: a plausible value for the CompAct's
         series spring; with the hand's 0.3-1 rad excursions the spring dominates the transmission
         torque, so ``K`` times the encoder step (0.046 Nm) is a real error source of eq. 22.
+    spring_error : float
+        Relative error of the nominal ``K`` the rig uses in eq. 22: the true spring is
+        ``K (1 + spring_error)``, > -1. 0 (default): the rig knows its spring exactly.
     C_p, C_a, mu_p, mu_a : float
         Eq. 23's friction parameters, Nms/rad, m s/rad, Nm, m (Table I). ``mu_a > 0``.
     stiction : float
@@ -97,6 +100,15 @@ class RigParams:
         Size of a spike, Nm (random sign), >= 0.
     velocity_tau : float
         Time constant of the velocity differentiator, s, >= 0; 0 = the true velocity is measured.
+
+    Notes
+    -----
+    The defaults of ``stiction``, ``v_stribeck`` and ``presliding`` were chosen so that, with the
+    velocity filter, quantisation and noise, (i) batch LS of eq. 23 on constant-force runs leaves a
+    model NRMSE (eq. 30) of about 7 % (harmonic 0.5 rad at 0.5 Hz) to 11 % (manual motion) at 0, 55,
+    135 and 230 N (the real rig: 13.7-22.8 %, Table II), and (ii) under damping control with
+    ``D_d = 3`` the torque-velocity trend line has slope about 2.98 and NRMSE about 2.5 % (the real
+    rig: 3.02 and 2.74 %, Sec. III-C-1). More stiction raises (i) little and (ii) a lot.
     """
 
     K: float = 30.0
@@ -130,6 +142,8 @@ class RigParams:
                 object.__setattr__(self, f.name, int(value))
             else:
                 object.__setattr__(self, f.name, float(value))
+        if self.spring_error <= -1:
+            raise ValueError(f"spring_error: must be > -1, got {self.spring_error}")
         for name in ("mu_a", "v_stribeck", "relax_time", "F_max"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")

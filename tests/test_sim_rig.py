@@ -105,6 +105,12 @@ def test_reported_torque_is_eq22_with_the_encoder_angle():
     assert np.std(r.torque - r.true_torque) == pytest.approx(0.02, rel=0.05)
 
 
+def test_spring_error_leaves_a_position_proportional_torque():
+    p = RigParams.ideal(spring_error=0.02)
+    r = simulate(3.0, seed=4, params=p)
+    np.testing.assert_allclose(r.torque - r.true_torque, 0.02 * p.K * r.true_position, atol=1e-12)
+
+
 def test_torque_spikes_when_switched_on():
     r = simulate(10.0, seed=0, params=RigParams.ideal(spike_rate=2.0, spike_amplitude=3.0))
     jumps = np.abs(r.torque - r.true_torque)
@@ -320,6 +326,7 @@ def test_rig_arguments_are_validated(kwargs, field):
         (dict(encoder_bits=40), "encoder_bits"),
         (dict(torque_noise="0.1"), "torque_noise"),
         (dict(velocity_tau=True), "velocity_tau"),
+        (dict(spring_error=-1.0), "spring_error"),
         (dict(bogus=1.0), "bogus"),
     ],
 )
