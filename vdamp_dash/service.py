@@ -1,0 +1,400 @@
+"""Plumbing shared by the Zenoh services (``vdamp sim``, ``vdamp estimator``, ``vdamp play-csv``,
+the hardware :class:`~vdamp_dash.publisher.DevicePublisher`).
+
+Nothing here talks to the network: the services are thin shells that call these pieces.
+
+- :func:`stop_on_signals`: SIGINT and SIGTERM set a :class:`threading.Event` (a second one
+  interrupts for real).
+- :class:`SeqTracker`: classifies each sample's ``seq`` (next, gap, duplicate, out of order,
+  device restart), so a restarted device is resynchronised instead of counted out of order for
+  ever.
+- :class:`RateLimitedLog`: the first occurrence of each kind of problem is logged at once, later
+  ones as one summary line per 10 s.
+- :class:`LatencyStats`, :class:`RateMeter`, :class:`Periodic`: what a status reports.
+- :func:`json_floats`, :func:`json_bools`: the compact number formatting of the hot paths (12
+  significant digits), about four times faster than :mod:`json` on float arrays.
+- :func:`make_status`: a :class:`vdamp_dash.wire.Status` with the common fields filled in.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import os
+import secrets
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from vdamp_dash import wire
+
+#: seconds between two statuses of a service
+STATUS_PERIOD = 1.0
+#: seconds between two summary lines of one kind of repeated problem
+LOG_SUMMARY_PERIOD = 10.0
+#: a ``seq`` this far below the last one means the device restarted (not a late sample)
+RESTART_GAP = 500
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def new_boot_id() -> str:
+    """A random id for one run of a device (16 hex digits), sent as the sample field ``boot``."""
+    return secrets.token_hex(8)
+
+
+# --------------------------------------------------------------------------------------------
+# Signals
+# --------------------------------------------------------------------------------------------
+
+
+@contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
+    """Within the block, SIGINT (Ctrl-C) and SIGTERM set ``stop`` instead of killing the process.
+
+    The service loop sees ``stop`` and returns, so its subscribers are undeclared and its session
+    closed. A second signal while stopping raises :class:`KeyboardInterrupt` (SIGINT) or exits
+    with status 143 (SIGTERM), for a process that does not stop by itself. Outside the main thread
+    (a service run inside another program) signals are left alone.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous: dict[int, Any] = {}
+
+    def handler(signum: int, frame: object) -> None:
+        if stop.is_set():
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise SystemExit(128 + signum)
+        stop.set()
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        previous[signum] = signal.signal(signum, handler)
+    try:
+        yield stop
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+
+
+# --------------------------------------------------------------------------------------------
+# Sequence numbers
+# --------------------------------------------------------------------------------------------
+
+
+class Seq(enum.Enum):
+    """What a sample's ``seq`` says, relative to the last accepted sample of its device."""
+
+    FIRST = "first"  #: the first sample seen from the device: accepted
+    NEXT = "next"  #: last + 1: accepted
+    GAP = "gap"  #: beyond last + 1: accepted; the samples in between are missing
+    DUPLICATE = "duplicate"  #: equal to the last one: ignored
+    OUT_OF_ORDER = "out_of_order"  #: a little below the last one (late): ignored
+    RESTART = "restart"  #: the device restarted (new ``boot``, or far below): accepted, resync
+
+
+class SeqTracker:
+    """Sans-IO bookkeeping of one device's sample sequence numbers.
+
+    A device restart is recognised by a change of the sample's ``boot`` field, or, for devices
+    that do not send one, by ``seq`` going back by more than ``restart_gap``; samples a little
+    below the last one are late and are ignored (the recursion cannot go back in time).
+
+    Examples
+    --------
+    >>> t = SeqTracker()
+    >>> [t.check(s, boot="b1")[0].value for s in (0, 1, 3, 3, 2)]
+    ['first', 'next', 'gap', 'duplicate', 'out_of_order']
+    >>> t.check(0, boot="b2")[0].value  # another boot id: the device restarted
+    'restart'
+    >>> t.check(900)[0].value, t.check(100)[0].value  # no boot id: back by more than 500
+    ('gap', 'restart')
+    """
+
+    def __init__(self, restart_gap: int = RESTART_GAP) -> None:
+        self.restart_gap = int(restart_gap)
+        self.last: int | None = None
+        self.boot: str | None = None
+
+    def reset(self) -> None:
+        self.last = None
+        self.boot = None
+
+    def check(self, seq: int, boot: str | None = None) -> tuple[Seq, int]:
+        """Classify ``seq``; returns ``(verdict, number of missing samples before it)``.
+
+        Accepted samples (FIRST, NEXT, GAP, RESTART) become the new reference.
+        """
+        last = self.last
+        if last is None:
+            verdict, missing = Seq.FIRST, 0
+        elif boot is not None and self.boot is not None and boot != self.boot:
+            verdict, missing = Seq.RESTART, 0
+        elif seq == last + 1:
+            verdict, missing = Seq.NEXT, 0
+        elif seq > last:
+            verdict, missing = Seq.GAP, seq - last - 1
+        elif seq == last:
+            return Seq.DUPLICATE, 0
+        elif last - seq > self.restart_gap:
+            verdict, missing = Seq.RESTART, 0
+        else:
+            return Seq.OUT_OF_ORDER, 0
+        self.last = seq
+        if boot is not None:
+            self.boot = boot
+        return verdict, missing
+
+
+def boot_of(extra: Mapping[str, Any]) -> str | None:
+    """The ``boot`` id of a sample's extra fields (a string or an integer), else None."""
+    boot = extra.get("boot")
+    if isinstance(boot, str):
+        return boot
+    if isinstance(boot, int) and not isinstance(boot, bool):
+        return str(boot)
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# Logging without flooding
+# --------------------------------------------------------------------------------------------
+
+
+class RateLimitedLog:
+    """Log the first problem of each kind at once, then one summary per ``period`` seconds.
+
+    Parameters
+    ----------
+    logger : logging.Logger
+        Where the lines go (WARNING level).
+    period : float
+        Seconds between two lines of one kind.
+    clock : callable
+        ``time.monotonic`` (tests pass a fake).
+
+    Examples
+    --------
+    A flood of 1,000 malformed samples a second gives one line at once, then one line such as
+    ``"rejected sample: 9,999 more in the last 10 s; last: velocity[0]: must be finite"``
+    every 10 s (written by :meth:`flush`, which the services call about once a second).
+    """
+
+    def __init__(
+        self,
+        logger: logging.Logger,
+        period: float = LOG_SUMMARY_PERIOD,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.logger = logger
+        self.period = float(period)
+        self.clock = clock
+        # kind -> [time of the last line, occurrences since, last message]
+        self._kinds: dict[str, list[Any]] = {}
+        self._lock = threading.Lock()
+
+    def warning(self, kind: str, message: str) -> None:
+        """Report one occurrence of a problem of ``kind`` (e.g. ``"rejected sample"``)."""
+        now = self.clock()
+        with self._lock:
+            entry = self._kinds.get(kind)
+            if entry is None:
+                self._kinds[kind] = [now, 0, message]
+                line = f"{kind}: {message}"
+            else:
+                entry[1] += 1
+                entry[2] = message
+                line = self._summary(kind, entry, now) if now - entry[0] >= self.period else None
+        if line is not None:
+            self.logger.warning(line)
+
+    def flush(self) -> None:
+        """Write the summaries that are due (call this periodically)."""
+        now = self.clock()
+        lines = []
+        with self._lock:
+            for kind, entry in self._kinds.items():
+                if entry[1] and now - entry[0] >= self.period:
+                    lines.append(self._summary(kind, entry, now))
+        for line in lines:
+            self.logger.warning(line)
+
+    def _summary(self, kind: str, entry: list[Any], now: float) -> str:
+        line = f"{kind}: {entry[1]:,} more in the last {now - entry[0]:.0f} s; last: {entry[2]}"
+        entry[0], entry[1] = now, 0
+        return line
+
+
+def setup_logging(level: str = "info") -> None:
+    """Log lines ``vdamp <service>: message`` to stderr (the CLI commands call this)."""
+    root = logging.getLogger("vdamp")
+    if not root.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
+        root.addHandler(handler)
+        root.propagate = False
+    root.setLevel(level.upper())
+
+
+# --------------------------------------------------------------------------------------------
+# Status figures
+# --------------------------------------------------------------------------------------------
+
+
+class LatencyStats:
+    """Latencies of the current status interval: nanoseconds in, ``p50/p99/max`` in ms out.
+
+    Holds at most ``capacity`` values per interval (the newest win), so memory is bounded
+    whatever the rate.
+    """
+
+    def __init__(self, capacity: int = 1 << 14) -> None:
+        self._buf = np.zeros(capacity, dtype=np.int64)
+        self._n = 0
+
+    def add(self, ns: int) -> None:
+        self._buf[self._n % self._buf.shape[0]] = ns
+        self._n += 1
+
+    def __len__(self) -> int:
+        return min(self._n, self._buf.shape[0])
+
+    def summary(self, reset: bool = True) -> dict[str, float] | None:
+        """``{"p50": ms, "p99": ms, "max": ms}`` of the values added since the last reset."""
+        n = len(self)
+        if n == 0:
+            return None
+        values = self._buf[:n] / 1e6
+        p50, p99 = np.percentile(values, (50, 99))
+        out = {"p50": round(float(p50), 4), "p99": round(float(p99), 4)}
+        out["max"] = round(float(values.max()), 4)
+        if reset:
+            self._n = 0
+        return {k: max(v, 0.0) for k, v in out.items()}
+
+
+class RateMeter:
+    """Events per second between two calls of :meth:`rate`."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
+        self.count = 0
+        self._t0 = clock()
+
+    def tick(self, n: int = 1) -> None:
+        self.count += n
+
+    def rate(self) -> float:
+        now = self.clock()
+        dt = now - self._t0
+        value = self.count / dt if dt > 0 else 0.0
+        self.count, self._t0 = 0, now
+        return value
+
+
+class Periodic:
+    """``due()`` is True once per ``period`` seconds (on a monotonic clock, without drift)."""
+
+    def __init__(
+        self,
+        period: float = STATUS_PERIOD,
+        clock: Callable[[], float] = time.monotonic,
+        first: float | None = None,
+    ) -> None:
+        self.period = float(period)
+        self.clock = clock
+        self.next = clock() + (self.period if first is None else first)
+
+    def due(self) -> bool:
+        now = self.clock()
+        if now < self.next:
+            return False
+        self.next += self.period
+        if self.next <= now:  # fell behind (suspended): do not fire a burst
+            self.next = now + self.period
+        return True
+
+
+def make_status(
+    service: str,
+    device: str,
+    started: float,
+    counts: Mapping[str, int],
+    rate_hz: float,
+    *,
+    latency_ms: Mapping[str, float] | None = None,
+    params: Mapping[str, Any] | None = None,
+    last_error: str | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> wire.Status:
+    """A :class:`wire.Status` stamped now; ``started`` is the service's ``time.monotonic()``."""
+    return wire.Status(
+        service=service,
+        device=device,
+        stamp_ns=time.time_ns(),
+        pid=os.getpid(),
+        rate_hz=round(max(rate_hz, 0.0), 3),
+        counts=dict(counts),
+        uptime_s=round(max(time.monotonic() - started, 0.0), 3),
+        latency_ms=latency_ms,
+        params=params,
+        last_error=last_error,
+        extra=dict(extra or {}),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Compact number formatting for the hot paths
+# --------------------------------------------------------------------------------------------
+
+_FORMATS: dict[int, str] = {}
+
+
+def _format(n: int) -> str:
+    fmt = _FORMATS.get(n)
+    if fmt is None:
+        fmt = "[" + ",".join(["%.12g"] * n) + "]"
+        if len(_FORMATS) < 1024:
+            _FORMATS[n] = fmt
+    return fmt
+
+
+def json_floats(values: FloatArray) -> str:
+    """A JSON array of finite floats with 12 significant digits (relative error < 5e-13).
+
+    The caller guarantees the values are finite (``%g`` would write ``nan`` and ``inf``).
+
+    >>> json_floats(np.array([0.5, -2.0, 1e-5, 3.14159265358979]))
+    '[0.5,-2,1e-05,3.14159265359]'
+    """
+    return _format(values.size) % tuple(values.ravel().tolist())
+
+
+def json_matrix(values: FloatArray) -> str:
+    """A JSON array of arrays (one row per joint) of finite floats, like :func:`json_floats`."""
+    rows, cols = values.shape
+    row = ",".join(["%.12g"] * cols)
+    fmt = "[" + ",".join(["[" + row + "]"] * rows) + "]"
+    return fmt % tuple(values.ravel().tolist())
+
+
+def json_bools(values: npt.NDArray[np.bool_]) -> str:
+    """A JSON array of booleans."""
+    return "[" + ",".join(["true" if b else "false" for b in values.tolist()]) + "]"
+
+
+def all_within(values: FloatArray, limit: float) -> bool:
+    """True if every value is finite and ``|value| <= limit`` (NaN fails the comparison)."""
+    return bool(np.all(np.abs(values) <= limit))
+
+
+def finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
