@@ -1,0 +1,469 @@
+"""The device side of the wire: what a real actuator's driver calls once per sample.
+
+A driver (or ``vdamp play-csv``, or the simulator) opens a Zenoh session and a
+:class:`DevicePublisher`, calls :meth:`~DevicePublisher.publish` once per sample, and obeys the
+damping references it is given through :meth:`~DevicePublisher.on_reference`::
+
+    import zenoh
+    from vdamp_dash.publisher import DevicePublisher
+    from vdamp_dash.zenoh_conf import make_config
+
+    with zenoh.open(make_config()) as session, DevicePublisher(session, "rig1", joints=2) as pub:
+        pub.on_reference(lambda ref: controller.set_profile(ref.profile_dict(), ref.joint))
+        while running:
+            phi, phidot, tau = read_sensors()          # arrays of 2 joints
+            pub.publish(phi, phidot, tau, normal_force=fn, damping_ref=d_ref)
+
+The publisher counts ``seq`` itself, stamps each sample (``time.time_ns()`` unless given), adds
+a ``boot`` id that changes every time the driver starts (so the estimator recognises a restart)
+and publishes a status on ``vdamp/D/status`` once a second. Drivers in other languages write the
+same JSON (``docs/wire.md``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import zenoh
+
+from vdamp_dash import wire
+from vdamp_dash.service import (
+    STATUS_PERIOD,
+    RateLimitedLog,
+    RateMeter,
+    json_bools,
+    make_status,
+    new_boot_id,
+)
+
+log = logging.getLogger("vdamp.publisher")
+
+FloatArray = npt.NDArray[np.float64]
+ArrayLike = npt.ArrayLike
+
+_M, _F, _D = wire.LIMIT_MOTION, wire.LIMIT_FORCE, wire.LIMIT_DAMPING
+#: the float array fields of a sample, in wire order, with their ranges (``docs/wire.md``)
+VECTOR_FIELDS: tuple[tuple[str, float, float], ...] = (
+    ("position", -_M, _M),
+    ("velocity", -_M, _M),
+    ("torque", -_M, _M),
+    ("normal_force", -_F, _F),
+    ("damping_ref", 0.0, _D),
+    ("true_velocity", -_M, _M),
+    ("true_torque", -_M, _M),
+    ("true_damping", -_M, _M),
+)
+_OPTIONAL_FIELDS = frozenset(name for name, _, _ in VECTOR_FIELDS[3:]) | {"saturated"}
+_SAMPLE_FIELDS = frozenset(name for name, _, _ in VECTOR_FIELDS) | {"saturated", "seq", "stamp_ns"}
+_REFERENCE_QUEUE = 64
+
+
+_VECTOR_NAMES = tuple(name for name, _, _ in VECTOR_FIELDS)
+_LIMITS = {name: (lo, hi) for name, lo, hi in VECTOR_FIELDS}
+
+
+class SampleEncoder:
+    """The fast path of :meth:`DevicePublisher.publish`: plainly valid arrays straight to JSON.
+
+    All the arrays of a sample are checked in one vectorised comparison and written with one
+    format string (12 significant digits), about ten times faster than building a
+    :class:`vdamp_dash.wire.Sample`. Anything unusual (a list holding booleans, a wrong length,
+    NaN, a value out of range, a non-numeric type) returns None, and the caller falls back on the
+    wire module, which names the offending field. The output decodes with
+    :func:`vdamp_dash.wire.decode_sample`.
+    """
+
+    def __init__(self, joints: int, extra_json: str = "") -> None:
+        self.joints = joints
+        self.extra_json = extra_json
+        self._formats: dict[tuple[tuple[str, ...], bool], tuple[FloatArray, FloatArray, str]] = {}
+
+    def _format(self, names: tuple[str, ...], saturated: bool):
+        key = (names, saturated)
+        got = self._formats.get(key)
+        if got is None:
+            row = "[" + ",".join(["%.12g"] * self.joints) + "]"
+            fmt = '{"v":1,"seq":%d,"stamp_ns":%d' + "".join(f',"{n}":{row}' for n in names)
+            if saturated:
+                fmt += ',"saturated":%s'
+            fmt += self.extra_json.replace("%", "%%") + "}"
+            lo = np.array([[_LIMITS[n][0]] for n in names])
+            hi = np.array([[_LIMITS[n][1]] for n in names])
+            got = self._formats[key] = (lo, hi, fmt)
+        return got
+
+    def encode(self, seq: int, stamp_ns: int, given: Mapping[str, Any]) -> bytes | None:
+        """The payload, or None if a value needs the wire module's full validation."""
+        if type(seq) is not int or type(stamp_ns) is not int or not 0 <= seq <= wire.INT64_MAX:
+            return None
+        if not 0 <= stamp_ns <= wire.INT64_MAX:
+            return None
+        J = self.joints
+        names = tuple(n for n in _VECTOR_NAMES if n in given)
+        rows = []
+        for n in names:
+            a = given[n]
+            if type(a) is not np.ndarray:
+                if type(a) is list and bool in set(map(type, a)):
+                    return None
+                try:
+                    a = np.asarray(a)
+                except (ValueError, TypeError):
+                    return None
+                if a.ndim == 0:
+                    a = a.reshape(1)
+            if a.dtype.kind not in "fiu" or a.shape != (J,):
+                return None
+            rows.append(a)
+        sat = given.get("saturated")
+        if sat is not None:
+            if type(sat) is not np.ndarray:
+                sat = np.asarray(sat)
+            if sat.dtype != np.bool_ or sat.shape != (J,):
+                return None
+        lo, hi, fmt = self._format(names, sat is not None)
+        m = np.array(rows, dtype=np.float64)
+        if not ((m >= lo) & (m <= hi)).all():  # NaN fails both comparisons
+            return None
+        args = m.ravel().tolist()
+        if sat is not None:
+            args.append(json_bools(sat))
+        return (fmt % (seq, stamp_ns, *args)).encode("utf-8")
+
+
+class DevicePublisher:
+    """Publish one device's samples on ``vdamp/D/sample``; obey ``vdamp/D/reference``.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        An open session (the caller owns it and closes it after this publisher).
+    device : str
+        The device name ``D`` (1 to 64 characters from ``[A-Za-z0-9_.-]``).
+    joints : int
+        ``J``: every array given to :meth:`publish` has this length (a scalar is fine for J = 1).
+    service : str
+        The ``service`` of the status (``"device"`` for a driver; ``"sim"``, ``"play-csv"``).
+    status_period : float or None
+        Seconds between statuses on ``vdamp/D/status`` (None: the owner publishes them).
+    status_fields : callable, optional
+        Called at each status; returns a mapping with any of ``counts``, ``extra``, ``params``,
+        ``last_error`` merged into the publisher's own (the simulator adds its counts).
+    boot : str, optional
+        The ``boot`` field of every sample; default: a fresh random id.
+    seq : int
+        The ``seq`` of the first sample.
+    congestion_control : zenoh.CongestionControl
+        ``BLOCK`` (default): when Zenoh's transmission queue is full (the machine or the link
+        is overloaded) :meth:`publish` waits rather than losing the sample; ``DROP``: it never
+        waits, and the sample may be lost.
+    strict : bool
+        If True, :meth:`publish` raises :class:`vdamp_dash.wire.WireError` for a sample that
+        breaks the contract; if False (default) it counts and logs it and returns None, so a
+        sensor glitch never stops a control loop.
+
+    Notes
+    -----
+    :meth:`publish` is meant to be called from one thread (the driver's loop). Reference
+    callbacks run in the publisher's own thread, never in a Zenoh callback, and may block briefly.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        device: str,
+        joints: int,
+        *,
+        service: str = "device",
+        status_period: float | None = STATUS_PERIOD,
+        status_fields: Callable[[], Mapping[str, Any]] | None = None,
+        boot: str | None = None,
+        strict: bool = False,
+        seq: int = 0,
+        congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+    ) -> None:
+        wire.check_device(device)
+        if isinstance(joints, bool) or not isinstance(joints, int) or not 0 < joints:
+            raise ValueError(f"joints: must be an integer >= 1, got {joints!r}")
+        if joints > wire.MAX_JOINTS:
+            raise ValueError(f"joints: at most {wire.MAX_JOINTS}, got {joints}")
+        self.session = session
+        self.device = device
+        self.joints = joints
+        self.service = service
+        self.boot = boot if boot is not None else new_boot_id()
+        self.strict = strict
+        self.status_fields = status_fields
+        self._boot_json = f',"boot":"{self.boot}"' if _plain(self.boot) else ""
+        self._encoder = SampleEncoder(joints, self._boot_json)
+        self._seq = int(seq)
+        self.counts: dict[str, int] = {
+            "published": 0,
+            "rejected": 0,
+            "references": 0,
+            "references_rejected": 0,
+        }
+        self.last_error: str | None = None
+        self.reference: dict[str, Any] | None = None
+        self._rate = RateMeter()
+        self._log = RateLimitedLog(log)
+        self._started = time.monotonic()
+        self._closed = False
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._pub = session.declare_publisher(
+            wire.sample_key(device),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            express=True,
+            congestion_control=congestion_control,
+        )
+        self._status_pub = session.declare_publisher(
+            wire.status_key(device), encoding=zenoh.Encoding.APPLICATION_JSON
+        )
+        self._ref_sub: zenoh.Subscriber | None = None
+        self._ref_queue: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self._ref_callbacks: list[Callable[[wire.Reference], object]] = []
+        self._threads: list[threading.Thread] = []
+        if status_period is not None:
+            self._start_thread(self._status_loop, float(status_period), name="status")
+
+    # -- the driver's side ---------------------------------------------------------------------
+
+    @property
+    def seq(self) -> int:
+        """The ``seq`` the next sample gets."""
+        return self._seq
+
+    def skip(self, n: int = 1) -> None:
+        """Account for ``n`` samples the device lost: the next ``seq`` jumps by ``n``."""
+        if n < 0:
+            raise ValueError(f"n: must be >= 0, got {n}")
+        self._seq += int(n)
+
+    def publish(
+        self,
+        position: ArrayLike,
+        velocity: ArrayLike,
+        torque: ArrayLike,
+        normal_force: ArrayLike | None = None,
+        damping_ref: ArrayLike | None = None,
+        stamp_ns: int | None = None,
+        **extra: Any,
+    ) -> int | None:
+        """Publish one sample of every joint; returns its ``seq``, or None if it was rejected.
+
+        Parameters
+        ----------
+        position, velocity, torque : array_like, shape (J,)
+            Joint angle (rad), velocity (rad/s) and dissipation torque (N m).
+        normal_force, damping_ref : array_like, shape (J,), optional
+            Normal force of the damper (N) and the damping being tracked (N m s/rad, [0, 100]).
+        stamp_ns : int, optional
+            Time of the sample, ns since the Unix epoch; default ``time.time_ns()`` now.
+        **extra
+            ``true_velocity``, ``true_torque``, ``true_damping``, ``saturated`` (simulators), or
+            any further JSON field, carried through to the estimator and the recorder.
+
+        A rejected sample (NaN, wrong length, out of range: ``docs/wire.md``) still uses up its
+        ``seq``, so the estimator sees the gap; it is counted as ``rejected`` in the status.
+        """
+        seq = self._seq
+        self._seq = seq + 1
+        if stamp_ns is None:
+            stamp_ns = time.time_ns()
+        try:
+            payload = self._encode(
+                seq, stamp_ns, position, velocity, torque, normal_force, damping_ref, extra
+            )
+        except wire.WireError as exc:
+            self.counts["rejected"] += 1
+            self.last_error = f"sample {seq}: {exc}"
+            self._log.warning("rejected sample", str(exc))
+            if self.strict:
+                raise
+            return None
+        self._pub.put(payload)
+        self.counts["published"] += 1
+        self._rate.tick()
+        return seq
+
+    def _encode(self, seq, stamp_ns, position, velocity, torque, normal_force, damping_ref, extra):
+        J = self.joints
+        given = {"position": position, "velocity": velocity, "torque": torque}
+        if normal_force is not None:
+            given["normal_force"] = normal_force
+        if damping_ref is not None:
+            given["damping_ref"] = damping_ref
+        others = {}
+        for name, value in extra.items():
+            if name in _OPTIONAL_FIELDS:
+                if value is not None:
+                    given[name] = value
+            else:
+                others[name] = value
+        if not others:
+            payload = self._encoder.encode(seq, stamp_ns, given)
+            if payload is not None:
+                return payload
+        # Slow path: the wire module validates everything and names the offending field.
+        if "boot" not in others and self._boot_json:
+            others["boot"] = self.boot
+        clash = sorted(set(others) & _SAMPLE_FIELDS)
+        if clash:
+            raise wire.WireError(f"{clash[0]}: is a field of the sample, not an extra field")
+        sample = wire.Sample(seq=seq, stamp_ns=stamp_ns, **given, extra=others)
+        if sample.joints != J:
+            raise wire.WireError(
+                f"position: must have {J} entries (one per joint), got {sample.joints}"
+            )
+        return sample.to_json()
+
+    # -- references ------------------------------------------------------------------------------
+
+    def on_reference(self, callback: Callable[[wire.Reference], object]) -> None:
+        """Call ``callback(reference)`` for every valid reference on ``vdamp/D/reference``.
+
+        ``reference`` is a :class:`vdamp_dash.wire.Reference`: ``reference.profile_dict()`` is
+        the profile (``{"profile": "constant", "value": 3.0}``), ``reference.joint`` the joint
+        it is for (None: every joint). The callback runs in the publisher's reference thread.
+        If it raises :class:`ValueError` the reference is counted as refused, with the message
+        as the status' ``last_error``. Invalid payloads never reach it.
+        """
+        with self._lock:
+            self._ref_callbacks.append(callback)
+            if self._ref_sub is None:
+                self._start_thread(self._reference_loop, name="reference")
+                self._ref_sub = self.session.declare_subscriber(
+                    wire.reference_key(self.device),
+                    zenoh.handlers.Callback(self._on_reference_sample, indirect=False),
+                )
+
+    def _on_reference_sample(self, sample: zenoh.Sample) -> None:
+        # a Zenoh thread: only enqueue
+        if self._ref_queue.qsize() < _REFERENCE_QUEUE:
+            self._ref_queue.put(sample.payload.to_bytes())
+        else:
+            self.counts["references_rejected"] += 1
+            self._log.warning("reference dropped", "more than 64 references waiting")
+
+    def _reference_loop(self) -> None:
+        while True:
+            payload = self._ref_queue.get()
+            if payload is None:
+                return
+            self._apply_reference(payload)
+
+    def _apply_reference(self, payload: bytes) -> None:
+        try:
+            ref = wire.decode_reference(payload)
+            if ref.joint is not None and ref.joint >= self.joints:
+                raise ValueError(
+                    f"joint: must be in [0, {self.joints - 1}] ({self.joints} joints), "
+                    f"got {ref.joint}"
+                )
+            for callback in list(self._ref_callbacks):
+                callback(ref)
+        except ValueError as exc:  # WireError is a ValueError
+            self.counts["references_rejected"] += 1
+            self.last_error = f"reference refused: {exc}"
+            self._log.warning("reference refused", str(exc))
+            return
+        except Exception as exc:  # a bug in the driver's callback must not kill the thread
+            self.counts["references_rejected"] += 1
+            self.last_error = f"reference callback failed: {type(exc).__name__}: {exc}"
+            log.exception("reference callback failed")
+            return
+        self.counts["references"] += 1
+        d = ref.profile_dict()
+        if ref.joint is not None:
+            d["joint"] = ref.joint
+        self.reference = d
+        log.info("reference %s", json_compact(d))
+
+    # -- status ------------------------------------------------------------------------------------
+
+    def status(self) -> wire.Status:
+        """The status this publisher would publish now (also resets the rate measurement)."""
+        more = dict(self.status_fields()) if self.status_fields is not None else {}
+        counts = {**self.counts, **more.get("counts", {})}
+        extra = {
+            "joints": self.joints,
+            "boot": self.boot,
+            "seq": self._seq,
+            "reference": self.reference,
+            **more.get("extra", {}),
+        }
+        self._log.flush()
+        return make_status(
+            self.service,
+            self.device,
+            self._started,
+            counts,
+            self._rate.rate(),
+            params=more.get("params"),
+            last_error=more.get("last_error", self.last_error),
+            extra=extra,
+        )
+
+    def publish_status(self) -> None:
+        """Publish :meth:`status` on ``vdamp/D/status`` now."""
+        try:
+            self._status_pub.put(self.status().to_json())
+        except wire.WireError as exc:  # a bug: say so, do not stop the device
+            log.error("status not published: %s", exc)
+
+    def _status_loop(self, period: float) -> None:
+        while not self._stop.wait(period):
+            try:
+                self.publish_status()
+            except zenoh.ZError:
+                if self._stop.is_set():
+                    return
+                raise
+
+    # -- life cycle ----------------------------------------------------------------------------------
+
+    def _start_thread(self, target: Callable[..., None], *args: Any, name: str) -> None:
+        t = threading.Thread(
+            target=target, args=args, name=f"vdamp-{self.device}-{name}", daemon=True
+        )
+        t.start()
+        self._threads.append(t)
+
+    def close(self) -> None:
+        """Stop the threads and undeclare (the session stays open). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        if self._ref_sub is not None:
+            self._ref_sub.undeclare()
+        self._ref_queue.put(None)
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._pub.undeclare()
+        self._status_pub.undeclare()
+
+    def __enter__(self) -> DevicePublisher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _plain(text: str) -> bool:
+    """True if ``text`` needs no JSON escaping."""
+    return text.isascii() and text.isprintable() and '"' not in text and "\\" not in text
+
+
+def json_compact(obj: Any) -> str:
+    """Compact JSON for log lines."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=True)
