@@ -1,0 +1,491 @@
+"""``vdamp sim``: the simulated VPDA rig (:mod:`sim`) as a device on Zenoh.
+
+Publishes one sample per period on ``vdamp/D/sample`` in real time, on absolute deadlines
+(sample ``k`` is due at ``start + k / rate``, so there is no drift over hours), and a status on
+``vdamp/D/status`` once a second (``"service": "sim"``, with the current ``excitation`` and
+``reference``). It obeys
+
+- ``vdamp/D/reference`` (wire :class:`~vdamp_dash.wire.Reference`): the new damping profile is
+  applied from the next sample on; an invalid one is refused (reason in the status'
+  ``last_error``) and the current one kept;
+- ``vdamp/D/sim/excitation`` (an extension of the wire for the dashboard): a JSON object of
+  :class:`sim.Excitation` fields (``Excitation.to_dict()``); fields left out keep their current
+  values, so ``{"amplitude": 0.3}`` changes the amplitude only.
+
+Timing: a sample published more than half a period after its deadline counts as ``late``; when
+the loop is more than :data:`MAX_BEHIND` behind (the machine was suspended, or overloaded) it
+skips the samples it missed (counted as ``dropped``; the estimator sees a gap in ``seq``) rather
+than publishing a burst. ``stamp_ns`` is the wall-clock time of the sample's deadline.
+
+:class:`SimService` is the same thing for use inside another program (``vdamp demo``)::
+
+    with zenoh.open(conf) as session, SimService(session, "sim1", joints=2) as sim:
+        ...  # publishing in a background thread until the block ends
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import fields
+from typing import Any
+
+import zenoh
+
+import sim
+from vdamp_dash import wire
+from vdamp_dash.errors import CliError
+from vdamp_dash.publisher import DevicePublisher, json_compact
+from vdamp_dash.service import STATUS_PERIOD, new_boot_id, setup_logging, stop_on_signals
+from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
+
+HELP = "run the simulated actuator rig and publish its samples on Zenoh in real time"
+
+log = logging.getLogger("vdamp.sim")
+
+#: when the loop is this far behind its deadlines (s), it skips ahead instead of bursting
+MAX_BEHIND = 0.1
+#: a sample published later than this fraction of a period after its deadline is ``late``
+LATE_FRACTION = 0.5
+#: longest single sleep (s), so that a stop request is seen quickly at low rates
+_MAX_SLEEP = 0.05
+
+
+def excitation_key(device: str) -> str:
+    """``vdamp/<device>/sim/excitation``: where the simulator takes excitation changes."""
+    return f"{wire.PREFIX}/{wire.check_device(device)}/sim/excitation"
+
+
+def decode_excitation(payload: Any, current: sim.Excitation) -> sim.Excitation:
+    """An :class:`sim.Excitation` from a payload of (some of) its fields over ``current``.
+
+    Raises
+    ------
+    ValueError
+        Not a JSON object, an unknown field, or an invalid value (named).
+    """
+    obj = wire.parse_payload(payload)
+    if not isinstance(obj, Mapping):
+        raise wire.WireError("payload: an excitation must be a JSON object")
+    obj = dict(obj)
+    if obj.pop("v", 1) != 1:
+        raise wire.WireError("v: unsupported version")
+    return sim.Excitation.from_dict({**current.to_dict(), **obj})
+
+
+class SimService:
+    """The simulated rig publishing on Zenoh as device ``device``.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        An open session (owned by the caller).
+    device : str
+        Device name ``D``.
+    joints : int
+        Number of joints J.
+    rate : float
+        Sample rate, Hz.
+    seed : int
+        Seed of the rig's random streams.
+    excitation : sim.Excitation or dict, optional
+        Initial hand motion (default: manual).
+    reference : sim profile or dict, optional
+        Initial damping reference (default: constant 3 N m s/rad).
+    params : sim.RigParams, optional
+        Physics and sensors of the rig.
+    truth : bool
+        Publish the ground truth (``true_velocity``, ``true_torque``, ``true_damping``,
+        ``saturated``) with each sample.
+    status_period : float
+        Seconds between statuses.
+
+    Use :meth:`run` in a thread of your own (it returns when ``stop`` is set), or
+    :meth:`start` / :meth:`stop` (or ``with``) to run it in a background thread.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        device: str,
+        joints: int = 1,
+        rate: float = 1000.0,
+        seed: int = 0,
+        excitation: sim.Excitation | Mapping[str, Any] | None = None,
+        reference: sim.Profile | Mapping[str, Any] | None = None,
+        *,
+        params: sim.RigParams | None = None,
+        truth: bool = True,
+        status_period: float = STATUS_PERIOD,
+    ) -> None:
+        wire.check_device(device)
+        self.session = session
+        self.device = device
+        self.rig = sim.Rig(params, joints, seed, rate, excitation, reference)
+        self.joints, self.rate, self.seed = self.rig.joints, self.rig.rate, self.rig.seed
+        self.truth = truth
+        self.status_period = status_period
+        self.boot = new_boot_id()
+        self.counts = {"late": 0, "dropped": 0, "excitations": 0, "excitations_rejected": 0}
+        self._pending: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._snapshot()
+        self._pub: DevicePublisher | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+
+    # -- live changes (called from Zenoh and publisher threads: only validate and enqueue) ---
+
+    def _on_reference(self, ref: wire.Reference) -> None:
+        d = ref.profile_dict()
+        if ref.joint is not None:
+            d["joint"] = ref.joint
+        profile = sim.profile_from_dict(d)  # ValueError: refused, reason in the status
+        self._pending.put(("reference", profile))
+
+    def _on_excitation(self, sample: zenoh.Sample) -> None:
+        if self._pending.qsize() < 64:
+            self._pending.put(("excitation", sample.payload.to_bytes()))
+
+    def _apply_pending(self, pub: DevicePublisher) -> None:
+        while self._pending.qsize():
+            kind, item = self._pending.get_nowait()
+            try:
+                if kind == "reference":
+                    self.rig.set_reference(item)
+                    log.info(
+                        "reference from sample %d: %s", self.rig.seq, json_compact(item.to_dict())
+                    )
+                else:
+                    exc = decode_excitation(item, self.rig.excitation)
+                    self.rig.set_excitation(exc)
+                    self.counts["excitations"] += 1
+                    log.info(
+                        "excitation from sample %d: %s", self.rig.seq, json_compact(exc.to_dict())
+                    )
+            except ValueError as exc:  # WireError included
+                key = "excitations_rejected" if kind == "excitation" else "references_rejected"
+                target = self.counts if kind == "excitation" else pub.counts
+                target[key] = target.get(key, 0) + 1
+                if kind == "reference":
+                    pub.counts["references"] -= 1
+                pub.last_error = f"{kind} refused: {exc}"
+                log.warning("%s refused: %s", kind, exc)
+            self._snapshot()
+
+    def _snapshot(self) -> None:
+        """Copies of the live settings for the status (read from the status thread)."""
+        refs = [p.to_dict() for p in self.rig.references]
+        for d in refs:
+            d.pop("joint", None)
+        self._references = refs
+        self._reference = refs[0] if all(d == refs[0] for d in refs) else None
+        self._excitation = self.rig.excitation.to_dict()
+
+    def _status_fields(self) -> dict[str, Any]:
+        return {
+            "counts": dict(self.counts),
+            "params": self.rig.params.to_dict(),
+            "extra": {
+                "excitation": self._excitation,
+                "reference": self._reference,
+                "references": self._references,
+                "rate": self.rate,
+                "seed": self.seed,
+                "truth": self.truth,
+            },
+        }
+
+    # -- the loop ------------------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        """Publish samples in real time until ``stop`` is set; then undeclare everything."""
+        with (
+            DevicePublisher(
+                self.session,
+                self.device,
+                self.joints,
+                service="sim",
+                status_period=self.status_period,
+                status_fields=self._status_fields,
+                boot=self.boot,
+                seq=self.rig.seq,
+            ) as pub,
+            self.session.declare_subscriber(
+                excitation_key(self.device),
+                zenoh.handlers.Callback(self._on_excitation, indirect=False),
+            ),
+        ):
+            pub.on_reference(self._on_reference)
+            self._pub = pub
+            log.info(
+                "device %s: %d joint(s) at %g Hz on %s (boot %s)",
+                self.device,
+                self.joints,
+                self.rate,
+                wire.sample_key(self.device),
+                self.boot,
+            )
+            self._loop(pub, stop)
+            pub.publish_status()
+
+    def _loop(self, pub: DevicePublisher, stop: threading.Event) -> None:
+        rig, rate = self.rig, self.rate
+        period_ns = 1e9 / rate
+        late_ns = LATE_FRACTION * period_ns
+        behind_ns = MAX_BEHIND * 1e9
+        truth = self.truth
+        t0 = time.monotonic_ns()
+        wall0 = time.time_ns()
+        k0 = rig.seq
+        while not stop.is_set():
+            self._apply_pending(pub)
+            s = rig.step()
+            offset = round((s.seq - k0) * period_ns)
+            deadline = t0 + offset
+            now = time.monotonic_ns()
+            if now < deadline:
+                while True:
+                    wait = (deadline - now) / 1e9
+                    if wait > _MAX_SLEEP:
+                        if stop.wait(_MAX_SLEEP):
+                            return
+                    else:
+                        time.sleep(wait)
+                        break
+                    now = time.monotonic_ns()
+            elif now - deadline > behind_ns:
+                # Badly behind: skip the samples whose time has passed (the estimator sees a gap).
+                # s and the samples due before now are dropped; the next one is due after now.
+                skip = math.ceil((now - t0) / period_ns) - (s.seq - k0)
+                rig.run(skip - 1)
+                pub.skip(skip)
+                self.counts["dropped"] += skip
+                log.warning("%.0f ms behind: skipped %d samples", (now - deadline) / 1e6, skip)
+                continue
+            elif now - deadline > late_ns:
+                self.counts["late"] += 1
+            stamp = wall0 + offset
+            if truth:
+                pub.publish(
+                    s.position,
+                    s.velocity,
+                    s.torque,
+                    s.normal_force,
+                    s.damping_ref,
+                    stamp,
+                    true_velocity=s.true_velocity,
+                    true_torque=s.true_torque,
+                    true_damping=s.true_damping,
+                    saturated=s.saturated,
+                )
+            else:
+                pub.publish(s.position, s.velocity, s.torque, s.normal_force, s.damping_ref, stamp)
+
+    # -- in-process use ----------------------------------------------------------------------------
+
+    def start(self) -> SimService:
+        """Run in a background thread (until :meth:`stop`)."""
+        if self._thread is not None:
+            raise RuntimeError("already started")
+        self._stop.clear()
+
+        def target() -> None:
+            try:
+                self.run(self._stop)
+            except BaseException as exc:  # kept for stop() to re-raise
+                self.error = exc
+                log.exception("the simulator stopped")
+
+        self._thread = threading.Thread(target=target, name=f"vdamp-sim-{self.device}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 3.0) -> None:
+        """Stop the background thread and wait for it (undeclares everything)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def __enter__(self) -> SimService:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------
+
+#: (profile, key) -> flag, for the profile keys whose plain name another flag already uses
+_PROFILE_FLAG_RENAMES = {
+    ("sine", "amplitude"): "--sine-amplitude",
+    ("sine", "frequency"): "--sine-frequency",
+    ("ramp", "duration"): "--ramp-duration",
+}
+_EXCITATION_FLAG_RENAMES = {"kind": "--excitation", "hold_duration": "--hold"}
+
+
+def _profile_flag(profile: str, key: str) -> str:
+    return _PROFILE_FLAG_RENAMES.get((profile, key), "--" + key.replace("_", "-"))
+
+
+def _dest(flag: str) -> str:
+    return "ref_" + flag[2:].replace("-", "_")
+
+
+def _profile_flags() -> dict[str, list[str]]:
+    """flag -> profiles that take it."""
+    out: dict[str, list[str]] = {}
+    for name, cls in sim.PROFILES.items():
+        for key in cls.keys:
+            out.setdefault(_profile_flag(name, key), []).append(name)
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--device", default="sim", help="device name D (default: sim)")
+    parser.add_argument("--joints", type=int, default=1, help="number of joints J (default 1)")
+    parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument(
+        "--ideal", action="store_true", help="the ideal rig of eq. 23 (no noise, lag, stiction)"
+    )
+    parser.add_argument(
+        "--no-truth", action="store_true", help="do not publish the ground truth with the samples"
+    )
+    ref = parser.add_argument_group(
+        "damping reference (changed live on vdamp/D/reference)",
+        "e.g. --profile constant --value 3; --profile eq31; --profile steps --values 2,4,3 "
+        "--period 5; --profile sine --mean 3 --sine-amplitude 1 --sine-frequency 0.1; "
+        "--profile ramp --start 1 --end 5 --ramp-duration 30",
+    )
+    ref.add_argument(
+        "--profile", choices=sorted(sim.PROFILES), default="constant", help="default constant"
+    )
+    for flag, profiles in _profile_flags().items():
+        if flag == "--values":
+            ref.add_argument(
+                flag, dest=_dest(flag), metavar="D1,D2,...", help="steps: damping values"
+            )
+        else:
+            ref.add_argument(
+                flag, dest=_dest(flag), type=float, metavar="X", help=", ".join(profiles)
+            )
+    ref.add_argument("--joint", type=int, default=None, help="apply the profile to this joint only")
+    exc = parser.add_argument_group(
+        "excitation: the hand moving the link (changed live on vdamp/D/sim/excitation)",
+        "e.g. --excitation manual --amplitude 0.6 --hold 2 --hold-every 10; "
+        "--excitation sine --amplitude 0.5 --frequency 0.5",
+    )
+    defaults = sim.Excitation()
+    for f in fields(sim.Excitation):
+        flag = _EXCITATION_FLAG_RENAMES.get(f.name, "--" + f.name.replace("_", "-"))
+        default = getattr(defaults, f.name)
+        if f.name == "kind":
+            exc.add_argument(
+                flag, dest="exc_kind", choices=sim.KINDS, default=None, help=f"default {default}"
+            )
+        else:
+            exc.add_argument(
+                flag,
+                dest="exc_" + f.name,
+                type=float,
+                default=None,
+                metavar="X",
+                help=f"default {default:g}",
+            )
+    parser.add_argument(
+        "--log-level", default="info", choices=("debug", "info", "warning", "error")
+    )
+    add_zenoh_arguments(parser)
+
+
+def reference_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The profile dict of the reference flags; :class:`CliError` names a bad flag."""
+    profile = args.profile
+    d: dict[str, Any] = {"profile": profile}
+    for flag, profiles in _profile_flags().items():
+        value = getattr(args, _dest(flag), None)
+        if value is None:
+            continue
+        if profile not in profiles:
+            raise CliError(
+                f"{flag}: not a parameter of --profile {profile} (it is for {', '.join(profiles)})"
+            )
+        key = next(k for k in sim.PROFILES[profile].keys if _profile_flag(profile, k) == flag)
+        if flag == "--values":
+            try:
+                value = [float(v) for v in str(value).split(",")]
+            except ValueError:
+                raise CliError(
+                    f"--values {value!r}: expected numbers separated by commas"
+                ) from None
+        d[key] = value
+    if profile == "constant" and "value" not in d:
+        d["value"] = 3.0
+    if args.joint is not None:
+        if not 0 <= args.joint < args.joints:
+            raise CliError(f"--joint {args.joint}: must be in [0, {args.joints - 1}]")
+        d["joint"] = args.joint
+    try:
+        sim.profile_from_dict(d)
+    except ValueError as exc:
+        key, _, reason = str(exc).partition(":")
+        key = key.split("[")[0]
+        flag = _profile_flag(profile, key) if key in sim.PROFILES[profile].keys else "--profile"
+        raise CliError(f"{flag}: {reason.strip() or exc}") from None
+    return d
+
+
+def excitation_from_args(args: argparse.Namespace) -> sim.Excitation:
+    d: dict[str, Any] = {}
+    for f in fields(sim.Excitation):
+        value = getattr(args, "exc_" + f.name, None)
+        if value is not None:
+            d[f.name] = value
+    try:
+        return sim.Excitation.from_dict(d)
+    except ValueError as exc:
+        key, _, reason = str(exc).partition(":")
+        flag = _EXCITATION_FLAG_RENAMES.get(key, "--" + key.replace("_", "-"))
+        raise CliError(f"{flag}: {reason.strip()}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    setup_logging(args.log_level)
+    try:
+        wire.check_device(args.device)
+    except wire.WireError as exc:
+        raise CliError(f"--device {args.device!r}: {str(exc).partition(':')[2].strip()}") from None
+    if not 1 <= args.joints <= wire.MAX_JOINTS:
+        raise CliError(f"--joints {args.joints}: must be in [1, {wire.MAX_JOINTS}]")
+    if not (math.isfinite(args.rate) and 0 < args.rate <= 100_000):
+        raise CliError(f"--rate {args.rate}: must be in (0, 100000] Hz")
+    if args.seed < 0:
+        raise CliError(f"--seed {args.seed}: must be >= 0")
+    reference = reference_from_args(args)
+    excitation = excitation_from_args(args)
+    params = sim.RigParams.ideal() if args.ideal else None
+    stop = threading.Event()
+    with open_session(args) as session, stop_on_signals(stop):
+        service = SimService(
+            session,
+            args.device,
+            args.joints,
+            args.rate,
+            args.seed,
+            excitation,
+            reference,
+            params=params,
+            truth=not args.no_truth,
+        )
+        service.run(stop)
+    return 0
