@@ -172,17 +172,45 @@ def decode_sample(data: bytes) -> DecodedSample:
         if s is not None:
             j = len(s.position)
             ok = len(s.velocity) == j and len(s.torque) == j
-            boot = None if s.boot is _UNSET else s.boot
-            if ok:
-                for name in _SAMPLE_OPTIONAL:
-                    value = getattr(s, name)
-                    if value is not _UNSET and len(value) != j:
-                        ok = False
-                        break
-            if ok and boot is not None:
+            nf, dr, tv, tt, td, sat, boot = (
+                s.normal_force,
+                s.damping_ref,
+                s.true_velocity,
+                s.true_torque,
+                s.true_damping,
+                s.saturated,
+                s.boot,
+            )
+            if nf is _UNSET:
+                nf = None
+            elif len(nf) != j:
+                ok = False
+            if dr is _UNSET:
+                dr = None
+            elif len(dr) != j:
+                ok = False
+            if tv is _UNSET:
+                tv = None
+            elif len(tv) != j:
+                ok = False
+            if tt is _UNSET:
+                tt = None
+            elif len(tt) != j:
+                ok = False
+            if td is _UNSET:
+                td = None
+            elif len(td) != j:
+                ok = False
+            if sat is _UNSET:
+                sat = None
+            elif len(sat) != j:
+                ok = False
+            if boot is _UNSET:
+                boot = None
+            elif ok:
                 try:
                     boot.encode("utf-8")
-                except UnicodeEncodeError:
+                except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
                     ok = False
             if ok:
                 return DecodedSample(
@@ -191,7 +219,12 @@ def decode_sample(data: bytes) -> DecodedSample:
                     s.position,
                     s.velocity,
                     s.torque,
-                    *(None if getattr(s, n) is _UNSET else getattr(s, n) for n in _SAMPLE_OPTIONAL),
+                    nf,
+                    dr,
+                    tv,
+                    tt,
+                    td,
+                    sat,
                     boot,
                 )
     m = wire.decode_sample(data)
@@ -276,6 +309,12 @@ def decode_estimate(data: bytes) -> DecodedEstimate:
 # --------------------------------------------------------------------------------------------
 
 _ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+if msgspec is not None:
+    _encode = msgspec.json.Encoder().encode
+else:  # pragma: no cover
+
+    def _encode(obj: Any) -> bytes:
+        return _ENCODER.encode(obj).encode("utf-8")
 
 
 def _valid_rows(out: BlockEstimate) -> npt.NDArray[np.bool_]:
@@ -293,7 +332,8 @@ def _valid_rows(out: BlockEstimate) -> npt.NDArray[np.bool_]:
 def encode_estimates(
     seq: Sequence[int], stamp_ns: Sequence[int], out: BlockEstimate, config_rev: int
 ) -> list[bytes | None]:
-    """The estimate payloads of a block, each the bytes ``wire.Estimate(...).to_json()`` gives.
+    """The estimate payloads of a block: the fields, order and numbers of
+    ``wire.Estimate(...).to_json()`` (floats written shortest-exact, exponents as ``1e-6``).
 
     A row with a number out of the wire's bounds (a diverging estimator) is ``None``.
     """
@@ -305,7 +345,7 @@ def encode_estimates(
         out.updated.tolist(),
         out.error.tolist(),
     )
-    enc = _ENCODER.encode
+    enc = _encode
     res: list[bytes | None] = []
     for k, good in enumerate(ok):
         if not good:
@@ -326,7 +366,7 @@ def encode_estimates(
                     "config_rev": config_rev,
                     "error": err[k],
                 }
-            ).encode("utf-8")
+            )
         )
     return res
 
@@ -409,13 +449,23 @@ class Reestimates:
 @dataclass
 class _Device:
     params: EstimatorParams
-    rev: int | None = None
     snapshot: Mapping[str, Any] | None = None
     est: DampingEstimator | None = None
     tracker: SeqTracker = field(default_factory=SeqTracker)
     queue: list[tuple[int, int, DecodedSample]] = field(default_factory=list)
     configs: deque = field(default_factory=deque)
     follow_revs: bool = True
+    _rev: int | None = None
+    rev_tag: bytes = b""
+
+    @property
+    def rev(self) -> int | None:
+        return self._rev
+
+    @rev.setter
+    def rev(self, value: int | None) -> None:
+        self._rev = value
+        self.rev_tag = b"" if value is None else b'"config_rev":%d' % value
 
 
 class Reestimator:
@@ -476,13 +526,17 @@ class Reestimator:
         *,
         reproduce: bool = True,
         devices: Iterable[str] | None = None,
+        recorded: Mapping[str, EstimatorParams] | None = None,
     ) -> Reestimator:
         """A re-estimator for ``rec``: with ``reproduce``, the recorded state, parameters and
-        configs; else ``params`` from a fresh state with the configs ignored."""
+        configs; else ``params`` from a fresh state with the configs ignored.
+
+        ``recorded`` is :func:`recorded_params` of ``rec`` if the caller has it already.
+        """
         if not reproduce:
             return cls(params, None, follow_configs=False, devices=devices)
         states = rec.session.get("estimator_state") or {}
-        recorded = recorded_params(rec)
+        recorded = dict(recorded) if recorded is not None else recorded_params(rec)
         est_devices = {d for d in rec.devices if rec.counts.get(wire.estimate_key(d))}
         r = cls(params, states, follow_configs=True, estimate_devices=est_devices, devices=devices)
         r._recorded_params = recorded
@@ -547,7 +601,8 @@ class Reestimator:
         """Back to a :meth:`checkpoint`."""
         self._dev = {}
         for device, d in cp["devices"].items():
-            st = _Device(d["params"], rev=d["rev"], follow_revs=d["follow_revs"])
+            st = _Device(d["params"], follow_revs=d["follow_revs"])
+            st.rev = d["rev"]
             st.tracker.last, st.tracker.boot = d["tracker"]
             st.queue = list(d["queue"])
             st.configs = deque(d["configs"])
@@ -647,6 +702,9 @@ class Reestimator:
     ) -> None:
         if not st.follow_revs:
             return
+        tag = st.rev_tag
+        if not st.configs and tag and (tag + b"," in data or tag + b"}" in data):
+            return  # the revision we are at: nothing to do (the common case, kept cheap)
         rev = mcap_io.int_field(data, b"config_rev")
         seq = mcap_io.int_field(data, b"seq")
         if rev is None or seq is None:

@@ -1,0 +1,141 @@
+"""``vdamp identify FILE``: the friction model's parameters (Tables I and II) from a recording.
+
+The samples of one device and joint (velocity, normal force, dissipation torque) are fitted with
+:func:`estimator.identify_friction` (eq. 23 by batch least squares, eqs. 10, 28-29): Table I gives
+``C_p``, ``C_a``, ``mu_p``, ``mu_a``; Table II the model's NRMSE (eq. 30) at each constant normal
+force level found in the recording (levels within ``--tolerance`` newtons count as one; give them
+with ``--level`` to choose). The recording needs motion in both directions at two or more force
+levels, as in the paper's identification experiment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from estimator import identify_friction
+from vdamp_dash import mcap_io
+from vdamp_dash.errors import CliError
+from vdamp_dash.mcap_estimate import load_samples, pick_device
+
+HELP = "identify the friction parameters (Tables I, II) from a recording with constant forces"
+
+#: the paper's Table I, printed next to the fit for comparison
+PAPER_TABLE_I = {"C_p": 0.0969, "C_a": 0.003253, "mu_p": 0.4218, "mu_a": 0.01416}
+UNITS = {"C_p": "N m s/rad", "C_a": "m s/rad", "mu_p": "N m", "mu_a": "m"}
+
+
+def constant_levels(force: np.ndarray, tolerance: float, min_share: float) -> list[float]:
+    """The force levels held for at least ``min_share`` of the samples: the constant-force
+    segments (``force`` rounded to ``tolerance``)."""
+    f = force[np.isfinite(force)]
+    if f.size == 0:
+        return []
+    bins, counts = np.unique(np.round(f / tolerance) * tolerance, return_counts=True)
+    keep = counts >= max(2, min_share * f.size)
+    return [float(b) for b in bins[keep]]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", help="an MCAP recording with normal_force in its samples")
+    parser.add_argument(
+        "--device",
+        default=None,
+        metavar="D",
+        help="the device (default: the only one with samples)",
+    )
+    parser.add_argument("--joint", type=int, default=0, metavar="J", help="the joint (default 0)")
+    parser.add_argument(
+        "--level",
+        type=float,
+        action="append",
+        default=None,
+        metavar="N",
+        help="a force level for Table II (repeatable; default: the levels found)",
+    )
+    parser.add_argument(
+        "--tolerance",
+        type=float,
+        default=5.0,
+        metavar="N",
+        help="samples within N newtons of a level count for it (default 5)",
+    )
+    parser.add_argument(
+        "--start",
+        type=float,
+        default=None,
+        metavar="S",
+        help="only samples from S s after the recording's start",
+    )
+    parser.add_argument(
+        "--end",
+        type=float,
+        default=None,
+        metavar="S",
+        help="only samples before S s after the recording's start",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.tolerance > 0:
+        raise CliError(f"--tolerance {args.tolerance}: must be > 0 newtons")
+    try:
+        rec = mcap_io.open_recording(args.file)
+    except mcap_io.RecordingError as exc:
+        raise CliError(str(exc)) from None
+    with rec:
+        if rec.problem:
+            print(f"{rec.name}: {rec.problem}", file=sys.stderr)
+        device = pick_device(rec, args.device)
+        s = load_samples(rec, device, progress=not args.no_progress)
+    if not 0 <= args.joint < s.joints:
+        raise CliError(f"--joint {args.joint}: {device} has joints 0 to {s.joints - 1}")
+    force = s.optional.get("normal_force")
+    if force is None:
+        raise CliError(
+            f"{rec.name}: the samples of {device} have no normal_force; identification needs it"
+        )
+    sel = np.ones(s.t.size, dtype=bool)
+    if args.start is not None:
+        sel &= s.t >= args.start
+    if args.end is not None:
+        sel &= s.t < args.end
+    j = args.joint
+    levels = args.level
+    if levels is None:
+        levels = constant_levels(force[sel, j], args.tolerance, args.min_share)
+    try:
+        fit = identify_friction(
+            s.velocity[sel, j],
+            force[sel, j],
+            s.torque[sel, j],
+            levels=levels,
+            level_tolerance=args.tolerance,
+        )
+    except ValueError as exc:
+        raise CliError(f"{rec.name}: {device} joint {j}: {exc}") from None
+    print(
+        f"Friction model (eq. 23) of {device} joint {j}: {int(sel.sum()):,} samples of {rec.name}"
+    )
+    print()
+    print("Table I: parameters")
+    print(f"| {'parameter':<9} | {'fit':>12} | {'paper':>10} | unit       |")
+    print(f"|{'-' * 11}|{'-' * 14}|{'-' * 12}|{'-' * 12}|")
+    for name in ("C_p", "C_a", "mu_p", "mu_a"):
+        print(
+            f"| {name:<9} | {getattr(fit, name):>12.6g} | {PAPER_TABLE_I[name]:>10.6g} | {UNITS[name]:<10} |"
+        )
+    print()
+    print(f"Table II: model NRMSE (eq. 30), all samples {fit.nrmse:.2f} %")
+    print(f"| {'F_n (N)':>8} | {'samples':>9} | {'NRMSE (%)':>9} |")
+    print(f"|{'-' * 10}|{'-' * 11}|{'-' * 11}|")
+    f = force[sel, j]
+    for level, value in sorted(fit.nrmse_by_force.items()):
+        count = int((np.abs(f - level) <= args.tolerance).sum())
+        print(f"| {level:>8.1f} | {count:>9,} | {value:>9.2f} |")
+    if not fit.nrmse_by_force:
+        print("(no constant force level holds enough samples; give levels with --level)")
+    return 0

@@ -1,0 +1,812 @@
+"""``vdamp replay``: republish a recording on Zenoh; :class:`ReplayController` for the dashboard.
+
+A replay publishes every recorded message on its key expression (the MCAP topic), payload bytes
+unchanged and in the recorded order, encoding ``application/json``, with the recorded timing
+(``log_time`` deltas divided by the speed; speed 0 is as fast as possible). The dashboard then
+shows it as it would a live session.
+
+Re-estimation: the controller can also run the estimator on the replayed samples
+(:class:`vdamp_dash.mcap_estimate.Reestimator`) and publish its estimates on
+``vdamp/D/reestimate`` (same payload as ``vdamp/D/estimate``), so the dashboard can draw them
+beside the recorded ones. With the recorded parameters, state and configs it reproduces the
+recorded estimates; with other parameters it shows what they would have given.
+
+Also here, for the dashboard's file handling: :func:`list_recordings` (the recordings of one
+folder), :func:`resolve_recording` (a name from a browser to a path in that folder, and nothing
+else) and :func:`validate_upload` (an uploaded file checked and saved there).
+
+Seeking in a replay with re-estimation continues the recursion from a checkpoint taken while
+playing (every :data:`CHECKPOINT_EVERY` chunks) and runs it, without publishing, up to the new
+position, so the re-estimates after a seek are the same as without it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import re
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from estimator import EstimatorParams
+from vdamp_dash import mcap_io, wire
+from vdamp_dash.errors import CliError
+from vdamp_dash.mcap_estimate import Reestimator, recorded_params
+from vdamp_dash.recorder import recordings_folder
+
+HELP = "replay an MCAP recording on Zenoh with its recorded timing (and re-estimate it)"
+
+#: key of the re-estimates of device D: ``vdamp/D/reestimate``
+REESTIMATE_SUFFIX = "reestimate"
+#: a checkpoint of the re-estimation every this many chunks (0.5 s each): seeks replay <= 10 s
+CHECKPOINT_EVERY = 20
+#: largest upload :func:`validate_upload` accepts by default (bytes)
+MAX_UPLOAD_BYTES = 1 << 30
+_SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def reestimate_key(device: str) -> str:
+    """``vdamp/<device>/reestimate``: where a replay publishes its re-estimates."""
+    return f"{wire.PREFIX}/{wire.check_device(device)}/{REESTIMATE_SUFFIX}"
+
+
+# --------------------------------------------------------------------------------------------
+# The recordings folder
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    """A recording in the recordings folder, as :func:`list_recordings` sees it.
+
+    Attributes
+    ----------
+    name : str
+        File name (no folder).
+    path : str
+    size : int
+        Bytes.
+    start : datetime or None
+        UTC time of the first message (None without messages).
+    duration_s : float
+    devices : list of str
+    counts : dict of str to int
+        Messages per kind (``sample``, ``estimate``, ...), all devices together.
+    messages : int
+    intact : bool
+        Closed properly and undamaged.
+    problem : str or None
+        What is wrong with it (e.g. a recording still being written, or a crashed one).
+    """
+
+    name: str
+    path: str
+    size: int
+    start: dt.datetime | None
+    duration_s: float
+    devices: list[str] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+    messages: int = 0
+    intact: bool = True
+    problem: str | None = None
+
+
+def _info(rec: mcap_io.Recording) -> RecordingInfo:
+    kinds: dict[str, int] = {}
+    for topic, n in rec.counts.items():
+        parts = topic.split("/")
+        kind = parts[-1] if len(parts) > 2 else topic
+        kind = "config" if topic.endswith("/estimator/config") else kind
+        kinds[kind] = kinds.get(kind, 0) + n
+    start = dt.datetime.fromtimestamp(rec.start_ns / 1e9, tz=dt.UTC) if rec.message_count else None
+    return RecordingInfo(
+        rec.name,
+        rec.path,
+        rec.size,
+        start,
+        rec.duration_s,
+        rec.devices,
+        kinds,
+        rec.message_count,
+        rec.intact,
+        rec.problem,
+    )
+
+
+def list_recordings(folder: str | os.PathLike[str] | None = None) -> list[RecordingInfo]:
+    """The ``*.mcap`` files directly in ``folder`` (default :func:`recordings_folder`), newest
+    first. Sub-folders and symbolic links are not followed; an unreadable file is listed with its
+    ``problem``."""
+    folder = recordings_folder(folder)
+    out: list[RecordingInfo] = []
+    try:
+        entries = list(os.scandir(folder))
+    except FileNotFoundError:
+        return []
+    for entry in entries:
+        if not entry.name.lower().endswith(".mcap") or entry.name.startswith("."):
+            continue
+        if entry.is_symlink() or not entry.is_file(follow_symlinks=False):
+            continue
+        try:
+            with mcap_io.open_recording(entry.path, verify=False) as rec:
+                out.append(_info(rec))
+        except mcap_io.RecordingError as exc:
+            size = entry.stat(follow_symlinks=False).st_size
+            out.append(
+                RecordingInfo(
+                    entry.name, entry.path, size, None, 0.0, intact=False, problem=str(exc)
+                )
+            )
+    mtime = {i.name: os.stat(i.path, follow_symlinks=False).st_mtime for i in out}
+    out.sort(key=lambda i: i.start.timestamp() if i.start else mtime[i.name], reverse=True)
+    return out
+
+
+def resolve_recording(name: str, folder: str | os.PathLike[str] | None = None) -> str:
+    """The path of recording ``name`` in ``folder``; ValueError for anything else.
+
+    ``name`` must be a plain file name (no folder part, no ``..``) of a regular ``.mcap`` file
+    that is directly in the folder, so a name from a browser cannot reach any other file.
+    """
+    folder = recordings_folder(folder)
+    if (
+        not isinstance(name, str)
+        or not name
+        or name != os.path.basename(name)
+        or "/" in name
+        or "\\" in name
+        or name in (".", "..")
+        or "\0" in name
+    ):
+        raise ValueError(f"{name!r}: not a recording name (a file name without a folder)")
+    if not name.lower().endswith(".mcap"):
+        raise ValueError(f"{name!r}: not an .mcap file")
+    path = os.path.join(folder, name)
+    real_folder = os.path.realpath(folder)
+    if os.path.dirname(os.path.realpath(path)) != real_folder or os.path.islink(path):
+        raise ValueError(f"{name!r}: not a recording of {folder}")
+    if not os.path.isfile(path):
+        raise ValueError(f"{name!r}: no such recording in {folder}")
+    return path
+
+
+def safe_name(name: str) -> str:
+    """A file name made of ``[A-Za-z0-9._-]`` from an uploaded file's name, ending in ``.mcap``."""
+    base = os.path.basename(str(name).replace("\\", "/"))
+    stem = base[:-5] if base.lower().endswith(".mcap") else base
+    stem = _SAFE_NAME.sub("_", stem).strip("._-")[:100] or "upload"
+    return stem + ".mcap"
+
+
+def validate_upload(
+    name: str,
+    data: bytes,
+    max_bytes: int = MAX_UPLOAD_BYTES,
+    folder: str | os.PathLike[str] | None = None,
+) -> str:
+    """Check an uploaded recording and save it in the recordings folder; returns its path.
+
+    Checks that it is not empty and at most ``max_bytes``, starts with the MCAP magic, and can be
+    read (a recording cut short is accepted: it is read up to where it ends). The file is saved
+    under :func:`safe_name` of ``name`` (with ``-2``, ``-3``, ... if taken); nothing is written
+    when a check fails.
+
+    Raises
+    ------
+    ValueError
+        Naming what is wrong, e.g. ``"notes.mcap: not an MCAP file (no MCAP magic at the
+        start: it looks like text ('hello'))"``.
+    """
+    shown = safe_name(name)
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ValueError(f"{shown}: the upload must be bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if not data:
+        raise ValueError(f"{shown}: the file is empty")
+    if len(data) > max_bytes:
+        raise ValueError(f"{shown}: {len(data):,} bytes, more than the limit of {max_bytes:,}")
+    if not data.startswith(mcap_io.MAGIC):
+        raise ValueError(
+            f"{shown}: not an MCAP file (no MCAP magic at the start: "
+            f"{mcap_io._looks_like(data[:64])})"
+        )
+    folder = recordings_folder(folder)
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".upload-", suffix=".part", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        try:
+            with mcap_io.open_recording(tmp) as rec:
+                if not rec.message_count:
+                    raise ValueError(f"{shown}: the recording holds no message")
+        except mcap_io.RecordingError as exc:
+            raise ValueError(f"{shown}: {str(exc).split(': ', 1)[-1]}") from None
+        stem = shown[:-5]
+        n = 1
+        while True:
+            path = os.path.join(folder, shown if n == 1 else f"{stem}-{n}.mcap")
+            try:
+                os.link(tmp, path)  # fails if the name is taken: never overwrites
+                break
+            except FileExistsError:
+                n += 1
+            except OSError:  # no hard links on this file system
+                if not os.path.exists(path):
+                    os.replace(tmp, path)
+                    break
+                n += 1
+        return path
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+# --------------------------------------------------------------------------------------------
+# The controller
+# --------------------------------------------------------------------------------------------
+
+
+class ReplayController:
+    """Play a recording on a Zenoh session from its own thread: play, pause, seek, speed, loop.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        Where to publish (the controller declares publishers on it and undeclares them on
+        :meth:`close`; it never closes the session).
+    reestimate : bool or EstimatorParams, optional
+        None/False: no re-estimation. True: re-estimate with the recorded parameters, state and
+        configs (reproduces the recorded estimates). EstimatorParams: re-estimate with these from
+        a fresh state, recorded configs ignored.
+    kinds : iterable of str, optional
+        Publish only these message kinds (:data:`vdamp_dash.wire.KINDS`); default all.
+    devices : iterable of str, optional
+        Publish (and re-estimate) only these devices; default all.
+    on_end : callable, optional
+        Called (from the replay thread) when the end of the range is reached without ``loop``.
+
+    Attributes
+    ----------
+    published : int
+        Messages published (recorded and re-estimated) since the last :meth:`load`.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        *,
+        reestimate: bool | EstimatorParams | None = None,
+        kinds: Iterable[str] | None = None,
+        devices: Iterable[str] | None = None,
+        on_end: Callable[[], None] | None = None,
+    ) -> None:
+        self._session = session
+        self._cv = threading.Condition()
+        self._rec: mcap_io.Recording | None = None
+        self._old: list[mcap_io.Recording] = []
+        self._gen = 0
+        self._playing = False
+        self._speed = 1.0
+        self._timing = 0  # bumped when the speed changes
+        self._loop = False
+        self._pos_ns = 0  # from the recording's first message
+        self._start_ns = 0
+        self._end_ns: int | None = None
+        self._reestimate: bool | EstimatorParams | None = reestimate or None
+        self._kinds = None if kinds is None else set(kinds)
+        self._devices = None if devices is None else set(devices)
+        self._on_end = on_end
+        self._closed = False
+        self._publishers: dict[str, Any] = {}
+        self._checkpoints: dict[int, Any] = {}
+        self._recorded: dict[str, EstimatorParams] | None = None
+        self._error: str | None = None
+        self._ended = False
+        self.published = 0
+        self.reestimated = 0
+        self._thread = threading.Thread(target=self._worker, name="vdamp-replay", daemon=True)
+        self._thread.start()
+
+    # -- properties ---------------------------------------------------------------------------
+    @property
+    def recording(self) -> mcap_io.Recording | None:
+        """The loaded recording (its ``problem`` says what was lost if it was damaged)."""
+        return self._rec
+
+    @property
+    def duration_s(self) -> float:
+        return self._rec.duration_s if self._rec is not None else 0.0
+
+    @property
+    def position_s(self) -> float:
+        """Where the replay is, in s from the recording's start."""
+        return self._pos_ns / 1e9
+
+    @property
+    def playing(self) -> bool:
+        return self._playing
+
+    @property
+    def ended(self) -> bool:
+        """Whether the replay reached the end of its range (and stopped there)."""
+        return self._ended
+
+    @property
+    def error(self) -> str | None:
+        """Why the replay thread stopped, if it did on an error (e.g. a damaged chunk)."""
+        return self._error
+
+    @property
+    def speed(self) -> float:
+        """Replay speed: 1 is real time, 2 twice as fast, 0 as fast as possible."""
+        return self._speed
+
+    @speed.setter
+    def speed(self, value: float) -> None:
+        value = float(value)
+        if not value >= 0 or value == float("inf"):
+            raise ValueError(f"speed: must be a finite number >= 0, got {value!r}")
+        with self._cv:
+            self._speed = value
+            self._timing += 1
+            self._cv.notify_all()
+
+    @property
+    def loop(self) -> bool:
+        """Start again at the start of the range when the end is reached."""
+        return self._loop
+
+    @loop.setter
+    def loop(self, value: bool) -> None:
+        with self._cv:
+            self._loop = bool(value)
+            self._cv.notify_all()
+
+    @property
+    def reestimate(self) -> bool | EstimatorParams | None:
+        return self._reestimate
+
+    @reestimate.setter
+    def reestimate(self, value: bool | EstimatorParams | None) -> None:
+        """Turn re-estimation off (None/False), on with the recorded settings (True), or on with
+        other parameters; it restarts from the current position."""
+        with self._cv:
+            self._reestimate = value or None
+            self._checkpoints = {}
+            self._gen += 1
+            self._cv.notify_all()
+
+    # -- control ------------------------------------------------------------------------------
+    def load(self, path: str | os.PathLike[str]) -> mcap_io.Recording:
+        """Open a recording (paused at its start); returns it.
+
+        Raises
+        ------
+        ValueError
+            (:class:`vdamp_dash.mcap_io.RecordingError`) if it cannot be read.
+        """
+        rec = mcap_io.open_recording(path)
+        recorded = recorded_params(rec)
+        with self._cv:
+            if self._rec is not None:
+                self._old.append(self._rec)
+            self._rec = rec
+            self._recorded = recorded
+            self._checkpoints = {}
+            self._playing = False
+            self._ended = False
+            self._error = None
+            self._pos_ns = 0
+            self._start_ns = 0
+            self._end_ns = None
+            self.published = 0
+            self.reestimated = 0
+            self._gen += 1
+            self._cv.notify_all()
+        return rec
+
+    def set_range(self, start_s: float | None = None, end_s: float | None = None) -> None:
+        """Play only ``[start_s, end_s)`` (s from the recording's start); seeks to ``start_s``."""
+        with self._cv:
+            self._start_ns = max(0, int(round((start_s or 0.0) * 1e9)))
+            self._end_ns = None if end_s is None else int(round(end_s * 1e9))
+            if self._end_ns is not None and self._end_ns <= self._start_ns:
+                raise ValueError(f"end {end_s} s: must be after the start {start_s or 0} s")
+        self.seek(self._start_ns / 1e9)
+
+    def play(self) -> None:
+        """Play from the current position (from the start of the range after the end)."""
+        with self._cv:
+            if self._rec is None:
+                raise ValueError("no recording loaded")
+            if self._ended:
+                self._ended = False
+                self._pos_ns = self._start_ns
+                self._gen += 1
+            self._playing = True
+            self._timing += 1
+            self._cv.notify_all()
+
+    def pause(self) -> None:
+        with self._cv:
+            self._playing = False
+            self._cv.notify_all()
+
+    def seek(self, seconds: float) -> None:
+        """Go to ``seconds`` from the recording's start (clamped to the recording)."""
+        with self._cv:
+            total = int(self._rec.end_ns - self._rec.start_ns) if self._rec else 0
+            self._pos_ns = min(max(0, int(round(float(seconds) * 1e9))), total)
+            self._ended = False
+            self._gen += 1
+            self._cv.notify_all()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until the replay ends (or stops on an error); False on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cv:
+            while not (self._ended or self._error or self._closed):
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return False
+                self._cv.wait(left if left is not None else 0.5)
+        return True
+
+    def close(self) -> None:
+        """Stop the thread, undeclare the publishers, close the recordings."""
+        with self._cv:
+            if self._closed:
+                return
+            self._closed = True
+            self._playing = False
+            self._gen += 1
+            self._cv.notify_all()
+        self._thread.join(10.0)
+        for pub in self._publishers.values():
+            try:
+                pub.undeclare()
+            except Exception:
+                pass
+        self._publishers = {}
+        for rec in [*self._old, *([self._rec] if self._rec else [])]:
+            rec.close()
+        self._old = []
+
+    def __enter__(self) -> ReplayController:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- the replay thread ---------------------------------------------------------------------
+    def _worker(self) -> None:
+        while True:
+            with self._cv:
+                while not self._closed and not (self._playing and self._rec is not None):
+                    self._cv.wait()
+                if self._closed:
+                    return
+                for old in self._old:
+                    old.close()
+                self._old = []
+                gen, rec, start = self._gen, self._rec, self._pos_ns
+            try:
+                self._play_from(rec, gen, start)
+            except Exception as exc:  # a damaged chunk, a closed session: stop, never crash
+                with self._cv:
+                    self._error = f"replay stopped: {exc}"
+                    self._playing = False
+                    self._cv.notify_all()
+
+    def _publisher(self, topic: str) -> Any:
+        pub = self._publishers.get(topic)
+        if pub is None:
+            import zenoh
+
+            # BLOCK: a replay as fast as possible waits for the network rather than drop
+            pub = self._session.declare_publisher(
+                topic,
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            self._publishers[topic] = pub
+        return pub
+
+    def _wanted(self, topic: str, cache: dict[str, bool]) -> bool:
+        ok = cache.get(topic)
+        if ok is None:
+            device, kind = mcap_io._topic_kind(topic)
+            if topic.endswith("/" + REESTIMATE_SUFFIX):
+                kind = "reestimate"
+            ok = (self._kinds is None or kind in self._kinds) and (
+                self._devices is None or device in self._devices
+            )
+            cache[topic] = ok
+        return ok
+
+    def _new_reestimator(self, rec: mcap_io.Recording) -> Reestimator | None:
+        how = self._reestimate
+        if not how:
+            return None
+        if how is True:
+            return Reestimator.for_recording(
+                rec, None, reproduce=True, devices=self._devices, recorded=self._recorded
+            )
+        return Reestimator.for_recording(rec, how, reproduce=False, devices=self._devices)
+
+    def _prepare(
+        self, rec: mcap_io.Recording, chunks: list[mcap_io.ChunkInfo], c: int, gen: int
+    ) -> Reestimator | None:
+        """A re-estimator that has seen every message before chunk ``c``."""
+        r = self._new_reestimator(rec)
+        if r is None:
+            return None
+        cps = [k for k in self._checkpoints if k <= c]
+        k0 = max(cps) if cps else 0
+        if cps:
+            r.restore(self._checkpoints[k0])
+        for k in range(k0, c):
+            if self._gen != gen:
+                return r
+            if k % CHECKPOINT_EVERY == 0 and k not in self._checkpoints:
+                self._checkpoints[k] = r.checkpoint()
+            r.feed(rec.chunk_messages(chunks[k]))
+        return r
+
+    def _play_from(self, rec: mcap_io.Recording, gen: int, start_rel: int) -> None:
+        t0 = rec.start_ns
+        chunks = list(rec.readable_chunks())
+        target = t0 + start_rel
+        c = 0
+        while c < len(chunks) and chunks[c].end_ns < target:
+            c += 1
+        reest = self._prepare(rec, chunks, c, gen)
+        wanted: dict[str, bool] = {}
+        re_topics: dict[str, str] = {}
+        timing = -1
+        anchor_wall = anchor_rel = 0.0
+        first = True
+        end_rel = self._end_ns
+        while True:
+            for k in range(c, len(chunks)):
+                if reest is not None and k % CHECKPOINT_EVERY == 0 and k not in self._checkpoints:
+                    self._checkpoints[k] = reest.checkpoint()
+                msgs = rec.chunk_messages(chunks[k])
+                if first:
+                    first = False
+                    cut = 0
+                    while cut < len(msgs) and msgs[cut].log_time < target:
+                        cut += 1
+                    if reest is not None and cut:
+                        reest.feed(msgs[:cut])
+                    msgs = msgs[cut:]
+                extra: dict[int, list[tuple[str, bytes]]] = {}
+                if reest is not None:
+                    base = reest.fed
+                    for b in reest.feed(msgs):
+                        topic = re_topics.get(b.device)
+                        if topic is None:
+                            topic = re_topics[b.device] = reestimate_key(b.device)
+                        if not self._wanted(topic, wanted):
+                            continue
+                        for at, payload in zip(b.at, b.payloads(), strict=True):
+                            if payload is not None:
+                                extra.setdefault(at - base, []).append((topic, payload))
+                for i, m in enumerate(msgs):
+                    rel = m.log_time - t0
+                    if end_rel is not None and rel >= end_rel:
+                        self._reached_end(gen)
+                        return
+                    if self._gen != gen or not self._playing:
+                        if not self._hold(gen):
+                            return
+                        timing = -1
+                    if self._speed > 0:
+                        if timing != self._timing:
+                            timing = self._timing
+                            anchor_wall, anchor_rel = time.monotonic(), rel
+                        while True:
+                            delay = anchor_wall + (rel - anchor_rel) / 1e9 / self._speed
+                            delay -= time.monotonic()
+                            if delay <= 0.0005:
+                                break
+                            with self._cv:
+                                self._cv.wait(min(delay, 0.25))
+                            if self._gen != gen or not self._playing or timing != self._timing:
+                                if not self._hold(gen):
+                                    return
+                                timing = self._timing
+                                anchor_wall, anchor_rel = time.monotonic(), rel
+                    if self._wanted(m.topic, wanted):
+                        self._publisher(m.topic).put(m.data)
+                        self.published += 1
+                    more = extra.get(i)
+                    if more:
+                        for topic, payload in more:
+                            self._publisher(topic).put(payload)
+                            self.reestimated += 1
+                    self._pos_ns = rel
+            if reest is not None:
+                for b in reest.finish():
+                    topic = reestimate_key(b.device)
+                    if self._wanted(topic, wanted):
+                        for payload in b.payloads():
+                            if payload is not None:
+                                self._publisher(topic).put(payload)
+                                self.reestimated += 1
+            if not self._reached_end(gen):
+                return
+            # loop: again from the start of the range
+            target = t0 + self._start_ns
+            c = 0
+            while c < len(chunks) and chunks[c].end_ns < target:
+                c += 1
+            reest = self._prepare(rec, chunks, c, gen)
+            first = True
+            timing = -1
+
+    def _hold(self, gen: int) -> bool:
+        """Wait while paused; False when the replay must restart (seek, load, close)."""
+        with self._cv:
+            while not self._playing and self._gen == gen and not self._closed:
+                self._cv.wait()
+            return self._gen == gen and not self._closed
+
+    def _reached_end(self, gen: int) -> bool:
+        """At the end of the range: True to loop, else pause there (False)."""
+        with self._cv:
+            if self._gen != gen:
+                return False
+            if self._loop and self._playing:
+                self._pos_ns = self._start_ns
+                self._timing += 1
+                return True
+            total = self._rec.end_ns - self._rec.start_ns if self._rec else 0
+            self._pos_ns = min(self._end_ns, total) if self._end_ns is not None else total
+            self._playing = False
+            self._ended = True
+            self._cv.notify_all()
+        if self._on_end is not None:
+            try:
+                self._on_end()
+            except Exception:
+                pass
+        return False
+
+
+# --------------------------------------------------------------------------------------------
+# vdamp replay
+# --------------------------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from vdamp_dash.estimator_flags import add_estimator_arguments
+    from vdamp_dash.zenoh_conf import add_zenoh_arguments
+
+    parser.add_argument("file", help="an MCAP recording (vdamp record)")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="replay speed: 1 real time (default), 10 ten times faster, 0 as fast as possible",
+    )
+    parser.add_argument("--loop", action="store_true", help="start again at the end")
+    parser.add_argument(
+        "--start",
+        type=float,
+        default=None,
+        metavar="S",
+        help="start S s after the recording's start",
+    )
+    parser.add_argument(
+        "--end", type=float, default=None, metavar="S", help="stop S s after the recording's start"
+    )
+    parser.add_argument(
+        "--reestimate",
+        action="store_true",
+        help="also re-estimate the samples and publish on vdamp/D/reestimate (with the recorded "
+        "parameters and state, or with the estimator flags below)",
+    )
+    parser.add_argument(
+        "--device",
+        action="append",
+        metavar="D",
+        default=None,
+        help="replay only this device (repeatable)",
+    )
+    parser.add_argument(
+        "--kind",
+        action="append",
+        choices=[*wire.KINDS, "reestimate"],
+        default=None,
+        help="publish only this kind of message (repeatable; default all)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_zenoh_arguments(parser)
+    add_estimator_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from vdamp_dash.estimator_flags import params_from_args
+    from vdamp_dash.mcap_estimate import _explicit_params
+    from vdamp_dash.zenoh_conf import open_session
+
+    if not args.speed >= 0 or args.speed == float("inf"):
+        raise CliError(f"--speed {args.speed}: must be a finite number >= 0")
+    for flag, value in (("--start", args.start), ("--end", args.end)):
+        if value is not None and not value >= 0:
+            raise CliError(f"{flag} {value}: must be >= 0 seconds")
+    if args.start is not None and args.end is not None and args.end <= args.start:
+        raise CliError(f"--end {args.end}: must be after --start {args.start}")
+    try:
+        rec = mcap_io.open_recording(args.file)
+    except mcap_io.RecordingError as exc:
+        raise CliError(str(exc)) from None
+    rec.close()
+    if rec.problem:
+        print(
+            f"{rec.name}: {rec.problem} (vdamp record --repair writes a fixed copy)",
+            file=sys.stderr,
+        )
+    if args.start is not None and args.start > rec.duration_s:
+        raise CliError(f"--start {args.start}: the recording lasts {rec.duration_s:.1f} s")
+    reest: bool | EstimatorParams | None = None
+    if args.reestimate:
+        reest = True
+        if _explicit_params(args):
+            try:
+                reest = params_from_args(args)
+            except ValueError as exc:
+                raise CliError(str(exc)) from None
+    stop = threading.Event()
+    from vdamp_dash.service import stop_on_signals
+
+    with stop_on_signals(stop), open_session(args) as session:
+        with ReplayController(
+            session, reestimate=reest, kinds=args.kind, devices=args.device
+        ) as ctl:
+            ctl.load(args.file)
+            ctl.speed = args.speed
+            ctl.loop = args.loop
+            if args.start is not None or args.end is not None:
+                ctl.set_range(args.start, args.end)
+            end = min(args.end, ctl.duration_s) if args.end is not None else ctl.duration_s
+            began = time.monotonic()
+            ctl.play()
+            with tqdm(
+                total=round(end, 1),
+                unit="s",
+                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]",
+                disable=args.no_progress,
+                file=sys.stderr,
+            ) as bar:
+                while not stop.is_set():
+                    done = ctl.wait(0.2)
+                    bar.n = round(min(ctl.position_s, end), 1)
+                    bar.refresh()
+                    if done:
+                        break
+            elapsed = time.monotonic() - began
+            if ctl.error:
+                print(f"vdamp: error: {ctl.error}", file=sys.stderr)
+                return 1
+            print(
+                f"replayed {ctl.published:,} messages"
+                + (f" and {ctl.reestimated:,} re-estimates" if reest else "")
+                + f" in {elapsed:.1f} s",
+                file=sys.stderr,
+            )
+    return 0
