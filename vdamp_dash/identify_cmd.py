@@ -76,6 +76,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="only samples before S s after the recording's start",
     )
+    parser.add_argument(
+        "--min-share",
+        type=float,
+        default=0.05,
+        metavar="X",
+        help="a force level found in the data is in Table II if it holds at least this share "
+        "of the samples (a constant-force segment; default 0.05)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
