@@ -40,8 +40,11 @@ class EstimatorParams:
         the safeguards below (see :mod:`estimator.rls` for why each exists).
     v_hold : float
         robust only: below this speed (rad/s) a sample carries no usable information about the
-        slope of the torque-velocity curve (link held, stiction, reversal); ``w`` and ``P`` are
-        left unchanged. >= 0.
+        slope of the torque-velocity curve (link held, stiction, reversal); ``w`` is left
+        unchanged (the covariance recursion goes on, bounded by ``p_max``). >= 0. The default, 0.15 rad/s, is the CompAct's minimum velocity of
+        eq. 27, ``mu_p / (D_d - C_p)``, at ``D_d = 3`` with Table I's parameters: below it the
+        passive Coulomb friction exceeds the desired torque and the damper cannot produce
+        ``D_d`` anyway.
     p_max : float
         robust only: bound on ``trace(P)``; above it the covariance update is done without forgetting
         (``lambda = 1``), which stops covariance wind-up. > 0.
@@ -50,7 +53,7 @@ class EstimatorParams:
         ``outlier`` times its running RMS (a Huber-type bound against sensor spikes); 0 disables.
     v_max, tau_max : float
         robust only: samples with ``|velocity| > v_max`` or ``|torque| > tau_max`` are treated like
-        non-finite ones: rejected, the state left unchanged.
+        non-finite ones: rejected, the whole state (w, P, sigma) left unchanged.
     """
 
     order: int = 2
@@ -62,7 +65,7 @@ class EstimatorParams:
     w0: float = 1.0
     sigma0: float = 1.0
     variant: str = "robust"
-    v_hold: float = 0.05
+    v_hold: float = 0.15
     p_max: float = 1e4
     outlier: float = 8.0
     v_max: float = 1e3

@@ -43,15 +43,19 @@ Variants
    recursion would put NaN into the state for ever.
 2. **Dead zone around zero velocity** (``v_hold``). When the link is held still or reverses, the
    regressor :math:`v(i)` is nearly zero, so the sample carries no information on the slope, and
-   the torque there is stiction, not the modelled odd polynomial (Fig. 4 of the paper). Worse, with
+   the torque there is stiction, not the modelled odd polynomial (Fig. 4 of the paper). Samples
+   with :math:`|\dot\phi| <` ``v_hold`` therefore do not update :math:`\hat w` (a dead-zone
+   modification, Ioannou & Sun, *Robust Adaptive Control*, Sec. 8.5.4), so the damping shown
+   while the link is held or reverses is the last estimate from real motion. The covariance
+   recursion (eqs. 17-21) goes on, so that when the link moves again the estimator re-adapts as
+   fast as the paper's; what would wind it up is bounded by safeguard 3. (With
    :math:`r \to 0`, :math:`c \to -(1-\lambda)/(\lambda r)` and eq. 17 multiplies :math:`P` by
    :math:`1/\lambda` along :math:`v` at every sample whatever the size of :math:`v`: the classic
-   covariance wind-up of exponential forgetting under poor excitation (NOTES.md: damping of order
-   1e12 after seconds of holding). Samples with :math:`|\dot\phi| <` ``v_hold`` are therefore not
-   used (a dead-zone modification, Ioannou & Sun, *Robust Adaptive Control*, Sec. 8.5.4).
+   covariance wind-up of exponential forgetting under poor excitation; NOTES.md reports damping
+   of order 1e12 after seconds of holding with the printed algorithm.)
 3. **Bounded covariance** (``p_max``). While :math:`\mathrm{tr}\,P >` ``p_max`` the covariance is
    updated with :math:`\lambda = 1` (no forgetting), so :math:`P` cannot grow without bound under
-   any excitation (bounded-trace forgetting: Salgado, Goodwin & Middleton, *Int. J. Control*
+   any excitation (:math:`\mathrm{tr}\,P \le` ``p_max`` :math:`/\lambda_{min} + n\delta`) (bounded-trace forgetting: Salgado, Goodwin & Middleton, *Int. J. Control*
    47(2), 1988; Kulhavý & Zarrop, *Int. J. Control* 58(4), 1993).
 4. **Clipped error** (``outlier``). The a-priori error used to update :math:`\hat w` and
    :math:`\sigma` is clipped to ``outlier`` times its running RMS
@@ -105,7 +109,8 @@ class Estimate:
     forgetting : lambda(i), eq. 19 (1.0 where the sample did not update the estimator).
     error : epsilon(i), the a-priori prediction error of eq. 11, in N·m.
     damping_std : approximate 1-sigma uncertainty of ``damping`` (module docstring).
-    updated : whether the sample updated w and P (always True for variant "paper").
+    updated : whether the sample updated w (always True for variant "paper"; False for a
+        rejected sample or one in the dead zone of the robust variant).
     """
 
     damping: FloatArray
@@ -153,15 +158,15 @@ def _rls_block(  # noqa: PLR0913 - a kernel: flat arguments are what numba compi
         for j in range(J):
             x = vel[i, j]
             y = tau[i, j]
-            use = True
+            use = True  # a valid sample: the recursion runs
+            hold = False  # in the dead zone: w is not updated
             if robust:
                 if not (np.isfinite(x) and np.isfinite(y)) or abs(x) > v_max or abs(y) > tau_max:
                     x = last_v[j]
                     y = np.nan
                     use = False
-                elif abs(x) < v_hold:
-                    use = False
-                if use or np.isfinite(y):
+                else:
+                    hold = abs(x) < v_hold
                     last_v[j] = x
             # Regressors, eqs. 4 and 6.
             x2 = x * x
@@ -201,8 +206,9 @@ def _rls_block(  # noqa: PLR0913 - a kernel: flat arguments are what numba compi
                         acc += P[j, a, b] * v[b]
                     pv[a] = acc
                     r += v[a] * acc
-                for a in range(n):
-                    w[j, a] += pv[a] / (1.0 + r) * e_u
+                if not hold:
+                    for a in range(n):
+                        w[j, a] += pv[a] / (1.0 + r) * e_u
                 # Eqs. 17-18 without beta^-1 (module docstring).
                 if r > 0.0:
                     c = (lam * (1.0 + r) - 1.0) / (lam * r * (1.0 + r))
@@ -246,7 +252,7 @@ def _rls_block(  # noqa: PLR0913 - a kernel: flat arguments are what numba compi
             out_l[i, j] = lam
             out_e[i, j] = eps if np.isfinite(y) else 0.0
             out_s[i, j] = np.sqrt(s2 * quad) if quad > 0.0 else 0.0
-            out_u[i, j] = use
+            out_u[i, j] = use and not hold
 
 
 class DampingEstimator:

@@ -158,7 +158,9 @@ def test_paper_variant_winds_up_when_held_and_robust_does_not():
     held = robust.damping[start:]
     assert np.isfinite(held).all()
     assert held.min() > 0.5 and held.max() < 10.0
-    assert np.trace(robust_est.covariance[0]) <= robust_est.params.p_max + 1.0
+    p = robust_est.params
+    # checked before each update, so one forgetting step may overshoot by 1/lambda
+    assert np.trace(robust_est.covariance[0]) <= p.p_max / p.lambda_min + p.order * p.delta
 
 
 def test_robust_rejects_nan_and_spikes_without_touching_state():

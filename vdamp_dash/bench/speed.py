@@ -118,7 +118,7 @@ def run_speed(args: argparse.Namespace) -> int:
 
 def run_soak(args: argparse.Namespace) -> int:
     total = int(args.hours * 3600 * args.rate)
-    block = 1_000_000
+    block = 200_000
     est = DampingEstimator(EstimatorParams())
     rng = np.random.default_rng(7)
     worst_eig, worst_trace, worst_asym = np.inf, 0.0, 0.0
