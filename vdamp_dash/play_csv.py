@@ -1,0 +1,251 @@
+"""``vdamp play-csv FILE --device D``: stream a logged CSV on Zenoh as device D, in real time.
+
+FILE has a header with ``t,velocity,torque`` (s, rad/s, N m) and optionally ``position``,
+``normal_force`` and ``damping_ref`` columns (other columns are ignored); each row becomes one
+sample on ``vdamp/D/sample``, published when its ``t`` comes (relative to the first row, divided
+by ``--speed``), so the estimator and the dashboard see the device as it was recorded. Without a
+``position`` column the position is the integral of the velocity (trapezoids, from 0).
+
+The file is checked before anything is published (errors name the line and the column: see
+:mod:`vdamp_dash.csvlog`; ``t`` must not go back). With ``--loop`` it starts over after the last
+row, one typical row interval later, with ``seq`` continuing. Rows whose values break the wire
+contract (NaN, out of range) are not published but counted as ``rejected`` (their ``seq`` is
+skipped, so the estimator sees a gap). Timing follows ``vdamp sim``: absolute deadlines,
+``late`` beyond half a row interval, rows skipped (``dropped``) when more than 100 ms behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from vdamp_dash import wire
+from vdamp_dash.csvlog import CsvError, read_blocks
+from vdamp_dash.errors import CliError
+from vdamp_dash.publisher import DevicePublisher
+from vdamp_dash.service import setup_logging, stop_on_signals
+from vdamp_dash.sim_service import LATE_FRACTION, MAX_BEHIND
+from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
+
+HELP = "stream a logged CSV (t,velocity,torque[,position,normal_force,damping_ref]) on Zenoh"
+
+log = logging.getLogger("vdamp.play-csv")
+
+#: optional columns published as the sample fields of the same name
+OPTIONAL_COLUMNS = ("position", "normal_force", "damping_ref")
+_MAX_SLEEP = 0.05
+
+
+@dataclass(frozen=True)
+class CsvInfo:
+    """What the check of a file found."""
+
+    rows: int
+    t0: float
+    t1: float
+    #: typical interval between rows (median), s
+    interval: float
+    columns: tuple[str, ...]
+
+    @property
+    def period(self) -> float:
+        """Duration of one pass, including the interval before the first row comes again."""
+        return self.t1 - self.t0 + self.interval
+
+
+def check_csv(path: str) -> CsvInfo:
+    """Read the whole file once; :class:`CsvError` names the first bad line and column."""
+    rows = 0
+    t0 = t1 = math.nan
+    last = -math.inf
+    gaps: list[np.ndarray] = []
+    columns: tuple[str, ...] = ()
+    for header, block in read_blocks(path, numeric=OPTIONAL_COLUMNS):
+        columns = tuple(c for c in OPTIONAL_COLUMNS if c in header)
+        t = block.t
+        bad = ~np.isfinite(t)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise CsvError(
+                f"{path}: line {block.lines[i]}, column 't': {float(t[i])!r} is not a time"
+            )
+        prev = np.concatenate(([last], t[:-1]))
+        back = t < prev
+        if back.any():
+            i = int(np.argmax(back))
+            raise CsvError(
+                f"{path}: line {block.lines[i]}, column 't': time goes back "
+                f"({float(t[i])!r} after {float(prev[i])!r}); rows must be in time order"
+            )
+        if rows == 0:
+            t0 = float(t[0])
+        gaps.append(np.diff(np.concatenate(([last], t)) if rows else t))
+        rows += t.shape[0]
+        last = t1 = float(t[-1])
+    if rows == 0:
+        raise CsvError(f"{path}: no rows after the header")
+    d = np.concatenate(gaps)
+    d = d[d > 0]
+    interval = float(np.median(d)) if d.size else 1e-3
+    return CsvInfo(rows, t0, t1, interval, columns)
+
+
+def _rows(path: str) -> Iterator[tuple[float, float, float, dict[str, float]]]:
+    """``(t, velocity, torque, optional columns)`` per row, position integrated if missing."""
+    position = 0.0
+    t_prev = v_prev = None
+    for header, block in read_blocks(path, numeric=OPTIONAL_COLUMNS):
+        have = [c for c in OPTIONAL_COLUMNS if c in header]
+        extra_cols = [block.extra[c].tolist() for c in have]
+        for i, (t, v, tau) in enumerate(
+            zip(block.t.tolist(), block.velocity.tolist(), block.torque.tolist(), strict=True)
+        ):
+            extra = {c: col[i] for c, col in zip(have, extra_cols, strict=True)}
+            if "position" not in extra:
+                if t_prev is not None and math.isfinite(v) and math.isfinite(v_prev):
+                    position += 0.5 * (v + v_prev) * (t - t_prev)
+                extra["position"] = position
+            t_prev, v_prev = t, v
+            yield t, v, tau, extra
+
+
+def play(
+    session: zenoh.Session,
+    path: str,
+    device: str,
+    *,
+    loop: bool = False,
+    speed: float = 1.0,
+    stop: threading.Event | None = None,
+    info: CsvInfo | None = None,
+) -> dict[str, Any]:
+    """Stream ``path`` as ``device`` until its end (or for ever with ``loop``) or ``stop``.
+
+    Returns the publisher's final counts (``published``, ``rejected``, ``late``, ...).
+    """
+    stop = stop or threading.Event()
+    info = info or check_csv(path)
+    counts = {"late": 0, "dropped": 0, "loops": 0}
+
+    def status_fields() -> dict[str, Any]:
+        return {
+            "counts": dict(counts),
+            "extra": {"file": path, "rows": info.rows, "speed": speed, "loop": loop},
+        }
+
+    late_ns = LATE_FRACTION * info.interval / speed * 1e9
+    behind_ns = MAX_BEHIND * 1e9
+    with DevicePublisher(
+        session, device, 1, service="play-csv", status_fields=status_fields
+    ) as pub:
+        log.info(
+            "%s: %d rows, %.1f s at about %.0f Hz (x%g) as device %s%s",
+            path,
+            info.rows,
+            info.t1 - info.t0,
+            1 / info.interval,
+            speed,
+            device,
+            ", looping" if loop else "",
+        )
+        start = time.monotonic_ns()
+        wall0 = time.time_ns()
+        p = 0
+        while not stop.is_set():
+            base = p * info.period
+            for t, v, tau, extra in _rows(path):
+                offset = round((t - info.t0 + base) / speed * 1e9)
+                deadline = start + offset
+                now = time.monotonic_ns()
+                while now < deadline:
+                    wait = (deadline - now) / 1e9
+                    if wait > _MAX_SLEEP:
+                        if stop.wait(_MAX_SLEEP):
+                            break
+                    else:
+                        time.sleep(wait)
+                    now = time.monotonic_ns()
+                if stop.is_set():
+                    break
+                if now - deadline > behind_ns:
+                    pub.skip(1)
+                    counts["dropped"] += 1
+                    continue
+                if now - deadline > late_ns:
+                    counts["late"] += 1
+                pub.publish(
+                    extra["position"],
+                    v,
+                    tau,
+                    extra.get("normal_force"),
+                    extra.get("damping_ref"),
+                    wall0 + offset,
+                )
+            p += 1
+            counts["loops"] = p
+            if not loop:
+                break
+        pub.publish_status()
+        return {**pub.counts, **counts}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", help="CSV with a header including t,velocity,torque")
+    parser.add_argument("--device", required=True, help="device name D to publish as")
+    parser.add_argument("--loop", action="store_true", help="start over after the last row")
+    parser.add_argument(
+        "--speed", type=float, default=1.0, help="playback speed (2: twice as fast; default 1)"
+    )
+    parser.add_argument(
+        "--log-level", default="info", choices=("debug", "info", "warning", "error")
+    )
+    add_zenoh_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    setup_logging(args.log_level)
+    try:
+        wire.check_device(args.device)
+    except wire.WireError as exc:
+        raise CliError(f"--device {args.device!r}: {str(exc).partition(':')[2].strip()}") from None
+    if not (math.isfinite(args.speed) and 0 < args.speed <= 1000):
+        raise CliError(f"--speed {args.speed}: must be in (0, 1000]")
+    try:
+        info = check_csv(args.file)
+    except FileNotFoundError:
+        raise CliError(f"{args.file}: no such file") from None
+    except IsADirectoryError:
+        raise CliError(f"{args.file}: is a directory") from None
+    except (CsvError, OSError) as exc:
+        raise CliError(str(exc)) from None
+    stop = threading.Event()
+    with open_session(args) as session, stop_on_signals(stop):
+        try:
+            counts = play(
+                session,
+                args.file,
+                args.device,
+                loop=args.loop,
+                speed=args.speed,
+                stop=stop,
+                info=info,
+            )
+        except (CsvError, OSError) as exc:  # the file changed or vanished while playing
+            raise CliError(str(exc)) from None
+    log.info(
+        "published %d samples (%d rejected, %d late, %d dropped)",
+        counts["published"],
+        counts["rejected"],
+        counts["late"],
+        counts["dropped"],
+    )
+    return 0
