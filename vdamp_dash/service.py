@@ -368,7 +368,7 @@ def _format(n: int) -> str:
 
 
 def json_floats(values: FloatArray) -> str:
-    """A JSON array of finite floats with 12 significant digits (relative error < 5e-13).
+    """A JSON array of finite floats with 12 significant digits (relative error < 5e-12).
 
     The caller guarantees the values are finite (``%g`` would write ``nan`` and ``inf``).
 
