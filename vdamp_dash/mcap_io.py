@@ -28,6 +28,7 @@ Times are integer nanoseconds: ``log_time`` is when the recorder received a mess
 from __future__ import annotations
 
 import errno
+import io
 import json
 import mmap
 import os
@@ -206,6 +207,8 @@ class RecordingWriter:
         fsync: bool = True,
         clock=time.monotonic,
     ) -> None:
+        if isinstance(output, io.RawIOBase):
+            output = io.BufferedWriter(output)
         self._out = output
         self._writer = Writer(
             output,
@@ -421,6 +424,8 @@ def _looks_like(head: bytes) -> str:
     try:
         text = head.decode("utf-8")
     except UnicodeDecodeError:
+        text = ""
+    if not text or not all(c.isprintable() or c in "\t\r\n" for c in text):
         return f"it starts with the bytes {head[:8].hex(' ')}"
     first = text.splitlines()[0][:40] if text.strip() else ""
     if text.lstrip().startswith(("{", "[")):

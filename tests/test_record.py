@@ -1,0 +1,537 @@
+"""Recording to MCAP: the writer, the reader, the Recorder over real Zenoh, crash safety, full disks.
+
+Files are checked with the ``mcap`` package's own readers (``make_reader``, and the sequential
+``NonSeekingReader`` for files without a summary) as well as with :mod:`vdamp_dash.mcap_io`.
+"""
+
+from __future__ import annotations
+
+import errno
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import zenoh
+from mcap.reader import NonSeekingReader, make_reader
+
+from tests.test_record_fixtures import T0, session_messages, write_session
+from vdamp_dash import cli, mcap_io, wire
+from vdamp_dash.recorder import Recorder, RecorderError, file_name, recordings_folder
+from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
+
+# --------------------------------------------------------------------------------------------
+# Helpers
+# --------------------------------------------------------------------------------------------
+
+
+def sample(seq: int, joints: int = 1, stamp: int | None = None) -> wire.Sample:
+    return wire.Sample(
+        seq=seq,
+        stamp_ns=T0 + seq * 1_000_000 if stamp is None else stamp,
+        position=[0.001 * seq] * joints,
+        velocity=[0.5 + 1e-3 * seq] * joints,
+        torque=[-1.25 - 1e-3 * seq] * joints,
+    )
+
+
+def standard_messages(path) -> list[tuple[str, bytes, int, int]]:
+    """(topic, data, log_time, publish_time) by the mcap package's reader, in file order."""
+    with open(path, "rb") as f:
+        return [
+            (ch.topic, m.data, m.log_time, m.publish_time)
+            for _, ch, m in make_reader(f).iter_messages(log_time_order=False)
+        ]
+
+
+def stream_messages(path) -> tuple[list[tuple[str, bytes, int]], str | None]:
+    """What mcap's sequential reader gets from a file that may end early, and how it ended."""
+    out, ended = [], None
+    with open(path, "rb") as f:
+        try:
+            for _, ch, m in NonSeekingReader(f).iter_messages(log_time_order=False):
+                out.append((ch.topic, m.data, m.log_time))
+        except Exception as exc:  # the standard reader stops where the file was cut
+            ended = type(exc).__name__
+    return out, ended
+
+
+def wait_until(predicate, timeout: float = 10.0, step: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step)
+    return predicate()
+
+
+@pytest.fixture(scope="module")
+def session_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "session.mcap"
+    s = session_messages(duration=2.0, joints=2, record_from=0.5)
+    write_session(path, s)
+    return path, s
+
+
+@pytest.fixture
+def peers():
+    """Two zenoh sessions on loopback, multicast off: (publisher side, recorder side)."""
+    ep = free_tcp_endpoint()
+    with zenoh.open(test_config(listen=ep)) as a, zenoh.open(test_config(connect=ep)) as b:
+        time.sleep(0.3)
+        yield a, b
+
+
+# --------------------------------------------------------------------------------------------
+# Writer and reader
+# --------------------------------------------------------------------------------------------
+
+
+def test_a_written_file_reads_back_with_the_standard_reader(session_file):
+    path, s = session_file
+    want = [(t, d, lt) for t, d, lt in s.messages]
+    got = standard_messages(path)
+    assert [(t, d, lt) for t, d, lt, _ in got] == want
+    with mcap_io.open_recording(path) as rec:
+        mine = [(m.topic, m.data, m.log_time, m.publish_time) for m in rec.messages()]
+        assert rec.intact and rec.problem is None
+        assert rec.message_count == len(want)
+        assert rec.devices == ["rig1"]
+    assert mine == got
+
+
+def test_channels_schemas_and_publish_times(session_file):
+    path, s = session_file
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == len(s.messages)
+        for ch in summary.channels.values():
+            device, kind = wire.parse_key(ch.topic)
+            schema = summary.schemas[ch.schema_id]
+            assert ch.message_encoding == "json"
+            assert schema.encoding == "jsonschema"
+            assert schema.name == wire.SCHEMA_NAMES[kind]
+            assert schema.data == wire.schema_bytes(kind)
+            assert ch.metadata == {"device": device, "kind": kind}
+        f.seek(0)
+        for _, _ch, m in make_reader(f).iter_messages():
+            obj = json.loads(m.data)
+            if "stamp_ns" in obj:
+                assert m.publish_time == obj["stamp_ns"]
+            else:
+                assert m.publish_time == m.log_time
+        f.seek(0)
+        meta = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
+    assert json.loads(meta[mcap_io.SESSION_METADATA]["estimator_state.rig1"]) == s.snapshot
+    assert json.loads(meta[mcap_io.SESSION_END_METADATA]["end_time_ns"]) > 0
+
+
+def test_chunks_are_closed_every_half_second_of_clock():
+    t = [0.0]
+    buf = io.BytesIO()
+    w = mcap_io.RecordingWriter(buf, clock=lambda: t[0], fsync=False)
+    w.start({})
+    for k in range(3000):  # 3 s at 1 kHz of a tiny message: far below the size limit
+        t[0] = k / 1000
+        w.write("vdamp/d/sample", sample(k).to_json(), T0 + k * 1_000_000)
+    w.finish()
+    buf.seek(0)
+    summary = make_reader(buf).get_summary()
+    spans = [(c.message_end_time - c.message_start_time) / 1e9 for c in summary.chunk_indexes]
+    assert len(spans) == 6
+    assert max(spans) <= 0.5
+
+
+def test_tick_closes_a_chunk_when_no_message_comes():
+    t = [0.0]
+    buf = io.BytesIO()
+    w = mcap_io.RecordingWriter(buf, clock=lambda: t[0], fsync=False)
+    w.start({})
+    w.write("vdamp/d/sample", sample(0).to_json(), T0)
+    size = len(buf.getvalue())
+    assert w.pending == 1 and w.due_in() == pytest.approx(0.5)
+    t[0] = 0.6
+    w.tick()
+    assert w.pending == 0 and len(buf.getvalue()) > size
+    with _bytes_file(buf.getvalue()) as rec:
+        assert rec.message_count == 1
+        assert "not closed properly" in rec.problem
+
+
+class _bytes_file:  # open_recording on bytes, through a temporary file
+    def __init__(self, data: bytes) -> None:
+        import tempfile
+
+        fd, self.path = tempfile.mkstemp(suffix=".mcap")
+        os.write(fd, data)
+        os.close(fd)
+
+    def __enter__(self):
+        self.rec = mcap_io.open_recording(self.path)
+        return self.rec
+
+    def __exit__(self, *exc):
+        self.rec.close()
+        os.unlink(self.path)
+
+
+def test_finish_writes_the_summary_exactly_once():
+    buf = io.BytesIO()
+    w = mcap_io.RecordingWriter(buf, fsync=False)
+    w.start({})
+    w.write("vdamp/d/sample", sample(0).to_json(), T0)
+    w.finish()
+    size = len(buf.getvalue())
+    w.finish()
+    assert len(buf.getvalue()) == size and w.finished
+    assert buf.getvalue().endswith(mcap_io.MAGIC)
+
+
+def test_stamp_of_reads_only_plain_integers():
+    assert mcap_io.stamp_of(b'{"v":1,"seq":3,"stamp_ns":12345,"x":1}') == 12345
+    assert mcap_io.stamp_of(b'{"stamp_ns" : 7}') == 7
+    assert mcap_io.stamp_of(b'{"stamp_ns":1.5e9}') is None
+    assert mcap_io.stamp_of(b'{"stamp_ns":"12"}') is None
+    assert mcap_io.stamp_of(b'{"seq":1}') is None
+    assert mcap_io.stamp_of(b'{"stamp_ns":' + b"9" * 25 + b"}") is None
+
+
+def test_file_names_and_folder(monkeypatch, tmp_path):
+    ns = 1_797_218_100_000_000_000  # 2026-12-14T03:15:00Z
+    assert file_name(ns, ["rig1"]) == "20261214T031500Z_rig1.mcap"
+    assert file_name(ns, []) == "20261214T031500Z_all.mcap"
+    assert file_name(ns, ["b", "a", "c", "d", "e"]) == "20261214T031500Z_a+b+c+2.mcap"
+    monkeypatch.delenv("VDAMP_RECORDINGS", raising=False)
+    assert recordings_folder() == "recordings"
+    monkeypatch.setenv("VDAMP_RECORDINGS", str(tmp_path))
+    assert recordings_folder() == str(tmp_path)
+    assert recordings_folder("x") == "x"
+
+
+# --------------------------------------------------------------------------------------------
+# Damaged files
+# --------------------------------------------------------------------------------------------
+
+
+def test_truncated_files_read_up_to_the_cut_with_a_clear_word(session_file, tmp_path):
+    path, s = session_file
+    data = path.read_bytes()
+    n = len(s.messages)
+    for frac in (0.0005, 0.003, 0.2, 0.5, 0.77, 0.999, 0.99999):
+        cut = max(1, int(len(data) * frac))
+        p = tmp_path / f"cut{cut}.mcap"
+        p.write_bytes(data[:cut])
+        try:
+            rec = mcap_io.open_recording(p)
+        except mcap_io.RecordingError as exc:
+            assert "nothing could be recovered" in str(exc) or "cut before" in str(exc)
+            continue
+        with rec:
+            msgs = list(rec.messages())
+            assert len(msgs) == rec.message_count <= n
+            assert [(m.topic, m.data) for m in msgs] == [
+                (t, d) for t, d, _ in s.messages[: len(msgs)]
+            ]
+            assert rec.problem
+            if rec.message_count < n:
+                assert "not closed properly" in rec.problem
+                if rec.message_count:
+                    assert f"read {rec.message_count:,} messages" in rec.problem
+        std, _ = stream_messages(p)
+        assert [(t, d) for t, d, _ in std] == [(m.topic, m.data) for m in msgs][: len(std)]
+
+
+def test_flipped_bytes_never_raise_anything_but_a_recording_error(session_file, tmp_path):
+    import random
+
+    path, s = session_file
+    data = bytearray(path.read_bytes())
+    rnd = random.Random(5)
+    good = {(t, d) for t, d, _ in s.messages}
+    for trial in range(25):
+        bad = bytearray(data)
+        for _ in range(rnd.choice((1, 3, 20))):
+            bad[rnd.randrange(len(bad))] ^= 1 << rnd.randrange(8)
+        p = tmp_path / f"flip{trial}.mcap"
+        p.write_bytes(bytes(bad))
+        try:
+            with mcap_io.open_recording(p) as rec:
+                msgs = list(rec.messages())
+        except mcap_io.RecordingError as exc:
+            assert str(exc).startswith(p.name)
+            continue
+        # what is read is what was recorded (CRCs catch damaged chunks), or named a problem
+        wrong = [m for m in msgs if (m.topic, m.data) not in good]
+        assert not wrong or rec.problem
+
+
+def test_a_damaged_chunk_is_skipped_and_named(session_file, tmp_path):
+    path, s = session_file
+    with mcap_io.open_recording(path) as rec:
+        chunk = rec.chunks[2]
+        lost = sum(chunk.counts.values())
+    data = bytearray(path.read_bytes())
+    data[chunk.data_offset + chunk.data_length // 2] ^= 0xFF
+    p = tmp_path / "damaged.mcap"
+    p.write_bytes(bytes(data))
+    with mcap_io.open_recording(p) as rec:
+        assert rec.message_count == len(s.messages) - lost
+        assert "1 damaged chunk" in rec.problem and f"{lost:,} messages" in rec.problem
+        assert len(list(rec.messages())) == rec.message_count
+
+
+@pytest.mark.parametrize(
+    "content, word",
+    [
+        (b"", "empty"),
+        (b"t,velocity,torque\n0,1,2\n", "CSV"),
+        (b"hello world\n", "text"),
+        (b'{"v":1}', "JSON"),
+        (b"\x89MCA", "cut before"),
+        (b"\x00\x01\x02\x03\x04\x05\x06\x07\x08", "bytes"),
+    ],
+)
+def test_not_mcap_files_get_a_clear_error(tmp_path, content, word):
+    p = tmp_path / "x.mcap"
+    p.write_bytes(content)
+    with pytest.raises(mcap_io.RecordingError, match=word):
+        mcap_io.open_recording(p)
+
+
+def test_missing_file_and_folder(tmp_path):
+    with pytest.raises(mcap_io.RecordingError, match="no such file"):
+        mcap_io.open_recording(tmp_path / "nope.mcap")
+    with pytest.raises(mcap_io.RecordingError, match="folder"):
+        mcap_io.open_recording(tmp_path)
+
+
+def test_repair_writes_a_copy_every_reader_opens(session_file, tmp_path):
+    path, s = session_file
+    data = path.read_bytes()
+    p = tmp_path / "crashed.mcap"
+    p.write_bytes(data[: int(len(data) * 0.6)])
+    out, rec = mcap_io.repair(p)
+    assert out == str(tmp_path / "crashed.repaired.mcap")
+    got = standard_messages(out)
+    assert len(got) == rec.message_count > 0
+    assert [(t, d) for t, d, _, _ in got] == [(t, d) for t, d, _ in s.messages[: len(got)]]
+    with mcap_io.open_recording(out) as fixed:
+        assert fixed.intact
+        assert fixed.session["estimator_state"]["rig1"] == s.snapshot
+        assert any(name == mcap_io.REPAIR_METADATA for name, _ in fixed.metadata)
+    with pytest.raises(mcap_io.RecordingError, match="already exists"):
+        mcap_io.repair(p)
+
+
+def test_record_repair_command(session_file, tmp_path, capsys):
+    path, _ = session_file
+    data = path.read_bytes()
+    p = tmp_path / "crashed.mcap"
+    p.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "fixed.mcap"
+    assert cli.main(["record", "--repair", str(p), "-o", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "not closed properly" in err and "wrote" in err
+    assert standard_messages(out)
+
+
+# --------------------------------------------------------------------------------------------
+# The Recorder over real Zenoh
+# --------------------------------------------------------------------------------------------
+
+
+def publish_kinds(session: zenoh.Session, device: str, n: int) -> list[tuple[str, bytes]]:
+    sent = []
+    ref = wire.Reference("constant", {"value": 3.0})
+    cfg = wire.Config({"lambda_min": 0.9})
+    pubs = {}
+    for k in range(n):
+        items = [(wire.sample_key(device), sample(k).to_json())]
+        if k == 3:
+            items.append((wire.reference_key(device), ref.to_json()))
+        if k == 5:
+            items.append((wire.config_key(device), cfg.to_json()))
+        for key, data in items:
+            pub = pubs.get(key) or pubs.setdefault(
+                key,
+                session.declare_publisher(
+                    key,
+                    encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                ),
+            )
+            pub.put(data)
+            sent.append((key, data))
+    return sent
+
+
+def test_recorder_records_what_is_published_with_the_state_snapshot(peers, tmp_path):
+    pub_s, rec_s = peers
+    state = {"seq": 41, "params": {"lambda_min": 0.95, "order": 2}, "config_rev": 2,
+             "weights": [[2.0, 0.1]], "covariance": [[[1.0, 0.0], [0.0, 1.0]]],
+             "sigma": [0.5], "last_v": [0.2]}  # fmt: skip
+
+    def answer(query: zenoh.Query) -> None:
+        query.reply("vdamp/rig1/estimator/state", json.dumps(state).encode())
+
+    queryable = pub_s.declare_queryable("vdamp/rig1/estimator/state", answer)
+    time.sleep(0.3)
+    with Recorder(rec_s, tmp_path, state_timeout_s=2.0) as rec:
+        path = rec.path
+        assert os.path.basename(path).endswith("_rig1.mcap")
+        sent = publish_kinds(pub_s, "rig1", 300)
+        assert wait_until(lambda: rec.stats.messages >= len(sent))
+        stats = rec.stats
+        assert stats.recording and stats.dropped == 0 and stats.duration_s > 0
+    queryable.undeclare()
+    final = rec.stats
+    assert not final.recording and final.messages == len(sent) and final.error is None
+    assert final.bytes == os.path.getsize(path)
+    got = standard_messages(path)
+    assert [(t, d) for t, d, _, _ in got] == sent
+    assert all(lt <= time.time_ns() and lt > T0 for _, _, lt, _ in got)
+    with mcap_io.open_recording(path) as r:
+        assert r.intact
+        assert r.session["estimator_state"] == {"rig1": state}
+        assert r.session["estimator_params"]["rig1"] == state["params"]
+        assert r.session["devices"] == ["rig1"]
+        assert r.session["reference"]["rig1"] == {"v": 1, "profile": "constant", "value": 3.0}
+        assert r.session["version"] and r.session["host"] and r.session["start_time_ns"] > 0
+        assert r.counts[wire.config_key("rig1")] == 1
+
+
+def test_recorder_without_a_state_service_records_without_it(peers, tmp_path):
+    pub_s, rec_s = peers
+    rec = Recorder(rec_s, tmp_path, devices=["rig2"], state_timeout_s=0.3)
+    path = rec.start()
+    with pytest.raises(RecorderError, match="already started"):
+        rec.start()
+    sent = publish_kinds(pub_s, "rig2", 50)
+    publish_kinds(pub_s, "other", 20)  # not recorded: another device
+    assert wait_until(lambda: rec.stats.messages >= len(sent))
+    time.sleep(0.2)
+    stats = rec.stop()
+    assert rec.stop() is stats  # once only
+    assert stats.counts.keys() == {t for t, _ in sent}
+    with mcap_io.open_recording(path) as r:
+        assert "estimator_state" not in r.session
+        assert r.devices == ["rig2"]
+
+
+class FullDisk:
+    """A binary file that takes ``room`` bytes, then raises ENOSPC (a fault injection)."""
+
+    def __init__(self, path: str, room: int) -> None:
+        self.f = open(path, "wb")
+        self.room = room
+
+    def write(self, b) -> int:
+        n = len(b)
+        if n > self.room:
+            self.f.write(bytes(b[: self.room]))
+            self.f.flush()
+            self.room = 0
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.room -= n
+        return self.f.write(b)
+
+    def tell(self) -> int:
+        return self.f.tell()
+
+    def flush(self) -> None:
+        self.f.flush()
+
+    def fileno(self) -> int:
+        return self.f.fileno()
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(peers, tmp_path):
+    pub_s, rec_s = peers
+    errors = []
+    holder = {}
+
+    def opener(path: str):
+        holder["f"] = FullDisk(path, room=20_000)
+        return holder["f"]
+
+    rec = Recorder(rec_s, tmp_path, opener=opener, state_timeout_s=0, chunk_interval_s=0.05,
+                   on_error=errors.append)  # fmt: skip
+    path = rec.start()
+    for k in range(3000):
+        pub_s.put(wire.sample_key("rig1"), sample(k).to_json())
+        if k % 100 == 0:
+            time.sleep(0.02)
+        if rec.error:
+            break
+    assert wait_until(lambda: rec.error is not None)
+    assert "disk is full" in rec.error and path in rec.error
+    assert errors == [rec.error]
+    stats = rec.stop()
+    assert stats.error == rec.error and not stats.recording
+    pub_s.put(wire.sample_key("rig1"), sample(0).to_json())  # the host process is fine
+    with mcap_io.open_recording(path) as r:
+        assert 0 < r.message_count < 3000
+        assert "not closed properly" in r.problem
+        msgs = list(r.messages())
+        assert [json.loads(m.data)["seq"] for m in msgs] == list(range(len(msgs)))
+
+
+def test_an_unwritable_folder_is_a_clear_error(peers, tmp_path):
+    _, rec_s = peers
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(RecorderError, match="file"):
+        Recorder(rec_s, blocker / "sub", state_timeout_s=0).start()
+
+
+# --------------------------------------------------------------------------------------------
+# vdamp record, killed with SIGKILL
+# --------------------------------------------------------------------------------------------
+
+
+def test_a_killed_recorder_leaves_a_file_readable_to_within_a_second(tmp_path):
+    ep = free_tcp_endpoint()
+    out = tmp_path / "killed.mcap"
+    with zenoh.open(test_config(listen=ep)) as session:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "vdamp_dash.cli", "record", "-o", str(out), "--connect", ep,
+             "--no-multicast", "--listen", "tcp/127.0.0.1:0", "--state-timeout", "0", "--quiet"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )  # fmt: skip
+        try:
+            assert wait_until(lambda: out.exists() and out.stat().st_size > 0, timeout=30)
+            time.sleep(0.5)  # let its subscriber reach us
+            pub = session.declare_publisher(wire.sample_key("rig1"))
+            start = time.monotonic()
+            k = 0
+            while time.monotonic() - start < 2.5:  # about 1 kHz
+                pub.put(sample(k).to_json())
+                k += 1
+                if k % 10 == 0:
+                    time.sleep(0.01)
+            kill_ns = time.time_ns()
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    msgs, ended = stream_messages(out)
+    assert msgs, "the standard reader reads the killed file"
+    assert kill_ns - msgs[-1][2] <= 1_000_000_000
+    seqs = [json.loads(d)["seq"] for t, d, _ in msgs if t == wire.sample_key("rig1")]
+    assert any(t.endswith("/status") for t, _, _ in msgs)  # vdamp record's own status
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    with mcap_io.open_recording(out) as rec:
+        assert rec.message_count >= len(msgs)
+        assert "not closed properly" in rec.problem
+        assert rec.session["format"] == mcap_io.SESSION_FORMAT
