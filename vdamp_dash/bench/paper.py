@@ -137,11 +137,13 @@ def print_table(exps: list[dict], fr: dict, file=None) -> None:
                 f"{row['median']:7.2f}% {row['p95']:7.2f}% {row['max']:8.1f}%{nan}"
             )
         p(f"{e['name']:<10} {'paper (real rig)':<38} {paper['nrmse']:11.2f}%   {paper['damping']}")
-        p(
-            f"{'':<10} trend line of torque vs velocity: D = {e['trend_slope']:.3f} Nms/rad, "
-            f"NRMSE {e['trend_nrmse']:.2f}% (paper: 3.02, 2.74%); "
-            f"producible samples {100 * e['producible_fraction']:.0f}%"
-        )
+        if e["name"] == "constant":
+            p(
+                f"{'':<10} trend line of torque vs velocity (Fig. 5): "
+                f"D = {e['trend_slope']:.3f} Nms/rad, NRMSE {e['trend_nrmse']:.2f}% "
+                "(paper: 3.02, 2.74%)"
+            )
+        p(f"{'':<10} samples where the rig can produce D_ref: {100 * e['producible_fraction']:.0f}%")
         p("")
     fit = fr["fit"]
     p("Table I analogue (batch LS of eq. 23 on constant-force runs)")
