@@ -314,6 +314,8 @@ class DevicePublisher:
             if payload is not None:
                 return payload
         # Slow path: the wire module validates everything and names the offending field.
+        if J == 1:  # scalars are fine for one joint
+            given = {k: [v] if _scalar(v) else v for k, v in given.items()}
         if "boot" not in others and self._boot_json:
             others["boot"] = self.boot
         clash = sorted(set(others) & _SAMPLE_FIELDS)
@@ -457,6 +459,12 @@ class DevicePublisher:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _scalar(x: Any) -> bool:
+    return isinstance(x, int | float | np.number | np.bool_) or (
+        isinstance(x, np.ndarray) and x.ndim == 0
+    )
 
 
 def _plain(text: str) -> bool:
