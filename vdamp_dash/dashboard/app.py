@@ -1,0 +1,809 @@
+"""``vdamp dash``: the live web dashboard (viser), subscribed to whatever publishes on ``vdamp/**``.
+
+:class:`Dashboard` is the whole dashboard on a Zenoh session it is given (``vdamp demo`` hosts
+one next to the simulator and the estimator). Threads:
+
+- Zenoh fills a ring channel; the ingest thread (:class:`~vdamp_dash.dashboard.feed.Feed`)
+  decodes it into the :class:`~vdamp_dash.dashboard.model.DashboardModel`;
+- the refresh thread, :data:`REFRESH_HZ` times a second, cuts the selected device and joint's
+  window out of the model, decimates it and assigns every chart's data in one
+  ``server.atomic()`` block; it also turns the 3D link, and about four times a second rewrites
+  the readouts, the status and the banner;
+- viser's callbacks validate what the controls ask for with :mod:`vdamp_dash.wire` (an invalid
+  value is shown to the tab that typed it, in a notification, and never sent) and hand the
+  payload to the :class:`~vdamp_dash.dashboard.feed.Outbox`'s sender thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import json
+import logging
+import math
+import signal
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import viser
+import zenoh
+
+import sim
+from vdamp_dash import wire
+from vdamp_dash.dashboard import charts
+from vdamp_dash.dashboard.feed import Feed, Outbox
+from vdamp_dash.dashboard.gui import (
+    PROFILE_HELP,
+    Gui,
+    banner_html,
+    build_gui,
+)
+from vdamp_dash.dashboard.model import DashboardModel, clamp_window
+from vdamp_dash.dashboard.scene import VpdaScene, build_scene
+from vdamp_dash.errors import CliError
+
+HELP = "the live web dashboard: charts, 3D view and controls of the devices on Zenoh"
+
+log = logging.getLogger("vdamp.dash")
+
+#: chart refreshes per second
+REFRESH_HZ = 25.0
+#: points per chart series at most
+MAX_POINTS = 2000
+#: slow readouts (text, status, banner, device list) per second
+SLOW_HZ = 4.0
+#: no sample (estimate) for this long (s): the banner says so
+STALE_S = 1.0
+#: after a control changed, statuses do not overwrite it for this long (s)
+TOUCH_HOLD_S = 3.0
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8080
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Raise :class:`CliError` if ``host:port`` cannot be bound (another server has it)."""
+    if port == 0:
+        return
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise CliError(f"--host {host}: {exc.strerror}") from None
+    family, _, _, _, addr = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(addr)
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise CliError(
+                    f"port {port} on {host} is already in use (another dashboard?); "
+                    "choose another with --port N, or --port 0 for any free port"
+                ) from None
+            raise CliError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
+
+
+@dataclass
+class Selection:
+    """What the charts show; shared by every tab, changed from GUI callbacks."""
+
+    device: str | None = None
+    joint: int = 0
+    window_s: float = 10.0
+    paused: bool = False
+
+
+def _fmt(x: float, spec: str = ".3g", unit: str = "") -> str:
+    if x is None or not math.isfinite(x):
+        return "–"
+    return f"{x:{spec}}{unit}"
+
+
+class Dashboard:
+    """The dashboard on an open Zenoh session: a viser server, its page and threads.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        Open session (owned by the caller, closed after :meth:`close`).
+    host, port : str, int
+        Where the web server listens; ``port=0`` picks a free port. A port in use raises
+        :class:`CliError`.
+    refresh_hz : float
+        Chart refreshes per second.
+    max_points : int
+        Points per chart series at most (min/max decimation above).
+    window_s : float
+        Initial window, s.
+    title : str
+        Shown in the control panel's title.
+    recordings : path, optional
+        The recordings folder of the Record button and the session browser.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        *,
+        host: str = DEFAULT_HOST,
+        port: int = DEFAULT_PORT,
+        refresh_hz: float = REFRESH_HZ,
+        max_points: int = MAX_POINTS,
+        window_s: float = 10.0,
+        title: str = "vdamp",
+        recordings: str | None = None,
+    ) -> None:
+        check_port_free(host, port)
+        self.session = session
+        self.refresh_hz = float(refresh_hz)
+        self.max_points = int(max_points)
+        self.model = DashboardModel()
+        self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+        if port and self.server.get_port() != port:  # lost a race for the port
+            self.server.stop()
+            raise CliError(f"port {port} on {host} was taken while starting; try again")
+        self.host = host
+        self.scene: VpdaScene = build_scene(self.server)
+        self.gui: Gui = build_gui(self.server, title)
+        self._sel = Selection(window_s=clamp_window(window_s))
+        self.gui.window.value = self._sel.window_s
+        self._sel_lock = threading.Lock()
+        self._touched: dict[str, float] = {}
+        self._last_valid: dict[str, Any] = {}
+        self._stop = threading.Event()
+        self.outbox = Outbox(session).start()
+        self.feed = Feed(session, self.model)
+        self._connect()
+        self.recording = None
+        if _recorder_available():
+            from vdamp_dash.dashboard.recording import RecordingControls
+
+            self.recording = RecordingControls(self, recordings)
+        self._refresh = threading.Thread(
+            target=self._refresh_loop, name="vdamp-dash-refresh", daemon=True
+        )
+        #: chart refreshes sent so far
+        self.refreshes = 0
+        self._chart_order = 2
+
+    # ---------------------------------------------------------------- lifecycle
+    @property
+    def url(self) -> str:
+        host = self.host if self.host not in ("0.0.0.0", "::") else "127.0.0.1"
+        if ":" in host:
+            host = f"[{host}]"
+        return f"http://{host}:{self.server.get_port()}"
+
+    def start(self) -> Dashboard:
+        self.feed.start()
+        self._refresh.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._refresh.is_alive():
+            self._refresh.join(timeout=3.0)
+        if self.recording is not None:
+            self.recording.close()
+        self.feed.close()
+        self.outbox.close()
+        self.server.stop()
+
+    def __enter__(self) -> Dashboard:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def selection(self) -> Selection:
+        with self._sel_lock:
+            return Selection(**self._sel.__dict__)
+
+    # ---------------------------------------------------------------- callbacks
+    def _connect(self) -> None:
+        g = self.gui
+
+        @g.device.on_update
+        def _(event: viser.GuiEvent) -> None:
+            name = g.device.value
+            with self._sel_lock:
+                self._sel.device = name if name in self.model.device_names() else None
+            self._sync_joints()
+
+        @g.joint.on_update
+        def _(event: viser.GuiEvent) -> None:
+            with self._sel_lock:
+                self._sel.joint = int(g.joint.value) if g.joint.value.isdigit() else 0
+
+        @g.window.on_update
+        def _(event: viser.GuiEvent) -> None:
+            value = clamp_window(float(g.window.value))
+            with self._sel_lock:
+                self._sel.window_s = value
+
+        @g.pause.on_click
+        def _(event: viser.GuiEvent) -> None:
+            with self._sel_lock:
+                self._sel.paused = not self._sel.paused
+                paused = self._sel.paused
+            g.pause.label = "Resume" if paused else "Pause"
+            g.pause.icon = viser.Icon.PLAYER_PLAY if paused else viser.Icon.PLAYER_PAUSE
+
+        # damping reference: every control sends the whole reference
+        @g.profile.on_update
+        def _(event: viser.GuiEvent) -> None:
+            self._show_profile(g.profile.value)
+            if event.client is not None:
+                self.send_reference(event)
+
+        for params in g.profile_params.values():
+            for handle in params.values():
+                handle.on_update(self._on_reference_control)
+        g.only_joint.on_update(self._on_reference_control)
+
+        # simulator excitation
+        for handle in (g.hold, g.excitation_kind, g.amplitude, g.frequency):
+            handle.on_update(self._on_excitation_control)
+
+        # estimator: each control sends its own parameter
+        g.variant.on_update(lambda e: self._on_config_control(e, "variant"))
+        for name, handle in g.estimator.items():
+            handle.on_update(lambda e, name=name: self._on_config_control(e, name))
+        for name, handle in g.estimator_log.items():
+            handle.on_update(lambda e, name=name: self._on_config_control(e, name))
+
+        @g.reset.on_click
+        def _(event: viser.GuiEvent) -> None:
+            self._send(event, "config", "Reset not sent", lambda: wire.Config({}, reset=True))
+
+    def _show_profile(self, profile: str) -> None:
+        g = self.gui
+        with self.server.atomic():
+            for name, params in g.profile_params.items():
+                for handle in params.values():
+                    handle.visible = name == profile
+            g.profile_help.content = PROFILE_HELP.get(profile, "")
+
+    def _on_reference_control(self, event: viser.GuiEvent) -> None:
+        if event.client is None:  # set by the program (a status), not by a user
+            return
+        owner = next(
+            (p for p, params in self.gui.profile_params.items() if event.target in params.values()),
+            None,
+        )
+        if owner is None or owner == self.gui.profile.value:
+            self.send_reference(event)
+
+    def _on_excitation_control(self, event: viser.GuiEvent) -> None:
+        if event.client is not None:
+            self.send_excitation(event)
+
+    def _on_config_control(self, event: viser.GuiEvent, name: str) -> None:
+        if event.client is not None:
+            self.send_config(event, name)
+
+    # ---------------------------------------------------------------- what the controls send
+    def _device_for(self, event: viser.GuiEvent | None, what: str) -> str | None:
+        device = self.selection().device
+        if device is None:
+            self._notify(event, f"{what} not sent", "No device is selected (none publishes yet).")
+        return device
+
+    def _notify(self, event: viser.GuiEvent | None, title: str, body: str) -> None:
+        log.warning("%s: %s", title, body)
+        client = event.client if event is not None else None
+        if client is not None:
+            client.add_notification(title, body, color="red", auto_close_seconds=8.0)
+
+    def _send(self, event: viser.GuiEvent | None, kind: str, what: str, make) -> bool:
+        """Build a message with ``make()``; on WireError/ValueError notify and send nothing."""
+        device = self._device_for(event, what.split(" not")[0])
+        if device is None:
+            return False
+        try:
+            message = make()
+            if kind == "excitation":
+                key, payload = message
+            else:
+                key, payload = wire.key(kind, device), wire.encode(message)
+        except (wire.WireError, ValueError) as exc:
+            self._notify(event, what, str(exc))
+            return False
+        if kind == "excitation":
+            key = f"{wire.PREFIX}/{device}/sim/excitation"
+        self.outbox.put(key, payload)
+        self._touched[kind] = time.monotonic()
+        return True
+
+    def reference_from_controls(self) -> wire.Reference:
+        """The reference the controls describe (raises WireError / ValueError if invalid)."""
+        g = self.gui
+        profile = g.profile.value
+        params: dict[str, Any] = {}
+        for name, handle in g.profile_params[profile].items():
+            if name == "values":
+                params[name] = _parse_values(handle.value)
+            else:
+                params[name] = float(handle.value)
+        joint = None
+        dev = self.model.devices.get(self.selection().device or "")
+        if g.only_joint.value and dev is not None and dev.joints > 1:
+            joint = self.selection().joint
+        return wire.Reference(profile, params, joint)
+
+    def send_reference(self, event: viser.GuiEvent | None = None) -> bool:
+        return self._send(event, "reference", "Reference not sent", self.reference_from_controls)
+
+    def _current_excitation(self) -> dict[str, Any]:
+        device = self.selection().device
+        status = self.model.status_of(device).get("sim") if device else None
+        current = status.status.extra.get("excitation") if status is not None else None
+        return dict(current) if isinstance(current, dict) else sim.Excitation().to_dict()
+
+    def excitation_from_controls(self) -> dict[str, Any]:
+        """The excitation change the controls describe, validated against the current one."""
+        g = self.gui
+        current = self._current_excitation()
+        freq = float(g.frequency.value)
+        change: dict[str, Any] = {"amplitude": float(g.amplitude.value)}
+        kind = "hold" if g.hold.value else g.excitation_kind.value
+        change["kind"] = kind
+        if kind == "sine":
+            change["frequency"] = freq
+        elif kind in ("manual", "chirp"):
+            change["f_max"] = freq
+            change["f_min"] = min(float(current.get("f_min", 0.2)), freq)
+        sim.Excitation.from_dict({**current, **change})  # ValueError naming the field
+        return change
+
+    def send_excitation(self, event: viser.GuiEvent | None = None) -> bool:
+        def make() -> tuple[str, bytes]:
+            change = self.excitation_from_controls()
+            payload = json.dumps({"v": wire.WIRE_VERSION, **change}, separators=(",", ":"))
+            return "", payload.encode()
+
+        return self._send(event, "excitation", "Excitation not sent", make)
+
+    def config_value(self, name: str) -> Any:
+        """The value of estimator parameter ``name`` on its control."""
+        g = self.gui
+        if name == "variant":
+            return g.variant.value
+        if name in g.estimator_log:
+            return float(10.0 ** float(g.estimator_log[name].value))
+        value = g.estimator[name].value
+        return int(round(value)) if name == "order" else float(value)
+
+    def send_config(self, event: viser.GuiEvent | None, name: str) -> bool:
+        ok = self._send(
+            event,
+            "config",
+            f"{name} not sent",
+            lambda: wire.Config({name: self.config_value(name)}),
+        )
+        if ok:
+            self._last_valid[name] = self._control_of(name).value
+        elif name in self._last_valid:  # put the control back where it was valid
+            self._control_of(name).value = self._last_valid[name]
+        self._update_estimator_note()
+        return ok
+
+    def _control_of(self, name: str) -> viser.GuiInputHandle:
+        g = self.gui
+        if name == "variant":
+            return g.variant
+        return g.estimator_log.get(name) or g.estimator[name]
+
+    def _update_estimator_note(self) -> None:
+        rho, p0 = self.config_value("rho"), self.config_value("p0")
+        self.gui.estimator_note.content = f"ρ = {rho:.3g} · P(0) = {p0:.3g} I"
+
+    # ---------------------------------------------------------------- refresh
+    def _refresh_loop(self) -> None:
+        period = 1.0 / self.refresh_hz
+        next_tick = time.monotonic()
+        next_slow = next_tick
+        last_key: tuple | None = None
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                last_key = self._refresh_charts(last_key)
+                if now >= next_slow:
+                    next_slow = now + 1.0 / SLOW_HZ
+                    self._refresh_slow(now)
+            except Exception:  # never let one bad refresh stop the page
+                log.exception("refresh failed")
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay < -period:  # fell behind: do not try to catch up in a burst
+                next_tick = time.monotonic()
+                delay = 0.0
+            self._stop.wait(max(0.0, delay))
+
+    def _refresh_charts(self, last_key: tuple | None) -> tuple | None:
+        if not self.server.get_clients():  # nobody looks: a tab that connects gets the next one
+            return None
+        sel = self.selection()
+        with self.model.lock:
+            dev = self.model.devices.get(sel.device) if sel.device else None
+            if dev is None:
+                return last_key
+            joint = min(sel.joint, dev.joints - 1)
+            key = (sel.device, joint, sel.window_s, dev.samples.total, dev.estimates.total)
+            if key == last_key:
+                return last_key
+            win = dev.window(joint, sel.window_s, self.max_points)
+        r = win.readouts
+        self.scene.update(r.position, r.normal_force, r.damping)
+        if sel.paused:
+            return key
+        data = charts.chart_data(win)
+        order = len(data["weights"]) - 1
+        with self.server.atomic():
+            if order != self._chart_order:
+                self.gui.charts["weights"].series = (
+                    self.gui.charts["weights"].series[0],
+                    *charts.coefficient_series(order),
+                )
+                self._chart_order = order
+            for name, arrays in data.items():
+                self.gui.charts[name].data = arrays
+        self.refreshes += 1
+        return key
+
+    def _refresh_slow(self, now: float) -> None:
+        self._sync_devices()
+        sel = self.selection()
+        g = self.gui
+        with self.model.lock:
+            dev = self.model.devices.get(sel.device) if sel.device else None
+            statuses = self.model.status_of(sel.device) if sel.device else {}
+            info = readouts = None
+            if dev is not None:
+                readouts = dev.readouts(min(sel.joint, dev.joints - 1), sel.window_s)
+                info = {
+                    "joints": dev.joints,
+                    "rate": dev.rate_hz(),
+                    "latency": dev.latency_ms,
+                    "counts": dict(dev.counts),
+                    "sample_age": None if dev.last_sample_at is None else now - dev.last_sample_at,
+                    "estimate_age": None
+                    if dev.last_estimate_at is None
+                    else now - dev.last_estimate_at,
+                }
+            rejected, last_error = self.model.rejected, self.model.last_error
+        with self.server.atomic():
+            self._update_banner(sel, info, statuses)
+            g.excitation_folder.visible = "sim" in statuses
+            g.only_joint.visible = info is not None and info["joints"] > 1
+            if readouts is not None:
+                g.readouts.content = _readouts_md(readouts, sel, info)
+            g.status.content = _status_md(info, statuses, rejected, last_error)
+        self._sync_controls(statuses, now)
+        if self.recording is not None:
+            self.recording.refresh()
+
+    def _update_banner(self, sel: Selection, info: dict | None, statuses: dict) -> None:
+        g = self.gui
+        level, text = None, ""
+        names = self.model.device_names()
+        if not names:
+            level, text = (
+                "error",
+                (
+                    "<b>No device is publishing on vdamp/**.</b> Start one (<code>vdamp sim</code>), "
+                    "or run <code>vdamp demo</code>."
+                ),
+            )
+        elif info is None:
+            level, text = (
+                "warning",
+                f"<b>{sel.device or 'The device'}</b> has not sent a sample yet.",
+            )
+        elif info["sample_age"] is None or info["sample_age"] > STALE_S:
+            level, text = (
+                "error",
+                (
+                    f"<b>No sample from {sel.device}</b> for {info['sample_age']:.1f} s: "
+                    "is the device still running?"
+                ),
+            )
+        elif info["estimate_age"] is None or info["estimate_age"] > STALE_S:
+            age = info["estimate_age"]
+            since = "yet" if age is None else f"for {age:.1f} s"
+            level, text = (
+                "warning",
+                (
+                    f"<b>No estimator answers for {sel.device}</b> (no estimate {since}). "
+                    "Start one: <code>vdamp estimator</code>."
+                ),
+            )
+        if sel.paused:
+            note = "<b>Paused</b>: the charts are frozen; data keep arriving. Press Resume."
+            text = f"{text}<br>{note}" if text else note
+            level = level or "info"
+        if level is None:
+            g.banner.visible = False
+        else:
+            g.banner.content = banner_html(level, text)
+            g.banner.visible = True
+
+    def _sync_devices(self) -> None:
+        names = self.model.device_names()
+        g = self.gui
+        options = tuple(names) if names else ("—",)
+        if tuple(g.device.options) != options:
+            g.device.options = options
+        with self._sel_lock:
+            current = self._sel.device
+        if current not in names and names:
+            g.device.value = names[0]  # fires the callback, which selects it
+            with self._sel_lock:
+                self._sel.device = names[0]
+        g.device.visible = len(names) > 1 or not names
+        self._sync_joints()
+
+    def _sync_joints(self) -> None:
+        g = self.gui
+        sel = self.selection()
+        dev = self.model.devices.get(sel.device or "")
+        joints = dev.joints if dev is not None else 1
+        options = tuple(str(j) for j in range(joints))
+        if tuple(g.joint.options) != options:
+            g.joint.options = options
+            if sel.joint >= joints:
+                g.joint.value = "0"
+                with self._sel_lock:
+                    self._sel.joint = 0
+        g.joint.visible = joints > 1
+
+    def _sync_controls(self, statuses: dict, now: float) -> None:
+        """Show on the controls what the services say they use (unless a user just changed it)."""
+        sim_status = statuses.get("sim")
+        if sim_status is not None:
+            extra = sim_status.status.extra
+            ref = extra.get("reference")
+            if isinstance(ref, dict) and now - self._touched.get("reference", -1e9) > TOUCH_HOLD_S:
+                self._set_reference_controls(ref)
+            exc = extra.get("excitation")
+            if isinstance(exc, dict) and now - self._touched.get("excitation", -1e9) > TOUCH_HOLD_S:
+                self._set_excitation_controls(exc)
+        est_status = statuses.get("estimator")
+        if est_status is not None and est_status.status.params is not None:
+            if now - self._touched.get("config", -1e9) > TOUCH_HOLD_S:
+                self._set_config_controls(est_status.status.params)
+
+    def _set_reference_controls(self, ref: dict) -> None:
+        g = self.gui
+        profile = ref.get("profile")
+        if profile not in g.profile_params:
+            return
+        with self.server.atomic():
+            if g.profile.value != profile:
+                g.profile.value = profile
+            for name, handle in g.profile_params[profile].items():
+                value = ref.get(name, wire.EQ31_DEFAULTS.get(name) if profile == "eq31" else None)
+                if value is None:
+                    continue
+                if name == "values":
+                    text = ", ".join(f"{v:g}" for v in value)
+                    if _parse_values(handle.value) != tuple(float(v) for v in value):
+                        handle.value = text
+                elif isinstance(value, int | float) and abs(handle.value - value) > 1e-9:
+                    handle.value = _clip_to(handle, float(value))
+
+    def _set_excitation_controls(self, exc: dict) -> None:
+        g = self.gui
+        kind = exc.get("kind")
+        with self.server.atomic():
+            if (kind == "hold") != g.hold.value:
+                g.hold.value = kind == "hold"
+            if kind in ("manual", "sine", "chirp") and g.excitation_kind.value != kind:
+                g.excitation_kind.value = kind
+            amp = exc.get("amplitude")
+            if isinstance(amp, int | float) and abs(g.amplitude.value - amp) > 1e-9:
+                g.amplitude.value = _clip_to(g.amplitude, float(amp))
+            kind = kind if kind != "hold" else g.excitation_kind.value
+            freq = exc.get("frequency" if kind == "sine" else "f_max")
+            if isinstance(freq, int | float) and abs(g.frequency.value - freq) > 1e-9:
+                g.frequency.value = _clip_to(g.frequency, float(freq))
+
+    def _set_config_controls(self, params: Any) -> None:
+        g = self.gui
+        with self.server.atomic():
+            variant = params.get("variant")
+            if variant in wire.VARIANTS and g.variant.value != variant:
+                g.variant.value = variant
+            for name, handle in g.estimator.items():
+                value = params.get(name)
+                if isinstance(value, int | float) and abs(handle.value - value) > 1e-12:
+                    handle.value = _clip_to(handle, float(value))
+            for name, handle in g.estimator_log.items():
+                value = params.get(name)
+                if isinstance(value, int | float) and value > 0:
+                    exp = math.log10(value)
+                    if abs(handle.value - exp) > 1e-6:
+                        handle.value = _clip_to(handle, exp)
+            self._update_estimator_note()
+        for name in (*g.estimator, *g.estimator_log, "variant"):
+            self._last_valid[name] = self._control_of(name).value
+
+
+def _recorder_available() -> bool:
+    try:
+        import vdamp_dash.dashboard.recording  # noqa: F401
+        import vdamp_dash.recorder  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _clip_to(handle: viser.GuiSliderHandle, value: float) -> float:
+    return min(handle.max, max(handle.min, value))
+
+
+def _parse_values(text: str) -> tuple[float, ...]:
+    """``"2, 4, 3"`` -> (2.0, 4.0, 3.0); raises ValueError naming the field."""
+    parts = [p for p in text.replace(";", ",").replace(" ", ",").split(",") if p]
+    if not parts:
+        raise ValueError("values: give one or more dampings, e.g. 2, 4, 3")
+    try:
+        return tuple(float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"values: {text!r} is not a list of numbers, e.g. 2, 4, 3") from None
+
+
+def _readouts_md(r, sel: Selection, info: dict | None) -> str:
+    w = ", ".join(f"{v:.4g}" for v in r.weights) or "–"
+    joint = f" · joint {sel.joint}" if info and info["joints"] > 1 else ""
+    return (
+        f"**NRMSE** {_fmt(r.nrmse, '.2f', ' %')} · **damping error** mean "
+        f"{_fmt(r.damping_err_mean, '.1f', ' %')}, max {_fmt(r.damping_err_max, '.1f', ' %')} "
+        f"(last {sel.window_s:g} s{joint})  \n"
+        f"**D̂** {_fmt(r.damping, '.3f')} ± {_fmt(r.damping_std, '.3f')} N m s/rad "
+        f"(reference {_fmt(r.damping_ref, '.3f')}) · **λ** {_fmt(r.forgetting, '.4f')}  \n"
+        f"**w** [{w}] · **F_n** {_fmt(r.normal_force, '.0f', ' N')}"
+    )
+
+
+def _status_md(info: dict | None, statuses: dict, rejected: int, last_error: str | None) -> str:
+    if info is None and not statuses:
+        return "*no device yet*"
+    rows = ["| source | rate | latency | drops | rejected |", "|---|---|---|---|---|"]
+    if info is not None:
+        c = info["counts"]
+        rows.append(
+            f"| samples here | {_fmt(info['rate'], '.0f', ' Hz')} | "
+            f"{_fmt(info['latency'], '.1f', ' ms')} | {c['gaps']} gaps | {rejected} |"
+        )
+    for name in sorted(statuses):
+        st = statuses[name].status
+        lat = st.latency_ms or {}
+        latency = (
+            f"{_fmt(lat.get('p50', math.nan), '.2f')} / {_fmt(lat.get('p99', math.nan), '.2f')} ms"
+            if lat
+            else "–"
+        )
+        drops = sum(st.counts.get(k, 0) for k in ("dropped", "missing"))
+        rows.append(
+            f"| {name} | {_fmt(st.rate_hz, '.0f', ' Hz')} | {latency} | {drops} | "
+            f"{st.counts.get('rejected', 0)} |"
+        )
+    notes = []
+    for name in sorted(statuses):
+        err = statuses[name].status.last_error
+        if err:
+            notes.append(f"{name}: {err}")
+    if last_error:
+        notes.append(f"dashboard: {last_error}")
+    text = "\n".join(rows)
+    if notes:
+        text += "\n\n" + "  \n".join(f"⚠ {n[:160]}" for n in notes[-3:])
+    text += "\n\n*latency: p50 / p99 of the service; here: now − sample stamp*"
+    return text
+
+
+# -------------------------------------------------------------------- command line
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from vdamp_dash.zenoh_conf import add_zenoh_arguments
+
+    add_web_arguments(parser)
+    add_zenoh_arguments(parser)
+
+
+def add_web_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--host``, ``--port``, ``--refresh``, ``--max-points``, ``--window``, ``--recordings``."""
+    g = parser.add_argument_group("web page")
+    g.add_argument(
+        "--host",
+        default=DEFAULT_HOST,
+        help=f"address to serve on (default {DEFAULT_HOST}; 0.0.0.0 for every interface)",
+    )
+    g.add_argument(
+        "--port",
+        type=int,
+        default=DEFAULT_PORT,
+        help=f"port (default {DEFAULT_PORT}; 0 picks a free one)",
+    )
+    g.add_argument(
+        "--refresh",
+        type=float,
+        default=REFRESH_HZ,
+        metavar="HZ",
+        help=f"chart refreshes per second (default {REFRESH_HZ:g})",
+    )
+    g.add_argument(
+        "--max-points",
+        type=int,
+        default=MAX_POINTS,
+        metavar="N",
+        help=f"points per chart series at most (default {MAX_POINTS})",
+    )
+    g.add_argument(
+        "--window",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="initial chart window, 2 to 60 s (default 10)",
+    )
+    g.add_argument(
+        "--recordings",
+        default=None,
+        metavar="DIR",
+        help="recordings folder (default $VDAMP_RECORDINGS or ./recordings)",
+    )
+
+
+def check_web_arguments(args: argparse.Namespace) -> None:
+    if not 0 <= args.port <= 65535:
+        raise CliError(f"--port {args.port}: must be in 0..65535")
+    if not (math.isfinite(args.refresh) and 1.0 <= args.refresh <= 60.0):
+        raise CliError(f"--refresh {args.refresh}: must be in [1, 60] Hz")
+    if not 100 <= args.max_points <= 100_000:
+        raise CliError(f"--max-points {args.max_points}: must be in [100, 100000]")
+    if not (math.isfinite(args.window) and 2.0 <= args.window <= 60.0):
+        raise CliError(f"--window {args.window}: must be in [2, 60] s")
+
+
+def dashboard_from_args(session: zenoh.Session, args: argparse.Namespace, title: str = "vdamp"):
+    return Dashboard(
+        session,
+        host=args.host,
+        port=args.port,
+        refresh_hz=args.refresh,
+        max_points=args.max_points,
+        window_s=args.window,
+        title=title,
+        recordings=args.recordings,
+    )
+
+
+def wait_for_signal() -> None:
+    """Block until SIGINT or SIGTERM."""
+    done = threading.Event()
+
+    def handler(signum: int, frame: Any) -> None:
+        done.set()
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not done.wait(0.5):
+            pass
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vdamp_dash.zenoh_conf import open_session
+
+    check_web_arguments(args)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    with open_session(args) as session:
+        dash = dashboard_from_args(session, args)
+        with dash:
+            print(f"vdamp dash: open {dash.url}", flush=True)
+            wait_for_signal()
+    return 0

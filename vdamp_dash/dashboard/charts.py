@@ -1,0 +1,130 @@
+"""The live uPlot charts: their series, scales and bands, and the data tuples for a window.
+
+All charts share the cursor sync key :data:`SYNC_KEY`, so hovering one shows the same instant
+on every other; the x axis is seconds since the device's first sample (``time: false``), the
+same on every chart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+import viser.uplot as up
+
+from vdamp_dash.dashboard.model import Window, finite_or_zero
+
+SYNC_KEY = "vdamp"
+#: chart height, px
+HEIGHT = 150
+
+#: colours (Tableau 10): measured, estimated, reference, band
+MEASURED = "#4e79a7"
+ESTIMATED = "#f28e2b"
+REFERENCE = "#2b2b2b"
+BAND = "rgba(242, 142, 43, 0.22)"
+COEFFICIENTS = (
+    "#4e79a7",
+    "#f28e2b",
+    "#59a14f",
+    "#e15759",
+    "#76b7b2",
+    "#b07aa1",
+    "#9c755f",
+    "#edc948",
+)
+
+
+def _series(label: str, stroke: str, width: float = 1.5, **extra) -> up.Series:
+    return up.Series(label=label, stroke=stroke, width=width, points={"show": False}, **extra)
+
+
+_X = up.Series(label="t (s)")
+_SCALES = {"x": up.Scale(time=False, auto=True)}
+_CURSOR = up.Cursor(
+    sync=up.Cursor_Sync(key=SYNC_KEY, setSeries=False), drag={"x": True, "y": False}
+)
+# the same y-axis width on every chart keeps their x axes aligned (the cursor sync shows it)
+_AXES = (up.Axis(ticks={"show": False}), up.Axis(size=52, ticks={"show": False}))
+
+
+@dataclass
+class ChartSpec:
+    """One chart: its title and series (after the x series)."""
+
+    key: str
+    title: str
+    series: tuple[up.Series, ...]
+    bands: tuple[up.Band, ...] | None = None
+
+
+def coefficient_series(order: int) -> tuple[up.Series, ...]:
+    return tuple(
+        _series(f"w{i + 1}", COEFFICIENTS[i % len(COEFFICIENTS)]) for i in range(max(1, order))
+    )
+
+
+SPECS: tuple[ChartSpec, ...] = (
+    ChartSpec(
+        "torque",
+        "Torque (N m): measured vs estimated",
+        (_series("measured", MEASURED, 1.2), _series("estimated", ESTIMATED, 1.5)),
+    ),
+    ChartSpec(
+        "damping",
+        "Damping (N m s/rad): estimate ± σ vs reference",
+        (
+            _series("reference", REFERENCE, 1.5, dash=(6, 4)),
+            _series("estimate", ESTIMATED, 1.8),
+            _series("−σ", "rgba(242, 142, 43, 0.35)", 0.5),
+            _series("+σ", "rgba(242, 142, 43, 0.35)", 0.5),
+        ),
+        # series indices counting x as 0: the band fills between +σ (4) and −σ (3)
+        (up.Band(series=(4, 3), fill=BAND),),
+    ),
+    ChartSpec("velocity", "Velocity (rad/s)", (_series("measured", MEASURED),)),
+    ChartSpec("force", "Normal force (N)", (_series("F_n", "#59a14f"),)),
+    ChartSpec("forgetting", "Forgetting factor λ", (_series("λ", "#b07aa1"),)),
+    ChartSpec("weights", "Polynomial coefficients w", coefficient_series(2)),
+)
+
+
+def add_charts(gui: viser.GuiApi) -> dict[str, viser.GuiUplotHandle]:
+    """Add the charts (empty) in the current GUI container; returns them by key."""
+    out = {}
+    for spec in SPECS:
+        empty = tuple(np.zeros(2) for _ in range(len(spec.series) + 1))
+        out[spec.key] = gui.add_uplot(
+            data=empty,
+            series=(_X, *spec.series),
+            bands=spec.bands,
+            scales=_SCALES,
+            axes=_AXES,
+            cursor=_CURSOR,
+            legend=up.Legend(show=True, live=True),
+            title=spec.title,
+            height=HEIGHT,
+        )
+    return out
+
+
+def _columns(t: np.ndarray, y: np.ndarray, cols: list[int] | slice) -> tuple[np.ndarray, ...]:
+    picked = y[:, cols]
+    if t.shape[0] < 2:  # uPlot needs two points: show a flat nothing
+        return (np.zeros(2),) + tuple(np.zeros(2) for _ in range(picked.shape[1]))
+    return (t,) + tuple(
+        finite_or_zero(np.ascontiguousarray(picked[:, i])) for i in range(picked.shape[1])
+    )
+
+
+def chart_data(win: Window) -> dict[str, tuple[np.ndarray, ...]]:
+    """The data tuple of every chart for ``win`` (x first)."""
+    return {
+        "torque": _columns(win.e_t, win.e_y, [0, 1]),
+        "damping": _columns(win.e_t, win.e_y, [2, 3, 4, 5]),
+        "velocity": _columns(win.s_t, win.s_y, [1]),
+        "force": _columns(win.s_t, win.s_y, [2]),
+        "forgetting": _columns(win.e_t, win.e_y, [6]),
+        "weights": _columns(win.w_t, win.w_y, slice(None)),
+    }

@@ -1,0 +1,158 @@
+"""The dashboard's two ends on Zenoh: what it hears (:class:`Feed`) and what it says (:class:`Outbox`).
+
+:class:`Feed` subscribes to ``vdamp/**`` with a bounded :class:`zenoh.handlers.RingChannel`
+(zenoh fills it from its own threads without running any Python; when the dashboard falls
+behind, the oldest payloads are dropped, never the session's), and one ingest thread drains it
+about 100 times a second, decoding with :mod:`vdamp_dash.wire` into the
+:class:`~vdamp_dash.dashboard.model.DashboardModel`.
+
+:class:`Outbox` publishes what the controls ask for. GUI callbacks put already-encoded
+payloads in a latest-value slot per key expression; one sender thread publishes them, so a
+slider dragged across its range sends a handful of messages, the last one being where it
+stopped.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import zenoh
+
+from vdamp_dash import wire
+from vdamp_dash.dashboard.model import DashboardModel
+
+#: payloads the ring channel holds (4 s of one 1 kHz device's samples and estimates)
+RING_CAPACITY = 8192
+#: the ingest thread's period, s
+INGEST_PERIOD_S = 0.01
+#: the least time between two messages on one key expression, s
+SEND_PERIOD_S = 0.04
+
+
+class Feed:
+    """Subscribe to ``vdamp/**`` and keep ``model`` filled, from a thread of its own.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        An open session (the caller closes it after :meth:`close`).
+    model : DashboardModel
+        Where decoded messages go.
+    key_expr : str
+        What to subscribe to.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        model: DashboardModel,
+        key_expr: str = wire.ALL,
+        capacity: int = RING_CAPACITY,
+    ) -> None:
+        self.model = model
+        self._sub = session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="vdamp-dash-ingest", daemon=True)
+        #: payloads taken from the channel
+        self.received = 0
+
+    def start(self) -> Feed:
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:
+            pass
+
+    def __enter__(self) -> Feed:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _run(self) -> None:
+        sub, model = self._sub, self.model
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            batch: list[tuple[str, bytes]] = []
+            while len(batch) < 4 * RING_CAPACITY:
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                batch.append((str(sample.key_expr), sample.payload.to_bytes()))
+            if batch:
+                self.received += len(batch)
+                model.ingest(batch)
+            self._stop.wait(max(0.0, INGEST_PERIOD_S - (time.monotonic() - t0)))
+
+
+class Outbox:
+    """Publish the latest payload asked for on each key expression, from a thread of its own.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        An open session.
+    """
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._session = session
+        self._pending: dict[str, bytes] = {}
+        self._cond = threading.Condition()
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="vdamp-dash-send", daemon=True)
+        #: messages published, per key expression
+        self.sent: dict[str, int] = {}
+
+    def start(self) -> Outbox:
+        self._thread.start()
+        return self
+
+    def put(self, key_expr: str, payload: bytes) -> None:
+        """Publish ``payload`` on ``key_expr`` soon, replacing one not sent yet."""
+        with self._cond:
+            self._pending[key_expr] = payload
+            self._cond.notify()
+
+    def flush(self, timeout: float = 2.0) -> bool:
+        """Wait until everything put has been published; False on timeout."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._pending and time.monotonic() < deadline:
+                self._cond.wait(0.01)
+            return not self._pending
+
+    def close(self) -> None:
+        self.flush(timeout=1.0)
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._pending and not self._stop:
+                    self._cond.wait()
+                if self._stop and not self._pending:
+                    return
+                items = list(self._pending.items())
+            for key_expr, payload in items:
+                try:
+                    self._session.put(key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+                except zenoh.ZError:
+                    continue
+                finally:
+                    with self._cond:
+                        if self._pending.get(key_expr) is payload:
+                            del self._pending[key_expr]
+                        self._cond.notify_all()
+                self.sent[key_expr] = self.sent.get(key_expr, 0) + 1
+            time.sleep(SEND_PERIOD_S)

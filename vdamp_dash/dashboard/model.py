@@ -1,0 +1,855 @@
+"""The dashboard's data, without viser or Zenoh: ring buffers, windows, decimation, readouts.
+
+Data flow inside the dashboard::
+
+    zenoh RingChannel --> ingest thread: wire.decode_* --> DeviceData.add_samples / add_estimates
+                                                              (numpy ring buffers, one lock)
+    refresh thread (>= 20 Hz): DeviceData.window(...) --> minmax_decimate --> uPlot data
+
+Every chart series gets at most ``max_points`` points: above that the window is cut into buckets
+and each bucket keeps its minimum and its maximum, in the order they occurred (PlotJuggler's
+trick), so a one-sample spike stays visible at any zoom. Bucket edges are aligned to the absolute
+row count of the buffer and the bucket size is a power of two, so the picture does not shimmer
+as the window slides.
+
+Times are float seconds since the device's first sample (its "session"); a device whose ``seq``
+or ``stamp_ns`` jumps back (a restarted simulator, a replay seeking back) starts a new session
+and its buffers are cleared.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from vdamp_dash import wire
+
+FloatArray = npt.NDArray[np.float64]
+
+#: the default number of rows kept per device (65.5 s at 1 kHz: the longest window and a margin)
+DEFAULT_CAPACITY = 1 << 16
+#: bound on the floats a device's buffers may hold (capacity shrinks for devices with many joints)
+MAX_FLOATS_PER_DEVICE = 12_000_000
+#: displayed window, s
+WINDOW_MIN_S, WINDOW_MAX_S = 2.0, 60.0
+#: a time step back larger than this (s) starts a new session
+RESTART_BACK_S = 0.5
+
+# Columns of the sample buffer: time, seq, then one block of J columns per field.
+SAMPLE_FIELDS = ("position", "velocity", "torque", "normal_force", "damping_ref")
+# Columns of the estimate buffer: time, seq, config_rev, order, then per-joint blocks; "torque" and
+# "damping_ref" are the measured torque and the reference of the sample each estimate answers.
+ESTIMATE_FIELDS = ("damping", "damping_std", "torque_est", "forgetting", "torque", "damping_ref")
+
+
+class RingBuffer:
+    """The newest ``capacity`` rows of ``columns`` float64 columns.
+
+    Every row is stored twice, at ``i`` and ``i + capacity``, so that the newest ``n`` rows are
+    always one contiguous slice (no copy, no wrap-around case).
+
+    Parameters
+    ----------
+    capacity : int
+        Rows kept, >= 1.
+    columns : int
+        Columns per row, >= 1.
+    """
+
+    def __init__(self, capacity: int, columns: int) -> None:
+        if capacity < 1 or columns < 1:
+            raise ValueError(f"capacity and columns must be >= 1, got {capacity}, {columns}")
+        self.capacity = int(capacity)
+        self.columns = int(columns)
+        self._data = np.zeros((2 * self.capacity, self.columns))
+        #: rows written since creation (or the last clear)
+        self.total = 0
+        #: how many times the buffer was cleared (caches of its rows check it)
+        self.generation = 0
+
+    def __len__(self) -> int:
+        return min(self.total, self.capacity)
+
+    def clear(self) -> None:
+        self.total = 0
+        self.generation += 1
+
+    def extend(self, rows: npt.ArrayLike) -> None:
+        """Append rows, shape ``(n, columns)``; only the newest ``capacity`` are kept."""
+        rows = np.asarray(rows, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != self.columns:
+            raise ValueError(f"rows: expected shape (n, {self.columns}), got {rows.shape}")
+        n = rows.shape[0]
+        if n == 0:
+            return
+        cap = self.capacity
+        if n > cap:
+            self.total += n - cap
+            rows = rows[-cap:]
+            n = cap
+        start = self.total % cap
+        first = min(n, cap - start)
+        for offset in (0, cap):
+            self._data[offset + start : offset + start + first] = rows[:first]
+            if first < n:
+                self._data[offset : offset + n - first] = rows[first:]
+        self.total += n
+
+    def latest(self, n: int | None = None) -> FloatArray:
+        """The newest ``n`` rows (all kept rows by default), oldest first, as a view."""
+        size = len(self)
+        n = size if n is None else max(0, min(int(n), size))
+        end = self.total % self.capacity + self.capacity
+        return self._data[end - n : end]
+
+    def last(self) -> FloatArray | None:
+        """The newest row (a view), or None when empty."""
+        return self.latest(1)[0] if self.total else None
+
+    def since(self, t0: float, column: int = 0) -> tuple[FloatArray, int]:
+        """The kept rows whose ``column`` (non-decreasing, e.g. time) is >= ``t0``.
+
+        Returns
+        -------
+        rows : ndarray, shape (n, columns)
+            A view, oldest first.
+        first : int
+            The absolute index (count of rows written before it) of ``rows[0]``.
+        """
+        rows = self.latest()
+        i = int(np.searchsorted(rows[:, column], t0, side="left"))
+        return rows[i:], self.total - rows.shape[0] + i
+
+
+@numba.njit(cache=True, nogil=True)
+def _minmax_buckets(x, y, starts, ends, x_out, y_out):  # pragma: no cover - compiled
+    inf = np.inf
+    for b in range(starts.shape[0]):
+        s, e = starts[b], ends[b]
+        x_out[2 * b] = x[s]
+        x_out[2 * b + 1] = x[e - 1]
+        for c in range(y.shape[1]):
+            lo, hi, i_lo, i_hi = inf, -inf, -1, -1
+            for i in range(s, e):
+                v = y[i, c]
+                if v < lo:  # NaN compares false: ignored
+                    lo, i_lo = v, i
+                if v > hi:
+                    hi, i_hi = v, i
+            if i_lo < 0:
+                y_out[2 * b, c] = np.nan
+                y_out[2 * b + 1, c] = np.nan
+            elif i_lo <= i_hi:
+                y_out[2 * b, c] = lo
+                y_out[2 * b + 1, c] = hi
+            else:
+                y_out[2 * b, c] = hi
+                y_out[2 * b + 1, c] = lo
+
+
+def bucket_size(n: int, max_points: int) -> int:
+    """The smallest power of two ``b`` such that ``n`` rows, cut at any alignment into buckets
+    of ``b``, make at most ``max_points // 2`` buckets (head and tail may be partial)."""
+    nb_max = max_points // 2
+    b = 1
+    while (n + 2 * b - 2) // b > nb_max:
+        b <<= 1
+    return b
+
+
+def minmax_decimate(
+    x: FloatArray, y: FloatArray, max_points: int, first_index: int = 0
+) -> tuple[FloatArray, FloatArray]:
+    """Min/max decimation for display: at most ``max_points`` points, extremes kept.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        Non-decreasing abscissae.
+    y : ndarray, shape (n, k)
+        ``k`` series. NaN entries are ignored; a bucket of NaN only gives NaN.
+    max_points : int
+        Largest number of output points, >= 4.
+    first_index : int
+        Absolute index of row 0, so that bucket edges stay put while a window slides.
+
+    Returns
+    -------
+    x_out : ndarray, shape (m,)
+    y_out : ndarray, shape (m, k)
+        With ``n <= max_points``, copies of the inputs. Otherwise the rows are grouped in
+        buckets of ``b`` consecutive rows (:func:`bucket_size`), edges at absolute indices that
+        are multiples of ``b``; each bucket gives two points, at its first and its last
+        abscissa, holding for every series its minimum and its maximum in the order in which
+        they occur.
+    """
+    if max_points < 4:
+        raise ValueError(f"max_points: must be >= 4, got {max_points}")
+    n = x.shape[0]
+    y = np.asarray(y, dtype=np.float64)
+    if y.ndim == 1:
+        y = y[:, None]
+    if n <= max_points:
+        return np.array(x, dtype=np.float64), np.array(y)
+    b = bucket_size(n, max_points)
+    head = (-first_index) % b
+    starts = np.concatenate((np.zeros(1, np.int64), np.arange(head or b, n, b, dtype=np.int64)))
+    ends = np.append(starts[1:], n)
+    x_out = np.empty(2 * starts.shape[0])
+    y_out = np.empty((2 * starts.shape[0], y.shape[1]))
+    _minmax_buckets(
+        np.ascontiguousarray(x, dtype=np.float64),
+        np.ascontiguousarray(y),
+        starts,
+        ends,
+        x_out,
+        y_out,
+    )
+    return x_out, y_out
+
+
+class BucketCache:
+    """The min/max buckets of some columns of a :class:`RingBuffer`, each computed once.
+
+    What :func:`minmax_decimate` computes over a window, kept up to date as rows arrive: a
+    bucket of ``b`` rows (absolute indices ``[i b, (i + 1) b)``) is reduced once, when it is
+    complete, so a refresh costs the new rows and the points drawn, not the whole window.
+
+    Parameters
+    ----------
+    source : RingBuffer
+        The rows.
+    extract : callable
+        ``extract(rows) -> (x, y)``: the abscissae ``(n,)`` and the ``k`` series ``(n, k)`` of a
+        block of rows.
+    width : int
+        ``k``.
+    b : int
+        Rows per bucket.
+    """
+
+    def __init__(
+        self,
+        source: RingBuffer,
+        extract: Callable[[FloatArray], tuple[FloatArray, FloatArray]],
+        width: int,
+        b: int,
+    ) -> None:
+        self.source, self.extract, self.width, self.b = source, extract, int(width), int(b)
+        self._slots = source.capacity // self.b + 2
+        self._x = np.empty((self._slots, 2))
+        self._y = np.empty((self._slots, 2, self.width))
+        self._gen = -1
+        self._first = 0  # first bucket id computed since the last reset
+        self._next = 0  # next bucket id to compute
+
+    def _reduce(self, rows: FloatArray) -> tuple[FloatArray, FloatArray]:
+        x, y = self.extract(rows)
+        n = x.shape[0]
+        starts = np.arange(0, n, self.b, dtype=np.int64)
+        ends = np.minimum(starts + self.b, n)
+        x_out = np.empty(2 * starts.shape[0])
+        y_out = np.empty((2 * starts.shape[0], self.width))
+        _minmax_buckets(
+            np.ascontiguousarray(x, dtype=np.float64),
+            np.ascontiguousarray(y, dtype=np.float64),
+            starts,
+            ends,
+            x_out,
+            y_out,
+        )
+        return x_out, y_out
+
+    def update(self) -> None:
+        """Reduce the buckets completed since the last call."""
+        src, b = self.source, self.b
+        oldest = src.total - len(src)
+        first_whole = -(-oldest // b)
+        if src.generation != self._gen:
+            self._gen = src.generation
+            self._first = self._next = first_whole
+        start = max(self._next, first_whole)
+        end = src.total // b
+        if end > start:
+            start = max(start, end - self._slots + 1)
+            rows = src.latest(src.total - start * b)[: (end - start) * b]
+            x, y = self._reduce(rows)
+            slots = np.arange(start, end) % self._slots
+            self._x[slots] = x.reshape(-1, 2)
+            self._y[slots] = y.reshape(-1, 2, self.width)
+            if start > self._next:
+                self._first = start
+        self._next = max(self._next, end)
+
+    def window(self, t0: float) -> tuple[FloatArray, FloatArray]:
+        """The buckets that start at or after ``t0``, and the newest rows' partial bucket."""
+        self.update()
+        src, b = self.source, self.b
+        first = max(self._first, self._next - self._slots + 1, -(-(src.total - len(src)) // b))
+        ids = np.arange(first, self._next)
+        slots = ids % self._slots
+        i = int(np.searchsorted(self._x[slots, 0], t0, side="left"))
+        x = self._x[slots[i:]].reshape(-1)
+        y = self._y[slots[i:]].reshape(-1, self.width)
+        tail = src.total - self._next * b
+        if 0 < tail <= len(src):
+            tx, ty = self._reduce(src.latest(tail))
+            keep = tx >= t0
+            x, y = np.concatenate((x, tx[keep])), np.concatenate((y, ty[keep]))
+        return x, y
+
+
+def finite_or_zero(y: FloatArray) -> FloatArray:
+    """``y`` with a series that has no finite value replaced by zeros.
+
+    uPlot loses the whole y scale of a chart when one of its series has no finite value.
+    """
+    if y.size and not np.isfinite(y).any():
+        return np.zeros_like(y)
+    return y
+
+
+def clamp_window(seconds: float) -> float:
+    """The displayed window, clamped to ``[WINDOW_MIN_S, WINDOW_MAX_S]``."""
+    if not math.isfinite(seconds):
+        return WINDOW_MAX_S
+    return min(WINDOW_MAX_S, max(WINDOW_MIN_S, float(seconds)))
+
+
+def nrmse_percent(measured: FloatArray, estimated: FloatArray) -> float:
+    """Eq. 30: RMS of ``measured - estimated`` over the range of ``measured``, in percent.
+
+    NaN when fewer than two finite pairs or a zero range.
+    """
+    ok = np.isfinite(measured) & np.isfinite(estimated)
+    if ok.sum() < 2:
+        return math.nan
+    m, e = measured[ok], estimated[ok]
+    span = float(m.max() - m.min())
+    if span <= 0:
+        return math.nan
+    return 100.0 * math.sqrt(float(np.mean((m - e) ** 2))) / span
+
+
+def damping_error_percent(estimate: FloatArray, reference: FloatArray) -> tuple[float, float]:
+    """Relative damping error ``|D - D_d| / D_d`` in percent: (mean, max) where ``D_d > 0``."""
+    ok = np.isfinite(estimate) & np.isfinite(reference) & (reference > 0)
+    if not ok.any():
+        return math.nan, math.nan
+    err = 100.0 * np.abs(estimate[ok] - reference[ok]) / reference[ok]
+    return float(err.mean()), float(err.max())
+
+
+def _fill(rows: FloatArray, col: int, width: int, arrays: list[Any]) -> None:
+    """``rows[:, col:col + width] = arrays`` (one array or None per row; None gives NaN)."""
+    if not any(a is None for a in arrays):
+        rows[:, col : col + width] = np.concatenate(arrays).reshape(len(arrays), width)
+    elif all(a is None for a in arrays):
+        rows[:, col : col + width] = np.nan
+    else:
+        for r, a in enumerate(arrays):
+            rows[r, col : col + width] = np.nan if a is None else a
+
+
+@dataclass
+class Readouts:
+    """Numbers shown next to the charts for one joint over the window."""
+
+    nrmse: float = math.nan
+    damping_err_mean: float = math.nan
+    damping_err_max: float = math.nan
+    damping: float = math.nan
+    damping_std: float = math.nan
+    damping_ref: float = math.nan
+    forgetting: float = math.nan
+    weights: tuple[float, ...] = ()
+    normal_force: float = math.nan
+    position: float = math.nan
+    velocity: float = math.nan
+
+
+@dataclass
+class Window:
+    """What the charts of one joint show: decimated arrays, ready for uPlot."""
+
+    #: sample-based series: x and columns position, velocity, normal_force
+    s_t: FloatArray
+    s_y: FloatArray
+    #: estimate-based series: x and columns torque, torque_est, damping_ref, damping,
+    #: damping - std, damping + std, forgetting
+    e_t: FloatArray
+    e_y: FloatArray
+    #: coefficients of the current order: x and one column per coefficient
+    w_t: FloatArray
+    w_y: FloatArray
+    readouts: Readouts
+    #: the newest sample time, s (session time), or NaN
+    t_end: float
+
+
+@dataclass
+class ServiceStatus:
+    """The last status a service published about a device, and when it arrived."""
+
+    status: wire.Status
+    received: float  # time.monotonic()
+
+
+@dataclass
+class DeviceData:
+    """Everything the dashboard keeps about one device. Not thread-safe: callers hold a lock.
+
+    Parameters
+    ----------
+    name : str
+        The device name ``D``.
+    joints : int
+        ``J``, fixed by the first sample; a sample with another J starts a new session.
+    capacity : int
+        Rows per ring buffer (shrunk to keep ``MAX_FLOATS_PER_DEVICE``).
+    """
+
+    name: str
+    joints: int
+    capacity: int = DEFAULT_CAPACITY
+    origin_ns: int | None = None
+    #: monotonic arrival time of the last sample and estimate (None: never)
+    last_sample_at: float | None = None
+    last_estimate_at: float | None = None
+    #: counters: samples and estimates received, seq gaps, estimates with no matching sample,
+    #: payloads rejected by the wire decoder, sessions started
+    counts: dict[str, int] = field(default_factory=dict)
+    status: dict[str, ServiceStatus] = field(default_factory=dict)
+    #: arrival-time minus stamp, ms, of the last batch of samples (the device's clock vs ours)
+    latency_ms: float = math.nan
+    #: recent (monotonic arrival time, samples) pairs for the received rate
+    _rate_marks: list[tuple[float, int]] = field(default_factory=list)
+    #: order n of the newest estimates, and the session time since when it holds
+    order: int = 0
+    order_since: float = -math.inf
+    _last_seq: int = -1
+    _last_t: float = -math.inf
+
+    def __post_init__(self) -> None:
+        j = self.joints
+        s_cols = 2 + len(SAMPLE_FIELDS) * j
+        e_cols = 4 + (len(ESTIMATE_FIELDS) + wire.MAX_ORDER) * j
+        cap = min(self.capacity, max(1024, MAX_FLOATS_PER_DEVICE // (2 * (s_cols + e_cols))))
+        self.capacity = cap
+        self.samples = RingBuffer(cap, s_cols)
+        self.estimates = RingBuffer(cap, e_cols)
+        for name in ("samples", "estimates", "gaps", "unmatched", "rejected", "sessions"):
+            self.counts.setdefault(name, 0)
+
+    # ---------------------------------------------------------------- column layout
+    def s_col(self, name: str, joint: int) -> int:
+        return 2 + SAMPLE_FIELDS.index(name) * self.joints + joint
+
+    def e_col(self, name: str, joint: int) -> int:
+        return 4 + ESTIMATE_FIELDS.index(name) * self.joints + joint
+
+    def w_col(self, joint: int, i: int) -> int:
+        return 4 + len(ESTIMATE_FIELDS) * self.joints + joint * wire.MAX_ORDER + i
+
+    # ---------------------------------------------------------------- ingest
+    def restart(self) -> None:
+        """Start a new session: forget the data (not the status)."""
+        self.samples.clear()
+        self.estimates.clear()
+        self.origin_ns = None
+        self._last_seq = -1
+        self._last_t = -math.inf
+        self.order, self.order_since = 0, -math.inf
+        self.counts["sessions"] += 1
+
+    def session_time(self, stamp_ns: npt.ArrayLike) -> FloatArray:
+        """Seconds since the session's origin."""
+        return (np.asarray(stamp_ns, dtype=np.int64) - (self.origin_ns or 0)) * 1e-9
+
+    def add_samples(self, samples: list[wire.Sample], now: float, wall_ns: int) -> None:
+        """Append decoded samples (in arrival order) of this device.
+
+        Parameters
+        ----------
+        samples : list of wire.Sample
+            All with ``joints`` joints.
+        now : float
+            ``time.monotonic()`` at arrival.
+        wall_ns : int
+            ``time.time_ns()`` at arrival (for the latency).
+        """
+        if not samples:
+            return
+        seq = np.fromiter((s.seq for s in samples), np.int64, len(samples))
+        stamp = np.fromiter((s.stamp_ns for s in samples), np.int64, len(samples))
+        if self.origin_ns is None:
+            self.origin_ns = int(stamp[0]) - int(stamp[0]) % 1_000_000_000
+        t = self.session_time(stamp)
+        # a jump back in time or seq (restarted publisher, replay seeking back): new session
+        prev_t = np.empty_like(t)
+        prev_t[0], prev_t[1:] = self._last_t, t[:-1]
+        prev_seq = np.empty_like(seq)
+        prev_seq[0] = self._last_seq if self._last_seq >= 0 else seq[0] - 1
+        prev_seq[1:] = seq[:-1]
+        step = seq - prev_seq
+        back = (t - prev_t < -RESTART_BACK_S) | (step < -1000)
+        if back.any():
+            i = int(np.flatnonzero(back)[-1])
+            self.restart()
+            self.add_samples(samples[i:], now, wall_ns)
+            return
+        self.counts["gaps"] += int(np.maximum(step - 1, 0).sum())
+        rows = np.empty((len(samples), self.samples.columns))
+        rows[:, 0] = t
+        rows[:, 1] = seq
+        j = self.joints
+        for f, name in enumerate(SAMPLE_FIELDS):
+            _fill(rows, 2 + f * j, j, [getattr(s, name) for s in samples])
+        self.samples.extend(rows)
+        self._last_seq = int(seq[-1])
+        self._last_t = float(t[-1])
+        self.counts["samples"] += len(samples)
+        self.last_sample_at = now
+        self.latency_ms = (wall_ns - int(stamp[-1])) * 1e-6
+        self._rate_marks.append((now, self.counts["samples"]))
+        while len(self._rate_marks) > 2 and now - self._rate_marks[1][0] > 2.0:
+            del self._rate_marks[0]
+
+    def add_estimates(self, estimates: list[wire.Estimate], now: float) -> None:
+        """Append decoded estimates, each joined with the sample it answers (by ``seq``)."""
+        if not estimates or self.origin_ns is None:
+            if estimates:
+                self.counts["unmatched"] += len(estimates)
+            return
+        seq = np.fromiter((e.seq for e in estimates), np.int64, len(estimates))
+        # the sample an estimate answers is among the newest ones: at the row its seq says when
+        # seqs are consecutive, else found by bisection
+        s_rows = self.samples.latest(min(len(self.samples), 8192))
+        s_seq = s_rows[:, 1]
+        m = s_seq.shape[0]
+        if m == 0:
+            ok = np.zeros(seq.shape, bool)
+            pos = np.zeros(seq.shape, np.int64)
+        else:
+            pos = (m - 1 - (int(s_seq[-1]) - seq)).clip(0, m - 1)
+            ok = s_seq[pos] == seq
+            if not ok.all():
+                pos = np.searchsorted(np.ascontiguousarray(s_seq), seq).clip(0, m - 1)
+                ok = s_seq[pos] == seq
+        self.counts["unmatched"] += int((~ok).sum())
+        self.last_estimate_at = now
+        self.counts["estimates"] += len(estimates)
+        if not ok.any():
+            return
+        keep = [e for e, k in zip(estimates, ok, strict=True) if k]
+        pos = pos[ok]
+        j = self.joints
+        rows = np.full((len(keep), self.estimates.columns), np.nan)
+        rows[:, 0] = s_rows[pos, 0]
+        rows[:, 1] = seq[ok]
+        rows[:, 2] = np.fromiter((e.config_rev for e in keep), np.float64, len(keep))
+        rows[:, 3] = np.fromiter((e.weights.shape[1] for e in keep), np.float64, len(keep))
+        for f, name in enumerate(ESTIMATE_FIELDS[:4]):
+            _fill(rows, 4 + f * j, j, [getattr(e, name) for e in keep])
+        for name in ("torque", "damping_ref"):
+            c = self.e_col(name, 0)
+            s = self.s_col(name, 0)
+            rows[:, c : c + j] = s_rows[pos, s : s + j]
+        w0 = self.w_col(0, 0)
+        orders = rows[:, 3].astype(np.int64)
+        if (orders == orders[0]).all():
+            n = int(orders[0])
+            w = np.stack([e.weights for e in keep])  # (r, J, n)
+            block = rows[:, w0 : w0 + j * wire.MAX_ORDER].reshape(-1, j, wire.MAX_ORDER)
+            block[:, :, :n] = w
+        else:
+            for r, e in enumerate(keep):
+                block = rows[r, w0 : w0 + j * wire.MAX_ORDER].reshape(j, wire.MAX_ORDER)
+                block[:, : e.order] = e.weights
+        # estimates arrive in sample order; one out of order is dropped rather than unsorting time
+        t = rows[:, 0]
+        last = self.estimates.last()
+        prev = last[0] if last is not None else -math.inf
+        mono = t >= np.maximum.accumulate(np.concatenate(([prev], t)))[:-1]
+        rows = rows[mono]
+        if rows.shape[0]:
+            changed = np.flatnonzero(rows[:, 3] != np.concatenate(([self.order], rows[:-1, 3])))
+            if changed.shape[0]:
+                self.order = int(rows[-1, 3])
+                self.order_since = float(rows[changed[-1], 0])
+            self.estimates.extend(rows)
+
+    def add_status(self, status: wire.Status, now: float) -> None:
+        self.status[status.service] = ServiceStatus(status, now)
+
+    def rate_hz(self) -> float:
+        """Samples per second received over the last ~2 s."""
+        if len(self._rate_marks) < 2:
+            return math.nan
+        (t0, n0), (t1, n1) = self._rate_marks[0], self._rate_marks[-1]
+        return (n1 - n0) / (t1 - t0) if t1 > t0 else math.nan
+
+    # ---------------------------------------------------------------- views
+    def _extractor(
+        self, kind: str, joint: int
+    ) -> tuple[RingBuffer, Callable[[FloatArray], tuple[FloatArray, FloatArray]], int]:
+        """The buffer, ``rows -> (x, y)`` and the width of chart group ``kind`` of ``joint``.
+
+        Groups: ``"s"`` samples (position, velocity, normal force); ``"e"`` estimates (torque,
+        estimated torque, reference, damping, damping -+ std, forgetting); ``"w"`` estimates'
+        coefficients (all :data:`wire.MAX_ORDER` columns).
+        """
+        if kind == "s":
+            cols = [self.s_col(n, joint) for n in ("position", "velocity", "normal_force")]
+            return self.samples, lambda rows: (rows[:, 0], rows[:, cols]), 3
+        if kind == "w":
+            w0 = self.w_col(joint, 0)
+            return (
+                self.estimates,
+                lambda rows: (rows[:, 0], rows[:, w0 : w0 + wire.MAX_ORDER]),
+                wire.MAX_ORDER,
+            )
+        c = {n: self.e_col(n, joint) for n in ESTIMATE_FIELDS}
+
+        def extract(rows: FloatArray) -> tuple[FloatArray, FloatArray]:
+            d, std = rows[:, c["damping"]], rows[:, c["damping_std"]]
+            y = np.column_stack(
+                (
+                    rows[:, c["torque"]],
+                    rows[:, c["torque_est"]],
+                    rows[:, c["damping_ref"]],
+                    d,
+                    d - std,
+                    d + std,
+                    rows[:, c["forgetting"]],
+                )
+            )
+            return rows[:, 0], y
+
+        return self.estimates, extract, 7
+
+    def _decimated(
+        self, kind: str, joint: int, t0: float, max_points: int
+    ) -> tuple[FloatArray, FloatArray]:
+        """Chart group ``kind`` of ``joint`` from ``t0`` on, at most ``max_points`` per series.
+
+        Bucket caches are kept per group and joint while their bucket size stays within a
+        factor two of the ideal (hysteresis: a window hovering around a power of two does not
+        rebuild its cache at every refresh).
+        """
+        buf, extract, width = self._extractor(kind, joint)
+        rows, _ = buf.since(t0)
+        n = rows.shape[0]
+        if n <= max_points:  # few enough: every row
+            if n == 0:
+                return np.zeros(0), np.zeros((0, width))
+            x, y = extract(rows)
+            return np.array(x), np.array(y)
+        b = bucket_size(n, max_points)
+        caches: dict[tuple[str, int], BucketCache] = self.__dict__.setdefault("_caches", {})
+        cache = caches.get((kind, joint))
+        if cache is None or not b <= cache.b <= 2 * b or cache.source is not buf:
+            cache = caches[(kind, joint)] = BucketCache(buf, extract, width, b)
+        return cache.window(t0)
+
+    def window(self, joint: int, seconds: float, max_points: int) -> Window:
+        """The decimated chart data of ``joint`` over the last ``seconds`` (fresh arrays).
+
+        Readouts are left empty (see :meth:`readouts`, which costs a pass over the window).
+        """
+        if not 0 <= joint < self.joints:
+            raise ValueError(f"joint: must be in [0, {self.joints - 1}], got {joint}")
+        seconds = clamp_window(seconds)
+        t_end = self.t_end()
+        r = Readouts()
+        if math.isnan(t_end):
+            e = np.zeros(0)
+            return Window(e, np.zeros((0, 3)), e, np.zeros((0, 7)), e, np.zeros((0, 1)), r, t_end)
+        t0 = t_end - seconds
+        s_t, s_y = self._decimated("s", joint, t0, max_points)
+        e_t, e_y = self._decimated("e", joint, t0, max_points)
+        w_t, w_y = self._decimated("w", joint, max(t0, self.order_since), max_points)
+        w_y = w_y[:, : max(1, self.order)]
+        if s_t.shape[0]:
+            r.position, r.velocity, r.normal_force = (float(v) for v in s_y[-1])
+        if e_t.shape[0]:
+            r.damping, r.damping_std = float(e_y[-1, 3]), float(e_y[-1, 5] - e_y[-1, 3])
+        return Window(s_t, s_y, e_t, e_y, w_t, w_y, r, t_end)
+
+    def t_end(self) -> float:
+        """The newest sample (or estimate) time, s; NaN when there is none."""
+        last = self.samples.last()
+        t_end = float(last[0]) if last is not None else math.nan
+        e_last = self.estimates.last()
+        if e_last is not None and not t_end >= e_last[0]:
+            t_end = float(e_last[0])
+        return t_end
+
+    def readouts(self, joint: int, seconds: float) -> Readouts:
+        """NRMSE (eq. 30), damping error and the newest values of ``joint`` over the window."""
+        r = Readouts()
+        t_end = self.t_end()
+        if math.isnan(t_end):
+            return r
+        t0 = t_end - clamp_window(seconds)
+        s_rows, _ = self.samples.since(t0)
+        if s_rows.shape[0]:
+            last = s_rows[-1]
+            r.position = float(last[self.s_col("position", joint)])
+            r.velocity = float(last[self.s_col("velocity", joint)])
+            r.normal_force = float(last[self.s_col("normal_force", joint)])
+            r.damping_ref = float(last[self.s_col("damping_ref", joint)])
+        e_rows, _ = self.estimates.since(t0)
+        if e_rows.shape[0]:
+            d = e_rows[:, self.e_col("damping", joint)]
+            ref = e_rows[:, self.e_col("damping_ref", joint)]
+            r.nrmse = nrmse_percent(
+                e_rows[:, self.e_col("torque", joint)], e_rows[:, self.e_col("torque_est", joint)]
+            )
+            r.damping_err_mean, r.damping_err_max = damping_error_percent(d, ref)
+            last = e_rows[-1]
+            r.damping = float(last[self.e_col("damping", joint)])
+            r.damping_std = float(last[self.e_col("damping_std", joint)])
+            r.forgetting = float(last[self.e_col("forgetting", joint)])
+            order = int(last[3])
+            w0 = self.w_col(joint, 0)
+            r.weights = tuple(float(v) for v in last[w0 : w0 + order])
+        return r
+
+
+@dataclass
+class WireNote:
+    """The last reference or config seen on the wire for a device (from anyone)."""
+
+    message: wire.Reference | wire.Config
+    received: float
+
+
+#: optional fields the dashboard does not draw, left out before validation (the decoder's cost
+#: is per field: a sample of the simulator carries nine arrays, of which the charts use five)
+UNDRAWN: dict[type, tuple[str, ...]] = {
+    wire.Sample: ("true_velocity", "true_torque", "true_damping", "saturated"),
+    wire.Estimate: ("error",),
+}
+
+
+def decode_drawn(cls: type, payload: Any) -> Any:
+    """Decode a sample or an estimate with :mod:`vdamp_dash.wire`, checking the drawn fields.
+
+    The same as ``wire.decode_sample`` / ``wire.decode_estimate`` except that the optional
+    fields in :data:`UNDRAWN` are dropped, not validated; raises :class:`wire.WireError`.
+    """
+    obj = wire.parse_payload(payload)
+    if isinstance(obj, dict):
+        for name in UNDRAWN[cls]:
+            obj.pop(name, None)
+    return cls.from_dict(obj)
+
+
+class DashboardModel:
+    """Every device heard on ``vdamp/**``; decodes payloads and files them.
+
+    Thread-safe: :meth:`ingest` (the ingest thread) and the readers (the refresh thread, GUI
+    callbacks) hold :attr:`lock`; decoding, the costly part, runs outside it.
+    """
+
+    def __init__(self, capacity: int = DEFAULT_CAPACITY) -> None:
+        self.lock = threading.RLock()
+        self.capacity = capacity
+        self.devices: dict[str, DeviceData] = {}
+        #: status of devices that have not published a sample yet: device -> service -> status
+        self.early_status: dict[str, dict[str, ServiceStatus]] = {}
+        self.references: dict[str, WireNote] = {}
+        self.configs: dict[str, WireNote] = {}
+        #: payloads the decoder rejected: count and the last error ("key: message")
+        self.rejected = 0
+        self.last_error: str | None = None
+        self._keys: dict[str, tuple[str, str]] = {}
+
+    def device_names(self) -> list[str]:
+        with self.lock:
+            return sorted(set(self.devices) | set(self.early_status))
+
+    def ingest(
+        self, batch: list[tuple[str, bytes]], now: float | None = None, wall_ns: int | None = None
+    ) -> None:
+        """Decode and file ``(key expression, payload)`` pairs received in this order."""
+        now = time.monotonic() if now is None else now
+        wall_ns = time.time_ns() if wall_ns is None else wall_ns
+        samples: dict[str, list[wire.Sample]] = {}
+        estimates: dict[str, list[wire.Estimate]] = {}
+        others: list[tuple[str, str, Any]] = []
+        errors: list[str] = []
+        keys = self._keys
+        for keyexpr, payload in batch:
+            parsed = keys.get(keyexpr)
+            if parsed is None:
+                try:
+                    parsed = wire.parse_key(keyexpr)
+                except wire.WireError:
+                    parsed = ("", "")  # another vdamp key (sim/excitation, estimator/state, ...)
+                if len(keys) < 10_000:
+                    keys[keyexpr] = parsed
+            device, kind = parsed
+            try:
+                if kind == "sample":
+                    samples.setdefault(device, []).append(decode_drawn(wire.Sample, payload))
+                elif kind == "estimate":
+                    estimates.setdefault(device, []).append(decode_drawn(wire.Estimate, payload))
+                elif kind:
+                    others.append(wire.decode_message(keyexpr, payload))
+            except wire.WireError as exc:
+                errors.append(f"{keyexpr}: {exc}")
+        with self.lock:
+            for device, items in samples.items():
+                # one device's samples must agree on J; a change of J starts a new device record
+                dev = self._device(device, items[-1].joints)
+                same = [s for s in items if s.joints == dev.joints]
+                dev.add_samples(same, now, wall_ns)
+            for device, items in estimates.items():
+                dev = self.devices.get(device)
+                if dev is None:
+                    continue
+                ok = [e for e in items if e.joints == dev.joints]
+                dev.counts["unmatched"] += len(items) - len(ok)
+                dev.add_estimates(ok, now)
+            for device, kind, message in others:
+                if kind == "status":
+                    if device in self.devices:
+                        self.devices[device].add_status(message, now)
+                    else:
+                        self.early_status.setdefault(device, {})[message.service] = ServiceStatus(
+                            message, now
+                        )
+                elif kind == "reference":
+                    self.references[device] = WireNote(message, now)
+                elif kind == "config":
+                    self.configs[device] = WireNote(message, now)
+            if errors:
+                self.rejected += len(errors)
+                self.last_error = errors[-1]
+
+    def _device(self, name: str, joints: int) -> DeviceData:
+        dev = self.devices.get(name)
+        if dev is None or dev.joints != joints:
+            old = dev
+            dev = DeviceData(name, joints, self.capacity)
+            if old is not None:
+                dev.status = old.status
+                dev.counts["sessions"] = old.counts["sessions"] + 1
+            dev.status.update(self.early_status.pop(name, {}))
+            self.devices[name] = dev
+        return dev
+
+    def status_of(self, device: str) -> dict[str, ServiceStatus]:
+        with self.lock:
+            dev = self.devices.get(device)
+            return dict(dev.status if dev is not None else self.early_status.get(device, {}))

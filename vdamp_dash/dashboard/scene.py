@@ -1,0 +1,114 @@
+"""The 3D view: the VPDA of ``web_assets/vpda/``, its link turning with the measured position.
+
+The damper plates are coloured by the normal force (grey at 0 N, through amber, to red at
+:data:`FORCE_FULL_SCALE`), and a label shows the force and the estimated damping.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import viser
+
+#: web_assets/ at the repository root (the parent of the vdamp_dash package's folder)
+ASSETS = Path(__file__).resolve().parents[2] / "web_assets"
+MODEL_DIR = ASSETS / "vpda"
+#: normal force drawn as full red, N (the rig's F_max is 250 N; the paper tests up to 230 N)
+FORCE_FULL_SCALE = 250.0
+
+_COLD = np.array([150.0, 156.0, 166.0])  # the plates' own colour, at 0 N
+_WARM = np.array([245.0, 166.0, 35.0])
+_HOT = np.array([220.0, 40.0, 30.0])
+
+
+def force_color(force: float) -> tuple[int, int, int]:
+    """The plates' colour for a normal force ``force`` (N): grey, amber, red; NaN gives grey."""
+    if not math.isfinite(force):
+        return tuple(int(c) for c in _COLD)  # type: ignore[return-value]
+    u = min(1.0, max(0.0, force / FORCE_FULL_SCALE))
+    rgb = _COLD + (_WARM - _COLD) * (2 * u) if u < 0.5 else _WARM + (_HOT - _WARM) * (2 * u - 1)
+    return tuple(int(round(c)) for c in rgb)  # type: ignore[return-value]
+
+
+def z_rotation(angle: float) -> tuple[float, float, float, float]:
+    """The quaternion (w, x, y, z) of a rotation by ``angle`` rad about +z."""
+    return (math.cos(0.5 * angle), 0.0, 0.0, math.sin(0.5 * angle))
+
+
+@dataclass
+class VpdaScene:
+    """Handles of the drawn VPDA; :meth:`update` moves and recolours it."""
+
+    server: viser.ViserServer
+    link: viser.FrameHandle
+    plates: viser.MeshHandle
+    label: viser.LabelHandle
+    _angle: float = math.nan
+    _color: tuple[int, int, int] | None = None
+    _text: str = ""
+
+    def update(self, position: float, normal_force: float, damping: float) -> None:
+        """Turn the link to ``position`` (rad), colour the plates by ``normal_force`` (N)."""
+        if math.isfinite(position) and not abs(position - self._angle) < 1e-4:
+            self.link.wxyz = z_rotation(position)
+            self._angle = position
+        color = force_color(normal_force)
+        if color != self._color:
+            self.plates.color = color
+            self._color = color
+        force = f"{normal_force:5.0f} N" if math.isfinite(normal_force) else "- N"
+        damp = f"{damping:.2f} N m s/rad" if math.isfinite(damping) else "-"
+        text = f"normal force {force}\nestimated damping {damp}"
+        if text != self._text:
+            self.label.text = text
+            self._text = text
+
+
+def load_parts(model_dir: Path = MODEL_DIR) -> list[tuple[dict, trimesh.Trimesh]]:
+    """The parts listed in ``vpda.json`` with their meshes."""
+    manifest = json.loads((model_dir / "vpda.json").read_text())
+    return [(p, trimesh.load_mesh(model_dir / p["file"])) for p in manifest["parts"]]
+
+
+def build_scene(server: viser.ViserServer, model_dir: Path = MODEL_DIR) -> VpdaScene:
+    """Draw the VPDA at the origin and frame it with the initial camera of every client."""
+    scene = server.scene
+    scene.set_up_direction("+z")
+    scene.add_grid(
+        "/floor",
+        width=0.8,
+        height=0.8,
+        cell_size=0.05,
+        section_size=0.2,
+        position=(0.0, 0.0, -0.0125),
+    )
+    link = scene.add_frame("/vpda/link", show_axes=False)
+    plates = None
+    for part, mesh in load_parts(model_dir):
+        name = f"/vpda/link/{part['name']}" if part["turns_with_joint"] else f"/vpda/{part['name']}"
+        handle = scene.add_mesh_simple(
+            name,
+            vertices=np.asarray(mesh.vertices, dtype=np.float32),
+            faces=np.asarray(mesh.faces, dtype=np.uint32),
+            color=tuple(part["color"]),
+            flat_shading=False,
+        )
+        if part["name"] == "plates":
+            plates = handle
+    if plates is None:
+        raise RuntimeError(f"{model_dir / 'vpda.json'}: no part named 'plates'")
+    label = scene.add_label(
+        "/vpda/label",
+        "",
+        position=(0.0, -0.11, 0.30),
+        font_screen_scale=0.9,
+        anchor="bottom-center",
+    )
+    server.initial_camera.position = (0.42, -0.52, 0.40)
+    server.initial_camera.look_at = (0.06, 0.0, 0.11)
+    return VpdaScene(server, link, plates, label)
