@@ -372,9 +372,15 @@ def publish_kinds(session: zenoh.Session, device: str, n: int) -> list[tuple[str
 
 def test_recorder_records_what_is_published_with_the_state_snapshot(peers, tmp_path):
     pub_s, rec_s = peers
-    state = {"seq": 41, "params": {"lambda_min": 0.95, "order": 2}, "config_rev": 2,
-             "weights": [[2.0, 0.1]], "covariance": [[[1.0, 0.0], [0.0, 1.0]]],
-             "sigma": [0.5], "last_v": [0.2]}  # fmt: skip
+    state = {
+        "seq": 41,
+        "params": {"lambda_min": 0.95, "order": 2},
+        "config_rev": 2,
+        "weights": [[2.0, 0.1]],
+        "covariance": [[[1.0, 0.0], [0.0, 1.0]]],
+        "sigma": [0.5],
+        "last_v": [0.2],
+    }
 
     def answer(query: zenoh.Query) -> None:
         query.reply("vdamp/rig1/estimator/state", json.dumps(state).encode())
@@ -462,8 +468,14 @@ def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(peers, tmp_p
         holder["f"] = FullDisk(path, room=20_000)
         return holder["f"]
 
-    rec = Recorder(rec_s, tmp_path, opener=opener, state_timeout_s=0, chunk_interval_s=0.05,
-                   on_error=errors.append)  # fmt: skip
+    rec = Recorder(
+        rec_s,
+        tmp_path,
+        opener=opener,
+        state_timeout_s=0,
+        chunk_interval_s=0.05,
+        on_error=errors.append,
+    )
     path = rec.start()
     for k in range(3000):
         pub_s.put(wire.sample_key("rig1"), sample(k).to_json())
@@ -502,11 +514,25 @@ def test_a_killed_recorder_leaves_a_file_readable_to_within_a_second(tmp_path):
     out = tmp_path / "killed.mcap"
     with zenoh.open(test_config(listen=ep)) as session:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "vdamp_dash.cli", "record", "-o", str(out), "--connect", ep,
-             "--no-multicast", "--listen", "tcp/127.0.0.1:0", "--state-timeout", "0", "--quiet"],
+            [
+                sys.executable,
+                "-m",
+                "vdamp_dash.cli",
+                "record",
+                "-o",
+                str(out),
+                "--connect",
+                ep,
+                "--no-multicast",
+                "--listen",
+                "tcp/127.0.0.1:0",
+                "--state-timeout",
+                "0",
+                "--quiet",
+            ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
-        )  # fmt: skip
+        )
         try:
             assert wait_until(lambda: out.exists() and out.stat().st_size > 0, timeout=30)
             time.sleep(0.5)  # let its subscriber reach us

@@ -56,8 +56,9 @@ def session_messages(
 ) -> Session:
     """A simulated session; the recorder is taken to start at ``record_from`` seconds.
 
-    ``configs`` maps times (s) to configs: each is received at that time and applied by the
-    estimator ``apply_delay`` samples later (as a service's queue would).
+    ``configs`` maps times (s) to configs: each is recorded at that time and applied by the
+    estimator ``apply_delay`` samples later (as a service's queue would), or earlier when
+    negative (the estimator got it before the recorder did).
     """
     from sim import simulate
 
@@ -65,8 +66,8 @@ def session_messages(
     r = simulate(duration, joints=joints, seed=seed, reference=reference)
     est = DampingEstimator(params or EstimatorParams(), joints)
     rev = 0
-    pending: list[tuple[int, wire.Config]] = []
     cfg_at = {int(round(t * 1000)): c for t, c in (configs or {}).items()}
+    apply_at = {k + apply_delay: c for k, c in cfg_at.items()}
     start_k = int(round(record_from * 1000))
     out: list[tuple[str, bytes, int]] = []
     snapshot = None
@@ -78,12 +79,10 @@ def session_messages(
         if k == start_k:
             snapshot = estimator_state(est, k - 1, rev) if k else None
             out.append((wire.reference_key(device), ref.to_json(), t_ns))
-        if k in cfg_at:
-            if recording:
-                out.append((wire.config_key(device), cfg_at[k].to_json(), t_ns + 1))
-            pending.append((k + apply_delay, cfg_at[k]))
-        while pending and pending[0][0] <= k:
-            c = pending.pop(0)[1]
+        if k in cfg_at and recording:
+            out.append((wire.config_key(device), cfg_at[k].to_json(), t_ns + 1))
+        if k in apply_at:
+            c = apply_at[k]
             est.set_params(**c.params)
             if c.reset:
                 est.reset()

@@ -10,12 +10,13 @@ with a recording, starting from the estimator state the recorder snapshot at the
 Configs and the samples they apply to
 -------------------------------------
 The recorder sees a config message at some point between two samples, but the estimator
-applied it at some other point (its queue, its thread). Each estimate carries the
-configuration revision ``config_rev`` it was computed with, so while a config is pending the
-re-estimator holds the following samples back until the recorded estimate of one of them says
-whether it was computed before or after the config, and applies it exactly there. Without
-recorded estimates for the device (or after :data:`PENDING_LIMIT` samples without one) a config
-applies where it was recorded.
+applied it at another point (it has its own subscriber and queue, and lags by its queue), even
+before samples that were recorded before the config. Each recorded estimate carries the
+configuration revision ``config_rev`` it was computed with, so the re-estimator holds every
+sample until its recorded estimate has been read (or a config it needs, if that was recorded
+later) and applies exactly the configs that estimate says were in force. Without recorded
+estimates for the device (or after :data:`PENDING_LIMIT` samples without one) a config applies
+where it was recorded.
 
 Speed
 -----
@@ -31,6 +32,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import sys
 import tempfile
@@ -50,8 +52,8 @@ from vdamp_dash.service import Seq, SeqTracker
 
 FloatArray = npt.NDArray[np.float64]
 
-#: samples held back behind a pending config before it is applied where it was recorded
-PENDING_LIMIT = 2000
+#: samples held back waiting for their recorded estimates before they are estimated anyway
+PENDING_LIMIT = 10_000
 #: samples estimated in one call of the recursion
 BLOCK = 4096
 
@@ -452,9 +454,11 @@ class _Device:
     snapshot: Mapping[str, Any] | None = None
     est: DampingEstimator | None = None
     tracker: SeqTracker = field(default_factory=SeqTracker)
-    queue: list[tuple[int, int, DecodedSample]] = field(default_factory=list)
+    queue: list[tuple[int, int, DecodedSample, int]] = field(default_factory=list)
     configs: deque = field(default_factory=deque)
+    revs: deque = field(default_factory=deque)  # (seq, config_rev, index) of recorded estimates
     follow_revs: bool = True
+    started: bool = False
     _rev: int | None = None
     rev_tag: bytes = b""
 
@@ -583,7 +587,10 @@ class Reestimator:
                 "tracker": (st.tracker.last, st.tracker.boot),
                 "queue": list(st.queue),
                 "configs": list(st.configs),
+                "revs": list(st.revs),
                 "follow_revs": st.follow_revs,
+                "snapshot": st.snapshot,
+                "started": st.started,
                 "est": None
                 if est is None
                 else (
@@ -601,11 +608,13 @@ class Reestimator:
         """Back to a :meth:`checkpoint`."""
         self._dev = {}
         for device, d in cp["devices"].items():
-            st = _Device(d["params"], follow_revs=d["follow_revs"])
+            st = _Device(d["params"], snapshot=d["snapshot"], follow_revs=d["follow_revs"])
             st.rev = d["rev"]
+            st.started = d["started"]
             st.tracker.last, st.tracker.boot = d["tracker"]
             st.queue = list(d["queue"])
             st.configs = deque(d["configs"])
+            st.revs = deque(d["revs"])
             if d["est"] is not None:
                 joints, params, w, P, sigma, last_v = d["est"]
                 st.est = DampingEstimator(params, joints)
@@ -637,33 +646,28 @@ class Reestimator:
             if kind is None:
                 continue
             if kind == "sample":
-                self._on_sample(device, i, m.log_time, m.data, blocks)
-            elif kind == "estimate":
+                self._on_sample(device, i, m.log_time, m.data)
+            elif kind == "estimate" and self.follow_configs:
                 st = self._dev.get(device)
-                if st is not None:
-                    self._on_estimate(st, device, i, m.data, blocks)
+                if st is not None and st.follow_revs:
+                    self._on_estimate(st, i, m.data)
             elif kind == "config" and self.follow_configs:
                 self._on_config(device, m.data, blocks)
         self.fed = base + len(messages)
         for device, st in self._dev.items():
-            if st.queue and not st.configs:
-                self._run(st, device, st.queue, blocks)
-                st.queue = []
-            elif st.queue and len(st.queue) > PENDING_LIMIT:
-                self._give_up_waiting(st, device, self.fed - 1, blocks)
+            if st.queue:
+                self._drain(st, device, blocks)
         return blocks
 
     def finish(self) -> list[Reestimates]:
-        """Apply what is pending and estimate the samples held back (end of the recording)."""
+        """Estimate the samples still held back (the end of the recording)."""
         blocks: list[Reestimates] = []
         for device, st in self._dev.items():
-            if st.queue or st.configs:
-                self._give_up_waiting(st, device, self.fed - 1, blocks)
+            if st.queue:
+                self._drain(st, device, blocks, force=True)
         return blocks
 
-    def _on_sample(
-        self, device: str, i: int, log_time: int, data: bytes, blocks: list[Reestimates]
-    ) -> None:
+    def _on_sample(self, device: str, i: int, log_time: int, data: bytes) -> None:
         try:
             s = decode_sample(data)
         except wire.WireError:
@@ -674,11 +678,16 @@ class Reestimator:
         if verdict not in _ACCEPTED:
             self.ignored += 1
             return
+        if st.snapshot is not None and not st.started:
+            st.started = True
+            seq0 = st.snapshot.get("seq")
+            if isinstance(seq0, int) and s.seq > seq0 + 1 and verdict is not Seq.RESTART:
+                self._warn(
+                    f"{device}: samples {seq0 + 1} to {s.seq - 1}, after the estimator state "
+                    "recorded at the start, are not in the recording; the re-estimate may differ"
+                )
         self.samples += 1
-        st.queue.append((i, log_time, s))
-        if len(st.queue) >= BLOCK and not st.configs:
-            self._run(st, device, st.queue, blocks)
-            st.queue = []
+        st.queue.append((i, log_time, s, i))
 
     def _on_config(self, device: str, data: bytes, blocks: list[Reestimates]) -> None:
         try:
@@ -686,25 +695,15 @@ class Reestimator:
         except wire.WireError:
             return  # the estimator rejects it too: no new revision
         st = self._device(device)
-        if not st.follow_revs:
-            if st.queue:
-                self._run(st, device, st.queue, blocks)
-                st.queue = []
-            self._apply(st, cfg)
+        if st.follow_revs:
+            st.configs.append(cfg)  # applied where the recorded estimates say
             return
-        if st.queue and not st.configs:
+        if st.queue:  # no recorded estimates: it applies where it was recorded
             self._run(st, device, st.queue, blocks)
             st.queue = []
-        st.configs.append(cfg)
+        self._apply(st, cfg)
 
-    def _on_estimate(
-        self, st: _Device, device: str, i: int, data: bytes, blocks: list[Reestimates]
-    ) -> None:
-        if not st.follow_revs:
-            return
-        tag = st.rev_tag
-        if not st.configs and tag and (tag + b"," in data or tag + b"}" in data):
-            return  # the revision we are at: nothing to do (the common case, kept cheap)
+    def _on_estimate(self, st: _Device, i: int, data: bytes) -> None:
         rev = mcap_io.int_field(data, b"config_rev")
         seq = mcap_io.int_field(data, b"seq")
         if rev is None or seq is None:
@@ -713,50 +712,76 @@ class Reestimator:
             except wire.WireError:
                 return
             rev, seq = e.config_rev, e.seq
-        if not st.configs:
-            if st.rev is None:
-                st.rev = rev
-            elif rev != st.rev and st.est is not None:
-                self._warn(
-                    f"{device}: config_rev went from {st.rev} to {rev} without a recorded config "
-                    f"(at seq {seq}); the re-estimate may differ from there"
-                )
-                st.rev = rev
-            return
-        if st.rev is None:
-            st.rev = max(0, rev - len(st.configs))
-        # samples before this estimate's were computed with the configuration as it is now
-        k = 0
-        queue = st.queue
-        while k < len(queue) and queue[k][2].seq < seq:
-            k += 1
-        if k:
-            self._run(st, device, queue[:k], blocks, at=i)
-        rest = queue[k:]
-        while st.configs and st.rev < rev:
-            self._apply(st, st.configs.popleft())
-        if st.rev < rev:
-            self._warn(
-                f"{device}: config_rev {rev} at seq {seq} but only {st.rev} configs were "
-                "recorded; the re-estimate may differ from there"
-            )
-            st.rev = rev
-        if rest and rest[0][2].seq == seq:
-            self._run(st, device, rest[:1], blocks, at=i)
-            rest = rest[1:]
-        if not st.configs and rest:
-            self._run(st, device, rest, blocks, at=i)
-            rest = []
-        st.queue = rest
+        st.revs.append((seq, rev, i))
 
-    def _give_up_waiting(
-        self, st: _Device, device: str, at: int, blocks: list[Reestimates]
+    def _drain(
+        self, st: _Device, device: str, blocks: list[Reestimates], force: bool = False
     ) -> None:
-        while st.configs:
-            self._apply(st, st.configs.popleft())
-        if st.queue:
-            self._run(st, device, st.queue, blocks, at=at)
+        """Estimate the held samples whose configuration is known.
+
+        Without recorded estimates a sample's configuration is the current one. With them, a
+        sample waits for its estimate: the configs up to that estimate's ``config_rev`` are
+        applied first (waiting for a config recorded after the estimate, too). ``force`` (the
+        end, or too long a wait) estimates the rest with the configuration as it is.
+        """
+        q = st.queue
+        if not st.follow_revs:
+            self._run(st, device, q, blocks)
             st.queue = []
+            return
+        if not force and len(q) > PENDING_LIMIT:
+            self._warn(
+                f"{device}: no recorded estimate for {len(q)} samples; estimating them with the "
+                "configuration as recorded"
+            )
+            force = True
+        revs = st.revs
+        last = self.fed - 1
+        run: list[tuple[int, int, DecodedSample, int]] = []
+        k, n = 0, len(q)
+        while k < n:
+            item = q[k]
+            seq = item[2].seq
+            while revs and revs[0][0] < seq:
+                revs.popleft()  # estimates of samples not recorded (or before the snapshot)
+            if revs and revs[0][0] == seq:
+                _, rev, at = revs[0]
+                if st.rev is None:
+                    st.rev = max(0, rev - len(st.configs))
+                need = rev - st.rev
+                if need > 0:
+                    if len(st.configs) < need and not force:
+                        break  # its config is not recorded yet: wait for it
+                    if run:
+                        self._run(st, device, run, blocks)
+                        run = []
+                    while st.configs and st.rev < rev:
+                        self._apply(st, st.configs.popleft())
+                    if st.rev < rev:
+                        self._warn(
+                            f"{device}: config_rev {rev} at seq {seq} but only {st.rev} "
+                            "configs were recorded; the re-estimate may differ from there"
+                        )
+                        st.rev = rev
+                elif need < 0:
+                    self._warn(
+                        f"{device}: config_rev went back from {st.rev} to {rev} at seq {seq} "
+                        "(the estimator restarted?); the re-estimate may differ from there"
+                    )
+                    st.rev = rev
+                revs.popleft()
+                run.append((item[0], item[1], item[2], max(item[0], at)))
+            elif revs or force:
+                run.append((item[0], item[1], item[2], max(item[0], last) if force else item[0]))
+            else:
+                break  # its estimate is not recorded yet: wait for it
+            k += 1
+        if run:
+            self._run(st, device, run, blocks)
+        if force:
+            while st.configs:
+                self._apply(st, st.configs.popleft())
+        st.queue = q[k:]
 
     def _apply(self, st: _Device, cfg: wire.Config) -> None:
         params = dict(cfg.params)
@@ -782,10 +807,11 @@ class Reestimator:
         self,
         st: _Device,
         device: str,
-        items: Sequence[tuple[int, int, DecodedSample]],
+        items: Sequence[tuple[int, int, DecodedSample, int]],
         blocks: list[Reestimates],
-        at: int | None = None,
     ) -> None:
+        """Estimate ``items`` (index, log_time, sample, index of the message it is known at)
+        in blocks of one joint count, with the current configuration."""
         start = 0
         n = len(items)
         while start < n:
@@ -800,23 +826,23 @@ class Reestimator:
                     if not restore_state(st.est, st.snapshot):
                         self._warn(f"{device}: the recorded estimator state does not fit; reset")
                     st.snapshot = None
-            vel = np.array([s.velocity for _, _, s in part], dtype=np.float64)
-            tau = np.array([s.torque for _, _, s in part], dtype=np.float64)
+            samples = [x[2] for x in part]
+            vel = np.array([s.velocity for s in samples], dtype=np.float64)
+            tau = np.array([s.torque for s in samples], dtype=np.float64)
             out = st.est.run(vel, tau)
-            index = [i for i, _, _ in part]
             blocks.append(
                 Reestimates(
                     device,
-                    index,
-                    index if at is None else [max(i, at) for i in index],
-                    [t for _, t, _ in part],
-                    [s.seq for _, _, s in part],
-                    [s.stamp_ns for _, _, s in part],
+                    [x[0] for x in part],
+                    [x[3] for x in part],
+                    [x[1] for x in part],
+                    [s.seq for s in samples],
+                    [s.stamp_ns for s in samples],
                     vel,
                     tau,
                     out,
                     st.rev or 0,
-                    [s for _, _, s in part],
+                    samples,
                 )
             )
             start = stop
@@ -973,16 +999,17 @@ def load_estimates(
             except wire.WireError:
                 rejected += 1
                 continue
-            sh = (len(e.damping), len(e.weights[0]))
-            shape = shape or sh
-            if sh != shape:
+            joints = len(e.damping)
+            shape = shape or joints
+            if joints != shape:  # another joint count: not the same device any more
                 rejected += 1
                 continue
             t.append((m.log_time - t0) / 1e9)
             ests.append(e)
     if not ests:
         return None
-    J, n = shape
+    J = shape
+    n = max(len(e.weights[0]) for e in ests)  # an order change pads the weights with NaN
 
     def stack(name: str, dtype=np.float64) -> np.ndarray:
         return np.array([getattr(e, name) for e in ests], dtype=dtype).reshape(len(ests), J)
@@ -995,7 +1022,10 @@ def load_estimates(
         stack("damping"),
         stack("torque_est"),
         stack("forgetting"),
-        np.array([e.weights for e in ests], dtype=np.float64).reshape(len(ests), J, n),
+        np.array(
+            [[list(row) + [math.nan] * (n - len(row)) for row in e.weights] for e in ests],
+            dtype=np.float64,
+        ).reshape(len(ests), J, n),
         stack("damping_std"),
         stack("updated", np.bool_),
         np.array([e.config_rev for e in ests], dtype=np.int64),

@@ -616,7 +616,10 @@ class ReplayController:
                             timing = self._timing
                             anchor_wall, anchor_rel = time.monotonic(), rel
                         while True:
-                            delay = anchor_wall + (rel - anchor_rel) / 1e9 / self._speed
+                            speed = self._speed
+                            if speed <= 0:
+                                break
+                            delay = anchor_wall + (rel - anchor_rel) / 1e9 / speed
                             delay -= time.monotonic()
                             if delay <= 0.0005:
                                 break

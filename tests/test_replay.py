@@ -1,0 +1,572 @@
+"""Replay and re-estimation: same bytes in the same order over real Zenoh, the recorded estimates
+reproduced from the recorded state and configs, seeking, the recordings folder and uploads."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from estimator import DampingEstimator, EstimatorParams
+from tests.test_record import publish_kinds, sample, wait_until
+from tests.test_record_fixtures import estimator_state, session_messages, write_session
+from vdamp_dash import cli, mcap_io, wire
+from vdamp_dash.mcap_estimate import Reestimator, load_estimates, reestimate
+from vdamp_dash.recorder import Recorder
+from vdamp_dash.replay import (
+    ReplayController,
+    list_recordings,
+    reestimate_key,
+    resolve_recording,
+    safe_name,
+    validate_upload,
+)
+from vdamp_dash.service import SeqTracker
+from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
+
+# --------------------------------------------------------------------------------------------
+# Helpers
+# --------------------------------------------------------------------------------------------
+
+
+class FakeSession:
+    """Stands for a zenoh session in the controller's logic tests: captures what is put."""
+
+    def __init__(self) -> None:
+        self.put: list[tuple[str, bytes]] = []
+        self.lock = threading.Lock()
+
+    def declare_publisher(self, topic, **kw):
+        session = self
+
+        class Pub:
+            def put(self, data):
+                with session.lock:
+                    session.put.append((topic, bytes(data)))
+
+            def undeclare(self):
+                pass
+
+        return Pub()
+
+
+@pytest.fixture
+def peers():
+    ep = free_tcp_endpoint()
+    with zenoh.open(test_config(listen=ep)) as a, zenoh.open(test_config(connect=ep)) as b:
+        time.sleep(0.3)
+        yield a, b, ep
+
+
+def capture(session: zenoh.Session, key: str = "vdamp/**"):
+    got: list[tuple[str, bytes]] = []
+    sub = session.declare_subscriber(
+        key, lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
+    )
+    return sub, got
+
+
+@pytest.fixture(scope="module")
+def configs_session(tmp_path_factory):
+    """A recorded session with a state snapshot and two configs applied late by the estimator."""
+    path = tmp_path_factory.mktemp("rp") / "configs.mcap"
+    s = session_messages(
+        duration=3.0,
+        joints=2,
+        seed=3,
+        record_from=0.7,
+        configs={
+            1.2: wire.Config({"lambda_min": 0.9}),
+            2.1: wire.Config({"rho": 500.0}, reset=True),
+        },
+        apply_delay=9,
+    )
+    write_session(path, s)
+    return path, s
+
+
+def damping(payloads) -> np.ndarray:
+    return np.array([wire.decode_estimate(p).damping for p in payloads])
+
+
+# --------------------------------------------------------------------------------------------
+# Same bytes, same order, over real Zenoh
+# --------------------------------------------------------------------------------------------
+
+
+def test_replay_gives_back_the_recorded_bytes_in_order(peers, tmp_path):
+    a, b, _ = peers
+    with Recorder(b, tmp_path, state_timeout_s=0) as rec:
+        sent = publish_kinds(a, "rig1", 400)
+        assert wait_until(lambda: rec.stats.messages >= len(sent))
+    sub, got = capture(b)
+    time.sleep(0.3)
+    with ReplayController(a) as ctl:
+        ctl.load(rec.path)
+        ctl.speed = 0
+        ctl.play()
+        assert ctl.wait(30)
+        assert ctl.published == len(sent) and ctl.ended and ctl.error is None
+        assert wait_until(lambda: len(got) >= len(sent))
+    sub.undeclare()
+    assert got == sent
+
+
+def test_replay_keeps_the_recorded_timing(tmp_path):
+    path = tmp_path / "timed.mcap"
+    with open(path, "wb") as fh:
+        w = mcap_io.RecordingWriter(fh, fsync=False)
+        w.start({})
+        for k in range(5):
+            w.write(wire.sample_key("d"), sample(k).to_json(), 10**18 + k * 100_000_000)
+        w.finish()
+    s = FakeSession()
+    stamps = []
+    real_put = s.declare_publisher
+
+    def declare(topic, **kw):
+        pub = real_put(topic, **kw)
+        inner = pub.put
+
+        def put(data):
+            stamps.append(time.monotonic())
+            inner(data)
+
+        pub.put = put
+        return pub
+
+    s.declare_publisher = declare
+    with ReplayController(s) as ctl:
+        ctl.load(path)
+        ctl.speed = 2.0
+        ctl.play()
+        assert ctl.wait(10)
+    since = np.array(stamps) - stamps[0]
+    # 100 ms apart when recorded, at speed 2: never published early (no upper bound asserted)
+    assert len(since) == 5 and np.all(since >= np.arange(5) * 0.05 - 0.001)
+    assert ctl.position_s == pytest.approx(0.4)
+
+
+# --------------------------------------------------------------------------------------------
+# Re-estimation reproduces the recorded estimates
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("delay", [0, -15, 400])
+def test_reestimation_places_configs_where_the_estimator_applied_them(tmp_path, delay):
+    """Applied with the sample they were recorded before, before samples recorded before them
+    (-15), or long after (400: the estimator lagging)."""
+    configs = {0.9: wire.Config({"lambda_min": 0.9}), 1.3: wire.Config({"order": 3})}
+    s = session_messages(duration=1.8, record_from=0.5, configs=configs, apply_delay=delay)
+    write_session(tmp_path / "c.mcap", s)
+    with mcap_io.open_recording(tmp_path / "c.mcap") as rec:
+        out, r = reestimate(rec)
+        recorded = load_estimates(rec, "rig1")
+    assert r.warnings == []
+    np.testing.assert_array_equal(out["rig1"].seq, recorded.seq)
+    np.testing.assert_allclose(out["rig1"].damping, recorded.damping, rtol=0, atol=1e-12)
+    assert list(np.unique(recorded.config_rev)) == [0, 1, 2]
+
+
+def test_reestimation_from_the_snapshot_reproduces_late_configs_exactly(configs_session):
+    path, s = configs_session
+    with mcap_io.open_recording(path) as rec:
+        out, r = reestimate(rec)
+        recorded = load_estimates(rec, "rig1")
+    got = out["rig1"]
+    assert r.warnings == [] and r.rejected == 0
+    np.testing.assert_array_equal(got.seq, recorded.seq)
+    np.testing.assert_allclose(got.damping, recorded.damping, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.weights, recorded.weights, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got.config_rev, recorded.config_rev)
+    assert set(recorded.config_rev.tolist()) == {0, 1, 2}
+
+
+def test_without_following_config_rev_the_estimates_differ(configs_session):
+    """The control experiment: applying configs where they were recorded is not exact."""
+    path, _ = configs_session
+    with mcap_io.open_recording(path) as rec:
+        r = Reestimator(states=rec.session["estimator_state"], estimate_devices=[])
+        blocks = [b for c in rec.readable_chunks() for b in r.feed(rec.chunk_messages(c))]
+        recorded = load_estimates(rec, "rig1")
+    d = np.concatenate([b.out.damping for b in blocks])
+    assert d.shape == recorded.damping.shape
+    assert np.max(np.abs(d - recorded.damping)) > 1e-9
+
+
+def test_controller_publishes_reestimates_that_match_the_recorded(configs_session):
+    path, s = configs_session
+    fake = FakeSession()
+    with ReplayController(fake, reestimate=True) as ctl:
+        ctl.load(path)
+        ctl.speed = 0
+        ctl.play()
+        assert ctl.wait(30) and ctl.error is None
+    re = [d for t, d in fake.put if t == reestimate_key("rig1")]
+    rec = [d for t, d in fake.put if t == wire.estimate_key("rig1")]
+    assert len(re) == len(rec) == ctl.reestimated
+    np.testing.assert_allclose(damping(re), damping(rec), rtol=0, atol=1e-12)
+    for p in re[:50]:
+        wire.decode_estimate(p)  # valid wire payloads
+    # the recorded messages are published unchanged and in order, re-estimates interleaved
+    assert [x for x in fake.put if x[0] != reestimate_key("rig1")] == [
+        (t, d) for t, d, _ in s.messages
+    ]
+
+
+def test_seeking_gives_the_same_reestimates_as_playing_through(configs_session, monkeypatch):
+    import vdamp_dash.replay as replay
+
+    monkeypatch.setattr(replay, "CHECKPOINT_EVERY", 2)
+    path, _ = configs_session
+    fake = FakeSession()
+    with ReplayController(fake, reestimate=True, kinds=["reestimate"]) as ctl:
+        ctl.load(path)
+        ctl.speed = 0
+        ctl.play()
+        assert ctl.wait(30)
+        through = {json.loads(p)["seq"]: p for _, p in fake.put}
+        for target in (1.6, 0.3, 2.0):
+            fake.put.clear()
+            ctl.seek(target)
+            ctl.play()
+            assert ctl.wait(30)
+            after = [json.loads(p)["seq"] for _, p in fake.put]
+            assert after and after == sorted(after)
+            assert damping([p for _, p in fake.put]) == pytest.approx(
+                damping([through[q] for q in after]), abs=1e-12
+            )
+            assert min(after) >= 700 + int(target * 1000) - 1
+
+
+def test_what_if_parameters_start_fresh_and_ignore_configs(configs_session):
+    path, _ = configs_session
+    params = EstimatorParams(lambda_min=0.98)
+    fake = FakeSession()
+    with ReplayController(fake, reestimate=params, kinds=["reestimate"]) as ctl:
+        ctl.load(path)
+        ctl.speed = 0
+        ctl.play()
+        assert ctl.wait(30)
+    with mcap_io.open_recording(path) as rec:
+        from vdamp_dash.mcap_estimate import load_samples
+
+        smp = load_samples(rec, "rig1")
+    est = DampingEstimator(params, 2)
+    want = est.run(smp.velocity, smp.torque).damping
+    got = damping([p for _, p in fake.put])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert {json.loads(p)["config_rev"] for _, p in fake.put} == {0}
+
+
+class EstimatorService:
+    """The estimator service's part in a session, as the test sees it: samples and configs from
+    Zenoh through a queue to a worker, estimates published, and the state queryable."""
+
+    def __init__(self, session: zenoh.Session, device: str) -> None:
+        self.q: queue.Queue = queue.Queue()
+        self.est = DampingEstimator(EstimatorParams(), 1)
+        self.rev = 0
+        self.last = -1
+        self.done = 0
+        self.tracker = SeqTracker()
+        self.lock = threading.Lock()
+        put = self.q.put
+        self.subs = [
+            session.declare_subscriber(
+                wire.sample_key(device), lambda s: put(("s", s.payload.to_bytes()))
+            ),
+            session.declare_subscriber(
+                wire.config_key(device), lambda s: put(("c", s.payload.to_bytes()))
+            ),
+        ]
+        self.pub = session.declare_publisher(
+            wire.estimate_key(device), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self.state_key = f"vdamp/{device}/estimator/state"
+        self.queryable = session.declare_queryable(self.state_key, self.answer)
+        self.thread = threading.Thread(target=self.work, daemon=True)
+        self.thread.start()
+
+    def answer(self, query: zenoh.Query) -> None:
+        with self.lock:
+            state = estimator_state(self.est, self.last, self.rev)
+        query.reply(self.state_key, json.dumps(state).encode())
+
+    def work(self) -> None:
+        while True:
+            item = self.q.get()
+            if item is None:
+                return
+            kind, data = item
+            with self.lock:
+                if kind == "c":
+                    c = wire.decode_config(data)
+                    self.est.set_params(**c.params)
+                    if c.reset:
+                        self.est.reset()
+                    self.rev += 1
+                else:
+                    s = wire.decode_sample(data)
+                    verdict, _ = self.tracker.check(s.seq)
+                    if verdict.value in ("duplicate", "out_of_order"):
+                        continue
+                    o = self.est.update(s.velocity, s.torque)
+                    e = wire.Estimate(
+                        seq=s.seq,
+                        stamp_ns=s.stamp_ns,
+                        damping=o.damping,
+                        torque_est=o.torque_est,
+                        forgetting=o.forgetting,
+                        weights=o.weights,
+                        damping_std=o.damping_std,
+                        updated=o.updated,
+                        config_rev=self.rev,
+                        error=o.error,
+                    )
+                    self.pub.put(e.to_json())
+                    self.last = s.seq
+                self.done += 1
+
+    def close(self) -> None:
+        self.q.put(None)
+        self.thread.join(5)
+        for s in self.subs:
+            s.undeclare()
+        self.queryable.undeclare()
+        self.pub.undeclare()
+
+
+def test_a_live_session_over_zenoh_is_reproduced_from_its_recording(peers, tmp_path):
+    """Samples and configs on Zenoh, an estimator service, a recorder started mid-session with
+    the state snapshot; re-estimating the file gives the recorded estimates."""
+    a, b, _ = peers
+    from sim import simulate
+
+    r = simulate(2.0, joints=1, seed=11, reference={"profile": "eq31"})
+    svc = EstimatorService(a, "rig1")
+    pub = a.declare_publisher(
+        wire.sample_key("rig1"), congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    cfg = a.declare_publisher(wire.config_key("rig1"))
+
+    def publish(k: int) -> None:
+        pub.put(
+            wire.Sample(
+                seq=k,
+                stamp_ns=10**18 + k * 10**6,
+                position=r.position[k],
+                velocity=r.velocity[k],
+                torque=r.torque[k],
+            ).to_json()
+        )
+
+    try:
+        for k in range(300):  # before the recording
+            publish(k)
+        assert wait_until(lambda: svc.done >= 300)
+        with Recorder(b, tmp_path, state_timeout_s=2.0) as rec:
+            assert rec.states["rig1"]["seq"] == 299
+            for k in range(300, 2000):
+                publish(k)
+                if k == 900:
+                    cfg.put(wire.Config({"lambda_min": 0.9}).to_json())
+                if k == 1500:
+                    cfg.put(wire.Config({"rho": 300.0, "p0": 50.0}, reset=True).to_json())
+                if k % 50 == 0:
+                    time.sleep(0.005)
+            assert wait_until(lambda: rec.stats.counts.get(wire.estimate_key("rig1"), 0) >= 1700)
+    finally:
+        svc.close()
+    with mcap_io.open_recording(rec.path) as f:
+        out, re = reestimate(f)
+        recorded = load_estimates(f, "rig1")
+    assert re.warnings == []
+    got = out["rig1"]
+    common, i, k = np.intersect1d(got.seq, recorded.seq, return_indices=True)
+    assert common.size == 1700
+    np.testing.assert_allclose(got.damping[i], recorded.damping[k], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got.config_rev[i], recorded.config_rev[k])
+    assert recorded.config_rev[-1] == 2
+
+
+# --------------------------------------------------------------------------------------------
+# Controller behaviour
+# --------------------------------------------------------------------------------------------
+
+
+def test_pause_play_seek_loop_and_range(configs_session):
+    path, s = configs_session
+    fake = FakeSession()
+    ctl = ReplayController(fake, kinds=["sample"])
+    with pytest.raises(ValueError, match="no recording"):
+        ctl.play()
+    rec = ctl.load(path)
+    assert ctl.duration_s == pytest.approx(rec.duration_s) and ctl.position_s == 0
+    ctl.speed = 4.0
+    ctl.play()
+    assert wait_until(lambda: ctl.position_s > 0.2)
+    ctl.pause()
+    time.sleep(0.1)
+    at = ctl.position_s
+    n = len(fake.put)
+    time.sleep(0.2)
+    assert ctl.position_s == at and len(fake.put) == n and not ctl.playing
+    ctl.speed = 0
+    ctl.play()
+    assert ctl.wait(10)
+    seqs = [json.loads(p)["seq"] for _, p in fake.put]
+    assert seqs == list(range(700, 3000))  # every sample once, across the pause
+    fake.put.clear()
+    ctl.set_range(1.0, 1.5)
+    ctl.play()
+    assert ctl.wait(10)
+    seqs = [json.loads(p)["seq"] for _, p in fake.put]
+    assert seqs[0] >= 1699 and seqs[-1] <= 2201 and len(seqs) == pytest.approx(500, abs=3)
+    fake.put.clear()
+    ctl.loop = True
+    ctl.play()
+    assert wait_until(lambda: len(fake.put) > 1200)
+    ctl.pause()
+    seqs = [json.loads(p)["seq"] for _, p in fake.put]
+    assert seqs.count(seqs[0]) >= 2  # looped
+    with pytest.raises(ValueError):
+        ctl.speed = -1
+    ctl.close()
+    ctl.close()
+
+
+def test_load_rejects_a_bad_file(tmp_path):
+    p = tmp_path / "x.mcap"
+    p.write_text("hello")
+    with ReplayController(FakeSession()) as ctl, pytest.raises(ValueError, match="not an MCAP"):
+        ctl.load(p)
+
+
+def test_replay_command_with_start_and_end(peers, configs_session, capsys):
+    a, b, ep = peers
+    path, _ = configs_session
+    sub, got = capture(a, wire.sample_key("rig1"))
+    time.sleep(0.3)
+    argv = [
+        "replay",
+        str(path),
+        "--speed",
+        "0",
+        "--start",
+        "0.5",
+        "--end",
+        "1.0",
+        "--reestimate",
+        "--connect",
+        ep,
+        "--listen",
+        "tcp/127.0.0.1:0",
+        "--no-multicast",
+        "--no-progress",
+    ]
+    assert cli.main(argv) == 0
+    assert wait_until(lambda: len(got) >= 499)
+    time.sleep(0.2)
+    sub.undeclare()
+    seqs = [json.loads(d)["seq"] for _, d in got]
+    assert abs(len(seqs) - 500) <= 2 and 1199 <= seqs[0] <= 1201
+    assert "re-estimates" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, word",
+    [
+        (["--speed", "-1"], "--speed"),
+        (["--start", "2", "--end", "1"], "--end"),
+        (["--start", "99"], "lasts"),
+    ],
+)
+def test_replay_command_errors(configs_session, argv, word, capsys):
+    path, _ = configs_session
+    assert cli.main(["replay", str(path), *argv, "--no-multicast"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vdamp: error:") and word in err and "Traceback" not in err
+
+
+# --------------------------------------------------------------------------------------------
+# The recordings folder, uploads
+# --------------------------------------------------------------------------------------------
+
+
+def test_list_recordings_lists_only_that_folder(configs_session, tmp_path):
+    path, s = configs_session
+    data = path.read_bytes()
+    (tmp_path / "b_good.mcap").write_bytes(data)
+    (tmp_path / "a_crashed.mcap").write_bytes(data[: len(data) // 2])
+    (tmp_path / "notes.mcap").write_text("not a recording")
+    (tmp_path / "other.txt").write_bytes(data)
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "deep.mcap").write_bytes(data)
+    os.symlink(path, tmp_path / "link.mcap")
+    infos = {i.name: i for i in list_recordings(tmp_path)}
+    assert set(infos) == {"b_good.mcap", "a_crashed.mcap", "notes.mcap"}
+    good = infos["b_good.mcap"]
+    assert good.intact and good.devices == ["rig1"] and good.size == len(data)
+    assert good.messages == len(s.messages)
+    assert good.counts["sample"] == good.counts["estimate"] == 2300
+    assert good.counts["config"] == 2 and good.duration_s == pytest.approx(2.3, abs=0.01)
+    assert good.start is not None and good.start.tzinfo is not None
+    assert not infos["a_crashed.mcap"].intact and "not closed" in infos["a_crashed.mcap"].problem
+    assert "not an MCAP file" in infos["notes.mcap"].problem
+    assert list_recordings(tmp_path / "missing") == []
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["../x.mcap", "/etc/passwd", "sub/deep.mcap", "..", "", "link.mcap", "a.txt", "x\0.mcap"],
+)
+def test_resolve_recording_refuses_anything_outside_the_folder(configs_session, tmp_path, name):
+    path, _ = configs_session
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "deep.mcap").write_bytes(b"x")
+    (tmp_path / "a.txt").write_bytes(b"x")
+    os.symlink(path, tmp_path / "link.mcap")
+    with pytest.raises(ValueError):
+        resolve_recording(name, tmp_path)
+
+
+def test_resolve_recording_finds_a_recording(configs_session, tmp_path):
+    path, _ = configs_session
+    (tmp_path / "r.mcap").write_bytes(path.read_bytes())
+    assert resolve_recording("r.mcap", tmp_path) == str(tmp_path / "r.mcap")
+
+
+def test_validate_upload_saves_a_safe_copy(configs_session, tmp_path):
+    path, _ = configs_session
+    data = path.read_bytes()
+    p1 = validate_upload("../../evil name!.mcap", data, folder=tmp_path)
+    assert p1 == str(tmp_path / "evil_name.mcap")
+    p2 = validate_upload("evil name!.mcap", data, folder=tmp_path)
+    assert p2 == str(tmp_path / "evil_name-2.mcap")
+    assert open(p2, "rb").read() == data
+    p3 = validate_upload("cut.mcap", data[: len(data) // 2], folder=tmp_path)  # readable part
+    assert os.path.getsize(p3) == len(data) // 2
+    assert sorted(os.listdir(tmp_path)) == ["cut.mcap", "evil_name-2.mcap", "evil_name.mcap"]
+    assert safe_name("..") == "upload.mcap" and safe_name("a\\b\\c.MCAP") == "c.mcap"
+
+
+@pytest.mark.parametrize(
+    "data, word",
+    [
+        (b"", "empty"),
+        (b"hello, world", "not an MCAP file"),
+        (mcap_io.MAGIC + b"\x01\x02", "nothing could be recovered"),
+        (b"x" * 2000, "more than the limit"),
+    ],
+)
+def test_validate_upload_refuses_bad_files(tmp_path, data, word):
+    with pytest.raises(ValueError, match=word):
+        validate_upload("up.mcap", data, max_bytes=1000, folder=tmp_path)
+    assert os.listdir(tmp_path) == []
