@@ -44,20 +44,22 @@ def _number(cell: str, path: str, line: int, column: str) -> float:
     return value
 
 
+def _first_row(path: str, reader) -> list[str]:
+    try:
+        return _check_header(path, next(reader))
+    except StopIteration:
+        raise CsvError(
+            f"{path}: the file is empty (expected a header with t,velocity,torque)"
+        ) from None
+    except UnicodeDecodeError:
+        raise CsvError(f"{path}: line 1: not UTF-8 text (is it a CSV file?)") from None
+    except csv.Error as exc:
+        raise CsvError(f"{path}: line 1: not a CSV file ({exc})") from None
+
+
 def read_header(path: str) -> list[str]:
     with open(path, newline="", encoding="utf-8") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = next(reader)
-        except StopIteration:
-            raise CsvError(
-                f"{path}: the file is empty (expected a header with t,velocity,torque)"
-            ) from None
-        except UnicodeDecodeError:
-            raise CsvError(f"{path}: line 1: not UTF-8 text (is it a CSV file?)") from None
-        except csv.Error as exc:
-            raise CsvError(f"{path}: line 1: not a CSV file ({exc})") from None
-    return _check_header(path, header)
+        return _first_row(path, csv.reader(fh))
 
 
 def _check_header(path: str, header: list[str]) -> list[str]:
@@ -82,16 +84,7 @@ def read_blocks(
     """Yield ``(header, block)``; ``numeric`` names extra columns to parse as numbers."""
     with open(path, newline="", encoding="utf-8") as fh:
         reader = csv.reader(fh)
-        try:
-            header = _check_header(path, next(reader))
-        except StopIteration:
-            raise CsvError(
-                f"{path}: the file is empty (expected a header with t,velocity,torque)"
-            ) from None
-        except UnicodeDecodeError:
-            raise CsvError(f"{path}: line 1: not UTF-8 text (is it a CSV file?)") from None
-        except csv.Error as exc:
-            raise CsvError(f"{path}: line 1: not a CSV file ({exc})") from None
+        header = _first_row(path, reader)
         idx = {c: header.index(c) for c in REQUIRED}
         extra_idx = {c: header.index(c) for c in numeric if c in header}
         width = len(header)
