@@ -343,14 +343,24 @@ class EstimatorService:
         self.pub.undeclare()
 
 
-def test_a_live_session_over_zenoh_is_reproduced_from_its_recording(peers, tmp_path):
+@pytest.mark.parametrize("service", ["emulated", "vdamp estimator"])
+def test_a_live_session_over_zenoh_is_reproduced_from_its_recording(peers, tmp_path, service):
     """Samples and configs on Zenoh, an estimator service, a recorder started mid-session with
-    the state snapshot; re-estimating the file gives the recorded estimates."""
+    the state snapshot; re-estimating the file gives the recorded estimates (those of
+    ``vdamp estimator`` are written with 12 significant digits)."""
     a, b, _ = peers
     from sim import simulate
 
     r = simulate(2.0, joints=1, seed=11, reference={"profile": "eq31"})
-    svc = EstimatorService(a, "rig1")
+    if service == "emulated":
+        svc = EstimatorService(a, "rig1")
+        rtol, atol = 0.0, 1e-12
+    else:
+        from vdamp_dash.estimator_service import EstimatorService as Real
+
+        real = Real(a).start()
+        svc = type("S", (), {"close": real.stop})()
+        rtol, atol = 1e-11, 1e-12
     pub = a.declare_publisher(
         wire.sample_key("rig1"), congestion_control=zenoh.CongestionControl.BLOCK
     )
@@ -370,10 +380,17 @@ def test_a_live_session_over_zenoh_is_reproduced_from_its_recording(peers, tmp_p
     try:
         for k in range(300):  # before the recording
             publish(k)
-        assert wait_until(lambda: svc.done >= 300)
+        est_seen: list[int] = []
+        probe = b.declare_subscriber(
+            wire.estimate_key("rig1"),
+            lambda m: est_seen.append(json.loads(m.payload.to_bytes())["seq"]),
+        )
+        publish(300)
+        assert wait_until(lambda: est_seen and est_seen[-1] >= 300)
+        probe.undeclare()
         with Recorder(b, tmp_path, state_timeout_s=2.0) as rec:
-            assert rec.states["rig1"]["seq"] == 299
-            for k in range(300, 2000):
+            assert rec.states["rig1"]["seq"] == 300
+            for k in range(301, 2000):
                 publish(k)
                 if k == 900:
                     cfg.put(wire.Config({"lambda_min": 0.9}).to_json())
@@ -381,7 +398,7 @@ def test_a_live_session_over_zenoh_is_reproduced_from_its_recording(peers, tmp_p
                     cfg.put(wire.Config({"rho": 300.0, "p0": 50.0}, reset=True).to_json())
                 if k % 50 == 0:
                     time.sleep(0.005)
-            assert wait_until(lambda: rec.stats.counts.get(wire.estimate_key("rig1"), 0) >= 1700)
+            assert wait_until(lambda: rec.stats.counts.get(wire.estimate_key("rig1"), 0) >= 1699)
     finally:
         svc.close()
     with mcap_io.open_recording(rec.path) as f:
@@ -390,8 +407,9 @@ def test_a_live_session_over_zenoh_is_reproduced_from_its_recording(peers, tmp_p
     assert re.warnings == []
     got = out["rig1"]
     common, i, k = np.intersect1d(got.seq, recorded.seq, return_indices=True)
-    assert common.size == 1700
-    np.testing.assert_allclose(got.damping[i], recorded.damping[k], rtol=0, atol=1e-12)
+    assert common.size == 1699
+    np.testing.assert_allclose(got.damping[i], recorded.damping[k], rtol=rtol, atol=atol)
+    np.testing.assert_allclose(got.weights[i], recorded.weights[k], rtol=rtol, atol=atol)
     np.testing.assert_array_equal(got.config_rev[i], recorded.config_rev[k])
     assert recorded.config_rev[-1] == 2
 

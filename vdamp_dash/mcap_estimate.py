@@ -320,14 +320,14 @@ else:  # pragma: no cover
 
 
 def _valid_rows(out: BlockEstimate) -> npt.NDArray[np.bool_]:
-    """Rows (samples) whose every number is within the wire's bounds for an estimate."""
-    e = wire.LIMIT_ESTIMATE
-    ok = np.all(np.abs(out.damping) <= e, axis=1)
-    ok &= np.all(np.abs(out.torque_est) <= e, axis=1)
+    """Rows (samples) that make a valid estimate once clipped to the wire's bounds (as the
+    service clips): every number finite, the forgetting factor in (0, 1]."""
+    ok = np.all(np.isfinite(out.damping), axis=1)
+    ok &= np.all(np.isfinite(out.torque_est), axis=1)
     ok &= np.all((out.forgetting > 0.0) & (out.forgetting <= 1.0), axis=1)
-    ok &= np.all((out.damping_std >= 0.0) & (out.damping_std <= e), axis=1)
-    ok &= np.all(np.abs(out.error) <= e, axis=1)
-    ok &= np.all(np.abs(out.weights) <= e, axis=(1, 2))
+    ok &= np.all(np.isfinite(out.damping_std), axis=1)
+    ok &= np.all(np.isfinite(out.error), axis=1)
+    ok &= np.all(np.isfinite(out.weights), axis=(1, 2))
     return ok
 
 
@@ -335,18 +335,18 @@ def encode_estimates(
     seq: Sequence[int], stamp_ns: Sequence[int], out: BlockEstimate, config_rev: int
 ) -> list[bytes | None]:
     """The estimate payloads of a block: the fields, order and numbers of
-    ``wire.Estimate(...).to_json()`` (floats written shortest-exact, exponents as ``1e-6``).
+    ``wire.Estimate(...).to_json()`` (floats written shortest-exact, exponents as ``1e-6``),
+    numbers clipped to ``wire.LIMIT_ESTIMATE`` as the service clips them.
 
-    A row with a number out of the wire's bounds (a diverging estimator) is ``None``.
+    A row with a non-finite number is ``None``.
     """
+    e = wire.LIMIT_ESTIMATE
     ok = _valid_rows(out).tolist()
-    d, te, lam = out.damping.tolist(), out.torque_est.tolist(), out.forgetting.tolist()
-    w, sd, up, err = (
-        out.weights.tolist(),
-        out.damping_std.tolist(),
-        out.updated.tolist(),
-        out.error.tolist(),
-    )
+    clip = np.clip
+    d, te = clip(out.damping, -e, e).tolist(), clip(out.torque_est, -e, e).tolist()
+    lam, sd = out.forgetting.tolist(), clip(out.damping_std, 0.0, e).tolist()
+    w, err = clip(out.weights, -e, e).tolist(), clip(out.error, -e, e).tolist()
+    up = out.updated.tolist()
     enc = _encode
     res: list[bytes | None] = []
     for k, good in enumerate(ok):
@@ -454,11 +454,12 @@ class _Device:
     snapshot: Mapping[str, Any] | None = None
     est: DampingEstimator | None = None
     tracker: SeqTracker = field(default_factory=SeqTracker)
-    queue: list[tuple[int, int, DecodedSample, int]] = field(default_factory=list)
+    queue: list[tuple[int, int, DecodedSample, int, bool]] = field(default_factory=list)
     configs: deque = field(default_factory=deque)
     revs: deque = field(default_factory=deque)  # (seq, config_rev, index) of recorded estimates
     follow_revs: bool = True
     started: bool = False
+    joints: int | None = None  # of the last accepted sample
     _rev: int | None = None
     rev_tag: bytes = b""
 
@@ -517,6 +518,8 @@ class Reestimator:
         self._kinds: dict[str, tuple[str | None, str | None]] = {}
         self.rejected = 0
         self.ignored = 0
+        self.skipped = 0
+        self.diverged = 0
         self.samples = 0
         self.warnings: list[str] = []
         #: messages fed so far (the base of the indices in :class:`Reestimates`)
@@ -555,12 +558,22 @@ class Reestimator:
             snap = self.states.get(device)
             base = self._recorded_params.get(device, self.params)
             if isinstance(snap, Mapping):
-                st = _Device(params_from_dict(snap.get("params"), base), snapshot=snap)
+                has_state = snap.get("weights") is not None
+                st = _Device(
+                    params_from_dict(snap.get("params"), base), snapshot=snap if has_state else None
+                )
                 rev = snap.get("config_rev")
                 st.rev = rev if isinstance(rev, int) and not isinstance(rev, bool) else None
                 seq = snap.get("seq")
                 if isinstance(seq, int) and not isinstance(seq, bool) and seq >= 0:
                     st.tracker.last = seq
+                    boot = snap.get("boot")
+                    st.tracker.boot = boot if isinstance(boot, str) else None
+                    joints = snap.get("joints")
+                    if isinstance(joints, int) and not isinstance(joints, bool):
+                        st.joints = joints
+                    elif has_state:
+                        st.joints = len(snap["weights"])
             else:
                 st = _Device(base)
             st.follow_revs = self.estimate_devices is None or device in self.estimate_devices
@@ -674,6 +687,10 @@ class Reestimator:
             self.rejected += 1
             return
         st = self._device(device)
+        fresh = st.joints is not None and s.joints != st.joints
+        if fresh:  # as the service: another joint count is a fresh estimator and sequence
+            st.tracker.reset()
+        st.joints = s.joints
         verdict, _ = st.tracker.check(s.seq, s.boot)
         if verdict not in _ACCEPTED:
             self.ignored += 1
@@ -687,7 +704,7 @@ class Reestimator:
                     "recorded at the start, are not in the recording; the re-estimate may differ"
                 )
         self.samples += 1
-        st.queue.append((i, log_time, s, i))
+        st.queue.append((i, log_time, s, i, verdict is Seq.RESTART and not fresh))
 
     def _on_config(self, device: str, data: bytes, blocks: list[Reestimates]) -> None:
         try:
@@ -737,7 +754,7 @@ class Reestimator:
             force = True
         revs = st.revs
         last = self.fed - 1
-        run: list[tuple[int, int, DecodedSample, int]] = []
+        run: list[tuple[int, int, DecodedSample, int, bool]] = []
         k, n = 0, len(q)
         while k < n:
             item = q[k]
@@ -770,9 +787,13 @@ class Reestimator:
                     )
                     st.rev = rev
                 revs.popleft()
-                run.append((item[0], item[1], item[2], max(item[0], at)))
-            elif revs or force:
-                run.append((item[0], item[1], item[2], max(item[0], last) if force else item[0]))
+                run.append((item[0], item[1], item[2], max(item[0], at), item[4]))
+            elif revs:
+                # a later sample's estimate is recorded but not this one's: the estimator did
+                # not estimate it (its queue was full); leave it out as it did
+                self.skipped += 1
+            elif force:
+                run.append((item[0], item[1], item[2], max(item[0], last), item[4]))
             else:
                 break  # its estimate is not recorded yet: wait for it
             k += 1
@@ -807,29 +828,44 @@ class Reestimator:
         self,
         st: _Device,
         device: str,
-        items: Sequence[tuple[int, int, DecodedSample, int]],
+        items: Sequence[tuple[int, int, DecodedSample, int, bool]],
         blocks: list[Reestimates],
     ) -> None:
-        """Estimate ``items`` (index, log_time, sample, index of the message it is known at)
-        in blocks of one joint count, with the current configuration."""
+        """Estimate ``items`` (index, log_time, sample, index of the message it is known at,
+        device restart before it) with the current configuration, as the service does: a fresh
+        estimator for another joint count, a reset at a device restart, and a reset (and no
+        estimate) when the estimator diverges."""
         start = 0
         n = len(items)
         while start < n:
             joints = items[start][2].joints
             stop = start + 1
-            while stop < n and items[stop][2].joints == joints:
+            while stop < n and items[stop][2].joints == joints and not items[stop][4]:
                 stop += 1
             part = items[start:stop]
-            if st.est is None or st.est.joints != joints:
-                st.est = DampingEstimator(st.params, joints)
+            est = st.est
+            if est is None or est.joints != joints:
+                est = st.est = DampingEstimator(st.params, joints)
                 if st.snapshot is not None:
-                    if not restore_state(st.est, st.snapshot):
+                    if not restore_state(est, st.snapshot):
                         self._warn(f"{device}: the recorded estimator state does not fit; reset")
                     st.snapshot = None
+            elif part[0][4]:
+                est.reset()  # the device restarted
             samples = [x[2] for x in part]
             vel = np.array([s.velocity for s in samples], dtype=np.float64)
             tau = np.array([s.torque for s in samples], dtype=np.float64)
-            out = st.est.run(vel, tau)
+            before = (est._w.copy(), est._P.copy(), est._sigma.copy(), est._last_v.copy())
+            out = est.run(vel, tau)
+            if not _all_finite(out, est):
+                est._w[...], est._P[...], est._sigma[...], est._last_v[...] = before
+                part, out = self._run_each(est, part, vel, tau)
+                if not part:
+                    start = stop
+                    continue
+                samples = [x[2] for x in part]
+                vel = np.array([s.velocity for s in samples], dtype=np.float64)
+                tau = np.array([s.torque for s in samples], dtype=np.float64)
             blocks.append(
                 Reestimates(
                     device,
@@ -846,6 +882,37 @@ class Reestimator:
                 )
             )
             start = stop
+
+    def _run_each(self, est: DampingEstimator, part, vel, tau):
+        """Sample by sample, resetting where the estimator diverges (no estimate there)."""
+        kept, outs = [], []
+        for k, item in enumerate(part):
+            o = est.update(vel[k], tau[k])
+            if _all_finite(o, est):
+                kept.append(item)
+                outs.append(o)
+            else:
+                est.reset()
+                self.diverged += 1
+        if not kept:
+            return [], None
+        out = BlockEstimate(
+            *(np.stack([getattr(o, f.name) for o in outs]) for f in fields(BlockEstimate))
+        )
+        return kept, out
+
+
+def _all_finite(out: BlockEstimate, est: DampingEstimator) -> bool:
+    """As the service checks: every output and the covariance finite."""
+    return bool(
+        np.isfinite(out.damping).all()
+        and np.isfinite(out.torque_est).all()
+        and np.isfinite(out.forgetting).all()
+        and np.isfinite(out.damping_std).all()
+        and np.isfinite(out.error).all()
+        and np.isfinite(out.weights).all()
+        and np.isfinite(est._P).all()
+    )
 
 
 def recorded_params(rec: mcap_io.Recording) -> dict[str, EstimatorParams]:
