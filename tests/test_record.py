@@ -388,6 +388,7 @@ def test_recorder_records_what_is_published_with_the_state_snapshot(peers, tmp_p
     queryable = pub_s.declare_queryable("vdamp/rig1/estimator/state", answer)
     time.sleep(0.3)
     with Recorder(rec_s, tmp_path, state_timeout_s=2.0) as rec:
+        time.sleep(0.3)  # the subscriber reaches the publisher
         path = rec.path
         assert os.path.basename(path).endswith("_rig1.mcap")
         sent = publish_kinds(pub_s, "rig1", 300)
@@ -415,6 +416,7 @@ def test_recorder_without_a_state_service_records_without_it(peers, tmp_path):
     pub_s, rec_s = peers
     rec = Recorder(rec_s, tmp_path, devices=["rig2"], state_timeout_s=0.3)
     path = rec.start()
+    time.sleep(0.3)
     with pytest.raises(RecorderError, match="already started"):
         rec.start()
     sent = publish_kinds(pub_s, "rig2", 50)
@@ -477,6 +479,7 @@ def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(peers, tmp_p
         on_error=errors.append,
     )
     path = rec.start()
+    time.sleep(0.3)
     for k in range(3000):
         pub_s.put(wire.sample_key("rig1"), sample(k).to_json())
         if k % 100 == 0:

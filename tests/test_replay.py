@@ -103,6 +103,7 @@ def damping(payloads) -> np.ndarray:
 def test_replay_gives_back_the_recorded_bytes_in_order(peers, tmp_path):
     a, b, _ = peers
     with Recorder(b, tmp_path, state_timeout_s=0) as rec:
+        time.sleep(0.3)
         sent = publish_kinds(a, "rig1", 400)
         assert wait_until(lambda: rec.stats.messages >= len(sent))
     sub, got = capture(b)
@@ -378,17 +379,18 @@ def test_a_live_session_over_zenoh_is_reproduced_from_its_recording(peers, tmp_p
         )
 
     try:
-        for k in range(300):  # before the recording
-            publish(k)
         est_seen: list[int] = []
         probe = b.declare_subscriber(
             wire.estimate_key("rig1"),
             lambda m: est_seen.append(json.loads(m.payload.to_bytes())["seq"]),
         )
-        publish(300)
-        assert wait_until(lambda: est_seen and est_seen[-1] >= 300)
+        time.sleep(0.3)
+        for k in range(301):  # before the recording
+            publish(k)
+        assert wait_until(lambda: est_seen and est_seen[-1] >= 300, timeout=30)
         probe.undeclare()
         with Recorder(b, tmp_path, state_timeout_s=2.0) as rec:
+            time.sleep(0.3)
             assert rec.states["rig1"]["seq"] == 300
             for k in range(301, 2000):
                 publish(k)
