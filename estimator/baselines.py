@@ -40,14 +40,21 @@ def _ef_kernel(V, tau, w, P, lam_const, variable, lambda_min, lambda_c, rho, sig
     pv = np.empty(n)
     for i in range(T):
         v = V[i]
-        eps = tau[i] - np.dot(v, w)
+        pred = 0.0
+        for a in range(n):
+            pred += v[a] * w[a]
+        eps = tau[i] - pred
         lam = lam_const
         if variable:
             sigma = lambda_c * sigma + eps * eps
             lam = lambda_min + (1.0 - lambda_min) * 2.0 ** (-np.rint(rho * eps * eps / sigma))
+        den = lam
         for a in range(n):
-            pv[a] = np.dot(P[a], v)
-        den = lam + np.dot(v, pv)
+            acc = 0.0
+            for b in range(n):
+                acc += P[a, b] * v[b]
+            pv[a] = acc
+            den += v[a] * acc
         for a in range(n):
             w[a] += pv[a] / den * eps
         for a in range(n):

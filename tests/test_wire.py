@@ -894,6 +894,6 @@ def test_property_decoder_never_accepts_what_the_schema_rejects(data):
     try:
         wire.decode(kind, json.dumps(obj).encode())
     except WireError as exc:
-        assert re.match(r"^[\w.\[\], ]+: ", str(exc)), str(exc)
+        assert re.match(r"^[\w.\[\], ]+(\[.+\])?: ", str(exc)), str(exc)
         return
     assert schema_errors(kind, obj) == []

@@ -393,7 +393,7 @@ def _free_json(name: str, value: Any, depth: int) -> Any:
             for k, v in value.items():
                 if not isinstance(k, str):
                     _fail(name, f"object keys must be strings, got {_show(k)}")
-                out[_text(name, k)] = _free_json(f"{name}.{k}", v, depth + 1)
+                out[_text(name, k)] = _free_json(_member(name, k), v, depth + 1)
             return out
         return [_free_json(f"{name}[{i}]", v, depth + 1) for i, v in enumerate(value)]
     for base in (bool, int, float, str):  # subclasses (IntEnum, StrEnum, ...)
@@ -1006,6 +1006,11 @@ COUNTS = ("received", "published", "dropped", "rejected", "duplicate", "out_of_o
 LATENCIES = ("p50", "p99", "max")
 
 
+def _member(name: str, key: str) -> str:
+    """``name.key`` for a plain key, ``name['odd key']`` for any other, so messages stay readable."""
+    return f"{name}.{key}" if key.isidentifier() else f"{name}[{key!r}]"
+
+
 def _counts(name: str, value: Any, what: str, limit: float) -> Mapping[str, Any]:
     if not isinstance(value, Mapping):
         _fail(name, f"must be an object, got {_typename(value)}")
@@ -1015,9 +1020,9 @@ def _counts(name: str, value: Any, what: str, limit: float) -> Mapping[str, Any]
             _fail(name, f"keys must be strings of 1 to 64 characters, got {_show(k)}")
         _text(name, k)
         if what == "int":
-            out[k] = _integer(f"{name}.{k}", v)
+            out[k] = _integer(_member(name, k), v)
         else:
-            out[k] = _number(f"{name}.{k}", v, 0.0, limit)
+            out[k] = _number(_member(name, k), v, 0.0, limit)
     return MappingProxyType(out)
 
 
