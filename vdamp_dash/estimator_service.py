@@ -31,10 +31,10 @@ import math
 import queue
 import threading
 import time
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 import zenoh
 
 from estimator import DampingEstimator, EstimatorParams
@@ -54,6 +54,7 @@ from vdamp_dash.service import (
     boot_of,
     json_bools,
     make_status,
+    settle,
     setup_logging,
     stop_on_signals,
 )
@@ -69,17 +70,12 @@ QUEUE_SIZE = 4096
 MAX_DEVICES = 256
 
 _E = wire.LIMIT_ESTIMATE
-FloatArray = npt.NDArray[np.float64]
 _SAMPLE, _CONFIG, _QUERY = 0, 1, 2
 
 
 def state_key(device: str) -> str:
     """``vdamp/<device>/estimator/state``: the queryable of the estimator's state."""
     return f"{wire.PREFIX}/{wire.check_device(device)}/estimator/state"
-
-
-def _finite(a: np.ndarray) -> bool:
-    return bool(np.isfinite(a).all())
 
 
 class DeviceEstimator:
@@ -190,8 +186,8 @@ class DeviceEstimator:
                 self.last_seq,
             )
         out = est.update(sample.velocity, sample.torque)
-        rows = np.array([out.damping, out.torque_est, out.forgetting, out.damping_std, out.error])
-        if not (_finite(rows) and _finite(out.weights) and _finite(est.covariance)):
+        payload = _ENCODER.encode(sample.seq, sample.stamp_ns, out, self.config_rev)
+        if payload is None or not math.isfinite(float(est.covariance.sum())):
             counts["diverged"] += 1
             est.reset()
             self._problem(
@@ -200,9 +196,7 @@ class DeviceEstimator:
             return None
         self.last_seq = sample.seq
         self.last_stamp_ns = sample.stamp_ns
-        return _ENCODER.encode(
-            sample.seq, sample.stamp_ns, rows, out.weights, out.updated, self.config_rev
-        )
+        return payload
 
     def published(self, latency_ns: int) -> None:
         """Count one published estimate and its processing latency."""
@@ -298,9 +292,8 @@ class DeviceEstimator:
 class EstimateEncoder:
     """Estimates to JSON in one format string (12 significant digits), cached per (J, n).
 
-    Numbers are bounded by ``wire.LIMIT_ESTIMATE`` (a diverging paper-variant estimator shows
-    ``1e12``); the caller checks they are finite. The output decodes with
-    :func:`vdamp_dash.wire.decode_estimate`.
+    Numbers beyond ``wire.LIMIT_ESTIMATE`` are written as that bound (a diverging paper-variant
+    estimator shows ``1e12``). The output decodes with :func:`vdamp_dash.wire.decode_estimate`.
     """
 
     def __init__(self) -> None:
@@ -319,21 +312,36 @@ class EstimateEncoder:
             self._formats[(joints, order)] = fmt
         return fmt
 
-    def encode(self, seq: int, stamp_ns: int, rows: FloatArray, weights: FloatArray,
-               updated: npt.NDArray[np.bool_], config_rev: int) -> bytes:  # fmt: skip
-        """``rows``: (5, J) damping, torque_est, forgetting, damping_std, error; ``weights`` (J, n)."""
-        np.clip(rows, -_E, _E, out=rows)
-        d, t, f, s, e = rows.tolist()
-        w = np.clip(weights, -_E, _E).ravel().tolist()
-        fmt = self._format(rows.shape[1], weights.shape[1])
-        args = (seq, stamp_ns, *d, *t, *f, *w, *s, json_bools(updated), config_rev, *e)
+    def encode(self, seq: int, stamp_ns: int, out: Any, config_rev: int) -> bytes | None:
+        """The payload of an :class:`estimator.Estimate` of one sample (arrays of shape (J,)).
+
+        None if a number is not finite (NaN or infinite: the estimator diverged).
+        """
+        d, t, f = out.damping.tolist(), out.torque_est.tolist(), out.forgetting.tolist()
+        s, e = out.damping_std.tolist(), out.error.tolist()
+        w = out.weights.ravel().tolist()
+        # NaN and infinities propagate through the sum (and sums beyond 1e308 overflow to inf)
+        if not math.isfinite(sum(d) + sum(t) + sum(s) + sum(e) + sum(w) + sum(f)):
+            return None
+        if max(map(abs, d)) > _E or max(map(abs, t)) > _E or max(map(abs, w)) > _E:
+            d, t, w = _bound(d), _bound(t), _bound(w)
+        if max(s) > _E or max(map(abs, e)) > _E:
+            s, e = _bound(s), _bound(e)
+        fmt = self._format(len(d), out.weights.shape[1])
+        args = (seq, stamp_ns, *d, *t, *f, *w, *s, json_bools(out.updated), config_rev, *e)
         return (fmt % args).encode("ascii")
+
+
+def _bound(values: list[float]) -> list[float]:
+    return [min(max(x, -_E), _E) for x in values]
 
 
 def encode_estimate(seq: int, stamp_ns: int, out: Any, config_rev: int) -> bytes:
     """The JSON of an :class:`estimator.Estimate` of one sample (arrays of shape (J,))."""
-    rows = np.array([out.damping, out.torque_est, out.forgetting, out.damping_std, out.error])
-    return _ENCODER.encode(seq, stamp_ns, rows, out.weights, out.updated, config_rev)
+    payload = _ENCODER.encode(seq, stamp_ns, out, config_rev)
+    if payload is None:
+        raise ValueError("estimate: not finite")
+    return payload
 
 
 _ENCODER = EstimateEncoder()
@@ -344,8 +352,8 @@ class Decoded(NamedTuple):
 
     seq: int
     stamp_ns: int
-    velocity: FloatArray
-    torque: FloatArray
+    velocity: Sequence[float]
+    torque: Sequence[float]
     joints: int
     boot: str | None
 
@@ -353,7 +361,6 @@ class Decoded(NamedTuple):
 _NUMBERS = frozenset({float, int})
 _SCALARS = frozenset({str, int, float, bool, type(None)})
 _LIMITS = {name: (lo, hi) for name, lo, hi in VECTOR_FIELDS}
-_BOUNDS: dict[tuple[str, ...], tuple[FloatArray, FloatArray]] = {}
 
 
 def decode_sample(payload: Any) -> Decoded:
@@ -373,7 +380,11 @@ def decode_sample(payload: Any) -> Decoded:
 
 
 def _decode_plain(obj: Any) -> Decoded | None:
-    """The sample if it is plainly valid, else None (then the wire module decides)."""
+    """The sample if it is plainly valid, else None (then the wire module decides).
+
+    Plain Python on the decoded lists: C-level ``sum``, ``min`` and ``max`` per field, no numpy
+    (whose per-call cost dominates at a few joints).
+    """
     if type(obj) is not dict:
         return None
     v = obj.get("v", 1)
@@ -385,15 +396,18 @@ def _decode_plain(obj: Any) -> Decoded | None:
     J = len(pos)
     if not 0 < J <= wire.MAX_JOINTS:
         return None
-    names: list[str] = []
-    rows: list[list[Any]] = []
     boot = None
     for k, val in obj.items():
-        if k in _LIMITS:
+        limits = _LIMITS.get(k)
+        if limits is not None:
             if type(val) is not list or len(val) != J or not set(map(type, val)) <= _NUMBERS:
                 return None
-            names.append(k)
-            rows.append(val)
+            try:
+                total = sum(val)  # NaN if any is NaN (inf, -inf: caught by the bounds)
+            except OverflowError:
+                return None
+            if total != total or min(val) < limits[0] or max(val) > limits[1]:
+                return None
         elif k == "saturated":
             if type(val) is not list or len(val) != J or set(map(type, val)) != {bool}:
                 return None
@@ -403,24 +417,10 @@ def _decode_plain(obj: Any) -> Decoded | None:
                 return None
             if k == "boot" and (t is str or t is int):
                 boot = str(val)
-    if "velocity" not in obj or "torque" not in obj:
+    velocity, torque = obj.get("velocity"), obj.get("torque")
+    if velocity is None or torque is None:
         return None
-    key = tuple(names)
-    bounds = _BOUNDS.get(key)
-    if bounds is None:
-        bounds = (
-            np.array([[_LIMITS[n][0]] for n in names]),
-            np.array([[_LIMITS[n][1]] for n in names]),
-        )
-        if len(_BOUNDS) < 256:
-            _BOUNDS[key] = bounds
-    try:
-        m = np.array(rows, dtype=np.float64)
-    except (OverflowError, ValueError, TypeError):
-        return None
-    if not ((m >= bounds[0]) & (m <= bounds[1])).all():  # NaN fails both comparisons
-        return None
-    return Decoded(seq, stamp, m[names.index("velocity")], m[names.index("torque")], J, boot)
+    return Decoded(seq, stamp, velocity, torque, J, boot)
 
 
 class EstimatorService:
@@ -700,6 +700,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--queue-size {args.queue_size}: must be >= 1")
     # Compile the numba kernel before joining the network, so the first sample is not late.
     DampingEstimator(params, 1).update(0.0, 0.0)
+    settle()
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):
         EstimatorService(session, params, device=args.device, queue_size=args.queue_size).run(stop)

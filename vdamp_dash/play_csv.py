@@ -32,7 +32,7 @@ from vdamp_dash import wire
 from vdamp_dash.csvlog import CsvError, read_blocks
 from vdamp_dash.errors import CliError
 from vdamp_dash.publisher import DevicePublisher
-from vdamp_dash.service import setup_logging, stop_on_signals
+from vdamp_dash.service import settle, setup_logging, stop_on_signals
 from vdamp_dash.sim_service import LATE_FRACTION, MAX_BEHIND
 from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
 
@@ -227,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{args.file}: is a directory") from None
     except (CsvError, OSError) as exc:
         raise CliError(str(exc)) from None
+    settle()
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):
         try:

@@ -70,11 +70,38 @@ _VECTOR_NAMES = tuple(name for name, _, _ in VECTOR_FIELDS)
 _LIMITS = {name: (lo, hi) for name, lo, hi in VECTOR_FIELDS}
 
 
+_NUMBERS = frozenset({float, int})
+
+
+def _numbers(value: Any, joints: int) -> list[Any] | None:
+    """``value`` as a list of ``joints`` Python numbers, or None if it is not plainly that."""
+    t = type(value)
+    if t is np.ndarray:
+        if value.dtype.kind not in "fiu" or value.shape != (joints,):
+            return None
+        return value.tolist()
+    if t is list:
+        if len(value) != joints or not set(map(type, value)) <= _NUMBERS:
+            return None
+        return value
+    if joints == 1 and (t is float or t is int):
+        return [value]
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError):
+        return None
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.dtype.kind not in "fiu" or arr.shape != (joints,):
+        return None
+    return arr.tolist()
+
+
 class SampleEncoder:
     """The fast path of :meth:`DevicePublisher.publish`: plainly valid arrays straight to JSON.
 
-    All the arrays of a sample are checked in one vectorised comparison and written with one
-    format string (12 significant digits), about ten times faster than building a
+    The values are checked with C-level ``sum``, ``min`` and ``max`` per field and written with
+    one format string (12 significant digits), several times faster than building a
     :class:`vdamp_dash.wire.Sample`. Anything unusual (a list holding booleans, a wrong length,
     NaN, a value out of range, a non-numeric type) returns None, and the caller falls back on the
     wire module, which names the offending field. The output decodes with
@@ -84,21 +111,19 @@ class SampleEncoder:
     def __init__(self, joints: int, extra_json: str = "") -> None:
         self.joints = joints
         self.extra_json = extra_json
-        self._formats: dict[tuple[tuple[str, ...], bool], tuple[FloatArray, FloatArray, str]] = {}
+        self._formats: dict[tuple[tuple[str, ...], bool], str] = {}
 
-    def _format(self, names: tuple[str, ...], saturated: bool):
+    def _format(self, names: tuple[str, ...], saturated: bool) -> str:
         key = (names, saturated)
-        got = self._formats.get(key)
-        if got is None:
+        fmt = self._formats.get(key)
+        if fmt is None:
             row = "[" + ",".join(["%.12g"] * self.joints) + "]"
             fmt = '{"v":1,"seq":%d,"stamp_ns":%d' + "".join(f',"{n}":{row}' for n in names)
             if saturated:
                 fmt += ',"saturated":%s'
             fmt += self.extra_json.replace("%", "%%") + "}"
-            lo = np.array([[_LIMITS[n][0]] for n in names])
-            hi = np.array([[_LIMITS[n][1]] for n in names])
-            got = self._formats[key] = (lo, hi, fmt)
-        return got
+            self._formats[key] = fmt
+        return fmt
 
     def encode(self, seq: int, stamp_ns: int, given: Mapping[str, Any]) -> bytes | None:
         """The payload, or None if a value needs the wire module's full validation."""
@@ -108,35 +133,27 @@ class SampleEncoder:
             return None
         J = self.joints
         names = tuple(n for n in _VECTOR_NAMES if n in given)
-        rows = []
+        args: list[Any] = [seq, stamp_ns]
         for n in names:
-            a = given[n]
-            if type(a) is not np.ndarray:
-                if type(a) is list and bool in set(map(type, a)):
-                    return None
-                try:
-                    a = np.asarray(a)
-                except (ValueError, TypeError):
-                    return None
-                if a.ndim == 0:
-                    a = a.reshape(1)
-            if a.dtype.kind not in "fiu" or a.shape != (J,):
+            values = _numbers(given[n], J)
+            if values is None:
                 return None
-            rows.append(a)
+            lo, hi = _LIMITS[n]
+            try:
+                total = sum(values)  # NaN if any is NaN; infinities fail the bounds
+            except OverflowError:
+                return None
+            if total != total or min(values) < lo or max(values) > hi:
+                return None
+            args.extend(values)
         sat = given.get("saturated")
         if sat is not None:
             if type(sat) is not np.ndarray:
                 sat = np.asarray(sat)
             if sat.dtype != np.bool_ or sat.shape != (J,):
                 return None
-        lo, hi, fmt = self._format(names, sat is not None)
-        m = np.array(rows, dtype=np.float64)
-        if not ((m >= lo) & (m <= hi)).all():  # NaN fails both comparisons
-            return None
-        args = m.ravel().tolist()
-        if sat is not None:
             args.append(json_bools(sat))
-        return (fmt % (seq, stamp_ns, *args)).encode("utf-8")
+        return (self._format(names, sat is not None) % tuple(args)).encode("utf-8")
 
 
 class DevicePublisher:

@@ -19,6 +19,7 @@ Nothing here talks to the network: the services are thin shells that call these 
 from __future__ import annotations
 
 import enum
+import gc
 import logging
 import math
 import os
@@ -83,6 +84,18 @@ def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
     finally:
         for signum, old in previous.items():
             signal.signal(signum, old)
+
+
+def settle() -> None:
+    """Collect garbage once and freeze what survives (modules, compiled kernels), for services.
+
+    The cyclic garbage collector then never walks those objects again: its full collections
+    stay short while the service runs (no latency spikes from numba's and numpy's object
+    graphs), and the process exits in tens of milliseconds instead of a second spent in the
+    final collection. Call it once, after the imports and warm-up, before the main loop.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 # --------------------------------------------------------------------------------------------

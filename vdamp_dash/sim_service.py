@@ -41,7 +41,7 @@ import sim
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
 from vdamp_dash.publisher import DevicePublisher, json_compact
-from vdamp_dash.service import STATUS_PERIOD, new_boot_id, setup_logging, stop_on_signals
+from vdamp_dash.service import STATUS_PERIOD, new_boot_id, settle, setup_logging, stop_on_signals
 from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
 
 HELP = "run the simulated actuator rig and publish its samples on Zenoh in real time"
@@ -474,6 +474,7 @@ def run(args: argparse.Namespace) -> int:
     reference = reference_from_args(args)
     excitation = excitation_from_args(args)
     params = sim.RigParams.ideal() if args.ideal else None
+    settle()
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):
         service = SimService(
