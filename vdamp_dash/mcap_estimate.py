@@ -31,13 +31,15 @@ from __future__ import annotations
 
 import argparse
 import csv
+import gc
 import json
 import math
 import os
 import sys
 import tempfile
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -124,8 +126,27 @@ if msgspec is not None:
         v: Literal[1] = 1
         error: _Est | _Unset = _UNSET
 
+    class _LeanSample(msgspec.Struct):
+        """What the recursion needs of a sample (other fields skipped, not checked): for
+        samples whose recorded estimate shows the service accepted them."""
+
+        seq: _Int
+        stamp_ns: _Int
+        velocity: _Motion
+        torque: _Motion
+        v: Literal[1] = 1
+        boot: Any = _UNSET
+
+    class _SeqRev(msgspec.Struct):
+        """The ``seq`` and ``config_rev`` of an estimate (other fields skipped)."""
+
+        seq: int
+        config_rev: int
+
     _sample_decoder = msgspec.json.Decoder(_FastSample)
     _estimate_decoder = msgspec.json.Decoder(_FastEstimate)
+    _lean_decoder = msgspec.json.Decoder(_LeanSample)
+    _seq_rev_decoder = msgspec.json.Decoder(_SeqRev)
     _SAMPLE_OPTIONAL = (
         "normal_force",
         "damping_ref",
@@ -313,10 +334,33 @@ def decode_estimate(data: bytes) -> DecodedEstimate:
 _ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, allow_nan=False)
 if msgspec is not None:
     _encode = msgspec.json.Encoder().encode
+
+    class _EstimateOut(msgspec.Struct):
+        """An estimate payload's fields in the wire's order (encoded faster than a dict)."""
+
+        v: int
+        seq: int
+        stamp_ns: int
+        damping: list
+        torque_est: list
+        forgetting: list
+        weights: list
+        damping_std: list
+        updated: list
+        config_rev: int
+        error: list
+
 else:  # pragma: no cover
 
     def _encode(obj: Any) -> bytes:
         return _ENCODER.encode(obj).encode("utf-8")
+
+    def _EstimateOut(
+        v, seq, stamp_ns, damping, torque_est, forgetting, weights, std, updated, rev, error
+    ):  # noqa: E501
+        return {"v": v, "seq": seq, "stamp_ns": stamp_ns, "damping": damping,
+                "torque_est": torque_est, "forgetting": forgetting, "weights": weights,
+                "damping_std": std, "updated": updated, "config_rev": rev, "error": error}  # fmt: skip
 
 
 def _valid_rows(out: BlockEstimate) -> npt.NDArray[np.bool_]:
@@ -342,35 +386,41 @@ def encode_estimates(
     """
     e = wire.LIMIT_ESTIMATE
     ok = _valid_rows(out).tolist()
-    clip = np.clip
-    d, te = clip(out.damping, -e, e).tolist(), clip(out.torque_est, -e, e).tolist()
-    lam, sd = out.forgetting.tolist(), clip(out.damping_std, 0.0, e).tolist()
-    w, err = clip(out.weights, -e, e).tolist(), clip(out.error, -e, e).tolist()
+
+    def listed(x: np.ndarray, lo: float = -e) -> list:
+        if x.size and (x.min() < lo or x.max() > e):
+            x = np.clip(x, lo, e)
+        return x.tolist()
+
+    d, te, lam = listed(out.damping), listed(out.torque_est), out.forgetting.tolist()
+    w, sd, err = listed(out.weights), listed(out.damping_std, 0.0), listed(out.error)
     up = out.updated.tolist()
-    enc = _encode
-    res: list[bytes | None] = []
-    for k, good in enumerate(ok):
-        if not good:
-            res.append(None)
-            continue
-        res.append(
-            enc(
-                {
-                    "v": 1,
-                    "seq": int(seq[k]),
-                    "stamp_ns": int(stamp_ns[k]),
-                    "damping": d[k],
-                    "torque_est": te[k],
-                    "forgetting": lam[k],
-                    "weights": w[k],
-                    "damping_std": sd[k],
-                    "updated": up[k],
-                    "config_rev": config_rev,
-                    "error": err[k],
-                }
-            )
+    enc, make, rev = _encode, _EstimateOut, int(config_rev)
+    res: list[bytes | None] = [
+        enc(make(1, int(q), int(t), a, b, c, dd, f, g, rev, h)) if good else None
+        for q, t, a, b, c, dd, f, g, h, good in zip(
+            seq, stamp_ns, d, te, lam, w, sd, up, err, ok, strict=True
         )
+    ]
     return res
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Pause Python's cyclic garbage collector for a short, allocation-heavy stretch.
+
+    Decoding a chunk allocates tens of thousands of small lists and tuples, which makes the
+    collector run over and over (half the time of a re-estimation); nothing of it forms cycles,
+    so reference counting frees it all anyway. Only for stretches of milliseconds: the collector
+    is process-wide.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 # --------------------------------------------------------------------------------------------
@@ -513,6 +563,10 @@ class Reestimator:
         self.states = dict(states or {})
         self.follow_configs = follow_configs
         self.estimate_devices = None if estimate_devices is None else set(estimate_devices)
+        #: decode only seq, stamp, velocity and torque of samples whose estimates were recorded
+        #: (their estimate shows the service accepted them); the samples in :class:`Reestimates`
+        #: then lack the other fields
+        self.lean = False
         self.devices = None if devices is None else set(devices)
         self._dev: dict[str, _Device] = {}
         self._kinds: dict[str, tuple[str | None, str | None]] = {}
@@ -654,18 +708,25 @@ class Reestimator:
         """Process recorded messages in order; returns the re-estimates that became known."""
         blocks: list[Reestimates] = []
         base = self.fed
+        kinds = self._kinds
+        follow = self.follow_configs
+        on_sample, on_estimate = self._on_sample, self._on_estimate
+        devs = self._dev
         for i, m in enumerate(messages, base):
-            device, kind = self._kind(m.topic)
-            if kind is None:
-                continue
+            topic = m[0]
+            dk = kinds.get(topic)
+            if dk is None:
+                dk = self._kind(topic)
+            device, kind = dk
             if kind == "sample":
-                self._on_sample(device, i, m.log_time, m.data)
-            elif kind == "estimate" and self.follow_configs:
-                st = self._dev.get(device)
-                if st is not None and st.follow_revs:
-                    self._on_estimate(st, i, m.data)
-            elif kind == "config" and self.follow_configs:
-                self._on_config(device, m.data, blocks)
+                on_sample(device, i, m[1], m[3])
+            elif kind == "estimate":
+                if follow:
+                    st = devs.get(device)
+                    if st is not None and st.follow_revs:
+                        on_estimate(st, i, m[3])
+            elif kind == "config" and follow:
+                self._on_config(device, m[3], blocks)
         self.fed = base + len(messages)
         for device, st in self._dev.items():
             if st.queue:
@@ -681,30 +742,54 @@ class Reestimator:
         return blocks
 
     def _on_sample(self, device: str, i: int, log_time: int, data: bytes) -> None:
-        try:
-            s = decode_sample(data)
-        except wire.WireError:
-            self.rejected += 1
-            return
-        st = self._device(device)
-        fresh = st.joints is not None and s.joints != st.joints
+        st = self._dev.get(device) or self._device(device)
+        s = None
+        if self.lean and st.follow_revs and msgspec is not None:
+            # its recorded estimate (or the lack of one) will tell whether the service took it
+            try:
+                s = _lean_decoder.decode(data)
+                if len(s.velocity) != len(s.torque):
+                    s = None
+                else:
+                    b = s.boot
+                    s.boot = b if type(b) is str else str(b) if type(b) is int else None
+            except (msgspec.ValidationError, msgspec.DecodeError):
+                s = None
+        if s is None:
+            try:
+                s = decode_sample(data)
+            except wire.WireError:
+                self.rejected += 1
+                return
+        joints = len(s.velocity)
+        fresh = st.joints is not None and joints != st.joints
         if fresh:  # as the service: another joint count is a fresh estimator and sequence
             st.tracker.reset()
-        st.joints = s.joints
-        verdict, _ = st.tracker.check(s.seq, s.boot)
-        if verdict not in _ACCEPTED:
-            self.ignored += 1
-            return
-        if st.snapshot is not None and not st.started:
-            st.started = True
-            seq0 = st.snapshot.get("seq")
-            if isinstance(seq0, int) and s.seq > seq0 + 1 and verdict is not Seq.RESTART:
-                self._warn(
-                    f"{device}: samples {seq0 + 1} to {s.seq - 1}, after the estimator state "
-                    "recorded at the start, are not in the recording; the re-estimate may differ"
-                )
+        st.joints = joints
+        tr, seq, boot = st.tracker, s.seq, s.boot
+        last = tr.last
+        if last is not None and seq == last + 1 and (boot is None or tr.boot in (None, boot)):
+            tr.last = seq  # Seq.NEXT, the common case, without the call
+            if boot is not None:
+                tr.boot = boot
+            restart = False
+        else:
+            verdict, _ = tr.check(seq, boot)
+            if verdict not in _ACCEPTED:
+                self.ignored += 1
+                return
+            restart = verdict is Seq.RESTART
+            if st.snapshot is not None and not st.started:
+                seq0 = st.snapshot.get("seq")
+                if isinstance(seq0, int) and seq > seq0 + 1 and not restart:
+                    self._warn(
+                        f"{device}: samples {seq0 + 1} to {seq - 1}, after the estimator state "
+                        "recorded at the start, are not in the recording; the re-estimate may "
+                        "differ"
+                    )
+        st.started = True
         self.samples += 1
-        st.queue.append((i, log_time, s, i, verdict is Seq.RESTART and not fresh))
+        st.queue.append((i, log_time, s, i, restart and not fresh))
 
     def _on_config(self, device: str, data: bytes, blocks: list[Reestimates]) -> None:
         try:
@@ -721,8 +806,13 @@ class Reestimator:
         self._apply(st, cfg)
 
     def _on_estimate(self, st: _Device, i: int, data: bytes) -> None:
-        rev = mcap_io.int_field(data, b"config_rev")
-        seq = mcap_io.int_field(data, b"seq")
+        rev = seq = None
+        if msgspec is not None:
+            try:
+                e = _seq_rev_decoder.decode(data)
+                rev, seq = e.config_rev, e.seq
+            except (msgspec.ValidationError, msgspec.DecodeError):
+                pass
         if rev is None or seq is None:
             try:
                 e = decode_estimate(data)
@@ -756,6 +846,20 @@ class Reestimator:
         last = self.fed - 1
         run: list[tuple[int, int, DecodedSample, int, bool]] = []
         k, n = 0, len(q)
+        rev0 = st.rev
+        if rev0 is not None and revs:
+            # the common case, cheaply: each sample followed by its estimate, same revision
+            for item, r in zip(q, revs):  # noqa: B905 - the shorter one bounds the prefix
+                if item[2].seq != r[0] or r[1] != rev0:
+                    break
+                k += 1
+            if k:
+                run = [
+                    (it[0], it[1], it[2], max(it[0], r[2]), it[4])
+                    for it, r in zip(q[:k], list(revs)[:k], strict=True)
+                ]
+                for _ in range(k):
+                    revs.popleft()
         while k < n:
             item = q[k]
             seq = item[2].seq
@@ -838,9 +942,9 @@ class Reestimator:
         start = 0
         n = len(items)
         while start < n:
-            joints = items[start][2].joints
+            joints = len(items[start][2].velocity)
             stop = start + 1
-            while stop < n and items[stop][2].joints == joints and not items[stop][4]:
+            while stop < n and len(items[stop][2].velocity) == joints and not items[stop][4]:
                 stop += 1
             part = items[start:stop]
             est = st.est
@@ -1118,11 +1222,12 @@ def reestimate(
     per: dict[str, list[Reestimates]] = {}
     with _progress(rec.message_count, "re-estimating", progress) as bar:
         for chunk in rec.readable_chunks():
-            msgs = rec.chunk_messages(chunk)
-            if topics is not None:
-                msgs = [m for m in msgs if m.topic in topics]
-            for b in r.feed(msgs):
-                per.setdefault(b.device, []).append(b)
+            with gc_paused():
+                msgs = rec.chunk_messages(chunk)
+                if topics is not None:
+                    msgs = [m for m in msgs if m.topic in topics]
+                for b in r.feed(msgs):
+                    per.setdefault(b.device, []).append(b)
             bar.update(len(msgs))
         for b in r.finish():
             per.setdefault(b.device, []).append(b)
@@ -1321,8 +1426,9 @@ def _write_csv(
                         rows += 1
 
             for chunk in rec.readable_chunks():
-                msgs = [m for m in rec.chunk_messages(chunk) if m.topic in topics]
-                emit(r.feed(msgs))
+                with gc_paused():
+                    msgs = [m for m in rec.chunk_messages(chunk) if m.topic in topics]
+                    emit(r.feed(msgs))
                 bar.update(len(msgs))
             emit(r.finish())
         if rows == 0:

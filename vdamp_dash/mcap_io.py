@@ -74,6 +74,7 @@ _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _RECORD = struct.Struct("<BQ")
 _MSG_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
+_MSG_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, then _MSG_HEAD
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, uncompressed crc
 
 
@@ -484,7 +485,6 @@ class Recording:
         self._fh: IO[bytes] | None = None
         self._mm: mmap.mmap | bytes = b""
         self._schemas: dict[int, tuple[str, str, bytes]] = {}
-        self._dctx = zstandard.ZstdDecompressor()
 
     # -- convenience ---------------------------------------------------------------------------
     @property
@@ -539,18 +539,23 @@ class Recording:
         """The messages of one chunk, in file order (raises RecordingError if it is damaged)."""
         data = self._chunk_bytes(chunk)
         out: list[RecordedMessage] = []
-        channels = self.channels
+        append = out.append
+        topics = {cid: ch.topic for cid, ch in self.channels.items()}
+        new = tuple.__new__
+        unpack = _MSG_RECORD.unpack_from
+        unpack_rec = _RECORD.unpack_from
         p, end = 0, len(data)
-        unpack_rec, unpack_msg = _RECORD.unpack_from, _MSG_HEAD.unpack_from
-        while p + 9 <= end:
+        while p + 31 <= end:  # a message record is at least 31 bytes: read it in one go
+            op, length, cid, seq, log_time, pub_time = unpack(data, p)
+            q = p + 9 + length
+            if op == _OP_MESSAGE and length >= 22 and q <= end:
+                topic = topics.get(cid)
+                if topic is not None:
+                    append(new(RecordedMessage, (topic, log_time, pub_time, data[p + 31 : q], seq)))
+            p = q
+        while p + 9 <= end:  # a short record (a schema or channel cannot be shorter, but...)
             op, length = unpack_rec(data, p)
-            q = p + 9
-            p = q + length
-            if op == _OP_MESSAGE and length >= 22 and p <= end:
-                cid, seq, log_time, pub_time = unpack_msg(data, q)
-                ch = channels.get(cid)
-                if ch is not None:
-                    out.append(RecordedMessage(ch.topic, log_time, pub_time, data[q + 22 : p], seq))
+            p += 9 + length
         return out
 
     def messages(
@@ -613,7 +618,10 @@ class Recording:
             if chunk.compression == "zstd":
                 if chunk.uncompressed_size > _MAX_CHUNK_BYTES:
                     raise ValueError(f"claims {chunk.uncompressed_size:,} bytes uncompressed")
-                data = self._dctx.decompress(raw, max_output_size=chunk.uncompressed_size)
+                # a decompressor per call: a Recording may be read from several threads
+                data = zstandard.ZstdDecompressor().decompress(
+                    raw, max_output_size=chunk.uncompressed_size
+                )
             elif chunk.compression == "":
                 data = bytes(raw)
             elif chunk.compression == "lz4":

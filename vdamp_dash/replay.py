@@ -23,6 +23,7 @@ position, so the re-estimates after a seek are the same as without it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as dt
 import os
 import re
@@ -37,7 +38,7 @@ from typing import Any
 from estimator import EstimatorParams
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.errors import CliError
-from vdamp_dash.mcap_estimate import Reestimator, recorded_params
+from vdamp_dash.mcap_estimate import Reestimator, gc_paused, recorded_params
 from vdamp_dash.recorder import recordings_folder
 
 HELP = "replay an MCAP recording on Zenoh with its recorded timing (and re-estimate it)"
@@ -254,6 +255,15 @@ def validate_upload(
 # --------------------------------------------------------------------------------------------
 # The controller
 # --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Clock:
+    """Where the replay's timing is anchored: the wall time of the message at ``rel``."""
+
+    timing: int = -1  # the controller's timing revision the anchor belongs to
+    wall: float = 0.0
+    rel: int = 0
 
 
 class ReplayController:
@@ -539,9 +549,11 @@ class ReplayController:
         if not how:
             return None
         if how is True:
-            return Reestimator.for_recording(
+            r = Reestimator.for_recording(
                 rec, None, reproduce=True, devices=self._devices, recorded=self._recorded
             )
+            r.lean = True  # the recorded estimates say which samples the service took
+            return r
         return Reestimator.for_recording(rec, how, reproduce=False, devices=self._devices)
 
     def _prepare(
@@ -564,81 +576,26 @@ class ReplayController:
         return r
 
     def _play_from(self, rec: mcap_io.Recording, gen: int, start_rel: int) -> None:
-        t0 = rec.start_ns
         chunks = list(rec.readable_chunks())
-        target = t0 + start_rel
-        c = 0
-        while c < len(chunks) and chunks[c].end_ns < target:
-            c += 1
-        reest = self._prepare(rec, chunks, c, gen)
+        clock = _Clock()
         wanted: dict[str, bool] = {}
-        re_topics: dict[str, str] = {}
-        timing = -1
-        anchor_wall = anchor_rel = 0.0
-        first = True
-        end_rel = self._end_ns
+        target = rec.start_ns + start_rel
         while True:
+            c = 0
+            while c < len(chunks) and chunks[c].end_ns < target:
+                c += 1
+            reest = self._prepare(rec, chunks, c, gen)
             for k in range(c, len(chunks)):
                 if reest is not None and k % CHECKPOINT_EVERY == 0 and k not in self._checkpoints:
                     self._checkpoints[k] = reest.checkpoint()
-                msgs = rec.chunk_messages(chunks[k])
-                if first:
-                    first = False
-                    cut = 0
-                    while cut < len(msgs) and msgs[cut].log_time < target:
-                        cut += 1
-                    if reest is not None and cut:
-                        reest.feed(msgs[:cut])
-                    msgs = msgs[cut:]
-                extra: dict[int, list[tuple[str, bytes]]] = {}
-                if reest is not None:
-                    base = reest.fed
-                    for b in reest.feed(msgs):
-                        topic = re_topics.get(b.device)
-                        if topic is None:
-                            topic = re_topics[b.device] = reestimate_key(b.device)
-                        if not self._wanted(topic, wanted):
-                            continue
-                        for at, payload in zip(b.at, b.payloads(), strict=True):
-                            if payload is not None:
-                                extra.setdefault(at - base, []).append((topic, payload))
-                for i, m in enumerate(msgs):
-                    rel = m.log_time - t0
-                    if end_rel is not None and rel >= end_rel:
-                        self._reached_end(gen)
-                        return
-                    if self._gen != gen or not self._playing:
-                        if not self._hold(gen):
-                            return
-                        timing = -1
-                    if self._speed > 0:
-                        if timing != self._timing:
-                            timing = self._timing
-                            anchor_wall, anchor_rel = time.monotonic(), rel
-                        while True:
-                            speed = self._speed
-                            if speed <= 0:
-                                break
-                            delay = anchor_wall + (rel - anchor_rel) / 1e9 / speed
-                            delay -= time.monotonic()
-                            if delay <= 0.0005:
-                                break
-                            with self._cv:
-                                self._cv.wait(min(delay, 0.25))
-                            if self._gen != gen or not self._playing or timing != self._timing:
-                                if not self._hold(gen):
-                                    return
-                                timing = self._timing
-                                anchor_wall, anchor_rel = time.monotonic(), rel
-                    if self._wanted(m.topic, wanted):
-                        self._publisher(m.topic).put(m.data)
-                        self.published += 1
-                    more = extra.get(i)
-                    if more:
-                        for topic, payload in more:
-                            self._publisher(topic).put(payload)
-                            self.reestimated += 1
-                    self._pos_ns = rel
+                with gc_paused():  # decoding and re-estimating one chunk: milliseconds
+                    msgs, extra = self._chunk(
+                        rec, chunks[k], reest, wanted, target if k == c else None
+                    )
+                with gc_paused() if self._speed == 0 else contextlib.nullcontext():
+                    go = self._publish(rec, msgs, extra, wanted, gen, clock)
+                if not go:
+                    return
             if reest is not None:
                 for b in reest.finish():
                     topic = reestimate_key(b.device)
@@ -649,14 +606,97 @@ class ReplayController:
                                 self.reestimated += 1
             if not self._reached_end(gen):
                 return
-            # loop: again from the start of the range
-            target = t0 + self._start_ns
-            c = 0
-            while c < len(chunks) and chunks[c].end_ns < target:
-                c += 1
-            reest = self._prepare(rec, chunks, c, gen)
-            first = True
-            timing = -1
+            target = rec.start_ns + self._start_ns  # loop: again from the start of the range
+            clock.timing = -1
+
+    def _chunk(
+        self,
+        rec: mcap_io.Recording,
+        chunk: mcap_io.ChunkInfo,
+        reest: Reestimator | None,
+        wanted: dict[str, bool],
+        target: int | None,
+    ) -> tuple[list[mcap_io.RecordedMessage], dict[int, list[tuple[str, bytes]]]]:
+        """A chunk's messages (from ``target`` on) and the re-estimates to publish after each."""
+        msgs = rec.chunk_messages(chunk)
+        if target is not None:
+            cut = 0
+            while cut < len(msgs) and msgs[cut].log_time < target:
+                cut += 1
+            if reest is not None and cut:
+                reest.feed(msgs[:cut])
+            msgs = msgs[cut:]
+        extra: dict[int, list[tuple[str, bytes]]] = {}
+        if reest is not None:
+            base = reest.fed
+            for b in reest.feed(msgs):
+                topic = reestimate_key(b.device)
+                if self._wanted(topic, wanted):
+                    for at, payload in zip(b.at, b.payloads(), strict=True):
+                        if payload is not None:
+                            extra.setdefault(at - base, []).append((topic, payload))
+        return msgs, extra
+
+    def _publish(
+        self,
+        rec: mcap_io.Recording,
+        msgs: list[mcap_io.RecordedMessage],
+        extra: dict[int, list[tuple[str, bytes]]],
+        wanted: dict[str, bool],
+        gen: int,
+        clock: _Clock,
+    ) -> bool:
+        """Publish ``msgs`` with their timing; False when the replay stops or restarts."""
+        t0 = rec.start_ns
+        end_rel = self._end_ns
+        publishers = self._publishers
+        publish = self._publisher
+        for i, m in enumerate(msgs):
+            topic = m[0]
+            rel = m[1] - t0
+            if end_rel is not None and rel >= end_rel:
+                self._reached_end(gen)
+                return False
+            if self._gen != gen or not self._playing:
+                if not self._hold(gen):
+                    return False
+                clock.timing = -1
+            if self._speed > 0 and not self._wait_for(rel, gen, clock):
+                return False
+            ok = wanted.get(topic)
+            if ok is None:
+                ok = self._wanted(topic, wanted)
+            if ok:
+                (publishers.get(topic) or publish(topic)).put(m[3])
+                self.published += 1
+            if extra:
+                more = extra.get(i)
+                if more:
+                    for re_topic, payload in more:
+                        (publishers.get(re_topic) or publish(re_topic)).put(payload)
+                        self.reestimated += 1
+            self._pos_ns = rel
+        return True
+
+    def _wait_for(self, rel: int, gen: int, clock: _Clock) -> bool:
+        """Sleep until the message at ``rel`` (ns from the start) is due at the current speed."""
+        if clock.timing != self._timing:
+            clock.timing = self._timing
+            clock.wall, clock.rel = time.monotonic(), rel
+        while True:
+            speed = self._speed
+            if speed <= 0:
+                return True
+            delay = clock.wall + (rel - clock.rel) / 1e9 / speed - time.monotonic()
+            if delay <= 0.0005:
+                return True
+            with self._cv:
+                self._cv.wait(min(delay, 0.25))
+            if self._gen != gen or not self._playing or clock.timing != self._timing:
+                if not self._hold(gen):
+                    return False
+                clock.timing = self._timing
+                clock.wall, clock.rel = time.monotonic(), rel
 
     def _hold(self, gen: int) -> bool:
         """Wait while paused; False when the replay must restart (seek, load, close)."""

@@ -1,0 +1,286 @@
+"""``vdamp bench record``: recording at 1 kHz without loss, file size, and replay speed.
+
+recording: a publisher in another process sends a sample and an estimate of ``J`` joints at
+``--rate`` (1 kHz) for ``--duration`` seconds over Zenoh on loopback; a :class:`Recorder` in
+this process records them. Counted: sent, written, dropped, and MB per minute of recording;
+the file is then read back and its messages counted.
+
+replay: a recording of one joint (``--replay-seconds`` of simulated session with its estimates)
+is replayed as fast as possible with re-estimation (:class:`ReplayController`, speed 0), in this
+process: its duration divided by the wall time is the speed-up over real time. Measured three
+ways: onto a publisher that discards (the controller's own cost), onto a real Zenoh session
+with nobody subscribed, and the offline re-estimation alone (``vdamp estimate REC.mcap``'s core).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+HELP = "recording at 1 kHz (J = 1, 100): loss and MB/min; replay with re-estimation speed-up"
+
+
+def add_record_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--joints", type=int, nargs="+", default=[1, 100], metavar="J")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=20.0,
+        metavar="S",
+        help="seconds of publishing per case (default 20)",
+    )
+    parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    parser.add_argument(
+        "--replay-seconds",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="seconds of the one-joint recording replayed (default 60)",
+    )
+    parser.add_argument("--folder", default=None, help="where to write (default: a temp folder)")
+    parser.add_argument("--publisher", nargs=3, metavar=("EP", "J", "S"), help=argparse.SUPPRESS)
+
+
+# --------------------------------------------------------------------------------------------
+# The publisher (a separate process)
+# --------------------------------------------------------------------------------------------
+
+
+def _bodies(joints: int, seed: int = 0) -> tuple[bytes, bytes]:
+    """The fields after ``seq`` and ``stamp_ns`` of a sample and an estimate of J joints,
+    with random numbers written as the services write them (12 significant digits)."""
+    rng = np.random.default_rng(seed)
+
+    def vec(scale: float = 1.0, lo: float | None = None) -> str:
+        x = rng.normal(0, scale, joints)
+        if lo is not None:
+            x = np.abs(x) + lo
+        return "[" + ",".join("%.12g" % v for v in x) + "]"
+
+    sample = (
+        f'"position":{vec()},"velocity":{vec()},"torque":{vec(2.0)},'
+        f'"normal_force":{vec(50, 0)},"damping_ref":{vec(1, 1)}}}'
+    )
+    weights = (
+        "["
+        + ",".join(f"[{rng.normal():.12g},{rng.normal() * 0.01:.12g}]" for _ in range(joints))
+        + "]"
+    )
+    estimate = (
+        f'"damping":{vec(1, 1)},"torque_est":{vec(2.0)},"forgetting":{vec(0.01, 0.95)},'
+        f'"weights":{weights},"damping_std":{vec(0.01, 0)},'
+        f'"updated":[{",".join(["true"] * joints)}],"config_rev":0,"error":{vec(0.01)}}}'
+    )
+    return sample.encode(), estimate.encode()
+
+
+def _publish(endpoint: str, joints: int, seconds: float, rate: float = 1000.0) -> None:
+    import zenoh
+
+    from vdamp_dash import wire
+    from vdamp_dash.zenoh_conf import test_config
+
+    sample_body, est_body = _bodies(joints)
+    with zenoh.open(test_config(connect=endpoint)) as session:
+        pubs = [
+            session.declare_publisher(
+                wire.key(kind, "bench"),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            for kind in ("sample", "estimate")
+        ]
+        print("ready", flush=True)
+        sys.stdin.readline()  # go
+        period = 1.0 / rate
+        start = time.perf_counter()
+        n = int(seconds * rate)
+        for k in range(n):
+            head = b'{"v":1,"seq":%d,"stamp_ns":%d,' % (k, time.time_ns())
+            pubs[0].put(head + sample_body)
+            pubs[1].put(head + est_body)
+            delay = start + (k + 1) * period - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+        late = time.perf_counter() - start - seconds
+        print(json.dumps({"sent": 2 * n, "late_s": late}), flush=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Cases
+# --------------------------------------------------------------------------------------------
+
+
+def record_case(joints: int, seconds: float, rate: float, folder: str) -> dict:
+    import zenoh
+
+    from vdamp_dash import mcap_io
+    from vdamp_dash.recorder import Recorder
+    from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
+
+    ep = free_tcp_endpoint()
+    with zenoh.open(test_config(listen=ep)) as session:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "vdamp_dash.cli",
+                "bench",
+                "record",
+                "--publisher",
+                ep,
+                str(joints),
+                str(seconds),
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert proc.stdout.readline().strip() == "ready"
+            time.sleep(0.5)
+            with Recorder(session, folder, devices=["bench"], state_timeout_s=0) as rec:
+                time.sleep(0.5)
+                proc.stdin.write("go\n")
+                proc.stdin.flush()
+                report = json.loads(proc.stdout.readline())
+                deadline = time.monotonic() + 30
+                while rec.stats.received < report["sent"] and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                time.sleep(0.3)
+            stats = rec.stats
+        finally:
+            proc.wait(10)
+    with mcap_io.open_recording(stats.path) as f:
+        read = f.message_count
+        duration = f.duration_s
+    size = os.path.getsize(stats.path)
+    return {
+        "joints": joints,
+        "sent": report["sent"],
+        "received": stats.received,
+        "written": stats.messages,
+        "dropped": stats.dropped,
+        "read_back": read,
+        "lost": report["sent"] - read,
+        "publisher_late_s": report["late_s"],
+        "seconds": duration,
+        "mb_per_min": size / 1e6 / max(duration, 1e-9) * 60.0,
+        "bytes": size,
+    }
+
+
+def make_replay_recording(path: str, seconds: float) -> float:
+    """A simulated one-joint session with its estimates, written as the recorder writes."""
+    from estimator import DampingEstimator, EstimatorParams
+    from sim import simulate
+    from vdamp_dash import mcap_io, wire
+    from vdamp_dash.mcap_estimate import encode_estimates
+
+    r = simulate(seconds, joints=1, seed=4, reference={"profile": "eq31"})
+    out = DampingEstimator(EstimatorParams(), 1).run(r.velocity, r.torque)
+    t0 = 1_765_000_000_000_000_000
+    stamps = [t0 + k * 1_000_000 for k in range(r.t.size)]
+    estimates = encode_estimates(r.seq.tolist(), stamps, out, 0)
+    clock = [0.0]
+    with open(path, "wb") as fh:
+        w = mcap_io.RecordingWriter(fh, fsync=False, clock=lambda: clock[0])
+        w.start({"format": mcap_io.SESSION_FORMAT})
+        for k in range(r.t.size):
+            clock[0] = k / 1000
+            s = wire.Sample(
+                seq=int(r.seq[k]),
+                stamp_ns=stamps[k],
+                position=r.position[k],
+                velocity=r.velocity[k],
+                torque=r.torque[k],
+                normal_force=r.normal_force[k],
+                damping_ref=r.damping_ref[k],
+            )
+            w.write(wire.sample_key("rig1"), s.to_json(), stamps[k] + 100_000, stamps[k])
+            w.write(wire.estimate_key("rig1"), estimates[k], stamps[k] + 300_000, stamps[k])
+        w.finish()
+    return float(r.t[-1] - r.t[0])
+
+
+class _NullPublisher:
+    def put(self, data: bytes) -> None:
+        pass
+
+    def undeclare(self) -> None:
+        pass
+
+
+class _NullSession:
+    def declare_publisher(self, *args, **kwargs) -> _NullPublisher:
+        return _NullPublisher()
+
+
+def replay_case(path: str, session) -> tuple[float, int, int]:
+    from vdamp_dash.replay import ReplayController
+
+    with ReplayController(session, reestimate=True) as ctl:
+        rec = ctl.load(path)
+        ctl.speed = 0
+        t = time.perf_counter()
+        ctl.play()
+        ctl.wait()
+        wall = time.perf_counter() - t
+        if ctl.error:
+            raise RuntimeError(ctl.error)
+        return rec.duration_s / wall, ctl.published, ctl.reestimated
+
+
+def run_record(args: argparse.Namespace) -> int:
+    if args.publisher:
+        ep, joints, seconds = args.publisher
+        _publish(ep, int(joints), float(seconds), args.rate)
+        return 0
+    import zenoh
+
+    from vdamp_dash import mcap_io
+    from vdamp_dash.mcap_estimate import reestimate
+    from vdamp_dash.zenoh_conf import test_config
+
+    folder = args.folder or tempfile.mkdtemp(prefix="vdamp-bench-record-")
+    print(f"vdamp bench record: {os.cpu_count()} CPUs, files in {folder}")
+    print()
+    print(
+        f"Recording at {args.rate:g} Hz (a sample and an estimate per period), {args.duration:g} s per case"
+    )
+    print("| J | sent | written | dropped | read back | lost | MB/min |")
+    print("|---|---|---|---|---|---|---|")
+    for joints in args.joints:
+        r = record_case(joints, args.duration, args.rate, folder)
+        print(
+            f"| {joints} | {r['sent']:,} | {r['written']:,} | {r['dropped']:,} | "
+            f"{r['read_back']:,} | {r['lost']:,} | {r['mb_per_min']:.2f} |",
+            flush=True,
+        )
+    print()
+    path = os.path.join(folder, "replay_1joint.mcap")
+    if os.path.exists(path):
+        os.unlink(path)
+    seconds = make_replay_recording(path, args.replay_seconds)
+    print(f"Replay with re-estimation of a one-joint recording ({seconds:.0f} s, 1 kHz), speed 0")
+    print("| where the replay publishes | x real time | messages | re-estimates |")
+    print("|---|---|---|---|")
+    ratio, pub, re = replay_case(path, _NullSession())
+    print(f"| in-process (publisher discards) | {ratio:.0f} | {pub:,} | {re:,} |", flush=True)
+    with zenoh.open(test_config()) as session:
+        ratio, pub, re = replay_case(path, session)
+    print(f"| a Zenoh session, nobody subscribed | {ratio:.0f} | {pub:,} | {re:,} |", flush=True)
+    with mcap_io.open_recording(path) as rec:
+        t = time.perf_counter()
+        out, _ = reestimate(rec)
+        wall = time.perf_counter() - t
+    n = out["rig1"].seq.size
+    print(f"| offline re-estimation only | {rec.duration_s / wall:.0f} | - | {n:,} |")
+    return 0
