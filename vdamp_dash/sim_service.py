@@ -331,6 +331,35 @@ _PROFILE_FLAG_RENAMES = {
     ("ramp", "duration"): "--ramp-duration",
 }
 _EXCITATION_FLAG_RENAMES = {"kind": "--excitation", "hold_duration": "--hold"}
+_PROFILE_HELP = {
+    "--value": "constant: the damping, N m s/rad (default 3)",
+    "--a0": "eq31: a0 + a1 sin^2(f1 pi t) + a2 sin^2(f2 pi t); default 1",
+    "--a1": "eq31: default 1.4",
+    "--f1": "eq31: default 0.05",
+    "--a2": "eq31: default 1.7",
+    "--f2": "eq31: default 0.1",
+    "--values": "steps: dampings held in turn, N m s/rad, e.g. 2,4,3",
+    "--period": "steps: seconds each value is held",
+    "--mean": "sine: mean + amplitude sin(2 pi frequency t), N m s/rad",
+    "--sine-amplitude": "sine: N m s/rad",
+    "--sine-frequency": "sine: Hz",
+    "--start": "ramp: from start to end over the duration, then end; N m s/rad",
+    "--end": "ramp: N m s/rad",
+    "--ramp-duration": "ramp: s",
+}
+_EXCITATION_UNITS = {
+    "amplitude": "rad; ",
+    "frequency": "Hz (sine); ",
+    "f_min": "Hz (manual, chirp); ",
+    "f_max": "Hz (manual, chirp); ",
+    "sweep": "s (chirp); ",
+    "v_max": "rad/s, peak stroke speed (manual); ",
+    "pause_probability": "(manual); ",
+    "offset": "rad; ",
+    "hold_duration": "s held still in every --hold-every; ",
+    "hold_every": "s; ",
+    "blend": "s of smooth transition; ",
+}
 
 
 def _profile_flag(profile: str, key: str) -> str:
@@ -372,13 +401,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     for flag, profiles in _profile_flags().items():
         if flag == "--values":
-            ref.add_argument(
-                flag, dest=_dest(flag), metavar="D1,D2,...", help="steps: damping values"
-            )
+            ref.add_argument(flag, dest=_dest(flag), metavar="D1,D2,...", help=_PROFILE_HELP[flag])
         else:
-            ref.add_argument(
-                flag, dest=_dest(flag), type=float, metavar="X", help=", ".join(profiles)
-            )
+            help_ = _PROFILE_HELP.get(flag, ", ".join(profiles))
+            ref.add_argument(flag, dest=_dest(flag), type=float, metavar="X", help=help_)
     ref.add_argument("--joint", type=int, default=None, help="apply the profile to this joint only")
     exc = parser.add_argument_group(
         "excitation: the hand moving the link (changed live on vdamp/D/sim/excitation)",
@@ -394,13 +420,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                 flag, dest="exc_kind", choices=sim.KINDS, default=None, help=f"default {default}"
             )
         else:
+            unit = _EXCITATION_UNITS.get(f.name, "")
             exc.add_argument(
                 flag,
                 dest="exc_" + f.name,
                 type=float,
                 default=None,
                 metavar="X",
-                help=f"default {default:g}",
+                help=f"{unit}default {default:g}",
             )
     parser.add_argument(
         "--log-level", default="info", choices=("debug", "info", "warning", "error")
