@@ -1216,6 +1216,7 @@ def reestimate(
     """Re-estimate a whole recording; per device, the estimates as arrays (``t`` from the
     receive time of each sample), and the :class:`Reestimator` (for its counts and warnings)."""
     r = Reestimator.for_recording(rec, params, reproduce=reproduce, devices=devices)
+    r.lean = reproduce  # only the estimates are returned: samples need not be decoded in full
     topics = None
     if devices is not None:
         topics = [wire.key(kind, d) for d in devices for kind in ("sample", "estimate", "config")]

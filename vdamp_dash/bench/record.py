@@ -53,32 +53,44 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _bodies(joints: int, seed: int = 0) -> tuple[bytes, bytes]:
-    """The fields after ``seq`` and ``stamp_ns`` of a sample and an estimate of J joints,
-    with random numbers written as the services write them (12 significant digits)."""
+POOL = 2000  # distinct payloads the publisher cycles through: 2 s, four 0.5 s chunks
+
+
+def _bodies(joints: int, count: int = POOL, rate: float = 1000.0, seed: int = 0):
+    """``count`` samples and estimates of J joints (the fields after ``seq`` and ``stamp_ns``):
+    smooth signals with sensor noise, written as the services write them (12 significant
+    digits), so the compression is that of a real session."""
     rng = np.random.default_rng(seed)
+    t = np.arange(count)[:, None] / rate
+    f = rng.uniform(0.2, 1.5, joints)
+    ph = rng.uniform(0, 2 * np.pi, joints)
+    vel = 1.5 * np.sin(2 * np.pi * f * t + ph) + rng.normal(0, 0.01, (count, joints))
+    pos = np.cumsum(vel, axis=0) / rate
+    tau = 3.0 * vel + 0.3 * np.tanh(vel / 0.02) + rng.normal(0, 0.02, vel.shape)
+    force = 60 + 40 * np.sin(2 * np.pi * 0.1 * t + ph) + rng.normal(0, 0.5, vel.shape)
+    ref = 1 + 1.4 * np.sin(0.05 * np.pi * t) ** 2 + 0 * vel
+    d = 3.0 + rng.normal(0, 0.05, vel.shape)
+    w2 = rng.normal(0, 0.01, vel.shape)
+    lam = np.where(rng.random(vel.shape) < 0.8, 0.95, 1.0)
+    std = np.abs(rng.normal(0.01, 0.002, vel.shape))
+    err = rng.normal(0, 0.02, vel.shape)
 
-    def vec(scale: float = 1.0, lo: float | None = None) -> str:
-        x = rng.normal(0, scale, joints)
-        if lo is not None:
-            x = np.abs(x) + lo
-        return "[" + ",".join("%.12g" % v for v in x) + "]"
-
-    sample = (
-        f'"position":{vec()},"velocity":{vec()},"torque":{vec(2.0)},'
-        f'"normal_force":{vec(50, 0)},"damping_ref":{vec(1, 1)}}}'
+    vec = "[" + ",".join(["%.12g"] * joints) + "]"
+    w = "[" + ",".join(["[%.12g,%.12g]"] * joints) + "]"
+    up = "[" + ",".join(["true"] * joints) + "]"
+    s_fmt = f'"position":{vec},"velocity":{vec},"torque":{vec},"normal_force":{vec},"damping_ref":{vec}}}'
+    e_fmt = (
+        f'"damping":{vec},"torque_est":{vec},"forgetting":{vec},"weights":{w},'
+        f'"damping_std":{vec},"updated":{up},"config_rev":0,"error":{vec}}}'
     )
-    weights = (
-        "["
-        + ",".join(f"[{rng.normal():.12g},{rng.normal() * 0.01:.12g}]" for _ in range(joints))
-        + "]"
-    )
-    estimate = (
-        f'"damping":{vec(1, 1)},"torque_est":{vec(2.0)},"forgetting":{vec(0.01, 0.95)},'
-        f'"weights":{weights},"damping_std":{vec(0.01, 0)},'
-        f'"updated":[{",".join(["true"] * joints)}],"config_rev":0,"error":{vec(0.01)}}}'
-    )
-    return sample.encode(), estimate.encode()
+    samples, estimates = [], []
+    for k in range(count):
+        samples.append((s_fmt % (*pos[k], *vel[k], *tau[k], *force[k], *ref[k])).encode())
+        weights = np.column_stack([d[k], w2[k]]).ravel()
+        estimates.append(
+            (e_fmt % (*d[k], *(tau[k] + err[k]), *lam[k], *weights, *std[k], *err[k])).encode()
+        )
+    return samples, estimates
 
 
 def _publish(endpoint: str, joints: int, seconds: float, rate: float = 1000.0) -> None:
@@ -87,7 +99,7 @@ def _publish(endpoint: str, joints: int, seconds: float, rate: float = 1000.0) -
     from vdamp_dash import wire
     from vdamp_dash.zenoh_conf import test_config
 
-    sample_body, est_body = _bodies(joints)
+    sample_bodies, est_bodies = _bodies(joints, rate=rate)
     with zenoh.open(test_config(connect=endpoint)) as session:
         pubs = [
             session.declare_publisher(
@@ -104,8 +116,8 @@ def _publish(endpoint: str, joints: int, seconds: float, rate: float = 1000.0) -
         n = int(seconds * rate)
         for k in range(n):
             head = b'{"v":1,"seq":%d,"stamp_ns":%d,' % (k, time.time_ns())
-            pubs[0].put(head + sample_body)
-            pubs[1].put(head + est_body)
+            pubs[0].put(head + sample_bodies[k % POOL])
+            pubs[1].put(head + est_bodies[k % POOL])
             delay = start + (k + 1) * period - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
@@ -171,6 +183,7 @@ def record_case(joints: int, seconds: float, rate: float, folder: str) -> dict:
         "read_back": read,
         "lost": report["sent"] - read,
         "publisher_late_s": report["late_s"],
+        "rate_hz": report["sent"] / 2 / (seconds + max(0.0, report["late_s"])),
         "seconds": duration,
         "mb_per_min": size / 1e6 / max(duration, 1e-9) * 60.0,
         "bytes": size,
@@ -255,12 +268,12 @@ def run_record(args: argparse.Namespace) -> int:
     print(
         f"Recording at {args.rate:g} Hz (a sample and an estimate per period), {args.duration:g} s per case"
     )
-    print("| J | sent | written | dropped | read back | lost | MB/min |")
-    print("|---|---|---|---|---|---|---|")
+    print("| J | rate (Hz) | sent | written | dropped | read back | lost | MB/min |")
+    print("|---|---|---|---|---|---|---|---|")
     for joints in args.joints:
         r = record_case(joints, args.duration, args.rate, folder)
         print(
-            f"| {joints} | {r['sent']:,} | {r['written']:,} | {r['dropped']:,} | "
+            f"| {joints} | {r['rate_hz']:.0f} | {r['sent']:,} | {r['written']:,} | {r['dropped']:,} | "
             f"{r['read_back']:,} | {r['lost']:,} | {r['mb_per_min']:.2f} |",
             flush=True,
         )
@@ -268,7 +281,7 @@ def run_record(args: argparse.Namespace) -> int:
     path = os.path.join(folder, "replay_1joint.mcap")
     if os.path.exists(path):
         os.unlink(path)
-    seconds = make_replay_recording(path, args.replay_seconds)
+    seconds = make_replay_recording(path, args.replay_seconds)  # also loads the compiled RLS
     print(f"Replay with re-estimation of a one-joint recording ({seconds:.0f} s, 1 kHz), speed 0")
     print("| where the replay publishes | x real time | messages | re-estimates |")
     print("|---|---|---|---|")
