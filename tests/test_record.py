@@ -231,7 +231,8 @@ def test_truncated_files_read_up_to_the_cut_with_a_clear_word(session_file, tmp_
         except mcap_io.RecordingError as exc:
             assert "nothing could be recovered" in str(exc) or "cut before" in str(exc)
             continue
-        with rec:
+        with rec, mcap_io.open_recording(p, verify=False) as quick:
+            assert quick.counts == rec.counts and quick.end_ns == rec.end_ns  # a listing's look
             msgs = list(rec.messages())
             assert len(msgs) == rec.message_count <= n
             assert [(m.topic, m.data) for m in msgs] == [

@@ -959,9 +959,19 @@ class _Scanner:
     def check_chunks(self) -> None:
         rec = self.rec
         need_parse = self.summary_stats is None or not self.footer_ok
+        last = (
+            rec.chunks[-1] if rec.chunks and not self.footer_ok else None
+        )  # its indexes may be cut
         for chunk in rec.chunks:
-            if not (self.verify or need_parse or not chunk.counts):
-                continue  # trusted: counts from its message indexes, checked when read
+            if (
+                not self.verify
+                and chunk is not last
+                and chunk.counts
+                and all(c in rec.channels for c in chunk.counts)
+            ):
+                # a quick look (a listing): counts from its message indexes, times from its
+                # header, channels known; checked when read
+                continue
             try:
                 data = rec._chunk_bytes(chunk)
             except RecordingError as exc:
