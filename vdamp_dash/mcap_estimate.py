@@ -1022,8 +1022,8 @@ def _all_finite(out: BlockEstimate, est: DampingEstimator) -> bool:
 def recorded_params(rec: mcap_io.Recording) -> dict[str, EstimatorParams]:
     """Per device, the estimator parameters the recording says were in use at its start.
 
-    From the state snapshot (``vdamp.session``), else from the first estimator status in the
-    recording that names them.
+    From the state snapshot (``vdamp.session``), else from the first estimator status (in the
+    first 10 s of the recording) that names them.
     """
     out: dict[str, EstimatorParams] = {}
     for device, state in (rec.session.get("estimator_state") or {}).items():
@@ -1033,8 +1033,9 @@ def recorded_params(rec: mcap_io.Recording) -> dict[str, EstimatorParams]:
         if device not in out and isinstance(params, Mapping):
             out[device] = params_from_dict(params)
     missing = [d for d in rec.devices if d not in out and rec.counts.get(wire.status_key(d))]
+    first_seconds = rec.start_ns + 10_000_000_000  # statuses come once a second: look at 10 s
     for device in missing:
-        for m in rec.messages([wire.status_key(device)]):
+        for m in rec.messages([wire.status_key(device)], end_ns=first_seconds):
             try:
                 status = wire.decode_status(m.data)
             except wire.WireError:

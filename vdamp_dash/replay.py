@@ -320,6 +320,7 @@ class ReplayController:
         self._publishers: dict[str, Any] = {}
         self._checkpoints: dict[int, Any] = {}
         self._recorded: dict[str, EstimatorParams] | None = None
+        self._recorded_topics: dict[str, bool] = {}  # recorded topic -> whether it is replayed
         self._error: str | None = None
         self._ended = False
         self.published = 0
@@ -393,6 +394,7 @@ class ReplayController:
         with self._cv:
             self._reestimate = value or None
             self._checkpoints = {}
+            self._recorded_topics = {}
             self._gen += 1
             self._cv.notify_all()
 
@@ -412,6 +414,7 @@ class ReplayController:
                 self._old.append(self._rec)
             self._rec = rec
             self._recorded = recorded
+            self._recorded_topics = {}
             self._checkpoints = {}
             self._playing = False
             self._ended = False
@@ -649,6 +652,7 @@ class ReplayController:
         """Publish ``msgs`` with their timing; False when the replay stops or restarts."""
         t0 = rec.start_ns
         end_rel = self._end_ns
+        recorded = self._recorded_topics
         publishers = self._publishers
         publish = self._publisher
         for i, m in enumerate(msgs):
@@ -663,9 +667,11 @@ class ReplayController:
                 clock.timing = -1
             if self._speed > 0 and not self._wait_for(rel, gen, clock):
                 return False
-            ok = wanted.get(topic)
+            ok = recorded.get(topic)
             if ok is None:
-                ok = self._wanted(topic, wanted)
+                # re-estimates recorded from an earlier replay are not replayed beside new ones
+                again = self._reestimate and topic.endswith("/" + REESTIMATE_SUFFIX)
+                ok = recorded[topic] = self._wanted(topic, wanted) and not again
             if ok:
                 (publishers.get(topic) or publish(topic)).put(m[3])
                 self.published += 1

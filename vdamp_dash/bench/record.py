@@ -236,19 +236,24 @@ class _NullSession:
         return _NullPublisher()
 
 
-def replay_case(path: str, session) -> tuple[float, int, int]:
+def replay_case(path: str, session, repeats: int = 3) -> tuple[float, int, int]:
+    """The best speed-up over real time of ``repeats`` replays as fast as possible."""
     from vdamp_dash.replay import ReplayController
 
-    with ReplayController(session, reestimate=True) as ctl:
-        rec = ctl.load(path)
-        ctl.speed = 0
-        t = time.perf_counter()
-        ctl.play()
-        ctl.wait()
-        wall = time.perf_counter() - t
-        if ctl.error:
-            raise RuntimeError(ctl.error)
-        return rec.duration_s / wall, ctl.published, ctl.reestimated
+    best = 0.0
+    for _ in range(repeats):
+        with ReplayController(session, reestimate=True) as ctl:
+            rec = ctl.load(path)
+            ctl.speed = 0
+            t = time.perf_counter()
+            ctl.play()
+            ctl.wait()
+            wall = time.perf_counter() - t
+            if ctl.error:
+                raise RuntimeError(ctl.error)
+            best = max(best, rec.duration_s / wall)
+            published, reestimated = ctl.published, ctl.reestimated
+    return best, published, reestimated
 
 
 def run_record(args: argparse.Namespace) -> int:
@@ -282,7 +287,10 @@ def run_record(args: argparse.Namespace) -> int:
     if os.path.exists(path):
         os.unlink(path)
     seconds = make_replay_recording(path, args.replay_seconds)  # also loads the compiled RLS
-    print(f"Replay with re-estimation of a one-joint recording ({seconds:.0f} s, 1 kHz), speed 0")
+    print(
+        f"Replay with re-estimation of a one-joint recording ({seconds:.0f} s, 1 kHz), speed 0, "
+        "best of 3"
+    )
     print("| where the replay publishes | x real time | messages | re-estimates |")
     print("|---|---|---|---|")
     ratio, pub, re = replay_case(path, _NullSession())
@@ -291,9 +299,11 @@ def run_record(args: argparse.Namespace) -> int:
         ratio, pub, re = replay_case(path, session)
     print(f"| a Zenoh session, nobody subscribed | {ratio:.0f} | {pub:,} | {re:,} |", flush=True)
     with mcap_io.open_recording(path) as rec:
-        t = time.perf_counter()
-        out, _ = reestimate(rec)
-        wall = time.perf_counter() - t
+        wall = float("inf")
+        for _ in range(3):
+            t = time.perf_counter()
+            out, _ = reestimate(rec)
+            wall = min(wall, time.perf_counter() - t)
     n = out["rig1"].seq.size
     print(f"| offline re-estimation only | {rec.duration_s / wall:.0f} | - | {n:,} |")
     return 0
