@@ -565,3 +565,27 @@ def test_a_killed_recorder_leaves_a_file_readable_to_within_a_second(tmp_path):
         assert rec.message_count >= len(msgs)
         assert "not closed properly" in rec.problem
         assert rec.session["format"] == mcap_io.SESSION_FORMAT
+
+
+def test_stop_from_the_error_callback(peers, tmp_path):
+    pub_s, rec_s = peers
+    box = {}
+
+    def on_error(msg: str) -> None:
+        box["stats"] = box["rec"].stop()  # from the writer thread
+
+    rec = box["rec"] = Recorder(
+        rec_s,
+        tmp_path,
+        opener=lambda p: FullDisk(p, room=3_000),
+        state_timeout_s=0,
+        chunk_interval_s=0.02,
+        on_error=on_error,
+    )
+    rec.start()
+    time.sleep(0.3)
+    for k in range(500):
+        pub_s.put(wire.sample_key("rig1"), sample(k).to_json())
+    assert wait_until(lambda: "stats" in box)
+    assert box["stats"].error and not box["stats"].recording
+    assert rec.stop() is box["stats"]

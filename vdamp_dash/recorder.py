@@ -277,6 +277,11 @@ class Recorder:
         self._accepting = False
         self._undeclare()
         self._stopping.set()
+        if self._thread is threading.current_thread():  # stop() from on_error
+            self._close_file()
+            self._stopped = True
+            self._final = RecorderStats(**{**self.stats.__dict__, "recording": False})
+            return self._final
         if self._thread is not None:
             self._thread.join(timeout)
             if self._thread.is_alive():
