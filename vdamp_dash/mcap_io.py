@@ -308,7 +308,13 @@ class RecordingWriter:
 
     def flush(self) -> None:
         """Close the chunk in progress (with its message indexes), flush the file and fsync."""
-        self._writer.flush()
+        flush = getattr(self._writer, "flush", None)
+        if flush is not None:
+            flush()  # mcap >= 1.6: the supported way to end a chunk early
+        else:  # older mcap: the same steps, by their private names
+            self._writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
+            self._writer._Writer__flush()  # type: ignore[attr-defined]
+            self._out.flush()
         if self._fsync:
             _fsync(self._out)
         self._pending = 0
