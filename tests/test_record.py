@@ -589,3 +589,40 @@ def test_stop_from_the_error_callback(peers, tmp_path):
     assert wait_until(lambda: "stats" in box)
     assert box["stats"].error and not box["stats"].recording
     assert rec.stop() is box["stats"]
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"use_chunking": False},
+        {"compression": "LZ4"},
+        {"compression": "NONE"},
+        {"index_types": "NONE", "use_summary_offsets": False},
+        {"repeat_channels": False, "repeat_schemas": False, "use_statistics": False},
+    ],
+)
+def test_files_of_other_writers_read_the_same(tmp_path, options):
+    """Files written by the mcap package with other settings (unchunked, lz4, no indexes)."""
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    opts = dict(options)
+    if "compression" in opts:
+        opts["compression"] = getattr(CompressionType, opts["compression"])
+    if "index_types" in opts:
+        opts["index_types"] = getattr(IndexType, opts["index_types"])
+    path = tmp_path / "other.mcap"
+    want = []
+    with open(path, "wb") as fh:
+        w = Writer(fh, chunk_size=2000, **opts)
+        w.start()
+        sid = w.register_schema("vdamp.v1.sample", "jsonschema", wire.schema_bytes("sample"))
+        cid = w.register_channel(wire.sample_key("d"), "json", sid)
+        for k in range(300):
+            data = sample(k).to_json()
+            w.add_message(cid, T0 + k * 1000, data, T0 + k * 1000)
+            want.append(data)
+        w.finish()
+    with mcap_io.open_recording(path) as rec:
+        assert [m.data for m in rec.messages()] == want
+        assert rec.counts == {wire.sample_key("d"): 300}
+        assert rec.problem is None, rec.problem
