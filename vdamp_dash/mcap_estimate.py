@@ -1,11 +1,12 @@
 """Estimation from MCAP recordings: the re-estimation core, array loading, ``vdamp estimate REC.mcap``.
 
-:class:`Reestimator` is a sans-IO replica of what the estimator service does with the messages of
-a device: it decodes samples as the wire does (rejects what the wire rejects), ignores the
-duplicate and late ones (:class:`vdamp_dash.service.SeqTracker`), runs a
-:class:`estimator.DampingEstimator`, and applies ``vdamp/D/estimator/config`` messages. Fed
-with a recording, starting from the estimator state the recorder snapshot at the start
-(``vdamp.session`` metadata), it reproduces the recorded estimates.
+:class:`Reestimator` is a sans-IO replica of what ``vdamp estimator``
+(:class:`vdamp_dash.estimator_service.DeviceEstimator`) does with the messages of a device: it
+decodes samples as the wire does (rejects what the wire rejects), ignores duplicate and late ones
+(:class:`vdamp_dash.service.SeqTracker`), resets at a device restart and when the estimator
+diverges, starts afresh for another joint count, runs a :class:`estimator.DampingEstimator` and
+applies ``vdamp/D/estimator/config`` messages. Fed with a recording, from the estimator state the
+recorder took at the start (``vdamp.session`` metadata), it reproduces the recorded estimates.
 
 Configs and the samples they apply to
 -------------------------------------
@@ -14,17 +15,20 @@ applied it at another point (it has its own subscriber and queue, and lags by it
 before samples that were recorded before the config. Each recorded estimate carries the
 configuration revision ``config_rev`` it was computed with, so the re-estimator holds every
 sample until its recorded estimate has been read (or a config it needs, if that was recorded
-later) and applies exactly the configs that estimate says were in force. Without recorded
-estimates for the device (or after :data:`PENDING_LIMIT` samples without one) a config applies
-where it was recorded.
+later) and applies exactly the configs that estimate says were in force. A sample without an
+estimate, when later samples have theirs, was not estimated live (the service's queue was full,
+or the wire rejected it) and is left out. Without recorded estimates for the device (or after
+:data:`PENDING_LIMIT` samples without one) a config applies where it was recorded.
 
 Speed
 -----
 Samples are decoded with a typed ``msgspec`` decoder whose constraints are those of
 :func:`vdamp_dash.wire.decode_sample` (anything it does not accept goes to the wire's decoder,
-which has the last word), the recursion runs on blocks (:meth:`DampingEstimator.run`), and
-estimate payloads are encoded from block arrays in exactly the bytes of
-:meth:`vdamp_dash.wire.Estimate.to_json`.
+which has the last word); with :attr:`Reestimator.lean`, samples whose recorded estimates vouch
+for them are decoded only as far as the recursion needs. The recursion runs on blocks
+(:meth:`DampingEstimator.run`), estimate payloads are encoded with the fields, order and numbers
+of :meth:`vdamp_dash.wire.Estimate.to_json`, and the garbage collector is paused per chunk
+(:func:`gc_paused`).
 """
 
 from __future__ import annotations

@@ -579,15 +579,21 @@ def _repair(args: argparse.Namespace) -> int:
     return 0
 
 
-def _publish_status(session: Any, rec: Recorder, device: str, started: float) -> None:
+def _publish_status(
+    session: Any, rec: Recorder, device: str, started: float, last: list[float]
+) -> None:
+    """``vdamp/<device>/status`` of a running ``vdamp record``; ``last`` = [time, messages]."""
     s = rec.stats
+    now = time.monotonic()
+    rate = (s.messages - last[1]) / (now - last[0]) if now > last[0] else 0.0
+    last[:] = [now, s.messages]
     try:
         status = wire.Status(
             service="recorder",
             device=device,
             stamp_ns=time.time_ns(),
             pid=os.getpid(),
-            rate_hz=0.0,
+            rate_hz=max(0.0, rate),
             counts={"received": s.received, "published": s.messages, "dropped": s.dropped},
             uptime_s=time.monotonic() - started,
             last_error=s.error,
@@ -646,13 +652,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"recording to {path} (estimator state: {got})", file=sys.stderr, flush=True)
             started = time.monotonic()
             status_device = _status_device()
+            last = [started, 0.0]
             try:
                 while not stop.is_set():
                     left = None if args.duration is None else args.duration - rec.stats.duration_s
                     if left is not None and left <= 0:
                         break
                     stop.wait(1.0 if left is None else min(1.0, left))
-                    _publish_status(session, rec, status_device, started)
+                    _publish_status(session, rec, status_device, started, last)
                     if not args.quiet:
                         s = rec.stats
                         print(
