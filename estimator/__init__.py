@@ -9,13 +9,14 @@
 from estimator.friction import FrictionFit, identify_friction
 from estimator.metrics import damping_error_stats, nrmse
 from estimator.params import FIELD_NAMES, VARIANTS, EstimatorParams
-from estimator.rls import DampingEstimator, Estimate
+from estimator.rls import DampingEstimator, Estimate, EstimatorState
 
 __all__ = [
     "FIELD_NAMES",
     "VARIANTS",
     "DampingEstimator",
     "Estimate",
+    "EstimatorState",
     "EstimatorParams",
     "FrictionFit",
     "damping_error_stats",

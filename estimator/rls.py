@@ -122,6 +122,31 @@ class Estimate:
     updated: BoolArray
 
 
+@dataclass(frozen=True)
+class EstimatorState:
+    """The whole state of a :class:`DampingEstimator`: enough to continue a run exactly.
+
+    Attributes
+    ----------
+    weights : w, shape (J, n).
+    covariance : P, shape (J, n, n), symmetric positive definite.
+    sigma : the error energy of eq. 21, shape (J,).
+    last_v : the last valid velocity, shape (J,): what the robust variant evaluates the damping
+        at when a sample is rejected.
+    """
+
+    weights: FloatArray
+    covariance: FloatArray
+    sigma: FloatArray
+    last_v: FloatArray
+
+    def to_dict(self) -> dict[str, list]:
+        return {name: getattr(self, name).tolist() for name in _STATE_FIELDS}
+
+
+_STATE_FIELDS = ("weights", "covariance", "sigma", "last_v")
+
+
 @numba.njit(cache=True, nogil=True)
 def _rls_block(  # noqa: PLR0913 - a kernel: flat arguments are what numba compiles fast
     vel,
@@ -308,6 +333,40 @@ class DampingEstimator:
         self._P = np.tile(np.eye(n) * p.p0, (J, 1, 1))
         self._sigma = np.full(J, p.sigma0, dtype=np.float64)
         self._last_v = np.zeros(J, dtype=np.float64)
+
+    def get_state(self) -> EstimatorState:
+        """A copy of the state (w, P, sigma, last velocity)."""
+        return EstimatorState(
+            self._w.copy(), self._P.copy(), self._sigma.copy(), self._last_v.copy()
+        )
+
+    def set_state(self, state: EstimatorState | None = None, **arrays: npt.ArrayLike) -> None:
+        """Continue from a saved state: an :class:`EstimatorState` or its fields as keywords.
+
+        Shapes must fit this estimator's joints and order and every value must be finite, with
+        ``sigma > 0``; otherwise ValueError names the field and the state is left as it was.
+        """
+        if state is not None:
+            arrays = {name: getattr(state, name) for name in _STATE_FIELDS}
+        J, n = self.joints, self._params.order
+        shapes = {"weights": (J, n), "covariance": (J, n, n), "sigma": (J,), "last_v": (J,)}
+        unknown = set(arrays) - set(shapes)
+        if unknown:
+            raise ValueError(f"{sorted(unknown)[0]}: not an estimator state field")
+        new = {}
+        for name, shape in shapes.items():
+            if name not in arrays:
+                raise ValueError(f"{name}: missing from the state")
+            a = np.array(arrays[name], dtype=np.float64)
+            if a.shape != shape:
+                raise ValueError(f"{name}: shape {a.shape}, this estimator needs {shape}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"{name}: not finite")
+            new[name] = a
+        if (new["sigma"] <= 0).any():
+            raise ValueError("sigma: must be > 0")
+        self._w, self._P = new["weights"], new["covariance"]
+        self._sigma, self._last_v = new["sigma"], new["last_v"]
 
     def set_params(self, params: EstimatorParams | None = None, **changes: object) -> bool:
         """Change parameters live; returns True if the state had to be reset.

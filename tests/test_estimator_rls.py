@@ -245,3 +245,31 @@ def test_covariance_stays_symmetric_positive_definite(
     np.testing.assert_array_equal(P, P.T)
     assert np.linalg.eigvalsh(P).min() > 0
     assert np.isfinite(out.damping).all()
+
+
+def test_state_round_trip_continues_exactly_and_bad_state_is_refused():
+    vel, tau = excitation(2000, seed=21)
+    a = DampingEstimator(joints=1)
+    a.run(vel[:1000], tau[:1000])
+    saved = a.get_state()
+    b = DampingEstimator(joints=1)
+    b.set_state(saved)
+    np.testing.assert_array_equal(
+        a.run(vel[1000:], tau[1000:]).damping, b.run(vel[1000:], tau[1000:]).damping
+    )
+    c = DampingEstimator(joints=1)
+    c.set_state(**{k: np.asarray(v) for k, v in saved.to_dict().items()})
+    np.testing.assert_array_equal(c.covariance, saved.covariance)
+    before = c.get_state()
+    with pytest.raises(ValueError, match="covariance"):
+        c.set_state(
+            weights=saved.weights,
+            covariance=np.eye(3)[None],
+            sigma=saved.sigma,
+            last_v=saved.last_v,
+        )
+    with pytest.raises(ValueError, match="sigma"):
+        c.set_state(
+            weights=saved.weights, covariance=saved.covariance, sigma=[0.0], last_v=saved.last_v
+        )
+    np.testing.assert_array_equal(c.weights, before.weights)

@@ -26,9 +26,17 @@ HELP = "estimate damping offline from a logged CSV (t,velocity,torque) or an MCA
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", help="CSV with a header including t,velocity,torque")
+    parser.add_argument(
+        "input", help="CSV with a header including t,velocity,torque, or an MCAP recording"
+    )
     parser.add_argument("-o", "--output", required=True, help="CSV to write")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--device", default=None, help="MCAP input: the device to estimate (if it has several)"
+    )
+    parser.add_argument(
+        "--joint", type=int, default=None, help="MCAP input: one joint only (default: all)"
+    )
     add_estimator_arguments(parser)
 
 

@@ -452,23 +452,14 @@ def restore_state(est: DampingEstimator, state: Mapping[str, Any]) -> bool:
     Returns False (and leaves ``est`` as it is) if the state does not fit its shape.
     """
     try:
-        w = np.array(state["weights"], dtype=np.float64)
-        P = np.array(state["covariance"], dtype=np.float64)
-        sigma = np.array(state["sigma"], dtype=np.float64).reshape(-1)
-        last_v = np.array(state.get("last_v", np.zeros(est.joints)), dtype=np.float64).reshape(-1)
+        est.set_state(
+            weights=state["weights"],
+            covariance=state["covariance"],
+            sigma=np.reshape(state["sigma"], -1),
+            last_v=np.reshape(state.get("last_v", np.zeros(est.joints)), -1),
+        )
     except (KeyError, TypeError, ValueError):
         return False
-    J, n = est.joints, est.params.order
-    if w.shape != (J, n) or P.shape != (J, n, n) or sigma.shape != (J,) or last_v.shape != (J,):
-        return False
-    setter = getattr(est, "set_state", None)
-    if callable(setter):  # a public API, if the estimator grows one
-        setter(weights=w, covariance=P, sigma=sigma, last_v=last_v)
-        return True
-    est._w[...] = w
-    est._P[...] = P
-    est._sigma[...] = sigma
-    est._last_v[...] = last_v
     return True
 
 
@@ -670,7 +661,7 @@ class Reestimator:
                     est.weights,
                     est.covariance,
                     est.sigma,
-                    est._last_v.copy(),
+                    est.get_state().last_v,
                 ),
             }
         return {"devices": snap, "counts": (self.rejected, self.ignored, self.samples, self.fed)}
@@ -963,10 +954,10 @@ class Reestimator:
             samples = [x[2] for x in part]
             vel = np.array([s.velocity for s in samples], dtype=np.float64)
             tau = np.array([s.torque for s in samples], dtype=np.float64)
-            before = (est._w.copy(), est._P.copy(), est._sigma.copy(), est._last_v.copy())
+            before = est.get_state()
             out = est.run(vel, tau)
             if not _all_finite(out, est):
-                est._w[...], est._P[...], est._sigma[...], est._last_v[...] = before
+                est.set_state(before)
                 part, out = self._run_each(est, part, vel, tau)
                 if not part:
                     start = stop
@@ -1019,7 +1010,7 @@ def _all_finite(out: BlockEstimate, est: DampingEstimator) -> bool:
         and np.isfinite(out.damping_std).all()
         and np.isfinite(out.error).all()
         and np.isfinite(out.weights).all()
-        and np.isfinite(est._P).all()
+        and np.isfinite(est.covariance).all()
     )
 
 
