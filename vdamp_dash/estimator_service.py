@@ -503,17 +503,19 @@ class EstimatorService:
         d = self.device
         s = self.session
         with (
+            # Zenoh runs these callbacks in a Python thread of its own ("indirect"), so its
+            # network threads never wait for the GIL: measurably less CPU than direct callbacks.
             s.declare_subscriber(
                 f"{wire.PREFIX}/{d}/sample",
-                zenoh.handlers.Callback(self._on_sample, indirect=False),
+                zenoh.handlers.Callback(self._on_sample),
             ),
             s.declare_subscriber(
                 f"{wire.PREFIX}/{d}/estimator/config",
-                zenoh.handlers.Callback(self._on_config, indirect=False),
+                zenoh.handlers.Callback(self._on_config),
             ),
             s.declare_queryable(
                 f"{wire.PREFIX}/{d}/estimator/state",
-                zenoh.handlers.Callback(self._on_query, indirect=False),
+                zenoh.handlers.Callback(self._on_query),
             ),
         ):
             log.info(
