@@ -52,6 +52,9 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--warmup", type=float, default=3.0, help="seconds before measuring (default 3)"
     )
+    parser.add_argument(
+        "--no-truth", action="store_true", help="the simulator leaves the ground truth out"
+    )
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
 
 
@@ -128,7 +131,9 @@ def _terminate(proc: subprocess.Popen[bytes]) -> float:
     return time.monotonic() - t0
 
 
-def run_case(joints: int, duration: float, rate: float, warmup: float) -> CaseResult:
+def run_case(
+    joints: int, duration: float, rate: float, warmup: float, truth: bool = True
+) -> CaseResult:
     device = f"bench{joints}"
     endpoint = free_tcp_endpoint()
     net = ["--connect", endpoint, "--no-multicast", "--log-level", "warning"]
@@ -164,11 +169,10 @@ def run_case(joints: int, duration: float, rate: float, warmup: float) -> CaseRe
                     raise RuntimeError("vdamp estimator did not start")
                 time.sleep(0.05)
             probe.undeclare()
-            sim_proc = subprocess.Popen(
-                _vdamp(
-                    "sim", "--device", device, "--joints", str(joints), "--rate", str(rate), *net
-                )
-            )
+            sim_args = ["--device", device, "--joints", str(joints), "--rate", str(rate)]
+            if not truth:
+                sim_args.append("--no-truth")
+            sim_proc = subprocess.Popen(_vdamp("sim", *sim_args, *net))
             time.sleep(warmup)
             if sim_proc.poll() is not None or est.poll() is not None:
                 raise RuntimeError("a service exited during the warm-up")
@@ -259,6 +263,7 @@ _COLUMNS = (
     ("latency p50/p99/max ms", None, None),
     ("sim CPU %", "sim_cpu_pct", "{:.1f}"),
     ("est. CPU %", "estimator_cpu_pct", "{:.1f}"),
+    ("in est. p50/p99 ms", None, None),
     ("late", "sim_late", "{}"),
     ("dropped s/e", None, None),
     ("stop s", None, None),
@@ -280,6 +285,9 @@ def format_table(results: list[CaseResult]) -> str:
                 cells.append(
                     f"{r.latency_p50_ms:.3f}/{r.latency_p99_ms:.3f}/{r.latency_max_ms:.2f}"
                 )
+            elif title.startswith("in est."):
+                p50, p99 = r.est_p50_ms, r.est_p99_ms
+                cells.append("-" if p50 is None else f"{p50:.3f}/{p99:.3f}")
             elif title.startswith("dropped"):
                 cells.append(f"{r.sim_dropped}/{r.est_dropped + r.est_missing}")
             else:
@@ -311,19 +319,22 @@ def run_pipeline(args: argparse.Namespace) -> int:
         return 2
     print(
         f"vdamp bench pipeline: sim and estimator as separate processes over Zenoh on loopback, "
-        f"{args.rate:g} Hz, {args.duration:g} s per case after {args.warmup:g} s warm-up; "
-        f"{os.cpu_count()} CPUs",
+        f"{args.rate:g} Hz, {args.duration:g} s per case after {args.warmup:g} s warm-up"
+        f"{', no ground truth' if args.no_truth else ''}; {os.cpu_count()} CPUs, "
+        f"load average {os.getloadavg()[0]:.1f}",
         file=sys.stderr,
     )
     results = []
     for j in joints:
         print(f"  J={j} ...", file=sys.stderr, flush=True)
-        results.append(run_case(j, args.duration, args.rate, args.warmup))
+        results.append(run_case(j, args.duration, args.rate, args.warmup, not args.no_truth))
     print(format_table(results))
     print(
-        "lost s/e: samples / estimates missing on the wire; late: samples published more than "
-        "half a period after their deadline; dropped s/e: skipped by the sim / dropped or "
-        "missed by the estimator; stop: seconds to exit after SIGTERM (sim/estimator)."
+        "lost s/e: samples / estimates missing on the wire; latency: estimate arrival minus "
+        "sample arrival at this process; in est.: the estimator's own processing latency "
+        "(its last status); late: samples published more than half a period after their "
+        "deadline; dropped s/e: skipped by the sim / dropped or missed by the estimator; "
+        "stop: seconds to exit after SIGTERM (sim/estimator)."
     )
     if args.json:
         with open(args.json, "w") as fh:
