@@ -29,16 +29,21 @@ def add_estimator_arguments(parser: argparse.ArgumentParser) -> None:
             )
 
 
+def explicit_changes(args: argparse.Namespace) -> dict[str, object]:
+    """Only the estimator flags given on the command line, as ``EstimatorParams`` field values."""
+    return {
+        f.name: getattr(args, f.name)
+        for f in fields(EstimatorParams)
+        if getattr(args, f.name, None) is not None
+    }
+
+
 def params_from_args(
     args: argparse.Namespace, base: EstimatorParams | None = None
 ) -> EstimatorParams:
     """The parameters given on the command line over ``base``; ValueError names a bad flag."""
     base = base or _DEFAULTS
-    changes = {
-        f.name: getattr(args, f.name)
-        for f in fields(EstimatorParams)
-        if getattr(args, f.name, None) is not None
-    }
+    changes = explicit_changes(args)
     try:
         return base.replace(**changes)
     except ValueError as exc:

@@ -54,6 +54,7 @@ from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
 from estimator import Estimate as BlockEstimate
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.errors import CliError
+from vdamp_dash.estimator_flags import explicit_changes
 from vdamp_dash.service import Seq, SeqTracker
 
 FloatArray = npt.NDArray[np.float64]
@@ -1294,14 +1295,6 @@ def pick_device(rec: mcap_io.Recording, device: str | None) -> str:
     return with_samples[0]
 
 
-def _explicit_params(args: argparse.Namespace) -> dict[str, Any]:
-    return {
-        f.name: getattr(args, f.name)
-        for f in fields(EstimatorParams)
-        if getattr(args, f.name, None) is not None
-    }
-
-
 def _fmt(x: float) -> str:
     return f"{x:.10g}"
 
@@ -1325,7 +1318,7 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
                 file=sys.stderr,
             )
         device = pick_device(rec, getattr(args, "device", None))
-        explicit = _explicit_params(args)
+        explicit = explicit_changes(args)
         if explicit:
             base = recorded_params(rec).get(device, EstimatorParams())
             try:
