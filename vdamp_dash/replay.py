@@ -789,8 +789,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from vdamp_dash.estimator_flags import params_from_args
-    from vdamp_dash.mcap_estimate import _explicit_params
+    from vdamp_dash.estimator_flags import explicit_changes, params_from_args
     from vdamp_dash.zenoh_conf import open_session
 
     if not args.speed >= 0 or args.speed == float("inf"):
@@ -815,7 +814,7 @@ def run(args: argparse.Namespace) -> int:
     reest: bool | EstimatorParams | None = None
     if args.reestimate:
         reest = True
-        if _explicit_params(args):
+        if explicit_changes(args):
             try:
                 reest = params_from_args(args)
             except ValueError as exc:

@@ -45,10 +45,10 @@ import numpy as np
 from estimator import EstimatorParams, damping_error_stats, nrmse
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.errors import CliError
+from vdamp_dash.estimator_flags import explicit_changes
 from vdamp_dash.mcap_estimate import (
     EstimateArrays,
     SampleArrays,
-    _explicit_params,
     load_estimates,
     load_samples,
     recorded_params,
@@ -494,7 +494,7 @@ def run(args: argparse.Namespace) -> int:
             if args.csv:
                 return 0
             raise CliError(f"{rec.name}: the recording holds no samples")
-        explicit = _explicit_params(args)
+        explicit = explicit_changes(args)
         need = [
             d
             for d in devices
