@@ -11,6 +11,12 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from vdamp_dash import wire
+from vdamp_dash.dashboard.decode import (
+    EstimateBlock,
+    SampleBlock,
+    decode_estimates,
+    decode_samples,
+)
 from vdamp_dash.dashboard.model import (
     WINDOW_MAX_S,
     WINDOW_MIN_S,
@@ -217,12 +223,24 @@ def _estimate(k: int, v: float, damping: float = 3.0, order: int = 2) -> wire.Es
     )
 
 
+def _samples(items: list[wire.Sample]) -> SampleBlock:
+    (block,), errors = decode_samples([s.to_json() for s in items])
+    assert not errors
+    return block
+
+
+def _estimates(items: list[wire.Estimate]) -> EstimateBlock:
+    (block,), errors = decode_estimates([e.to_json() for e in items])
+    assert not errors
+    return block
+
+
 def _fill(dev: DeviceData, n: int, start: int = 0, estimates: bool = True) -> None:
     for k0 in range(start, start + n, 50):
         ks = range(k0, min(k0 + 50, start + n))
-        dev.add_samples([_sample(k, math.sin(k / 200)) for k in ks], 0.0, T0)
+        dev.add_samples(_samples([_sample(k, math.sin(k / 200)) for k in ks]), 0.0, T0)
         if estimates:
-            dev.add_estimates([_estimate(k, math.sin(k / 200)) for k in ks], 0.0)
+            dev.add_estimates(_estimates([_estimate(k, math.sin(k / 200)) for k in ks]), 0.0)
 
 
 def test_device_window_selects_the_last_seconds_and_decimates():
@@ -233,7 +251,7 @@ def test_device_window_selects_the_last_seconds_and_decimates():
     for t in (win.s_t, win.e_t, win.w_t):
         assert t[0] >= win.t_end - 10.0 - 1e-9 and t[-1] == pytest.approx(win.t_end)
         assert t.shape[0] <= 2000
-    assert win.s_y.shape == (win.s_t.shape[0], 3) and win.e_y.shape == (win.e_t.shape[0], 7)
+    assert win.s_y.shape == (win.s_t.shape[0], 3) and win.e_y.shape == (win.e_t.shape[0], 8)
     assert win.w_y.shape[1] == 2
     # velocity min/max over the window survive decimation
     v = np.sin(np.arange(20_000, 30_000) / 200)
@@ -248,21 +266,21 @@ def test_estimates_are_joined_with_their_samples():
     dev = DeviceData("rig1", 1)
     _fill(dev, 1000)
     win = dev.window(0, 2.0, 5000)
-    tau, tau_est, ref, d, lo, hi, lam = win.e_y.T
+    tau, tau_est, ref, d, lo, hi, lam, re_d = win.e_y.T
     v = np.sin(np.arange(1000) / 200)
     assert np.allclose(tau, 3.0 * v) and np.allclose(tau_est, 2.9 * v)
     assert np.all(ref == 3.0) and np.all(d == 3.0) and np.allclose(hi - lo, 0.2)
     # an estimate of a sample never seen is not drawn, and counted
-    dev.add_estimates([_estimate(5000, 0.0)], 0.0)
+    dev.add_estimates(_estimates([_estimate(5000, 0.0)]), 0.0)
     assert dev.counts["unmatched"] == 1
 
 
 def test_a_jump_back_starts_a_new_session_and_gaps_are_counted():
     dev = DeviceData("rig1", 1)
     _fill(dev, 500)
-    dev.add_samples([_sample(k, 0.0) for k in (600, 601)], 0.0, T0)  # 500..599 lost
+    dev.add_samples(_samples([_sample(k, 0.0) for k in (600, 601)]), 0.0, T0)  # 500..599 lost
     assert dev.counts["gaps"] == 100
-    dev.add_samples([_sample(0, 0.0)], 0.0, T0)  # restarted publisher
+    dev.add_samples(_samples([_sample(0, 0.0)]), 0.0, T0)  # restarted publisher
     assert dev.counts["sessions"] == 1 and len(dev.samples) == 1
 
 
@@ -290,8 +308,8 @@ def test_nrmse_and_damping_error_against_hand_computation():
 def test_order_change_restarts_the_coefficient_chart():
     dev = DeviceData("rig1", 1)
     _fill(dev, 2000)
-    dev.add_samples([_sample(k, 0.5) for k in range(2000, 2100)], 0.0, T0)
-    dev.add_estimates([_estimate(k, 0.5, order=3) for k in range(2000, 2100)], 0.0)
+    dev.add_samples(_samples([_sample(k, 0.5) for k in range(2000, 2100)]), 0.0, T0)
+    dev.add_estimates(_estimates([_estimate(k, 0.5, order=3) for k in range(2000, 2100)]), 0.0)
     win = dev.window(0, 10.0, 5000)
     assert win.w_y.shape[1] == 3
     assert win.w_t[0] == pytest.approx(2.0)  # only the rows of the current order

@@ -145,7 +145,7 @@ PARTS = {
     "housing": (housing, (72, 82, 98), False),
     "spring": (spring, (214, 168, 52), False),
     "plates": (plates, (150, 156, 166), False),
-    "link": (link, (236, 120, 40), True),
+    "link": (link, (206, 212, 222), True),
 }
 
 

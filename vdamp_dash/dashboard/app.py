@@ -21,7 +21,6 @@ import errno
 import json
 import logging
 import math
-import signal
 import socket
 import threading
 import time
@@ -51,6 +50,8 @@ log = logging.getLogger("vdamp.dash")
 
 #: chart refreshes per second
 REFRESH_HZ = 25.0
+#: 3D view updates per second (a browser without a GPU renders WebGL in software, slowly)
+SCENE_HZ = 20.0
 #: points per chart series at most
 MAX_POINTS = 2000
 #: slow readouts (text, status, banner, device list) per second
@@ -93,6 +94,8 @@ class Selection:
     joint: int = 0
     window_s: float = 10.0
     paused: bool = False
+    #: "live" (the Zenoh network) or "replay" (the replay's private bus)
+    source: str = "live"
 
 
 def _fmt(x: float, spec: str = ".3g", unit: str = "") -> str:
@@ -113,6 +116,8 @@ class Dashboard:
         :class:`CliError`.
     refresh_hz : float
         Chart refreshes per second.
+    scene_hz : float
+        3D view updates per second.
     max_points : int
         Points per chart series at most (min/max decimation above).
     window_s : float
@@ -130,6 +135,7 @@ class Dashboard:
         host: str = DEFAULT_HOST,
         port: int = DEFAULT_PORT,
         refresh_hz: float = REFRESH_HZ,
+        scene_hz: float = SCENE_HZ,
         max_points: int = MAX_POINTS,
         window_s: float = 10.0,
         title: str = "vdamp",
@@ -138,8 +144,13 @@ class Dashboard:
         check_port_free(host, port)
         self.session = session
         self.refresh_hz = float(refresh_hz)
+        self.scene_period = 1.0 / float(scene_hz)
+        self._scene_at = -math.inf
         self.max_points = int(max_points)
-        self.model = DashboardModel()
+        self.live_model = DashboardModel()
+        self.replay_model = DashboardModel()
+        self._replay_session: zenoh.Session | None = None
+        self._replay_feed: Feed | None = None
         self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
         if port and self.server.get_port() != port:  # lost a race for the port
             self.server.stop()
@@ -149,12 +160,12 @@ class Dashboard:
         self.gui: Gui = build_gui(self.server, title)
         self._sel = Selection(window_s=clamp_window(window_s))
         self.gui.window.value = self._sel.window_s
-        self._sel_lock = threading.Lock()
+        self._sel_lock = threading.RLock()
         self._touched: dict[str, float] = {}
         self._last_valid: dict[str, Any] = {}
         self._stop = threading.Event()
         self.outbox = Outbox(session).start()
-        self.feed = Feed(session, self.model)
+        self.feed = Feed(session, self.live_model)
         self._connect()
         self.recording = None
         if _recorder_available():
@@ -167,6 +178,7 @@ class Dashboard:
         #: chart refreshes sent so far
         self.refreshes = 0
         self._chart_order = 2
+        self._chart_reestimate = False
 
     # ---------------------------------------------------------------- lifecycle
     @property
@@ -188,8 +200,44 @@ class Dashboard:
         if self.recording is not None:
             self.recording.close()
         self.feed.close()
+        if self._replay_feed is not None:
+            self._replay_feed.close()
+        if self._replay_session is not None:
+            self._replay_session.close()
         self.outbox.close()
         self.server.stop()
+
+    @property
+    def model(self) -> DashboardModel:
+        """The model the page shows: live, or the replay's."""
+        return self.replay_model if self.selection().source == "replay" else self.live_model
+
+    # ---------------------------------------------------------------- replay view
+    def open_replay_session(self) -> zenoh.Session:
+        """The replay's private Zenoh session (no network), fed into the replay view."""
+        if self._replay_session is None:
+            from vdamp_dash.dashboard.recording import isolated_config
+
+            self._replay_session = zenoh.open(isolated_config())
+            self._replay_feed = Feed(self._replay_session, self.replay_model).start()
+        return self._replay_session
+
+    def reset_replay_view(self) -> None:
+        """Forget what the replay view holds (a new recording is loaded)."""
+        model = DashboardModel()
+        self.replay_model = model
+        if self._replay_feed is not None:
+            self._replay_feed.model = model
+
+    def set_source(self, source: str) -> None:
+        """Show the live devices (``"live"``) or the replay (``"replay"``)."""
+        with self._sel_lock:
+            if self._sel.source == source:
+                return
+            self._sel.source = source
+            self._sel.device = None
+        self._force_refresh = True
+        self._sync_devices()
 
     def __enter__(self) -> Dashboard:
         return self.start()
@@ -208,8 +256,9 @@ class Dashboard:
         @g.device.on_update
         def _(event: viser.GuiEvent) -> None:
             name = g.device.value
+            known = name in self.model.device_names()
             with self._sel_lock:
-                self._sel.device = name if name in self.model.device_names() else None
+                self._sel.device = name if known else None
             self._sync_joints()
 
         @g.joint.on_update
@@ -377,6 +426,11 @@ class Dashboard:
         return int(round(value)) if name == "order" else float(value)
 
     def send_config(self, event: viser.GuiEvent | None, name: str) -> bool:
+        rec = self.recording
+        if self.selection().source == "replay" and rec is not None and rec.reestimating:
+            rec.update_reestimation(event)  # the controls re-estimate the replay
+            self._update_estimator_note()
+            return True
         ok = self._send(
             event,
             "config",
@@ -426,22 +480,39 @@ class Dashboard:
         if not self.server.get_clients():  # nobody looks: a tab that connects gets the next one
             return None
         sel = self.selection()
-        with self.model.lock:
-            dev = self.model.devices.get(sel.device) if sel.device else None
+        model = self.model
+        reestimate = (
+            sel.source == "replay" and self.recording is not None and self.recording.reestimating
+        )
+        with model.lock:
+            dev = model.devices.get(sel.device) if sel.device else None
             if dev is None:
                 return last_key
             joint = min(sel.joint, dev.joints - 1)
-            key = (sel.device, joint, sel.window_s, dev.samples.total, dev.estimates.total)
-            if key == last_key:
+            key = (id(model), sel.device, joint, sel.window_s, reestimate, dev.samples.total,
+                   dev.estimates.total)  # fmt: skip
+            if key == last_key and not self.__dict__.pop("_force_refresh", False):
                 return last_key
             win = dev.window(joint, sel.window_s, self.max_points)
         r = win.readouts
-        self.scene.update(r.position, r.normal_force, r.damping)
+        now = time.monotonic()
+        scene = now - self._scene_at >= self.scene_period
+        if scene:
+            self._scene_at = now
         if sel.paused:
+            if scene:
+                with self.server.atomic():
+                    self.scene.update(r.position, r.normal_force)
             return key
-        data = charts.chart_data(win)
+        data = charts.chart_data(win, reestimate)
         order = len(data["weights"]) - 1
         with self.server.atomic():
+            if scene:
+                self.scene.update(r.position, r.normal_force)
+            if reestimate != self._chart_reestimate:
+                damping = self.gui.charts["damping"]
+                damping.series = (damping.series[0], *charts.damping_series(reestimate))
+                self._chart_reestimate = reestimate
             if order != self._chart_order:
                 self.gui.charts["weights"].series = (
                     self.gui.charts["weights"].series[0],
@@ -480,6 +551,7 @@ class Dashboard:
             g.only_joint.visible = info is not None and info["joints"] > 1
             if readouts is not None:
                 g.readouts.content = _readouts_md(readouts, sel, info)
+                self.scene.update_label(readouts.normal_force, readouts.damping)
             g.status.content = _status_md(info, statuses, rejected, last_error)
         self._sync_controls(statuses, now)
         if self.recording is not None:
@@ -714,7 +786,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_web_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--host``, ``--port``, ``--refresh``, ``--max-points``, ``--window``, ``--recordings``."""
+    """``--host``, ``--port``, ``--refresh``, ``--scene-hz``, ``--max-points``, ``--window``,
+    ``--recordings``."""
     g = parser.add_argument_group("web page")
     g.add_argument(
         "--host",
@@ -733,6 +806,13 @@ def add_web_arguments(parser: argparse.ArgumentParser) -> None:
         default=REFRESH_HZ,
         metavar="HZ",
         help=f"chart refreshes per second (default {REFRESH_HZ:g})",
+    )
+    g.add_argument(
+        "--scene-hz",
+        type=float,
+        default=SCENE_HZ,
+        metavar="HZ",
+        help=f"3D view updates per second (default {SCENE_HZ:g})",
     )
     g.add_argument(
         "--max-points",
@@ -761,6 +841,8 @@ def check_web_arguments(args: argparse.Namespace) -> None:
         raise CliError(f"--port {args.port}: must be in 0..65535")
     if not (math.isfinite(args.refresh) and 1.0 <= args.refresh <= 60.0):
         raise CliError(f"--refresh {args.refresh}: must be in [1, 60] Hz")
+    if not (math.isfinite(args.scene_hz) and 0.5 <= args.scene_hz <= 60.0):
+        raise CliError(f"--scene-hz {args.scene_hz}: must be in [0.5, 60] Hz")
     if not 100 <= args.max_points <= 100_000:
         raise CliError(f"--max-points {args.max_points}: must be in [100, 100000]")
     if not (math.isfinite(args.window) and 2.0 <= args.window <= 60.0):
@@ -773,6 +855,7 @@ def dashboard_from_args(session: zenoh.Session, args: argparse.Namespace, title:
         host=args.host,
         port=args.port,
         refresh_hz=args.refresh,
+        scene_hz=args.scene_hz,
         max_points=args.max_points,
         window_s=args.window,
         title=title,
@@ -780,30 +863,21 @@ def dashboard_from_args(session: zenoh.Session, args: argparse.Namespace, title:
     )
 
 
-def wait_for_signal() -> None:
-    """Block until SIGINT or SIGTERM."""
-    done = threading.Event()
-
-    def handler(signum: int, frame: Any) -> None:
-        done.set()
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        while not done.wait(0.5):
-            pass
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 def run(args: argparse.Namespace) -> int:
+    from vdamp_dash.service import stop_on_signals
     from vdamp_dash.zenoh_conf import open_session
 
     check_web_arguments(args)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    with open_session(args) as session:
-        dash = dashboard_from_args(session, args)
-        with dash:
-            print(f"vdamp dash: open {dash.url}", flush=True)
-            wait_for_signal()
+    check_port_free(args.host, args.port)
+    logging.basicConfig(
+        level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
+    stop = threading.Event()
+    with open_session(args) as session, stop_on_signals(stop):
+        with dashboard_from_args(session, args) as dash:
+            print(
+                f"vdamp dash: open {dash.url}  (listening to vdamp/**; Ctrl-C to stop)", flush=True
+            )
+            while not stop.wait(0.5):
+                pass
     return 0

@@ -65,6 +65,22 @@ def coefficient_series(order: int) -> tuple[up.Series, ...]:
     )
 
 
+DAMPING_SERIES = (
+    _series("reference", REFERENCE, 1.5, dash=(6, 4)),
+    _series("estimate", ESTIMATED, 1.8),
+    # the band does not set the y range: at low speed sigma is large and would squash the rest
+    _series("−σ", "rgba(242, 142, 43, 0.35)", 0.5, auto=False),
+    _series("+σ", "rgba(242, 142, 43, 0.35)", 0.5, auto=False),
+)
+#: drawn beside the recorded estimate while a replay re-estimates
+REESTIMATE = _series("re-estimate", "#59a14f", 1.6)
+
+
+def damping_series(reestimate: bool) -> tuple[up.Series, ...]:
+    """The damping chart's series (after x), with the re-estimate or without."""
+    return (*DAMPING_SERIES, REESTIMATE) if reestimate else DAMPING_SERIES
+
+
 SPECS: tuple[ChartSpec, ...] = (
     ChartSpec(
         "torque",
@@ -74,12 +90,7 @@ SPECS: tuple[ChartSpec, ...] = (
     ChartSpec(
         "damping",
         "Damping (N m s/rad): estimate ± σ vs reference",
-        (
-            _series("reference", REFERENCE, 1.5, dash=(6, 4)),
-            _series("estimate", ESTIMATED, 1.8),
-            _series("−σ", "rgba(242, 142, 43, 0.35)", 0.5),
-            _series("+σ", "rgba(242, 142, 43, 0.35)", 0.5),
-        ),
+        DAMPING_SERIES,
         # series indices counting x as 0: the band fills between +σ (4) and −σ (3)
         (up.Band(series=(4, 3), fill=BAND),),
     ),
@@ -118,11 +129,11 @@ def _columns(t: np.ndarray, y: np.ndarray, cols: list[int] | slice) -> tuple[np.
     )
 
 
-def chart_data(win: Window) -> dict[str, tuple[np.ndarray, ...]]:
-    """The data tuple of every chart for ``win`` (x first)."""
+def chart_data(win: Window, reestimate: bool = False) -> dict[str, tuple[np.ndarray, ...]]:
+    """The data tuple of every chart for ``win`` (x first); ``reestimate``: with the re-estimate."""
     return {
         "torque": _columns(win.e_t, win.e_y, [0, 1]),
-        "damping": _columns(win.e_t, win.e_y, [2, 3, 4, 5]),
+        "damping": _columns(win.e_t, win.e_y, [2, 3, 4, 5, 7] if reestimate else [2, 3, 4, 5]),
         "velocity": _columns(win.s_t, win.s_y, [1]),
         "force": _columns(win.s_t, win.s_y, [2]),
         "forgetting": _columns(win.e_t, win.e_y, [6]),

@@ -31,6 +31,13 @@ import numpy as np
 import numpy.typing as npt
 
 from vdamp_dash import wire
+from vdamp_dash.dashboard.decode import (
+    SAMPLE_COLUMNS,
+    EstimateBlock,
+    SampleBlock,
+    decode_estimates,
+    decode_samples,
+)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -44,10 +51,19 @@ WINDOW_MIN_S, WINDOW_MAX_S = 2.0, 60.0
 RESTART_BACK_S = 0.5
 
 # Columns of the sample buffer: time, seq, then one block of J columns per field.
-SAMPLE_FIELDS = ("position", "velocity", "torque", "normal_force", "damping_ref")
+SAMPLE_FIELDS = SAMPLE_COLUMNS
 # Columns of the estimate buffer: time, seq, config_rev, order, then per-joint blocks; "torque" and
 # "damping_ref" are the measured torque and the reference of the sample each estimate answers.
-ESTIMATE_FIELDS = ("damping", "damping_std", "torque_est", "forgetting", "torque", "damping_ref")
+# "re_damping" is the damping re-estimated by a replay (vdamp/D/reestimate) for the same sample.
+ESTIMATE_FIELDS = (
+    "damping",
+    "damping_std",
+    "torque_est",
+    "forgetting",
+    "torque",
+    "damping_ref",
+    "re_damping",
+)
 
 
 class RingBuffer:
@@ -109,6 +125,15 @@ class RingBuffer:
         n = size if n is None else max(0, min(int(n), size))
         end = self.total % self.capacity + self.capacity
         return self._data[end - n : end]
+
+    def assign(self, n: int, rows: npt.NDArray[np.int64], col: int, values: FloatArray) -> None:
+        """Overwrite ``latest(n)[rows, col:col + k]`` with ``values`` (k columns), both copies."""
+        end = self.total % self.capacity + self.capacity
+        i = end - n + np.asarray(rows, dtype=np.int64)
+        twin = np.where(i >= self.capacity, i - self.capacity, i + self.capacity)
+        k = values.shape[1]
+        self._data[i, col : col + k] = values
+        self._data[twin, col : col + k] = values
 
     def last(self) -> FloatArray | None:
         """The newest row (a view), or None when empty."""
@@ -348,15 +373,17 @@ def damping_error_percent(estimate: FloatArray, reference: FloatArray) -> tuple[
     return float(err.mean()), float(err.max())
 
 
-def _fill(rows: FloatArray, col: int, width: int, arrays: list[Any]) -> None:
-    """``rows[:, col:col + width] = arrays`` (one array or None per row; None gives NaN)."""
-    if not any(a is None for a in arrays):
-        rows[:, col : col + width] = np.concatenate(arrays).reshape(len(arrays), width)
-    elif all(a is None for a in arrays):
-        rows[:, col : col + width] = np.nan
-    else:
-        for r, a in enumerate(arrays):
-            rows[r, col : col + width] = np.nan if a is None else a
+def _find_seq(seqs: FloatArray, wanted: npt.NDArray[np.int64]) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of ``seqs`` (a recent, increasing column) holding ``wanted``: (positions, found)."""
+    m = seqs.shape[0]
+    if m == 0:
+        return np.zeros(wanted.shape, np.int64), np.zeros(wanted.shape, bool)
+    pos = (m - 1 - (int(seqs[-1]) - wanted)).clip(0, m - 1)
+    ok = seqs[pos] == wanted
+    if not ok.all():
+        pos = np.searchsorted(np.ascontiguousarray(seqs), wanted).clip(0, m - 1)
+        ok = seqs[pos] == wanted
+    return pos, ok
 
 
 @dataclass
@@ -384,7 +411,7 @@ class Window:
     s_t: FloatArray
     s_y: FloatArray
     #: estimate-based series: x and columns torque, torque_est, damping_ref, damping,
-    #: damping - std, damping + std, forgetting
+    #: damping - std, damping + std, forgetting, re-estimated damping (NaN without a replay)
     e_t: FloatArray
     e_y: FloatArray
     #: coefficients of the current order: x and one column per coefficient
@@ -446,6 +473,8 @@ class DeviceData:
         self.capacity = cap
         self.samples = RingBuffer(cap, s_cols)
         self.estimates = RingBuffer(cap, e_cols)
+        #: re-estimates waiting for (or joined to) their estimate: seq, then damping per joint
+        self.reestimates = RingBuffer(min(cap, 16_384), 1 + j)
         for name in ("samples", "estimates", "gaps", "unmatched", "rejected", "sessions"):
             self.counts.setdefault(name, 0)
 
@@ -464,6 +493,7 @@ class DeviceData:
         """Start a new session: forget the data (not the status)."""
         self.samples.clear()
         self.estimates.clear()
+        self.reestimates.clear()
         self.origin_ns = None
         self._last_seq = -1
         self._last_t = -math.inf
@@ -474,22 +504,22 @@ class DeviceData:
         """Seconds since the session's origin."""
         return (np.asarray(stamp_ns, dtype=np.int64) - (self.origin_ns or 0)) * 1e-9
 
-    def add_samples(self, samples: list[wire.Sample], now: float, wall_ns: int) -> None:
+    def add_samples(self, block: SampleBlock, now: float, wall_ns: int) -> None:
         """Append decoded samples (in arrival order) of this device.
 
         Parameters
         ----------
-        samples : list of wire.Sample
-            All with ``joints`` joints.
+        block : SampleBlock
+            Samples with ``joints`` joints.
         now : float
             ``time.monotonic()`` at arrival.
         wall_ns : int
             ``time.time_ns()`` at arrival (for the latency).
         """
-        if not samples:
+        n = len(block)
+        if n == 0:
             return
-        seq = np.fromiter((s.seq for s in samples), np.int64, len(samples))
-        stamp = np.fromiter((s.stamp_ns for s in samples), np.int64, len(samples))
+        seq, stamp = block.seq, block.stamp_ns
         if self.origin_ns is None:
             self.origin_ns = int(stamp[0]) - int(stamp[0]) % 1_000_000_000
         t = self.session_time(stamp)
@@ -504,76 +534,65 @@ class DeviceData:
         if back.any():
             i = int(np.flatnonzero(back)[-1])
             self.restart()
-            self.add_samples(samples[i:], now, wall_ns)
+            self.add_samples(block.tail(i), now, wall_ns)
             return
         self.counts["gaps"] += int(np.maximum(step - 1, 0).sum())
-        rows = np.empty((len(samples), self.samples.columns))
+        rows = np.empty((n, self.samples.columns))
         rows[:, 0] = t
         rows[:, 1] = seq
         j = self.joints
         for f, name in enumerate(SAMPLE_FIELDS):
-            _fill(rows, 2 + f * j, j, [getattr(s, name) for s in samples])
+            rows[:, 2 + f * j : 2 + (f + 1) * j] = block.fields[name]
         self.samples.extend(rows)
         self._last_seq = int(seq[-1])
         self._last_t = float(t[-1])
-        self.counts["samples"] += len(samples)
+        self.counts["samples"] += n
         self.last_sample_at = now
         self.latency_ms = (wall_ns - int(stamp[-1])) * 1e-6
         self._rate_marks.append((now, self.counts["samples"]))
         while len(self._rate_marks) > 2 and now - self._rate_marks[1][0] > 2.0:
             del self._rate_marks[0]
 
-    def add_estimates(self, estimates: list[wire.Estimate], now: float) -> None:
+    def add_estimates(self, block: EstimateBlock, now: float) -> None:
         """Append decoded estimates, each joined with the sample it answers (by ``seq``)."""
-        if not estimates or self.origin_ns is None:
-            if estimates:
-                self.counts["unmatched"] += len(estimates)
+        n = len(block)
+        if n == 0:
             return
-        seq = np.fromiter((e.seq for e in estimates), np.int64, len(estimates))
+        self.last_estimate_at = now
+        self.counts["estimates"] += n
+        if self.origin_ns is None:
+            self.counts["unmatched"] += n
+            return
+        seq = block.seq
         # the sample an estimate answers is among the newest ones: at the row its seq says when
         # seqs are consecutive, else found by bisection
         s_rows = self.samples.latest(min(len(self.samples), 8192))
         s_seq = s_rows[:, 1]
-        m = s_seq.shape[0]
-        if m == 0:
-            ok = np.zeros(seq.shape, bool)
-            pos = np.zeros(seq.shape, np.int64)
-        else:
-            pos = (m - 1 - (int(s_seq[-1]) - seq)).clip(0, m - 1)
-            ok = s_seq[pos] == seq
-            if not ok.all():
-                pos = np.searchsorted(np.ascontiguousarray(s_seq), seq).clip(0, m - 1)
-                ok = s_seq[pos] == seq
+        pos, ok = _find_seq(s_seq, seq)
         self.counts["unmatched"] += int((~ok).sum())
-        self.last_estimate_at = now
-        self.counts["estimates"] += len(estimates)
         if not ok.any():
             return
-        keep = [e for e, k in zip(estimates, ok, strict=True) if k]
         pos = pos[ok]
-        j = self.joints
-        rows = np.full((len(keep), self.estimates.columns), np.nan)
+        j, order = self.joints, block.order
+        rows = np.full((pos.shape[0], self.estimates.columns), np.nan)
         rows[:, 0] = s_rows[pos, 0]
         rows[:, 1] = seq[ok]
-        rows[:, 2] = np.fromiter((e.config_rev for e in keep), np.float64, len(keep))
-        rows[:, 3] = np.fromiter((e.weights.shape[1] for e in keep), np.float64, len(keep))
+        rows[:, 2] = block.config_rev[ok]
+        rows[:, 3] = order
         for f, name in enumerate(ESTIMATE_FIELDS[:4]):
-            _fill(rows, 4 + f * j, j, [getattr(e, name) for e in keep])
+            rows[:, 4 + f * j : 4 + (f + 1) * j] = block.fields[name][ok]
         for name in ("torque", "damping_ref"):
-            c = self.e_col(name, 0)
-            s = self.s_col(name, 0)
-            rows[:, c : c + j] = s_rows[pos, s : s + j]
+            c, sc = self.e_col(name, 0), self.s_col(name, 0)
+            rows[:, c : c + j] = s_rows[pos, sc : sc + j]
+        if len(self.reestimates):  # a replay re-estimates: its answer usually comes first
+            r_rows = self.reestimates.latest(min(len(self.reestimates), 8192))
+            r_pos, r_ok = _find_seq(r_rows[:, 0], rows[:, 1].astype(np.int64))
+            c = self.e_col("re_damping", 0)
+            rows[r_ok, c : c + j] = r_rows[r_pos[r_ok], 1 : 1 + j]
         w0 = self.w_col(0, 0)
-        orders = rows[:, 3].astype(np.int64)
-        if (orders == orders[0]).all():
-            n = int(orders[0])
-            w = np.stack([e.weights for e in keep])  # (r, J, n)
-            block = rows[:, w0 : w0 + j * wire.MAX_ORDER].reshape(-1, j, wire.MAX_ORDER)
-            block[:, :, :n] = w
-        else:
-            for r, e in enumerate(keep):
-                block = rows[r, w0 : w0 + j * wire.MAX_ORDER].reshape(j, wire.MAX_ORDER)
-                block[:, : e.order] = e.weights
+        w = rows[:, w0 : w0 + j * wire.MAX_ORDER].reshape(-1, j, wire.MAX_ORDER)
+        w[:, :, :order] = block.weights[ok]
+        rows[:, w0 : w0 + j * wire.MAX_ORDER] = w.reshape(-1, j * wire.MAX_ORDER)
         # estimates arrive in sample order; one out of order is dropped rather than unsorting time
         t = rows[:, 0]
         last = self.estimates.last()
@@ -581,11 +600,29 @@ class DeviceData:
         mono = t >= np.maximum.accumulate(np.concatenate(([prev], t)))[:-1]
         rows = rows[mono]
         if rows.shape[0]:
-            changed = np.flatnonzero(rows[:, 3] != np.concatenate(([self.order], rows[:-1, 3])))
-            if changed.shape[0]:
-                self.order = int(rows[-1, 3])
-                self.order_since = float(rows[changed[-1], 0])
+            if order != self.order:
+                self.order = order
+                self.order_since = float(rows[0, 0])
             self.estimates.extend(rows)
+
+    def add_reestimates(self, block: EstimateBlock, now: float) -> None:
+        """File re-estimates (``vdamp/D/reestimate``): joined to the estimates of the same seq."""
+        n = len(block)
+        if n == 0 or block.joints != self.joints:
+            return
+        self.counts["reestimates"] = self.counts.get("reestimates", 0) + n
+        rows = np.empty((n, 1 + self.joints))
+        rows[:, 0] = block.seq
+        rows[:, 1:] = block.fields["damping"]
+        self.reestimates.extend(rows)
+        e_rows = self.estimates.latest(min(len(self.estimates), 8192))  # a view: updated in place
+        if e_rows.shape[0] == 0:
+            return
+        pos, ok = _find_seq(e_rows[:, 1], block.seq)
+        if ok.any():  # estimates that came first
+            self.estimates.assign(
+                e_rows.shape[0], pos[ok], self.e_col("re_damping", 0), rows[ok, 1:]
+            )
 
     def add_status(self, status: wire.Status, now: float) -> None:
         self.status[status.service] = ServiceStatus(status, now)
@@ -630,11 +667,12 @@ class DeviceData:
                     d - std,
                     d + std,
                     rows[:, c["forgetting"]],
+                    rows[:, c["re_damping"]],
                 )
             )
             return rows[:, 0], y
 
-        return self.estimates, extract, 7
+        return self.estimates, extract, 8
 
     def _decimated(
         self, kind: str, joint: int, t0: float, max_points: int
@@ -672,7 +710,7 @@ class DeviceData:
         r = Readouts()
         if math.isnan(t_end):
             e = np.zeros(0)
-            return Window(e, np.zeros((0, 3)), e, np.zeros((0, 7)), e, np.zeros((0, 1)), r, t_end)
+            return Window(e, np.zeros((0, 3)), e, np.zeros((0, 8)), e, np.zeros((0, 1)), r, t_end)
         t0 = t_end - seconds
         s_t, s_y = self._decimated("s", joint, t0, max_points)
         e_t, e_y = self._decimated("e", joint, t0, max_points)
@@ -733,27 +771,6 @@ class WireNote:
     received: float
 
 
-#: optional fields the dashboard does not draw, left out before validation (the decoder's cost
-#: is per field: a sample of the simulator carries nine arrays, of which the charts use five)
-UNDRAWN: dict[type, tuple[str, ...]] = {
-    wire.Sample: ("true_velocity", "true_torque", "true_damping", "saturated"),
-    wire.Estimate: ("error",),
-}
-
-
-def decode_drawn(cls: type, payload: Any) -> Any:
-    """Decode a sample or an estimate with :mod:`vdamp_dash.wire`, checking the drawn fields.
-
-    The same as ``wire.decode_sample`` / ``wire.decode_estimate`` except that the optional
-    fields in :data:`UNDRAWN` are dropped, not validated; raises :class:`wire.WireError`.
-    """
-    obj = wire.parse_payload(payload)
-    if isinstance(obj, dict):
-        for name in UNDRAWN[cls]:
-            obj.pop(name, None)
-    return cls.from_dict(obj)
-
-
 class DashboardModel:
     """Every device heard on ``vdamp/**``; decodes payloads and files them.
 
@@ -784,8 +801,7 @@ class DashboardModel:
         """Decode and file ``(key expression, payload)`` pairs received in this order."""
         now = time.monotonic() if now is None else now
         wall_ns = time.time_ns() if wall_ns is None else wall_ns
-        samples: dict[str, list[wire.Sample]] = {}
-        estimates: dict[str, list[wire.Estimate]] = {}
+        payloads: dict[tuple[str, str], list[Any]] = {}
         others: list[tuple[str, str, Any]] = []
         errors: list[str] = []
         keys = self._keys
@@ -794,33 +810,46 @@ class DashboardModel:
             if parsed is None:
                 try:
                     parsed = wire.parse_key(keyexpr)
-                except wire.WireError:
-                    parsed = ("", "")  # another vdamp key (sim/excitation, estimator/state, ...)
+                except wire.WireError:  # another vdamp key: sim/excitation, estimator/state, ...
+                    parts = str(keyexpr).split("/")
+                    re_ = len(parts) == 3 and parts[0] == wire.PREFIX and parts[2] == "reestimate"
+                    parsed = (parts[1], "reestimate") if re_ else ("", "")
                 if len(keys) < 10_000:
                     keys[keyexpr] = parsed
             device, kind = parsed
-            try:
-                if kind == "sample":
-                    samples.setdefault(device, []).append(decode_drawn(wire.Sample, payload))
-                elif kind == "estimate":
-                    estimates.setdefault(device, []).append(decode_drawn(wire.Estimate, payload))
-                elif kind:
+            if kind == "sample" or kind == "estimate" or kind == "reestimate":
+                payloads.setdefault(parsed, []).append(payload)
+            elif kind:
+                try:
                     others.append(wire.decode_message(keyexpr, payload))
-            except wire.WireError as exc:
-                errors.append(f"{keyexpr}: {exc}")
+                except wire.WireError as exc:
+                    errors.append(f"{keyexpr}: {exc}")
+        decoded: list[tuple[str, str, list[Any]]] = []
+        for (device, kind), items in payloads.items():  # samples before estimates
+            if kind == "sample":
+                blocks, errs = decode_samples(items)
+            else:
+                blocks, errs = decode_estimates(items)
+            decoded.append((device, kind, blocks))
+            errors += [f"vdamp/{device}/{kind}: {e}" for e in errs]
+        # samples, then re-estimates, then estimates (each joins what came before it)
+        decoded.sort(key=lambda d: ("sample", "reestimate", "estimate").index(d[1]))
         with self.lock:
-            for device, items in samples.items():
-                # one device's samples must agree on J; a change of J starts a new device record
-                dev = self._device(device, items[-1].joints)
-                same = [s for s in items if s.joints == dev.joints]
-                dev.add_samples(same, now, wall_ns)
-            for device, items in estimates.items():
-                dev = self.devices.get(device)
-                if dev is None:
-                    continue
-                ok = [e for e in items if e.joints == dev.joints]
-                dev.counts["unmatched"] += len(items) - len(ok)
-                dev.add_estimates(ok, now)
+            for device, kind, blocks in decoded:
+                for block in blocks:
+                    if kind == "sample":
+                        # a change of J starts a new device record
+                        self._device(device, block.joints).add_samples(block, now, wall_ns)
+                    else:
+                        dev = self.devices.get(device)
+                        if dev is None:
+                            continue
+                        if block.joints != dev.joints:
+                            dev.counts["unmatched"] += len(block)
+                        elif kind == "estimate":
+                            dev.add_estimates(block, now)
+                        else:
+                            dev.add_reestimates(block, now)
             for device, kind, message in others:
                 if kind == "status":
                     if device in self.devices:

@@ -52,17 +52,21 @@ class VpdaScene:
     _color: tuple[int, int, int] | None = None
     _text: str = ""
 
-    def update(self, position: float, normal_force: float, damping: float) -> None:
+    def update(self, position: float, normal_force: float) -> None:
         """Turn the link to ``position`` (rad), colour the plates by ``normal_force`` (N)."""
-        if math.isfinite(position) and not abs(position - self._angle) < 1e-4:
+        if math.isfinite(position) and not abs(position - self._angle) < 2e-3:
             self.link.wxyz = z_rotation(position)
             self._angle = position
-        color = force_color(normal_force)
+        # 5 N steps: the colour changes when the eye can tell
+        color = force_color(round(normal_force / 5.0) * 5.0 if math.isfinite(normal_force) else 0.0)
         if color != self._color:
             self.plates.color = color
             self._color = color
-        force = f"{normal_force:5.0f} N" if math.isfinite(normal_force) else "- N"
-        damp = f"{damping:.2f} N m s/rad" if math.isfinite(damping) else "-"
+
+    def update_label(self, normal_force: float, damping: float) -> None:
+        """The text next to the model: normal force and estimated damping."""
+        force = f"{normal_force:.0f} N" if math.isfinite(normal_force) else "–"
+        damp = f"{damping:.2f} N m s/rad" if math.isfinite(damping) else "–"
         text = f"normal force {force}\nestimated damping {damp}"
         if text != self._text:
             self.label.text = text
@@ -96,7 +100,10 @@ def build_scene(server: viser.ViserServer, model_dir: Path = MODEL_DIR) -> VpdaS
             vertices=np.asarray(mesh.vertices, dtype=np.float32),
             faces=np.asarray(mesh.faces, dtype=np.uint32),
             color=tuple(part["color"]),
+            material="toon5",
             flat_shading=False,
+            cast_shadow=False,
+            receive_shadow=False,
         )
         if part["name"] == "plates":
             plates = handle

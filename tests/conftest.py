@@ -1,0 +1,164 @@
+"""Shared fixtures: free ports, ``vdamp demo`` as a subprocess, headless Chromium (Playwright).
+
+Browser tests are marked ``@pytest.mark.browser``; they need Debian's ``/usr/bin/chromium`` and
+the ``playwright`` package (no browser download: Playwright drives the system Chromium).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+#: how long a demo may take to print its URL (first start compiles numba kernels)
+DEMO_START_S = 90.0
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free right now on ``host``."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]
+
+
+@dataclass
+class Demo:
+    """A running ``vdamp demo``: its URL, its Zenoh endpoint and its output so far."""
+
+    proc: subprocess.Popen
+    url: str
+    endpoint: str
+    port: int
+    recordings: Path
+    output: list[str] = field(default_factory=list)
+
+    def text(self) -> str:
+        return "".join(self.output)
+
+
+def start_demo(tmp: Path, *extra: str, device: str = "rig1") -> Demo:
+    """Start ``vdamp demo`` on free ports (multicast off) and wait for its URL."""
+    port = free_port()
+    zport = free_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    recordings = tmp / "recordings"
+    cmd = [
+        sys.executable, "-m", "vdamp_dash.cli", "demo",
+        "--device", device,
+        "--port", str(port),
+        "--no-multicast",
+        "--listen", endpoint,
+        "--recordings", str(recordings),
+        *extra,
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    )
+    output: list[str] = []
+    ready = threading.Event()
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            output.append(line)
+            if "dashboard at http" in line:
+                ready.set()
+        ready.set()
+
+    threading.Thread(target=pump, daemon=True).start()
+    ready.wait(DEMO_START_S)
+    text = "".join(output)
+    m = re.search(r"dashboard at (http://\S+)", text)
+    if m is None or proc.poll() is not None:
+        stop_demo(proc)
+        raise RuntimeError(f"vdamp demo did not start:\n{text}")
+    return Demo(proc, m.group(1), endpoint, port, recordings, output)
+
+
+def stop_demo(proc: subprocess.Popen) -> None:
+    """SIGINT (what Ctrl-C sends), then SIGKILL if it does not stop."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
+    """One ``vdamp demo`` for the tests of a module."""
+    d = start_demo(tmp_path_factory.mktemp("demo"))
+    try:
+        yield d
+    finally:
+        stop_demo(d.proc)
+
+
+@pytest.fixture(scope="session")
+def browser():
+    """Headless Chromium from /usr/bin/chromium, driven by Playwright."""
+    if not os.path.exists(CHROMIUM):
+        pytest.skip(f"{CHROMIUM} is not installed")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+def open_page(browser, url: str, width: int = 1280, height: int = 900):
+    """A new tab on ``url`` with every request off 127.0.0.1 refused (no network in tests)."""
+    page = browser.new_page(viewport={"width": width, "height": height})
+    page.route(re.compile(r"^(?!https?://(127\.0\.0\.1|localhost)[:/]).*"), lambda r: r.abort())
+    page.set_default_timeout(60_000)
+    page.goto(url)
+    return page
+
+
+@pytest.fixture
+def page(browser, demo: Demo):
+    """A tab on the module's demo, with its charts drawn."""
+    p = open_page(browser, demo.url)
+    p.wait_for_function("document.querySelectorAll('.uplot canvas').length >= 6", timeout=60_000)
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def wait_until(predicate, timeout: float = 30.0, interval: float = 0.05, what: str = "condition"):
+    """Poll ``predicate()`` until it is truthy (returned) or fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(interval)

@@ -1,0 +1,195 @@
+"""``vdamp demo`` in a real headless Chromium: the charts move, the controls reach the wire.
+
+The demo runs as a subprocess with multicast off and an explicit ``--listen`` endpoint; the
+test's own Zenoh session ``--connect``\\s to it and watches ``vdamp/rig1/sample`` and the
+estimator's status, so what the page does is checked where it matters: on the wire.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+from collections.abc import Iterator
+
+import pytest
+import zenoh
+
+from tests.conftest import Demo, open_page, wait_until
+from vdamp_dash import wire
+from vdamp_dash.zenoh_conf import test_config
+
+pytestmark = pytest.mark.browser
+
+
+class Wire:
+    """The latest sample and estimator status of a device, as seen on the Zenoh network."""
+
+    def __init__(self, session: zenoh.Session, device: str) -> None:
+        self.lock = threading.Lock()
+        self.sample: wire.Sample | None = None
+        self.estimator: wire.Status | None = None
+        self.estimates: list[wire.Estimate] = []
+        self._subs = [
+            session.declare_subscriber(wire.sample_key(device), self._on_sample),
+            session.declare_subscriber(wire.status_key(device), self._on_status),
+            session.declare_subscriber(wire.estimate_key(device), self._on_estimate),
+        ]
+
+    def _on_sample(self, s: zenoh.Sample) -> None:
+        msg = wire.decode_sample(s.payload.to_bytes())
+        with self.lock:
+            self.sample = msg
+
+    def _on_status(self, s: zenoh.Sample) -> None:
+        msg = wire.decode_status(s.payload.to_bytes())
+        if msg.service == "estimator":
+            with self.lock:
+                self.estimator = msg
+
+    def _on_estimate(self, s: zenoh.Sample) -> None:
+        msg = wire.decode_estimate(s.payload.to_bytes())
+        with self.lock:
+            self.estimates = [*self.estimates[-99:], msg]
+
+    def damping_ref(self) -> float | None:
+        with self.lock:
+            s = self.sample
+        return None if s is None or s.damping_ref is None else float(s.damping_ref[0])
+
+    def estimator_param(self, name: str):
+        with self.lock:
+            st = self.estimator
+        return None if st is None or st.params is None else st.params.get(name)
+
+    def config_rev(self) -> int | None:
+        with self.lock:
+            return self.estimates[-1].config_rev if self.estimates else None
+
+
+@pytest.fixture(scope="module")
+def on_wire(demo: Demo) -> Iterator[Wire]:
+    with zenoh.open(test_config(connect=demo.endpoint)) as session:
+        w = Wire(session, "rig1")
+        wait_until(lambda: w.sample is not None, 30, what="a sample from the demo on the wire")
+        yield w
+
+
+def row(page, label: str):
+    """The row of the control labelled ``label`` (viser: a label and its input side by side)."""
+    xpath = (
+        f"xpath=//label[normalize-space(.)='{label}']"
+        "/ancestor::div[contains(@class,'mantine-Flex-root')][1]"
+    )
+    return page.locator(xpath).first
+
+
+def number_box(page, label: str):
+    return row(page, label).locator("input.mantine-NumberInput-input")
+
+
+# Without a GPU, Chromium renders the 3D view in software and the page may paint only a few
+# frames a second; Playwright's default click waits for the target to be still over two
+# frames, so clicks are forced (the target is checked to be visible first).
+
+
+def type_number(page, label: str, value: float) -> None:
+    """Type ``value`` into the number box of a slider and press Enter, as a user would."""
+    box = number_box(page, label)
+    box.wait_for(state="visible")
+    box.fill(f"{value:g}")
+    box.press("Enter")
+
+
+def choose(page, label: str, option: str) -> None:
+    """Pick ``option`` in the dropdown ``label``."""
+    box = row(page, label).locator("input[role=combobox]")
+    box.wait_for(state="visible")
+    box.click(force=True)
+    item = page.locator("[role=option]", has_text=option).first
+    item.wait_for(state="visible")
+    item.click(force=True)
+
+
+def chart_hashes(page) -> list[str]:
+    urls = page.evaluate(
+        "() => [...document.querySelectorAll('.uplot canvas')].map(c => c.toDataURL())"
+    )
+    return [hashlib.sha1(u.encode()).hexdigest() for u in urls]
+
+
+def test_the_charts_move(page):
+    first = chart_hashes(page)
+    assert len(first) >= 6
+    # every chart redraws with new data (the window slides at 1 kHz)
+    wait_until(
+        lambda: all(a != b for a, b in zip(first, chart_hashes(page), strict=True)),
+        30,
+        interval=0.5,
+        what="every chart to change",
+    )
+    title = page.evaluate(
+        "() => [...document.querySelectorAll('.uplot .u-title')].map(t => t.textContent)"
+    )
+    assert any("Torque" in t for t in title) and any("Damping" in t for t in title)
+
+
+def test_reference_from_the_page_reaches_the_wire_and_the_number_box_works(page, on_wire):
+    # the demo starts on eq. 31; a constant profile is one choice away
+    choose(page, "profile", "constant")
+    wait_until(lambda: on_wire.damping_ref() == 3.0, 30, what="damping_ref 3.0 (constant)")
+    # a value typed into the slider's number box takes effect like a slider move
+    type_number(page, "D_d (N m s/rad)", 5.5)
+    wait_until(lambda: on_wire.damping_ref() == 5.5, 30, what="damping_ref 5.5 on the wire")
+    # another tab shows the same (server-level) controls; a reload comes back to them
+    other = open_page(page.context.browser, page.url)
+    try:
+        wait_until(
+            lambda: number_box(other, "D_d (N m s/rad)").input_value() == "5.5",
+            30,
+            what="the second tab to show 5.5",
+        )
+        other.reload()
+        wait_until(
+            lambda: number_box(other, "D_d (N m s/rad)").input_value() == "5.5",
+            30,
+            what="the reloaded tab to show 5.5",
+        )
+    finally:
+        other.close()
+
+
+def test_estimator_parameter_from_the_page_is_adopted(page, on_wire):
+    rev = wait_until(lambda: on_wire.config_rev() is not None, 30, what="an estimate")
+    rev = on_wire.config_rev()
+    thumb = row(page, "λ_min").locator("[role=slider]")
+    thumb.focus()
+    for _ in range(20):  # a slider moved with the keyboard: 20 steps of 0.001
+        thumb.press("ArrowLeft")
+    wait_until(
+        lambda: on_wire.estimator_param("lambda_min") == pytest.approx(0.93),
+        30,
+        what="the estimator's status to report lambda_min 0.93 "
+        f"(the page shows {number_box(page, 'λ_min').input_value()})",
+    )
+    assert on_wire.config_rev() > rev  # later estimates carry the new configuration
+    type_number(page, "λ_c", 0.9)
+    wait_until(
+        lambda: on_wire.estimator_param("lambda_c") == pytest.approx(0.9),
+        30,
+        what="lambda_c 0.9 adopted",
+    )
+
+
+def test_an_invalid_reference_is_refused_with_a_notification(page, on_wire):
+    choose(page, "profile", "sine")
+    type_number(page, "mean (N m s/rad)", 2.0)
+    wait_until(lambda: on_wire.damping_ref() is not None, 10, what="a sample")
+    # amplitude 4 around a mean of 2 would ask for negative damping: wire.Reference refuses it
+    type_number(page, "amplitude (N m s/rad)", 4.0)
+    note = page.get_by_text("Reference not sent")
+    note.first.wait_for(timeout=30_000)
+    assert page.get_by_text("outside [0, 100]").count() >= 1
+    # nothing negative ever reached the device
+    for _ in range(20):
+        ref = on_wire.damping_ref()
+        assert ref is None or ref >= 0.0

@@ -1,0 +1,326 @@
+"""Recording and replay on the page: a Record button, a session browser, upload, replay controls.
+
+- **Record** starts a :class:`vdamp_dash.recorder.Recorder` on the dashboard's Zenoh session,
+  into the recordings folder; the page shows the file's name, duration and size while it runs.
+- The **session browser** lists that folder only (:func:`vdamp_dash.replay.list_recordings`);
+  a name chosen in a browser is resolved with :func:`vdamp_dash.replay.resolve_recording`, which
+  reaches no other file. **Upload** takes an ``.mcap`` file of at most :data:`MAX_UPLOAD_BYTES`,
+  checked and saved by :func:`vdamp_dash.replay.validate_upload`.
+- **Replay** plays the chosen recording with a :class:`vdamp_dash.replay.ReplayController` on a
+  Zenoh session of its own, with no network (no listen, no connect, no scouting): the replayed
+  messages reach the dashboard's replay view and nothing else, so they never mix with the live
+  devices of the same name, and the live estimator never sees them. The charts switch to the
+  replay; the live data keep arriving underneath (**Back to live**).
+- **Re-estimate** runs the estimator on the replayed samples with the parameters on the
+  Estimator controls (the replay publishes the answers on ``vdamp/D/reestimate``), drawn on the
+  damping chart beside the recorded estimate. While it is on, the Estimator controls change the
+  re-estimation, not the live estimator.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from typing import TYPE_CHECKING, Any
+
+import viser
+import zenoh
+
+from estimator import EstimatorParams
+from vdamp_dash.recorder import Recorder, RecorderError, recordings_folder
+from vdamp_dash.replay import ReplayController, list_recordings, resolve_recording, validate_upload
+
+if TYPE_CHECKING:
+    from vdamp_dash.dashboard.app import Dashboard
+
+log = logging.getLogger("vdamp.dash")
+
+#: the largest recording the page accepts as an upload (bytes)
+MAX_UPLOAD_BYTES = 256 << 20
+#: how often the session browser looks at the folder again (s)
+LIST_EVERY_S = 2.0
+SPEEDS = {"0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "5×": 5.0, "10×": 10.0, "max": 0.0}
+_NONE = "—"
+
+
+def isolated_config() -> zenoh.Config:
+    """A Zenoh configuration that talks to nobody: the replay's private bus."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("connect/endpoints", "[]")
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    return conf
+
+
+def human_bytes(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000.0
+    return f"{n:.1f} GB"
+
+
+class RecordingControls:
+    """The "Recording and replay" folder of the page and what its controls do.
+
+    Parameters
+    ----------
+    dash : Dashboard
+        The dashboard (its session records; its replay view shows the replay).
+    folder : path, optional
+        The recordings folder (default :func:`vdamp_dash.recorder.recordings_folder`).
+    """
+
+    def __init__(self, dash: Dashboard, folder: str | os.PathLike[str] | None = None) -> None:
+        self.dash = dash
+        self.folder = recordings_folder(folder)
+        self.recorder: Recorder | None = None
+        self.controller: ReplayController | None = None
+        self.loaded: str | None = None
+        self._lock = threading.Lock()
+        self._listed_at = -math.inf
+        self._infos: dict[str, Any] = {}
+        self._last_saved = ""
+        gui = dash.server.gui
+        with dash.gui.recording_folder:
+            self.record = gui.add_button(
+                "Record", icon=viser.Icon.PLAYER_RECORD, color="red", hint="vdamp/** to MCAP"
+            )
+            self.record_info = gui.add_markdown(f"*not recording* · folder `{self.folder}`")
+            self.sessions = gui.add_dropdown("recording", (_NONE,), hint="the recordings folder")
+            self.session_info = gui.add_markdown("")
+            self.upload = gui.add_upload_button(
+                "Upload .mcap", icon=viser.Icon.UPLOAD, mime_type=".mcap",
+                hint=f"at most {human_bytes(MAX_UPLOAD_BYTES)}",
+            )  # fmt: skip
+            self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+            self.pause = gui.add_button("Pause replay", icon=viser.Icon.PLAYER_PAUSE)
+            self.speed = gui.add_dropdown("speed", tuple(SPEEDS), initial_value="1×")
+            self.seek = gui.add_slider("position (s)", 0.0, 1.0, 0.1, 0.0)
+            self.position = gui.add_markdown("")
+            self.reestimate = gui.add_checkbox(
+                "re-estimate", False, hint="the estimator on the replayed samples, with the "
+                "Estimator controls' parameters",
+            )  # fmt: skip
+            self.live = gui.add_button("Back to live", icon=viser.Icon.ANTENNA)
+        self._connect()
+        self.refresh(force=True)
+
+    # ---------------------------------------------------------------- callbacks
+    def _connect(self) -> None:
+        @self.record.on_click
+        def _(event: viser.GuiEvent) -> None:
+            with self._lock:
+                if self.recorder is not None and self.recorder.recording:
+                    self._stop_recording()
+                else:
+                    self._start_recording(event)
+            self.refresh(force=True)
+
+        @self.upload.on_upload
+        def _(event: viser.GuiEvent) -> None:
+            up = self.upload.value
+            try:
+                path = validate_upload(up.name, up.content, MAX_UPLOAD_BYTES, self.folder)
+            except ValueError as exc:
+                self.dash._notify(event, "Upload refused", str(exc))
+                return
+            name = os.path.basename(path)
+            self.refresh(force=True)
+            if name in self.sessions.options:
+                self.sessions.value = name
+            if event.client is not None:
+                event.client.add_notification(
+                    "Recording uploaded", f"{name} is in {self.folder}", color="green",
+                    auto_close_seconds=5.0,
+                )  # fmt: skip
+
+        @self.sessions.on_update
+        def _(event: viser.GuiEvent) -> None:
+            self._show_info()
+
+        @self.play.on_click
+        def _(event: viser.GuiEvent) -> None:
+            self.start_replay(event)
+
+        @self.pause.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if self.controller is not None:
+                self.controller.pause()
+
+        @self.speed.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if self.controller is not None:
+                self.controller.speed = SPEEDS.get(self.speed.value, 1.0)
+
+        @self.seek.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is not None and self.controller is not None and self.loaded:
+                self.controller.seek(float(self.seek.value))
+
+        @self.reestimate.on_update
+        def _(event: viser.GuiEvent) -> None:
+            self.update_reestimation(event)
+
+        @self.live.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if self.controller is not None:
+                self.controller.pause()
+            self.dash.set_source("live")
+
+    def _start_recording(self, event: viser.GuiEvent | None) -> None:
+        rec = Recorder(self.dash.session, self.folder, on_error=self._on_record_error)
+        try:
+            rec.start()
+        except RecorderError as exc:
+            self.dash._notify(event, "Recording not started", str(exc))
+            return
+        self.recorder = rec
+        self.record.label = "Stop recording"
+        self.record.icon = viser.Icon.PLAYER_STOP
+
+    def _stop_recording(self) -> None:
+        rec = self.recorder
+        if rec is None:
+            return
+        stats = rec.stop()
+        self.record.label = "Record"
+        self.record.icon = viser.Icon.PLAYER_RECORD
+        name = os.path.basename(stats.path or "")
+        self._last_saved = (
+            f"saved `{name}` · {stats.duration_s:.1f} s · {human_bytes(stats.bytes)} · "
+            f"{stats.messages:,} messages" + (f" · ⚠ {stats.error}" if stats.error else "")
+        )
+
+    def _on_record_error(self, message: str) -> None:
+        log.error("recording stopped: %s", message)
+
+    # ---------------------------------------------------------------- replay
+    def reestimate_params(self) -> EstimatorParams:
+        """Parameters for re-estimation: the live estimator's (or defaults), changed as the
+        Estimator controls say. Raises ValueError naming a bad field."""
+        dash = self.dash
+        base: dict[str, Any] = EstimatorParams().to_dict()
+        st = dash.live_model.status_of(dash.selection().device or "").get("estimator")
+        if st is not None and st.status.params:
+            base.update({k: v for k, v in st.status.params.items() if k in base})
+        for name in ("variant", *dash.gui.estimator, *dash.gui.estimator_log):
+            base[name] = dash.config_value(name)
+        return EstimatorParams(**base)
+
+    def update_reestimation(self, event: viser.GuiEvent | None = None) -> None:
+        """Apply the re-estimate checkbox and the Estimator controls to the replay."""
+        if self.controller is None:
+            return
+        if not self.reestimate.value:
+            self.controller.reestimate = None
+            return
+        try:
+            params = self.reestimate_params()
+        except ValueError as exc:
+            self.dash._notify(event, "Re-estimation not changed", str(exc))
+            return
+        self.controller.reestimate = params
+
+    @property
+    def reestimating(self) -> bool:
+        return self.controller is not None and bool(self.reestimate.value) and bool(self.loaded)
+
+    def start_replay(self, event: viser.GuiEvent | None = None) -> bool:
+        name = self.sessions.value
+        if name == _NONE:
+            self.dash._notify(event, "Nothing to replay", f"No recording in {self.folder} yet.")
+            return False
+        try:
+            path = resolve_recording(name, self.folder)
+            if self.controller is None:
+                self.controller = ReplayController(self.dash.open_replay_session())
+            if self.loaded != name:
+                self.controller.load(path)
+                self.loaded = name
+                self.dash.reset_replay_view()
+                self.seek.max = max(0.1, round(self.controller.duration_s, 1))
+                self.seek.value = 0.0
+                self.update_reestimation(event)
+            self.controller.speed = SPEEDS.get(self.speed.value, 1.0)
+            self.controller.play()
+        except ValueError as exc:  # RecordingError included
+            self.dash._notify(event, "Replay not started", str(exc))
+            return False
+        self.dash.set_source("replay")
+        return True
+
+    # ---------------------------------------------------------------- refresh
+    def refresh(self, force: bool = False) -> None:
+        """Update the readouts (about 4 times a second) and, every few s, the folder's list."""
+        rec = self.recorder
+        if rec is not None and rec.recording:
+            st = rec.stats
+            self.record_info.content = (
+                f"● recording `{os.path.basename(st.path or '')}` · {st.duration_s:.1f} s · "
+                f"{human_bytes(st.bytes)} · {st.messages:,} messages"
+                + (f" · {st.dropped} dropped" if st.dropped else "")
+            )
+        elif rec is not None and rec.error and self.record.label != "Record":
+            self._stop_recording()
+        else:
+            saved = self._last_saved or "*not recording*"
+            self.record_info.content = f"{saved} · folder `{self.folder}`"
+        now = time.monotonic()
+        if force or now - self._listed_at > LIST_EVERY_S:
+            self._listed_at = now
+            self._list()
+        c = self.controller
+        if c is not None and self.loaded:
+            pos, dur = c.position_s, c.duration_s
+            state = "playing" if c.playing else ("ended" if c.ended else "paused")
+            err = f" · ⚠ {c.error}" if c.error else ""
+            self.position.content = f"`{self.loaded}` · {pos:.1f} / {dur:.1f} s · {state}{err}"
+            value = min(self.seek.max, round(pos, 1))
+            if abs(self.seek.value - value) >= 0.1:
+                self.seek.value = value  # from the program: no seek
+        else:
+            self.position.content = ""
+
+    def _list(self) -> None:
+        try:
+            infos = list_recordings(self.folder)
+        except OSError as exc:
+            self.session_info.content = f"⚠ cannot read `{self.folder}`: {exc.strerror}"
+            return
+        self._infos = {i.name: i for i in infos}
+        names = tuple(self._infos) or (_NONE,)
+        if tuple(self.sessions.options) != names:
+            current = self.sessions.value
+            self.sessions.options = names
+            if current in names:
+                self.sessions.value = current
+        self._show_info()
+
+    def _show_info(self) -> None:
+        info = self._infos.get(self.sessions.value)
+        if info is None:
+            self.session_info.content = "*no recording yet*"
+            return
+        start = info.start.strftime("%Y-%m-%d %H:%M:%S UTC") if info.start else "–"
+        devices = ", ".join(info.devices) or "–"
+        text = (
+            f"{start} · {info.duration_s:.1f} s · {human_bytes(info.size)} · "
+            f"{info.messages:,} messages · {devices}"
+        )
+        if info.problem:
+            text += f"  \n⚠ {info.problem}"
+        self.session_info.content = text
+
+    def close(self) -> None:
+        with self._lock:
+            if self.recorder is not None and self.recorder.recording:
+                self._stop_recording()
+        if self.controller is not None:
+            self.controller.close()
+            self.controller = None

@@ -1,0 +1,109 @@
+"""``vdamp demo``: the simulated rig, the estimator and the dashboard in one command.
+
+One Zenoh session carries all three, and they talk on the real key expressions exactly as
+separate ``vdamp sim``, ``vdamp estimator`` and ``vdamp dash`` processes would, so an outside
+``vdamp record`` or subscriber (``--connect`` to the demo's ``--listen`` endpoint, or multicast
+scouting on one machine) sees them. The recorder is ready in the dashboard (its Record button)
+and off until asked.
+
+Examples
+--------
+``vdamp demo`` then open the printed URL (http://127.0.0.1:8080); ``vdamp demo --joints 2
+--reference constant --port 8090``; ``vdamp demo --no-multicast --listen tcp/127.0.0.1:7447``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+
+from vdamp_dash import wire
+from vdamp_dash.errors import CliError
+
+HELP = "simulator, estimator and dashboard in one command, printing the dashboard's URL"
+
+DEFAULT_DEVICE = "rig1"
+#: ``--reference`` names: the paper's two experiments
+REFERENCES = {
+    "eq31": {"profile": "eq31"},
+    "constant": {"profile": "constant", "value": 3.0},
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from vdamp_dash.dashboard.app import add_web_arguments
+    from vdamp_dash.zenoh_conf import add_zenoh_arguments
+
+    parser.add_argument(
+        "--device", default=DEFAULT_DEVICE, help=f"device name D (default {DEFAULT_DEVICE})"
+    )
+    parser.add_argument("--joints", type=int, default=1, help="joints J (default 1)")
+    parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="the simulator's seed (default 0)")
+    parser.add_argument(
+        "--reference",
+        choices=sorted(REFERENCES),
+        default="eq31",
+        help="initial damping reference: eq31 (the paper's eq. 31, default) or constant 3 N m s/rad",
+    )
+    parser.add_argument(
+        "--log-level", default="warning", choices=("debug", "info", "warning", "error")
+    )
+    add_web_arguments(parser)
+    add_zenoh_arguments(parser)
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    from vdamp_dash.dashboard.app import check_web_arguments
+
+    try:
+        wire.check_device(args.device)
+    except wire.WireError as exc:
+        raise CliError(f"--device {args.device!r}: {str(exc).split(': ', 1)[1]}") from None
+    if not 1 <= args.joints <= wire.MAX_JOINTS:
+        raise CliError(f"--joints {args.joints}: must be in 1..{wire.MAX_JOINTS}")
+    if not (math.isfinite(args.rate) and 1.0 <= args.rate <= 10_000.0):
+        raise CliError(f"--rate {args.rate}: must be in [1, 10000] Hz")
+    check_web_arguments(args)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vdamp_dash.dashboard.app import check_port_free, dashboard_from_args
+    from vdamp_dash.estimator_service import EstimatorService
+    from vdamp_dash.service import stop_on_signals
+    from vdamp_dash.sim_service import SimService
+    from vdamp_dash.zenoh_conf import open_session
+
+    check_arguments(args)
+    check_port_free(args.host, args.port)  # before anything starts
+    logging.basicConfig(
+        level=getattr(logging, args.log_level.upper()),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    stop = threading.Event()
+    with open_session(args) as session, stop_on_signals(stop):
+        dash = dashboard_from_args(session, args, title=f"vdamp demo · {args.device}")
+        with dash:
+            sim = SimService(
+                session,
+                args.device,
+                joints=args.joints,
+                rate=args.rate,
+                seed=args.seed,
+                reference=REFERENCES[args.reference],
+            )
+            estimator = EstimatorService(session)
+            with estimator, sim:
+                joints = f"{args.joints} joint{'s' if args.joints > 1 else ''}"
+                print(
+                    f"vdamp demo: dashboard at {dash.url}  (device {args.device}, {joints} at "
+                    f"{args.rate:g} Hz; Ctrl-C to stop)",
+                    flush=True,
+                )
+                while not stop.wait(0.5):
+                    for name, service in (("simulator", sim), ("estimator", estimator)):
+                        if service.error is not None:
+                            raise CliError(f"the {name} stopped: {service.error}")
+    return 0
