@@ -69,6 +69,23 @@ def check_arguments(args: argparse.Namespace) -> None:
     check_web_arguments(args)
 
 
+def name_os_threads() -> None:
+    """Give the process's Python threads their names at the OS level too (Linux, best effort).
+
+    Python before 3.14 leaves every thread named after the program in ``/proc``, so ``top -H``
+    and ``vdamp bench dash`` could not tell the simulator's thread from the dashboard's.
+    """
+    for t in threading.enumerate():
+        if t.native_id is None:
+            continue
+        name = "viser" if "lambda" in t.name else t.name.removeprefix("vdamp-")
+        try:
+            with open(f"/proc/self/task/{t.native_id}/comm", "w") as f:
+                f.write(name[:15])
+        except OSError:
+            return
+
+
 def run(args: argparse.Namespace) -> int:
     from vdamp_dash.dashboard.app import check_port_free, dashboard_from_args
     from vdamp_dash.estimator_service import EstimatorService
@@ -96,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             )
             estimator = EstimatorService(session)
             with estimator, sim:
+                name_os_threads()
                 joints = f"{args.joints} joint{'s' if args.joints > 1 else ''}"
                 print(
                     f"vdamp demo: dashboard at {dash.url}  (device {args.device}, {joints} at "

@@ -53,7 +53,7 @@ REFRESH_HZ = 25.0
 #: 3D view updates per second (a browser without a GPU renders WebGL in software, slowly)
 SCENE_HZ = 20.0
 #: points per chart series at most
-MAX_POINTS = 2000
+MAX_POINTS = 1000
 #: slow readouts (text, status, banner, device list) per second
 SLOW_HZ = 4.0
 #: no sample (estimate) for this long (s): the banner says so

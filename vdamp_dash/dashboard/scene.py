@@ -80,17 +80,21 @@ def load_parts(model_dir: Path = MODEL_DIR) -> list[tuple[dict, trimesh.Trimesh]
 
 
 def build_scene(server: viser.ViserServer, model_dir: Path = MODEL_DIR) -> VpdaScene:
-    """Draw the VPDA at the origin and frame it with the initial camera of every client."""
+    """Draw the VPDA at the origin and frame it with the initial camera of every client.
+
+    The scene is kept cheap to render (an ambient and one directional light instead of viser's
+    default rig, no environment map, no shadows, no floor grid): a browser without a GPU
+    renders WebGL in software, and viser handles incoming messages, chart updates included, in
+    its 3D render loop, so a costly scene slows the charts down with it.
+    """
     scene = server.scene
     scene.set_up_direction("+z")
-    scene.add_grid(
-        "/floor",
-        width=0.8,
-        height=0.8,
-        cell_size=0.05,
-        section_size=0.2,
-        position=(0.0, 0.0, -0.0125),
-    )
+    scene.configure_environment_map(None)
+    scene.configure_default_lights(False)
+    scene.add_light_ambient("/lights/ambient", intensity=0.8)
+    # a directional light shines from its position towards the origin
+    scene.add_light_directional("/lights/key", intensity=2.0, position=(0.6, -1.0, 1.4))
+    scene.add_light_directional("/lights/fill", intensity=0.6, position=(-1.0, 0.8, 0.4))
     link = scene.add_frame("/vpda/link", show_axes=False)
     plates = None
     for part, mesh in load_parts(model_dir):

@@ -1,0 +1,316 @@
+"""``vdamp bench dash``: ``vdamp demo`` at 1 kHz with one browser tab; its CPU and refresh rate.
+
+The demo (simulator, estimator and dashboard in one process) runs as a subprocess on free ports
+with multicast scouting off; a headless Chromium (``/usr/bin/chromium``, driven by Playwright)
+opens its page. After a warm-up, over ``--duration`` s:
+
+- **demo CPU**: user + system time of the demo process from ``/proc/PID/stat``, in % of one
+  core; the budget is 50 %. The demo's threads are listed by name from ``/proc/PID/task``
+  (Python threads carry their ``threading`` names on Linux only from Python 3.14, so the
+  Python threads show as one group);
+- **plot updates**: WebSocket frames received by the page that carry new uPlot data
+  (Playwright's ``framereceived``, each frame decoded: viser's zstd + msgpack wire format),
+  per second; the budget is 20 Hz;
+- **chart redraws** seen in the page: uPlot canvas clears per second and chart (an init script
+  counts ``clearRect`` on ``.uplot`` canvases), and the page's animation frames per second.
+  Without a GPU, Chromium renders WebGL in software, and viser redraws the 3D view after every
+  batch of messages; on a small machine that is what limits the page's frame rate
+  (``--hide-3d`` hides the 3D canvas to show it).
+
+The machine's load average is printed too: other processes on the same cores change every
+figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
+CPU_BUDGET = 50.0
+REFRESH_BUDGET = 20.0
+
+#: counts uPlot redraws in the page (uPlot clears its canvas at every redraw)
+_COUNT_REDRAWS = """
+window.__vdampRedraws = 0;
+const clear = CanvasRenderingContext2D.prototype.clearRect;
+CanvasRenderingContext2D.prototype.clearRect = function (...args) {
+  const c = this.canvas;
+  if (c && c.closest && c.closest('.uplot')) window.__vdampRedraws++;
+  return clear.apply(this, args);
+};
+"""
+_COUNT_FRAMES = """() => new Promise((resolve) => {
+  let n = 0; const t0 = performance.now();
+  function f() { n++; if (performance.now() - t0 < 3000) requestAnimationFrame(f);
+                 else resolve(n / ((performance.now() - t0) / 1000)); }
+  requestAnimationFrame(f);
+})"""
+
+
+def add_dash_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--duration", type=float, default=20.0, help="measured seconds (20)")
+    parser.add_argument("--warmup", type=float, default=8.0, help="seconds before measuring (8)")
+    parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (1000)")
+    parser.add_argument("--joints", type=int, default=1, help="joints (1)")
+    parser.add_argument("--window", type=float, default=10.0, help="chart window, s (10)")
+    parser.add_argument("--refresh", type=float, default=None, help="dashboard refresh, Hz")
+    parser.add_argument("--max-points", type=int, default=None, help="points per series")
+    parser.add_argument("--viewport", default="1600x1000", help="browser size WxH (1600x1000)")
+    parser.add_argument(
+        "--hide-3d", action="store_true", help="hide the 3D view in the page (a diagnosis)"
+    )
+    parser.add_argument("--no-browser", action="store_true", help="no tab: the demo's CPU alone")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _threads(pid: int) -> dict[str, float]:
+    out: Counter[str] = Counter()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/comm") as f:
+                name = f.read().strip()
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = re.sub(r"[-_]\d+$", "", name) or name  # zenoh's rx-0, rx-1, ...: one group
+        out[name] += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return dict(out)
+
+
+def _chromium_cpu() -> float:
+    total = 0.0
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/comm") as f:
+                if "chrom" not in f.read():
+                    continue
+            total += _cpu_seconds(int(pid))
+        except OSError:
+            continue
+    return total
+
+
+def _plot_update(payload: Any) -> bool:
+    """Whether a viser WebSocket frame carries new uPlot data."""
+    if not isinstance(payload, bytes | bytearray) or len(payload) < 16:
+        return False
+    import msgspec
+    import zstandard
+
+    n = int.from_bytes(payload[0:8], "little")
+    m = int.from_bytes(payload[8:16], "little")
+    try:
+        inner = zstandard.ZstdDecompressor().decompress(payload[16 : 16 + m], max_output_size=n)
+        messages = msgspec.msgpack.decode(inner).get("messages", ())
+    except Exception:
+        return False
+    for msg in messages:
+        if isinstance(msg, dict) and "data" in (msg.get("updates") or {}):
+            return True
+    return False
+
+
+@dataclass
+class Result:
+    cpu: float
+    threads: dict[str, float]
+    load: tuple[float, float, float]
+    frames_hz: float = float("nan")
+    plot_hz: float = float("nan")
+    redraws_hz: float = float("nan")
+    raf_hz: float = float("nan")
+    chromium_cpu: float = float("nan")
+
+
+def _start_demo(args: argparse.Namespace, folder: str) -> tuple[subprocess.Popen, str]:
+    cmd = [
+        sys.executable, "-m", "vdamp_dash.cli", "demo",
+        "--port", str(_free_port()),
+        "--no-multicast",
+        "--listen", f"tcp/127.0.0.1:{_free_port()}",
+        "--rate", str(args.rate),
+        "--joints", str(args.joints),
+        "--window", str(args.window),
+        "--recordings", folder,
+    ]  # fmt: skip
+    if args.refresh is not None:
+        cmd += ["--refresh", str(args.refresh)]
+    if args.max_points is not None:
+        cmd += ["--max-points", str(args.max_points)]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    lines: list[str] = []
+    found = threading.Event()
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            if "dashboard at http" in line:
+                found.set()
+        found.set()
+
+    threading.Thread(target=pump, daemon=True).start()
+    found.wait(120)
+    m = re.search(r"dashboard at (http://\S+)", "".join(lines))
+    if m is None:
+        _stop(proc)
+        raise RuntimeError("vdamp demo did not start:\n" + "".join(lines))
+    return proc, m.group(1)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def _measure(proc: subprocess.Popen, seconds: float) -> tuple[float, dict[str, float]]:
+    c0, th0, t0 = _cpu_seconds(proc.pid), _threads(proc.pid), time.monotonic()
+    time.sleep(seconds)
+    c1, th1, dt = _cpu_seconds(proc.pid), _threads(proc.pid), time.monotonic() - t0
+    threads = {k: 100.0 * (v - th0.get(k, 0.0)) / dt for k, v in th1.items()}
+    return 100.0 * (c1 - c0) / dt, threads
+
+
+def _with_browser(args: argparse.Namespace, proc: subprocess.Popen, url: str) -> Result:
+    from playwright.sync_api import sync_playwright
+
+    width, height = (int(v) for v in args.viewport.lower().split("x"))
+    frames = {"all": 0, "plot": 0}
+
+    def on_ws(ws: Any) -> None:
+        def on_frame(payload: Any) -> None:
+            frames["all"] += 1
+            if _plot_update(payload):
+                frames["plot"] += 1
+
+        ws.on("framereceived", on_frame)
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
+        try:
+            page = browser.new_page(viewport={"width": width, "height": height})
+            page.add_init_script(_COUNT_REDRAWS)
+            page.route(re.compile(r"^(?!https?://127\.0\.0\.1[:/]).*"), lambda r: r.abort())
+            page.on("websocket", on_ws)
+            page.goto(url)
+            page.wait_for_function(
+                "document.querySelectorAll('.uplot').length >= 6", timeout=120_000
+            )
+            if args.hide_3d:
+                page.add_style_tag(content="canvas:not(.uplot canvas) { display: none !important }")
+            page.wait_for_timeout(args.warmup * 1000)
+            r0, f0 = page.evaluate("window.__vdampRedraws"), dict(frames)
+            g0, t0 = _chromium_cpu(), time.monotonic()
+            cpu, threads = _measure(proc, args.duration)
+            dt = time.monotonic() - t0
+            g1 = _chromium_cpu()
+            r1, f1 = page.evaluate("window.__vdampRedraws"), dict(frames)
+            charts = page.evaluate("document.querySelectorAll('.uplot').length") or 1
+            raf = page.evaluate(_COUNT_FRAMES)
+        finally:
+            browser.close()
+    return Result(
+        cpu=cpu,
+        threads=threads,
+        load=os.getloadavg(),
+        frames_hz=(f1["all"] - f0["all"]) / dt,
+        plot_hz=(f1["plot"] - f0["plot"]) / dt,
+        redraws_hz=(r1 - r0) / dt / charts,
+        raf_hz=raf,
+        chromium_cpu=100.0 * (g1 - g0) / dt,
+    )
+
+
+def run_dash(args: argparse.Namespace) -> int:
+    if not args.no_browser and not os.path.exists(CHROMIUM):
+        print(f"vdamp bench dash: {CHROMIUM} is not installed (or use --no-browser)")
+        return 2
+    folder = tempfile.mkdtemp(prefix="vdamp-bench-dash-")
+    proc, url = _start_demo(args, folder)
+    try:
+        if args.no_browser:
+            time.sleep(args.warmup)
+            cpu, threads = _measure(proc, args.duration)
+            res = Result(cpu=cpu, threads=threads, load=os.getloadavg())
+        else:
+            res = _with_browser(args, proc, url)
+    finally:
+        _stop(proc)
+        shutil.rmtree(folder, ignore_errors=True)
+    return _report(args, res)
+
+
+def _report(args: argparse.Namespace, r: Result) -> int:
+    ok_cpu = r.cpu <= CPU_BUDGET
+    ok_refresh = args.no_browser or r.plot_hz >= REFRESH_BUDGET
+
+    def row(name: str, value: str, budget: str = "", verdict: str = "") -> None:
+        print(f"| {name:<44} | {value:>14} | {budget:>8} | {verdict:<4} |")
+
+    tab = "no tab" if args.no_browser else f"one tab {args.viewport}"
+    hide = ", 3D hidden" if args.hide_3d else ""
+    print(
+        f"\nvdamp bench dash: demo at {args.rate:g} Hz, {args.joints} joint(s), window "
+        f"{args.window:g} s, {tab}{hide}; {args.duration:g} s measured after {args.warmup:g} s"
+    )
+    print(f"| {'measure':<44} | {'value':>14} | {'budget':>8} | ok   |")
+    print(f"|{'-' * 46}|{'-' * 16}|{'-' * 10}|------|")
+    row("demo CPU (% of one core)", f"{r.cpu:.1f}", f"<= {CPU_BUDGET:g}", "yes" if ok_cpu else "NO")
+    for name, value in sorted(r.threads.items(), key=lambda kv: -kv[1]):
+        if value >= 0.5:
+            row(f"  thread {name}", f"{value:.1f}")
+    if not args.no_browser:
+        row("plot updates received by the page (Hz)", f"{r.plot_hz:.1f}",
+            f">= {REFRESH_BUDGET:g}", "yes" if ok_refresh else "NO")  # fmt: skip
+        row("  WebSocket frames received (Hz)", f"{r.frames_hz:.1f}")
+        row("  uPlot redraws in the page (Hz, per chart)", f"{r.redraws_hz:.1f}")
+        row("  page animation frames (Hz)", f"{r.raf_hz:.1f}")
+        row("  headless Chromium CPU (% of one core)", f"{r.chromium_cpu:.1f}")
+    row("machine load average (1, 5, 15 min)", " ".join(f"{x:.1f}" for x in r.load))
+    row("cores", str(os.cpu_count()))
+    return 0 if ok_cpu and ok_refresh else 1
