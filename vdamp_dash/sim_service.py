@@ -48,8 +48,10 @@ HELP = "run the simulated actuator rig and publish its samples on Zenoh in real 
 
 log = logging.getLogger("vdamp.sim")
 
-#: when the loop is this far behind its deadlines (s), it skips ahead instead of bursting
-MAX_BEHIND = 0.1
+#: when the loop is this far behind its deadlines (s), it skips ahead instead of bursting. A
+#: scheduling hiccup of a loaded machine (tens to hundreds of ms) is caught up by publishing the
+#: missed samples at once, so nothing is lost; only a real stall (a suspended machine) skips.
+MAX_BEHIND = 1.0
 #: a sample published later than this fraction of a period after its deadline is ``late``
 LATE_FRACTION = 0.5
 #: longest single sleep (s), so that a stop request is seen quickly at low rates
