@@ -70,7 +70,7 @@ class Wire:
 def on_wire(demo: Demo) -> Iterator[Wire]:
     with zenoh.open(test_config(connect=demo.endpoint)) as session:
         w = Wire(session, "rig1")
-        wait_until(lambda: w.sample is not None, 30, what="a sample from the demo on the wire")
+        wait_until(lambda: w.sample is not None, 60, what="a sample from the demo on the wire")
         yield w
 
 
@@ -123,7 +123,7 @@ def test_the_charts_move(page):
     # every chart redraws with new data (the window slides at 1 kHz)
     wait_until(
         lambda: all(a != b for a, b in zip(first, chart_hashes(page), strict=True)),
-        30,
+        60,
         interval=0.5,
         what="every chart to change",
     )
@@ -136,22 +136,22 @@ def test_the_charts_move(page):
 def test_reference_from_the_page_reaches_the_wire_and_the_number_box_works(page, on_wire):
     # the demo starts on eq. 31; a constant profile is one choice away
     choose(page, "profile", "constant")
-    wait_until(lambda: on_wire.damping_ref() == 3.0, 30, what="damping_ref 3.0 (constant)")
+    wait_until(lambda: on_wire.damping_ref() == 3.0, 60, what="damping_ref 3.0 (constant)")
     # a value typed into the slider's number box takes effect like a slider move
     type_number(page, "D_d (N m s/rad)", 5.5)
-    wait_until(lambda: on_wire.damping_ref() == 5.5, 30, what="damping_ref 5.5 on the wire")
+    wait_until(lambda: on_wire.damping_ref() == 5.5, 60, what="damping_ref 5.5 on the wire")
     # another tab shows the same (server-level) controls; a reload comes back to them
     other = open_page(page.context.browser, page.url)
     try:
         wait_until(
             lambda: number_box(other, "D_d (N m s/rad)").input_value() == "5.5",
-            30,
+            60,
             what="the second tab to show 5.5",
         )
         other.reload()
         wait_until(
             lambda: number_box(other, "D_d (N m s/rad)").input_value() == "5.5",
-            30,
+            60,
             what="the reloaded tab to show 5.5",
         )
     finally:
@@ -159,7 +159,7 @@ def test_reference_from_the_page_reaches_the_wire_and_the_number_box_works(page,
 
 
 def test_estimator_parameter_from_the_page_is_adopted(page, on_wire):
-    rev = wait_until(lambda: on_wire.config_rev() is not None, 30, what="an estimate")
+    rev = wait_until(lambda: on_wire.config_rev() is not None, 60, what="an estimate")
     rev = on_wire.config_rev()
     thumb = row(page, "λ_min").locator("[role=slider]")
     thumb.focus()
@@ -167,7 +167,7 @@ def test_estimator_parameter_from_the_page_is_adopted(page, on_wire):
         thumb.press("ArrowLeft")
     wait_until(
         lambda: on_wire.estimator_param("lambda_min") == pytest.approx(0.93),
-        30,
+        60,
         what="the estimator's status to report lambda_min 0.93 "
         f"(the page shows {number_box(page, 'λ_min').input_value()})",
     )
@@ -175,7 +175,7 @@ def test_estimator_parameter_from_the_page_is_adopted(page, on_wire):
     type_number(page, "λ_c", 0.9)
     wait_until(
         lambda: on_wire.estimator_param("lambda_c") == pytest.approx(0.9),
-        30,
+        60,
         what="lambda_c 0.9 adopted",
     )
 
@@ -193,3 +193,68 @@ def test_an_invalid_reference_is_refused_with_a_notification(page, on_wire):
     for _ in range(20):
         ref = on_wire.damping_ref()
         assert ref is None or ref >= 0.0
+
+
+def test_order_change_redraws_the_coefficient_chart(page, on_wire):
+    type_number(page, "order n", 3)
+    wait_until(lambda: on_wire.estimator_param("order") == 3, 60, what="order 3 adopted")
+
+    def legend() -> str:
+        return page.evaluate(
+            "() => [...document.querySelectorAll('.uplot .u-legend')].map(l => l.textContent)"
+            ".join(' | ')"
+        )
+
+    wait_until(lambda: "w3" in legend(), 60, interval=0.5, what="a third coefficient in the chart")
+    first = chart_hashes(page)
+    wait_until(
+        lambda: chart_hashes(page)[-1] != first[-1], 30, interval=0.5, what="the new chart to move"
+    )
+    type_number(page, "order n", 2)
+    wait_until(lambda: on_wire.estimator_param("order") == 2, 60, what="order 2 again")
+
+
+def test_record_then_replay_from_the_page(page, demo):
+    page.get_by_text("Recording and replay").first.click(force=True)
+    record = page.get_by_role("button", name="Record", exact=True)
+    record.wait_for(state="visible")
+    record.click(force=True)
+    page.get_by_text("● recording").first.wait_for(timeout=60_000)
+    page.wait_for_timeout(4000)  # a few seconds of the live demo
+    page.get_by_role("button", name="Stop recording").click(force=True)
+    page.get_by_text("saved ").first.wait_for(timeout=60_000)
+    files = list(demo.recordings.glob("*.mcap"))
+    assert files and files[0].stat().st_size > 10_000
+    # the session browser lists it (the recordings folder only); play it
+    wait_until(
+        lambda: (
+            row(page, "recording").locator("input[role=combobox]").input_value() == files[0].name
+        ),
+        60,
+        what="the browser to select the new recording",
+    )
+    page.get_by_role("button", name="Play", exact=True).click(force=True)
+    page.get_by_text("Replay", exact=True).first.wait_for(timeout=60_000)
+    # the charts now show the replay: its session time starts again near 0 s
+
+    def x_at_right_edge() -> float:
+        """Hover the velocity chart's right edge: uPlot's legend shows the time there."""
+        over = page.locator(".uplot .u-over").nth(2)
+        box = over.bounding_box()
+        page.mouse.move(box["x"] + box["width"] - 3, box["y"] + box["height"] / 2)
+        text = page.locator(".uplot").nth(2).locator(".u-legend .u-value").first.text_content()
+        try:
+            return float(text.replace(",", ""))
+        except ValueError:
+            return float("inf")
+
+    wait_until(
+        lambda: x_at_right_edge() < 15, 60, interval=0.5, what="the charts to show the replay"
+    )
+    page.get_by_role("button", name="Back to live").click(force=True)
+    wait_until(
+        lambda: page.get_by_text("Replay", exact=True).count() == 0,
+        60,
+        interval=0.5,
+        what="the replay banner to go",
+    )

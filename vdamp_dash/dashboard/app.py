@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import viser
 import zenoh
 
@@ -504,25 +505,33 @@ class Dashboard:
                 with self.server.atomic():
                     self.scene.update(r.position, r.normal_force)
             return key
+        # the re-estimate is drawn once there is one (a chart's series are fixed for its life)
+        reestimate = reestimate and bool(np.isfinite(win.e_y[:, 7]).any())
         data = charts.chart_data(win, reestimate)
         order = len(data["weights"]) - 1
         with self.server.atomic():
             if scene:
                 self.scene.update(r.position, r.normal_force)
             if reestimate != self._chart_reestimate:
-                damping = self.gui.charts["damping"]
-                damping.series = (damping.series[0], *charts.damping_series(reestimate))
+                self._replace_chart("damping", charts.damping_series(reestimate))
                 self._chart_reestimate = reestimate
             if order != self._chart_order:
-                self.gui.charts["weights"].series = (
-                    self.gui.charts["weights"].series[0],
-                    *charts.coefficient_series(order),
-                )
+                self._replace_chart("weights", charts.coefficient_series(order))
                 self._chart_order = order
             for name, arrays in data.items():
                 self.gui.charts[name].data = arrays
         self.refreshes += 1
         return key
+
+    def _replace_chart(self, name: str, series: tuple) -> None:
+        """A new chart with other series where chart ``name`` was (see ``charts.add_chart``)."""
+        old = self.gui.charts[name]
+        order = old.order
+        old.remove()
+        with self.gui.chart_tab:
+            self.gui.charts[name] = charts.add_chart(
+                self.server.gui, charts.SPEC_OF[name], series, order=order
+            )
 
     def _refresh_slow(self, now: float) -> None:
         self._sync_devices()
@@ -537,7 +546,7 @@ class Dashboard:
                 info = {
                     "joints": dev.joints,
                     "rate": dev.rate_hz(),
-                    "latency": dev.latency_ms,
+                    "latency": dev.latency_ms if sel.source == "live" else math.nan,
                     "counts": dict(dev.counts),
                     "sample_age": None if dev.last_sample_at is None else now - dev.last_sample_at,
                     "estimate_age": None
@@ -590,6 +599,16 @@ class Dashboard:
                 (
                     f"<b>No estimator answers for {sel.device}</b> (no estimate {since}). "
                     "Start one: <code>vdamp estimator</code>."
+                ),
+            )
+        if sel.source == "replay":  # the live banners do not apply to a replay
+            rec = self.recording
+            name = rec.loaded if rec is not None else None
+            level, text = (
+                "info",
+                (
+                    f"<b>Replay</b> of <code>{name}</code>. The live devices keep running: "
+                    "<i>Back to live</i> under Recording and replay."
                 ),
             )
         if sel.paused:
@@ -743,24 +762,24 @@ def _readouts_md(r, sel: Selection, info: dict | None) -> str:
 def _status_md(info: dict | None, statuses: dict, rejected: int, last_error: str | None) -> str:
     if info is None and not statuses:
         return "*no device yet*"
-    rows = ["| source | rate | latency | drops | rejected |", "|---|---|---|---|---|"]
+    rows = ["| from | Hz | latency ms | drops | rejected |", "|---|--:|--:|--:|--:|"]
     if info is not None:
         c = info["counts"]
         rows.append(
-            f"| samples here | {_fmt(info['rate'], '.0f', ' Hz')} | "
-            f"{_fmt(info['latency'], '.1f', ' ms')} | {c['gaps']} gaps | {rejected} |"
+            f"| dashboard | {_fmt(info['rate'], '.0f')} | {_fmt(info['latency'], '.1f')} | "
+            f"{c['gaps']} | {rejected} |"
         )
     for name in sorted(statuses):
         st = statuses[name].status
         lat = st.latency_ms or {}
         latency = (
-            f"{_fmt(lat.get('p50', math.nan), '.2f')} / {_fmt(lat.get('p99', math.nan), '.2f')} ms"
+            f"{_fmt(lat.get('p50', math.nan), '.2f')}/{_fmt(lat.get('p99', math.nan), '.1f')}"
             if lat
             else "–"
         )
         drops = sum(st.counts.get(k, 0) for k in ("dropped", "missing"))
         rows.append(
-            f"| {name} | {_fmt(st.rate_hz, '.0f', ' Hz')} | {latency} | {drops} | "
+            f"| {name} | {_fmt(st.rate_hz, '.0f')} | {latency} | {drops} | "
             f"{st.counts.get('rejected', 0)} |"
         )
     notes = []
@@ -773,7 +792,10 @@ def _status_md(info: dict | None, statuses: dict, rejected: int, last_error: str
     text = "\n".join(rows)
     if notes:
         text += "\n\n" + "  \n".join(f"⚠ {n[:160]}" for n in notes[-3:])
-    text += "\n\n*latency: p50 / p99 of the service; here: now − sample stamp*"
+    text += (
+        "\n\n*latency: a service's p50/p99; the dashboard's is now − sample stamp. "
+        "drops: samples lost (seq gaps, queue overflows).*"
+    )
     return text
 
 

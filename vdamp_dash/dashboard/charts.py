@@ -17,7 +17,7 @@ from vdamp_dash.dashboard.model import Window, finite_or_zero
 
 SYNC_KEY = "vdamp"
 #: chart height, px
-HEIGHT = 150
+HEIGHT = 136
 
 #: colours (Tableau 10): measured, estimated, reference, band
 MEASURED = "#4e79a7"
@@ -101,23 +101,40 @@ SPECS: tuple[ChartSpec, ...] = (
 )
 
 
+def add_chart(
+    gui: viser.GuiApi,
+    spec: ChartSpec,
+    series: tuple[up.Series, ...] | None = None,
+    order: float | None = None,
+) -> viser.GuiUplotHandle:
+    """Add one chart (empty) in the current GUI container.
+
+    A chart's series are fixed for its life: viser's uPlot does not survive a change of
+    ``series`` (it draws nothing afterwards), so a chart whose series change is replaced by a
+    new one at the same ``order`` (see ``Dashboard``).
+    """
+    series = spec.series if series is None else series
+    empty = tuple(np.zeros(2) for _ in range(len(series) + 1))
+    return gui.add_uplot(
+        data=empty,
+        series=(_X, *series),
+        bands=spec.bands,
+        scales=_SCALES,
+        axes=_AXES,
+        cursor=_CURSOR,
+        legend=up.Legend(show=True, live=True),
+        title=spec.title,
+        height=HEIGHT,
+        order=order,
+    )
+
+
 def add_charts(gui: viser.GuiApi) -> dict[str, viser.GuiUplotHandle]:
     """Add the charts (empty) in the current GUI container; returns them by key."""
-    out = {}
-    for spec in SPECS:
-        empty = tuple(np.zeros(2) for _ in range(len(spec.series) + 1))
-        out[spec.key] = gui.add_uplot(
-            data=empty,
-            series=(_X, *spec.series),
-            bands=spec.bands,
-            scales=_SCALES,
-            axes=_AXES,
-            cursor=_CURSOR,
-            legend=up.Legend(show=True, live=True),
-            title=spec.title,
-            height=HEIGHT,
-        )
-    return out
+    return {spec.key: add_chart(gui, spec) for spec in SPECS}
+
+
+SPEC_OF = {spec.key: spec for spec in SPECS}
 
 
 def _columns(t: np.ndarray, y: np.ndarray, cols: list[int] | slice) -> tuple[np.ndarray, ...]:

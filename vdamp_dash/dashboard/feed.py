@@ -78,7 +78,7 @@ class Feed:
         self.close()
 
     def _run(self) -> None:
-        sub, model = self._sub, self.model
+        sub = self._sub
         while not self._stop.is_set():
             t0 = time.monotonic()
             batch: list[tuple[str, bytes]] = []
@@ -89,7 +89,7 @@ class Feed:
                 batch.append((str(sample.key_expr), sample.payload.to_bytes()))
             if batch:
                 self.received += len(batch)
-                model.ingest(batch)
+                self.model.ingest(batch)  # read each time: the dashboard may swap models
             self._stop.wait(max(0.0, INGEST_PERIOD_S - (time.monotonic() - t0)))
 
 

@@ -69,6 +69,7 @@ class Gui:
 
     charts: dict[str, viser.GuiUplotHandle]
     chart_panel: viser.PanelHandle
+    chart_tab: viser.GuiTabHandle
     banner: viser.GuiHtmlHandle
     # view
     device: viser.GuiDropdownHandle
@@ -114,7 +115,7 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
     gui.set_panel_label(f"{title} · live damping")
 
     panel = gui.add_panel()
-    with panel.add_tab("Live charts", viser.Icon.CHART_LINE):
+    with panel.add_tab("Live charts", viser.Icon.CHART_LINE) as chart_tab:
         chart_handles = charts.add_charts(gui)
     panel.dock_left()
     panel.set_width(600)
@@ -183,6 +184,7 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
     return Gui(
         charts=chart_handles,
         chart_panel=panel,
+        chart_tab=chart_tab,
         banner=banner,
         device=device,
         joint=joint,

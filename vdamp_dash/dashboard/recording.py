@@ -121,6 +121,9 @@ class RecordingControls:
                 else:
                     self._start_recording(event)
             self.refresh(force=True)
+            saved = getattr(self, "_select_next", None)
+            if saved in self.sessions.options:  # the browser shows the recording just saved
+                self.sessions.value = saved
 
         @self.upload.on_upload
         def _(event: viser.GuiEvent) -> None:
@@ -192,6 +195,7 @@ class RecordingControls:
         self.record.label = "Record"
         self.record.icon = viser.Icon.PLAYER_RECORD
         name = os.path.basename(stats.path or "")
+        self._select_next = name  # the browser shows the new recording once listed
         self._last_saved = (
             f"saved `{name}` · {stats.duration_s:.1f} s · {human_bytes(stats.bytes)} · "
             f"{stats.messages:,} messages" + (f" · ⚠ {stats.error}" if stats.error else "")
@@ -298,8 +302,10 @@ class RecordingControls:
         if tuple(self.sessions.options) != names:
             current = self.sessions.value
             self.sessions.options = names
-            if current in names:
-                self.sessions.value = current
+            # the recording just saved; else keep the choice; else the newest (listed first)
+            new = getattr(self, "_select_next", None)
+            self.sessions.value = new if new in names else current if current in names else names[0]
+            self._select_next = None
         self._show_info()
 
     def _show_info(self) -> None:

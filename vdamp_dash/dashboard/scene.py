@@ -120,6 +120,6 @@ def build_scene(server: viser.ViserServer, model_dir: Path = MODEL_DIR) -> VpdaS
         font_screen_scale=0.9,
         anchor="bottom-center",
     )
-    server.initial_camera.position = (0.42, -0.52, 0.40)
-    server.initial_camera.look_at = (0.06, 0.0, 0.11)
+    server.initial_camera.position = (0.33, -0.40, 0.33)
+    server.initial_camera.look_at = (0.07, 0.0, 0.12)
     return VpdaScene(server, link, plates, label)
