@@ -189,6 +189,12 @@ def test_an_invalid_reference_is_refused_with_a_notification(page, on_wire):
     note = page.get_by_text("Reference not sent")
     note.first.wait_for(timeout=30_000)
     assert page.get_by_text("outside [0, 100]").count() >= 1
+    # and the control goes back to its last valid value
+    wait_until(
+        lambda: number_box(page, "amplitude (N m s/rad)").input_value() == "1",
+        60,
+        what="the amplitude back at its last valid value",
+    )
     # nothing negative ever reached the device
     for _ in range(20):
         ref = on_wire.damping_ref()

@@ -384,7 +384,13 @@ class Dashboard:
         return wire.Reference(profile, params, joint)
 
     def send_reference(self, event: viser.GuiEvent | None = None) -> bool:
-        return self._send(event, "reference", "Reference not sent", self.reference_from_controls)
+        ok = self._send(event, "reference", "Reference not sent", self.reference_from_controls)
+        handles = [h for params in self.gui.profile_params.values() for h in params.values()]
+        if ok:
+            self._last_valid.update({id(h): h.value for h in handles})
+        elif event is not None and id(event.target) in self._last_valid:
+            event.target.value = self._last_valid[id(event.target)]  # back to where it was valid
+        return ok
 
     def _current_excitation(self) -> dict[str, Any]:
         device = self.selection().device
