@@ -11,7 +11,8 @@ The file is checked before anything is published (errors name the line and the c
 row, one typical row interval later, with ``seq`` continuing. Rows whose values break the wire
 contract (NaN, out of range) are not published but counted as ``rejected`` (their ``seq`` is
 skipped, so the estimator sees a gap). Timing follows ``vdamp sim``: absolute deadlines,
-``late`` beyond half a row interval, rows skipped (``dropped``) when more than 100 ms behind.
+``late`` beyond half a row interval, rows skipped (``dropped``) when more than
+:data:`vdamp_dash.sim_service.MAX_BEHIND` behind.
 """
 
 from __future__ import annotations
