@@ -231,6 +231,21 @@ def test_record_then_replay_from_the_page(page, demo):
     page.get_by_text("saved ").first.wait_for(timeout=60_000)
     files = list(demo.recordings.glob("*.mcap"))
     assert files and files[0].stat().st_size > 10_000
+    # uploads: a recording is checked and saved under a safe name; anything else is refused
+    upload = page.locator("input[type=file]").first
+    upload.set_input_files(
+        files=[{"name": "my run.mcap", "mimeType": "application/octet-stream",
+                "buffer": files[0].read_bytes()}]
+    )  # fmt: skip
+    page.get_by_text("Recording uploaded").first.wait_for(timeout=60_000)
+    wait_until(lambda: (demo.recordings / "my_run.mcap").exists(), 30, what="the upload saved")
+    upload.set_input_files(
+        files=[{"name": "notes.mcap", "mimeType": "text/plain", "buffer": b"hello"}]
+    )
+    page.get_by_text("Upload refused").first.wait_for(timeout=60_000)
+    assert page.get_by_text("not an MCAP file").count() >= 1
+    assert not (demo.recordings / "notes.mcap").exists()
+    choose(page, "recording", files[0].name)
     # the session browser lists it (the recordings folder only); play it
     wait_until(
         lambda: (

@@ -56,7 +56,7 @@ SCENE_HZ = 20.0
 #: points per chart series at most
 MAX_POINTS = 1000
 #: slow readouts (text, status, banner, device list) per second
-SLOW_HZ = 4.0
+SLOW_HZ = 3.0
 #: no sample (estimate) for this long (s): the banner says so
 STALE_S = 1.0
 #: after a control changed, statuses do not overwrite it for this long (s)

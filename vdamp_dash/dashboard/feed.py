@@ -3,7 +3,7 @@
 :class:`Feed` subscribes to ``vdamp/**`` with a bounded :class:`zenoh.handlers.RingChannel`
 (zenoh fills it from its own threads without running any Python; when the dashboard falls
 behind, the oldest payloads are dropped, never the session's), and one ingest thread drains it
-about 40 times a second (batches amortise numpy's per-call cost), decoding with
+about 25 times a second (batches amortise numpy's per-call cost), decoding with
 :mod:`vdamp_dash.dashboard.decode` (the wire module's rules, batched) into the
 :class:`~vdamp_dash.dashboard.model.DashboardModel`.
 
@@ -26,7 +26,7 @@ from vdamp_dash.dashboard.model import DashboardModel
 #: payloads the ring channel holds (4 s of one 1 kHz device's samples and estimates)
 RING_CAPACITY = 8192
 #: the ingest thread's period, s
-INGEST_PERIOD_S = 0.025
+INGEST_PERIOD_S = 0.04
 #: the least time between two messages on one key expression, s
 SEND_PERIOD_S = 0.04
 

@@ -106,13 +106,13 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
     """Lay out the page on ``server.gui`` (shared by every tab)."""
     gui = server.gui
     gui.configure_theme(
-        control_layout="fixed",
         control_width="medium",
         show_logo=False,
         show_share_button=False,
         brand_color=(242, 142, 43),
     )
     gui.set_panel_label(f"{title} · live damping")
+    gui.main_panel.dock_right()
 
     panel = gui.add_panel()
     with panel.add_tab("Live charts", viser.Icon.CHART_LINE) as chart_tab:

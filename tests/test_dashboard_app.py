@@ -1,0 +1,169 @@
+"""The Dashboard in-process on real Zenoh sessions (no browser): devices, banners, what it sends.
+
+A small publisher made of wire encoders plays two devices; the dashboard's controls are set
+from the program (as a tab would) and what reaches the wire is checked by a subscriber.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+import zenoh
+
+from tests.conftest import free_port, wait_until
+from vdamp_dash import wire
+from vdamp_dash.dashboard.app import Dashboard, check_port_free
+from vdamp_dash.errors import CliError
+from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
+
+
+class Publisher:
+    """Samples of ``arm`` (2 joints, no estimator) and ``rig`` (1 joint, with estimates)."""
+
+    def __init__(self, session: zenoh.Session, rate: float = 200.0) -> None:
+        self.session, self.period = session, 1.0 / rate
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+
+    def run(self) -> None:
+        k, t0 = 0, time.time_ns()
+        while not self.stop.is_set():
+            stamp = t0 + int(k * self.period * 1e9)
+            v = math.sin(k / 50)
+            for device, joints in (("arm", 2), ("rig", 1)):
+                s = wire.Sample(
+                    seq=k,
+                    stamp_ns=stamp,
+                    position=[0.1 * v] * joints,
+                    velocity=[v] * joints,
+                    torque=[3 * v] * joints,
+                    normal_force=[50.0] * joints,
+                    damping_ref=[3.0] * joints,
+                )
+                self.session.put(wire.sample_key(device), s.to_json())
+            e = wire.Estimate(
+                seq=k,
+                stamp_ns=stamp,
+                damping=[3.0],
+                torque_est=[3 * v],
+                forgetting=[0.95],
+                weights=[[3.0, 0.0]],
+                damping_std=[0.05],
+                updated=[True],
+                config_rev=0,
+            )
+            self.session.put(wire.estimate_key("rig"), e.to_json())
+            k += 1
+            time.sleep(self.period)
+
+
+@pytest.fixture
+def setup() -> Iterator[tuple[Dashboard, dict[str, list[bytes]], Publisher]]:
+    endpoint = free_tcp_endpoint()
+    with (
+        zenoh.open(test_config(listen=endpoint)) as dash_session,
+        zenoh.open(test_config(connect=endpoint)) as other,
+    ):
+        got: dict[str, list[bytes]] = {}
+
+        def on_put(s: zenoh.Sample) -> None:
+            got.setdefault(str(s.key_expr), []).append(s.payload.to_bytes())
+
+        subs = [
+            other.declare_subscriber(k, on_put)
+            for k in ("vdamp/*/reference", "vdamp/*/estimator/config", "vdamp/*/sim/excitation")
+        ]
+        dash = Dashboard(dash_session, port=0, recordings=None).start()
+        pub = Publisher(other)
+        try:
+            yield dash, got, pub
+        finally:
+            pub.stop.set()
+            if pub.thread.is_alive():
+                pub.thread.join(2)
+            dash.close()
+            for s in subs:
+                s.undeclare()
+
+
+def banner(dash: Dashboard) -> str:
+    return dash.gui.banner.content if dash.gui.banner.visible else ""
+
+
+def test_banners_devices_and_joints(setup):
+    dash, _, pub = setup
+    wait_until(lambda: "No device is publishing" in banner(dash), 10, what="the no-device banner")
+    pub.thread.start()
+    wait_until(lambda: set(dash.gui.device.options) == {"arm", "rig"}, 20, what="two devices")
+    assert dash.gui.device.visible  # several devices: the selector is shown
+    dash.gui.device.value = "arm"
+    wait_until(lambda: dash.gui.joint.options == ("0", "1"), 10, what="arm's two joints")
+    assert dash.gui.joint.visible and dash.gui.only_joint.visible
+    wait_until(lambda: "No estimator answers for arm" in banner(dash), 10, what="no estimator")
+    dash.gui.device.value = "rig"
+    wait_until(lambda: not dash.gui.joint.visible, 10, what="one joint: no joint selector")
+    wait_until(lambda: banner(dash) == "", 10, what="no banner for a device with estimates")
+    wait_until(lambda: "NRMSE" in dash.gui.readouts.content, 10, what="readouts")
+    pub.stop.set()
+    wait_until(lambda: "No sample from rig" in banner(dash), 10, what="the stale-device banner")
+
+
+def test_controls_send_validated_messages(setup):
+    dash, got, pub = setup
+    pub.thread.start()
+    wait_until(lambda: dash.selection().device is not None, 20, what="a device selected")
+    device = dash.selection().device
+    g = dash.gui
+    # a valid reference is sent, encoded by the wire module
+    g.profile.value = "sine"
+    g.profile_params["sine"]["mean"].value = 4.0
+    assert dash.send_reference()
+    key = wire.reference_key(device)
+    wait_until(lambda: key in got, 10, what="the reference on the wire")
+    ref = wire.decode_reference(got[key][-1])
+    assert ref.profile == "sine" and ref.params["mean"] == 4.0
+    # an invalid one is not: sine 4 +- 5 would go below zero
+    n = len(got[key])
+    g.profile_params["sine"]["amplitude"].value = 5.0
+    assert not dash.send_reference()
+    g.profile.value = "steps"
+    g.steps_values.value = "2, x, 4"
+    assert not dash.send_reference()
+    g.steps_values.value = "2, 3.5, 4"
+    assert dash.send_reference()
+    wait_until(lambda: len(got[key]) == n + 1, 10, what="only the valid steps reference")
+    assert wire.decode_reference(got[key][-1]).params["values"] == (2.0, 3.5, 4.0)
+    # estimator parameters, one at a time; the log sliders send 10 ** value
+    g.estimator_log["rho"].value = 2.0
+    assert dash.send_config(None, "rho")
+    g.estimator["order"].value = 3
+    assert dash.send_config(None, "order")
+    ckey = wire.config_key(device)
+    wait_until(lambda: len(got.get(ckey, [])) >= 2, 10, what="two configs")
+    params = {}
+    for payload in got[ckey]:
+        params.update(wire.decode_config(payload).params)
+    assert params == {"rho": 100.0, "order": 3}
+    # the simulator's excitation: a partial Excitation dict
+    g.hold.value = True
+    assert dash.send_excitation()
+    xkey = f"vdamp/{device}/sim/excitation"
+    wait_until(lambda: xkey in got, 10, what="the excitation")
+    assert json.loads(got[xkey][-1])["kind"] == "hold"
+
+
+def test_a_taken_port_is_refused_before_anything_starts():
+    port = free_port()
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))
+        s.listen()
+        with pytest.raises(CliError, match=f"port {port} on 127.0.0.1 is already in use"):
+            check_port_free("127.0.0.1", port)
+    check_port_free("127.0.0.1", 0)  # any free port: nothing to check

@@ -1,0 +1,87 @@
+"""``vdamp demo`` as a user runs it: one command, a URL, the services visible on the wire."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import urllib.request
+
+import pytest
+import zenoh
+
+from tests.conftest import Demo, free_port, wait_until
+from vdamp_dash import wire
+from vdamp_dash.zenoh_conf import test_config
+
+
+def test_the_demo_prints_its_url_and_serves_the_page(demo: Demo):
+    assert demo.url == f"http://127.0.0.1:{demo.port}"
+    assert "device rig1" in demo.text() and "1000 Hz" in demo.text()
+    with urllib.request.urlopen(demo.url, timeout=30) as resp:
+        assert resp.status == 200 and b"<html" in resp.read(2000).lower()
+
+
+def test_its_simulator_and_estimator_are_seen_on_the_wire_like_separate_ones(demo: Demo):
+    seen: dict[str, object] = {}
+    lock = threading.Lock()
+
+    def on_message(s: zenoh.Sample) -> None:
+        key = str(s.key_expr)
+        try:
+            device, kind, msg = wire.decode_message(key, s.payload.to_bytes())
+        except wire.WireError:
+            return
+        with lock:
+            name = f"{kind}:{msg.service}" if kind == "status" else kind
+            seen[name] = msg
+
+    with zenoh.open(test_config(connect=demo.endpoint)) as session:
+        with session.declare_subscriber("vdamp/**", on_message):
+            wait_until(
+                lambda: {"sample", "estimate", "status:sim", "status:estimator"} <= set(seen),
+                60,
+                what="samples, estimates and both services' statuses from outside the demo",
+            )
+    sample = seen["sample"]
+    assert sample.joints == 1 and sample.damping_ref is not None
+    assert seen["status:sim"].extra["reference"]["profile"] == "eq31"  # the default reference
+
+
+def _run(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "vdamp_dash.cli", *argv],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_a_port_in_use_is_a_clear_error(demo: Demo):
+    r = _run("demo", "--port", str(demo.port), "--no-multicast", "--listen",
+             f"tcp/127.0.0.1:{free_port()}")  # fmt: skip
+    assert r.returncode == 2
+    assert f"port {demo.port} on 127.0.0.1 is already in use" in r.stderr
+    assert "--port 0" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--device", "a/b"], "--device 'a/b'"),
+        (["--joints", "0"], "--joints 0"),
+        (["--rate", "0"], "--rate 0"),
+        (["--window", "100"], "--window 100"),
+        (["--port", "70000"], "--port 70000"),
+    ],
+)
+def test_bad_flags_are_named(flags, message):
+    r = _run("demo", *flags)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
+def test_help_lists_the_flags():
+    r = _run("demo", "--help")
+    assert r.returncode == 0
+    for flag in ("--device", "--joints", "--rate", "--host", "--port", "--listen", "--connect"):
+        assert flag in r.stdout
