@@ -46,7 +46,7 @@ _CURSOR = up.Cursor(
     sync=up.Cursor_Sync(key=SYNC_KEY, setSeries=False), drag={"x": True, "y": False}
 )
 # the same y-axis width on every chart keeps their x axes aligned (the cursor sync shows it)
-_AXES = (up.Axis(ticks={"show": False}), up.Axis(size=52, ticks={"show": False}))
+_AXES = (up.Axis(ticks={"show": False}), up.Axis(size=52, space=18, ticks={"show": False}))
 
 
 @dataclass
