@@ -503,19 +503,20 @@ class EstimatorService:
         d = self.device
         s = self.session
         with (
-            # Zenoh runs these callbacks in a Python thread of its own ("indirect"), so its
-            # network threads never wait for the GIL: measurably less CPU than direct callbacks.
+            # Direct callbacks (on Zenoh's receiving thread, enqueue only): a config and the
+            # samples after it are enqueued in the order they arrived. (Indirect callbacks run
+            # in one Python thread per subscriber, which can reorder them.)
             s.declare_subscriber(
                 f"{wire.PREFIX}/{d}/sample",
-                zenoh.handlers.Callback(self._on_sample),
+                zenoh.handlers.Callback(self._on_sample, indirect=False),
             ),
             s.declare_subscriber(
                 f"{wire.PREFIX}/{d}/estimator/config",
-                zenoh.handlers.Callback(self._on_config),
+                zenoh.handlers.Callback(self._on_config, indirect=False),
             ),
             s.declare_queryable(
                 f"{wire.PREFIX}/{d}/estimator/state",
-                zenoh.handlers.Callback(self._on_query),
+                zenoh.handlers.Callback(self._on_query, indirect=False),
             ),
         ):
             log.info(
