@@ -79,7 +79,12 @@ class _Clock:
 
 def test_rate_limited_log_first_then_one_summary_per_period(caplog):
     clock = _Clock()
-    rl = RateLimitedLog(logging.getLogger("vdamp.test"), period=10.0, clock=clock)
+    logger = logging.getLogger("vdamp.test")
+    rl = RateLimitedLog(logger, period=10.0, clock=clock)
+    # a command run in an earlier test may have set up the "vdamp" logger not to propagate:
+    # catch the records on this logger itself, and only there
+    logger.addHandler(caplog.handler)
+    logger.propagate = False
     with caplog.at_level(logging.WARNING, logger="vdamp.test"):
         for i in range(1000):
             clock.t = i * 0.001
@@ -99,6 +104,8 @@ def test_rate_limited_log_first_then_one_summary_per_period(caplog):
         clock.t = 30.0
         rl.flush()  # nothing new: no line
         assert len(caplog.records) == 3
+    logger.removeHandler(caplog.handler)
+    logger.propagate = True
 
 
 def test_latency_stats_percentiles_in_ms_and_reset():

@@ -34,7 +34,6 @@ import time
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
-import numpy as np
 import zenoh
 
 from estimator import DampingEstimator, EstimatorParams
@@ -262,9 +261,8 @@ class DeviceEstimator:
                 weights=est.weights.tolist(),
                 covariance=est.covariance.tolist(),
                 sigma=est.sigma.tolist(),
-                # No public accessor yet (estimator/rls.py): the velocity the robust variant
-                # falls back on for a rejected sample.
-                last_v=np.asarray(est._last_v).tolist(),
+                # the velocity the robust variant falls back on for a rejected sample
+                last_v=est.get_state().last_v.tolist(),
             )
         return out
 
