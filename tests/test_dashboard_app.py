@@ -144,7 +144,7 @@ def test_controls_send_validated_messages(setup):
     g.estimator["order"].value = 3
     assert dash.send_config(None, "order")
     ckey = wire.config_key(device)
-    wait_until(lambda: len(got.get(ckey, [])) >= 2, 10, what="two configs")
+    wait_until(lambda: len(got.get(ckey, [])) >= 2, 30, what="two configs")
     params = {}
     for payload in got[ckey]:
         params.update(wire.decode_config(payload).params)

@@ -347,7 +347,9 @@ class Dashboard:
         if client is not None:
             client.add_notification(title, body, color="red", auto_close_seconds=8.0)
 
-    def _send(self, event: viser.GuiEvent | None, kind: str, what: str, make) -> bool:
+    def _send(
+        self, event: viser.GuiEvent | None, kind: str, what: str, make, slot: object = None
+    ) -> bool:
         """Build a message with ``make()``; on WireError/ValueError notify and send nothing."""
         device = self._device_for(event, what.split(" not")[0])
         if device is None:
@@ -363,7 +365,7 @@ class Dashboard:
             return False
         if kind == "excitation":
             key = f"{wire.PREFIX}/{device}/sim/excitation"
-        self.outbox.put(key, payload)
+        self.outbox.put(key, payload, None if slot is None else (key, slot))
         self._touched[kind] = time.monotonic()
         return True
 
@@ -443,6 +445,7 @@ class Dashboard:
             "config",
             f"{name} not sent",
             lambda: wire.Config({name: self.config_value(name)}),
+            slot=name,  # a change of another parameter must not replace this one
         )
         if ok:
             self._last_valid[name] = self._control_of(name).value

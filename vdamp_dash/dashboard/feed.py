@@ -94,7 +94,11 @@ class Feed:
 
 
 class Outbox:
-    """Publish the latest payload asked for on each key expression, from a thread of its own.
+    """Publish the latest payload asked for in each slot, from a thread of its own.
+
+    A slot is a key expression by default: a newer reference replaces one not sent yet. Messages
+    that are not replacements of each other (configs of different estimator parameters) go in
+    slots of their own, so none of them is lost.
 
     Parameters
     ----------
@@ -104,7 +108,7 @@ class Outbox:
 
     def __init__(self, session: zenoh.Session) -> None:
         self._session = session
-        self._pending: dict[str, bytes] = {}
+        self._pending: dict[object, tuple[str, bytes]] = {}
         self._cond = threading.Condition()
         self._stop = False
         self._thread = threading.Thread(target=self._run, name="vdamp-dash-send", daemon=True)
@@ -115,10 +119,11 @@ class Outbox:
         self._thread.start()
         return self
 
-    def put(self, key_expr: str, payload: bytes) -> None:
-        """Publish ``payload`` on ``key_expr`` soon, replacing one not sent yet."""
+    def put(self, key_expr: str, payload: bytes, slot: object = None) -> None:
+        """Publish ``payload`` on ``key_expr`` soon, replacing one not sent yet in ``slot``
+        (default: the key expression)."""
         with self._cond:
-            self._pending[key_expr] = payload
+            self._pending[key_expr if slot is None else slot] = (key_expr, payload)
             self._cond.notify()
 
     def flush(self, timeout: float = 2.0) -> bool:
@@ -145,15 +150,16 @@ class Outbox:
                 if self._stop and not self._pending:
                     return
                 items = list(self._pending.items())
-            for key_expr, payload in items:
+            for slot, item in items:
+                key_expr, payload = item
                 try:
                     self._session.put(key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
                 except zenoh.ZError:
                     continue
                 finally:
                     with self._cond:
-                        if self._pending.get(key_expr) is payload:
-                            del self._pending[key_expr]
+                        if self._pending.get(slot) is item:
+                            del self._pending[slot]
                         self._cond.notify_all()
                 self.sent[key_expr] = self.sent.get(key_expr, 0) + 1
             time.sleep(SEND_PERIOD_S)
