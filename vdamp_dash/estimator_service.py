@@ -44,6 +44,7 @@ from vdamp_dash.publisher import VECTOR_FIELDS
 from vdamp_dash.service import (
     RESTART_GAP,
     STATUS_PERIOD,
+    BackgroundService,
     LatencyStats,
     Periodic,
     RateLimitedLog,
@@ -421,7 +422,7 @@ def _decode_plain(obj: Any) -> Decoded | None:
     return Decoded(seq, stamp, velocity, torque, J, boot)
 
 
-class EstimatorService:
+class EstimatorService(BackgroundService):
     """Estimate every device publishing on ``vdamp/<device>/sample``.
 
     Parameters
@@ -631,35 +632,8 @@ class EstimatorService:
 
     # -- in-process use ---------------------------------------------------------------------------
 
-    def start(self) -> EstimatorService:
-        """Run in a background thread (until :meth:`stop`)."""
-        if self._thread is not None:
-            raise RuntimeError("already started")
-        self._stop.clear()
-
-        def target() -> None:
-            try:
-                self.run(self._stop)
-            except BaseException as exc:
-                self.error = exc
-                log.exception("the estimator stopped")
-
-        self._thread = threading.Thread(target=target, name="vdamp-estimator", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self, timeout: float = 3.0) -> None:
-        """Stop the background thread and wait for it (undeclares everything)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
-
-    def __enter__(self) -> EstimatorService:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+    def _thread_name(self) -> str:
+        return "vdamp-estimator"
 
 
 # --------------------------------------------------------------------------------------------

@@ -411,3 +411,51 @@ def all_within(values: FloatArray, limit: float) -> bool:
 
 def finite_or_none(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+class BackgroundService:
+    """``start()``/``stop()``/``with`` for a service whose ``run(stop_event)`` blocks.
+
+    Subclasses set ``self._stop = threading.Event()``, ``self._thread = None`` and
+    ``self.error = None`` and name their thread with :meth:`_thread_name`.
+    """
+
+    _stop: threading.Event
+    _thread: threading.Thread | None
+    error: BaseException | None
+
+    def run(self, stop: threading.Event) -> None:  # pragma: no cover - defined by subclasses
+        raise NotImplementedError
+
+    def _thread_name(self) -> str:
+        return f"vdamp-{type(self).__name__}"
+
+    def start(self):
+        """Run in a background thread (until :meth:`stop`)."""
+        if self._thread is not None:
+            raise RuntimeError("already started")
+        self._stop.clear()
+
+        def target() -> None:
+            try:
+                self.run(self._stop)
+            except BaseException as exc:  # kept for the owner to inspect
+                self.error = exc
+                logging.getLogger("vdamp").exception("%s stopped", self._thread_name())
+
+        self._thread = threading.Thread(target=target, name=self._thread_name(), daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 3.0) -> None:
+        """Stop the background thread and wait for it (undeclares everything)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

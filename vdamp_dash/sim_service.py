@@ -41,7 +41,14 @@ import sim
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
 from vdamp_dash.publisher import DevicePublisher, json_compact
-from vdamp_dash.service import STATUS_PERIOD, new_boot_id, settle, setup_logging, stop_on_signals
+from vdamp_dash.service import (
+    STATUS_PERIOD,
+    BackgroundService,
+    new_boot_id,
+    settle,
+    setup_logging,
+    stop_on_signals,
+)
 from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
 
 HELP = "run the simulated actuator rig and publish its samples on Zenoh in real time"
@@ -80,7 +87,7 @@ def decode_excitation(payload: Any, current: sim.Excitation) -> sim.Excitation:
     return sim.Excitation.from_dict({**current.to_dict(), **obj})
 
 
-class SimService:
+class SimService(BackgroundService):
     """The simulated rig publishing on Zenoh as device ``device``.
 
     Parameters
@@ -291,35 +298,8 @@ class SimService:
 
     # -- in-process use ----------------------------------------------------------------------------
 
-    def start(self) -> SimService:
-        """Run in a background thread (until :meth:`stop`)."""
-        if self._thread is not None:
-            raise RuntimeError("already started")
-        self._stop.clear()
-
-        def target() -> None:
-            try:
-                self.run(self._stop)
-            except BaseException as exc:  # kept for stop() to re-raise
-                self.error = exc
-                log.exception("the simulator stopped")
-
-        self._thread = threading.Thread(target=target, name=f"vdamp-sim-{self.device}", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self, timeout: float = 3.0) -> None:
-        """Stop the background thread and wait for it (undeclares everything)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
-
-    def __enter__(self) -> SimService:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+    def _thread_name(self) -> str:
+        return f"vdamp-sim-{self.device}"
 
 
 # --------------------------------------------------------------------------------------------
