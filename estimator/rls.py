@@ -83,6 +83,7 @@ identification algorithm", Systems & Control Letters 14(2), 1990.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -304,6 +305,8 @@ class DampingEstimator:
         if not isinstance(self._params, EstimatorParams):
             raise ValueError("params: must be an EstimatorParams")
         self.joints = int(joints)
+        #: (params, the kernel's parameter arguments), recomputed when the params change
+        self._kernel_params: tuple[EstimatorParams | None, tuple] = (None, ())
         self.reset()
 
     # -- state -------------------------------------------------------------------------------
@@ -333,6 +336,10 @@ class DampingEstimator:
         self._P = np.tile(np.eye(n) * p.p0, (J, 1, 1))
         self._sigma = np.full(J, p.sigma0, dtype=np.float64)
         self._last_v = np.zeros(J, dtype=np.float64)
+
+    def state_is_finite(self) -> bool:
+        """True if every number of w, P and sigma is finite (cheap: no copies)."""
+        return math.isfinite(self._w.sum() + self._P.sum() + self._sigma.sum())
 
     def get_state(self) -> EstimatorState:
         """A copy of the state (w, P, sigma, last velocity)."""
@@ -388,6 +395,21 @@ class DampingEstimator:
     # -- estimation --------------------------------------------------------------------------
     def update(self, velocity: npt.ArrayLike, torque: npt.ArrayLike) -> Estimate:
         """One sample of J joints (arrays of shape (J,), or scalars when J = 1)."""
+        J = self.joints
+        tv, tt = type(velocity), type(torque)
+        if (
+            (tv is list or tv is np.ndarray)
+            and (tt is list or tt is np.ndarray)
+            and len(velocity) == J
+            and len(torque) == J
+        ) or (J == 1 and tv is float and tt is float):
+            # the per-sample path of the services (1 kHz): no reshaping, no shape checks beyond
+            # the lengths; a value that is not a number still raises in the assignment
+            vel, tau = np.empty((1, J)), np.empty((1, J))
+            vel[0], tau[0] = velocity, torque
+            if vel.shape == (1, J) and vel.dtype == np.float64:
+                d, t, w, lam, e, sd, u = self._run(vel, tau)
+                return Estimate(d[0], t[0], w[0], lam[0], e[0], sd[0], u[0])
         vel = np.asarray(velocity, dtype=np.float64).reshape(1, -1)
         tau = np.asarray(torque, dtype=np.float64).reshape(1, -1)
         self._check_block(vel, tau)
@@ -422,38 +444,30 @@ class DampingEstimator:
 
     def _run(self, vel: FloatArray, tau: FloatArray) -> tuple[np.ndarray, ...]:
         p = self._params
+        if self._kernel_params[0] is not p:
+            self._kernel_params = (
+                p,
+                (p.variant == "robust", p.lambda_min, p.lambda_c, p.rho, p.delta, p.v_hold)
+                + (p.p_max, p.outlier, p.v_max, p.tau_max),
+            )
         T, J = vel.shape
-        n = p.order
-        out_d = np.empty((T, J))
-        out_t = np.empty((T, J))
-        out_w = np.empty((T, J, n))
-        out_l = np.empty((T, J))
-        out_e = np.empty((T, J))
-        out_s = np.empty((T, J))
+        out_w = np.empty((T, J, p.order))
+        out = np.empty((5, T, J))  # damping, torque_est, forgetting, error, std
         out_u = np.empty((T, J), dtype=np.bool_)
         _rls_block(
-            np.ascontiguousarray(vel),
-            np.ascontiguousarray(tau),
+            vel if vel.flags.c_contiguous else np.ascontiguousarray(vel),
+            tau if tau.flags.c_contiguous else np.ascontiguousarray(tau),
             self._w,
             self._P,
             self._sigma,
             self._last_v,
-            p.variant == "robust",
-            p.lambda_min,
-            p.lambda_c,
-            p.rho,
-            p.delta,
-            p.v_hold,
-            p.p_max,
-            p.outlier,
-            p.v_max,
-            p.tau_max,
-            out_d,
-            out_t,
+            *self._kernel_params[1],
+            out[0],
+            out[1],
             out_w,
-            out_l,
-            out_e,
-            out_s,
+            out[2],
+            out[3],
+            out[4],
             out_u,
         )
-        return out_d, out_t, out_w, out_l, out_e, out_s, out_u
+        return out[0], out[1], out_w, out[2], out[3], out[4], out_u

@@ -96,7 +96,6 @@ def test_excitation_flags():
         (["sim", "--connect", "nonsense"], "--connect 'nonsense': not a zenoh endpoint"),
         (["estimator", "--lambda-min", "2"], "--lambda-min: must be in (0.0, 1.0]"),
         (["estimator", "--device", "a b"], "--device 'a b'"),
-        (["estimator", "--queue-size", "0"], "--queue-size 0: must be >= 1"),
     ],
 )
 def test_bad_flags_exit_2_naming_the_flag(argv, message, capsys):

@@ -17,12 +17,7 @@ from hypothesis import strategies as st
 
 from estimator import DampingEstimator, EstimatorParams
 from vdamp_dash import wire
-from vdamp_dash.estimator_service import (
-    DeviceEstimator,
-    _decode_plain,
-    decode_sample,
-    encode_estimate,
-)
+from vdamp_dash.estimator_service import DeviceEstimator, encode_estimate
 from vdamp_dash.publisher import SampleEncoder
 from vdamp_dash.service import (
     LatencyStats,
@@ -30,9 +25,6 @@ from vdamp_dash.service import (
     RateLimitedLog,
     Seq,
     SeqTracker,
-    json_bools,
-    json_floats,
-    json_matrix,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -133,15 +125,6 @@ def test_periodic_fires_once_per_period_without_bursts():
 # --------------------------------------------------------------------------------------------
 
 
-def test_json_number_formatting():
-    x = np.array([0.5, -2.0, 1e-5, 3.141592653589793, 1e12, -0.0, 123456789012345.0])
-    back = np.array(json.loads(json_floats(x)))
-    np.testing.assert_allclose(back, x, rtol=5e-12)
-    assert json.loads(json_bools(np.array([True, False]))) == [True, False]
-    m = np.arange(6.0).reshape(3, 2) / 7
-    np.testing.assert_allclose(json.loads(json_matrix(m)), m, rtol=5e-12)
-
-
 _finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 
 
@@ -157,13 +140,13 @@ def test_sample_encoder_output_is_a_valid_sample(J, data):
     }
     arrays["damping_ref"] = np.array(data.draw(st.lists(st.floats(0, 100), min_size=J, max_size=J)))
     sat = np.array(data.draw(st.lists(st.booleans(), min_size=J, max_size=J)))
-    payload = SampleEncoder(J, ',"boot":"b1"').encode(7, 123, {**arrays, "saturated": sat})
+    payload = SampleEncoder(J, "b1").encode(7, 123, {**arrays, "saturated": sat})
     s = wire.decode_sample(payload)
     assert (s.seq, s.stamp_ns, s.joints, dict(s.extra)) == (7, 123, J, {"boot": "b1"})
     for name, a in arrays.items():
-        np.testing.assert_allclose(getattr(s, name), a, rtol=5e-12, atol=1e-300)
+        np.testing.assert_allclose(getattr(s, name), a, rtol=0, atol=0)  # shortest-exact floats
     np.testing.assert_array_equal(s.saturated, sat)
-    assert _decode_plain(json.loads(payload)) is not None  # the estimator's fast path
+    wire._sample_decoder.decode(payload)  # the fast path takes it (raises if not)
 
 
 @pytest.mark.parametrize(
@@ -182,6 +165,15 @@ def test_sample_encoder_output_is_a_valid_sample(J, data):
 def test_sample_encoder_leaves_anything_unusual_to_the_wire_module(change):
     given_ = {"position": np.zeros(1), "velocity": np.ones(1), "torque": np.ones(1), **change}
     assert SampleEncoder(1).encode(0, 0, given_) is None
+
+
+@pytest.mark.parametrize("where", [0, 1, 2])
+def test_sample_encoder_catches_nan_wherever_min_and_max_would_skip_it(where):
+    v = np.array([1.0, -2.0, 3.0])
+    v[where] = np.nan
+    given_ = {"position": np.zeros(3), "velocity": v, "torque": np.ones(3)}
+    assert SampleEncoder(3).encode(0, 0, given_) is None
+    assert SampleEncoder(3).encode(0, 0, {**given_, "velocity": np.ones(3)}) is not None
 
 
 def test_estimate_encoder_matches_the_wire_estimate():
@@ -206,7 +198,7 @@ def test_estimate_encoder_matches_the_wire_estimate():
     )
     assert e.seq == ref.seq and e.config_rev == 3 and e.order == 3
     for name in ("damping", "torque_est", "forgetting", "weights", "damping_std", "error"):
-        np.testing.assert_allclose(getattr(e, name), getattr(ref, name), rtol=5e-12, atol=1e-300)
+        np.testing.assert_array_equal(getattr(e, name), getattr(ref, name))  # shortest-exact
     np.testing.assert_array_equal(e.updated, ref.updated)
 
 
@@ -250,10 +242,10 @@ def test_fast_sample_decoder_accepts_exactly_what_the_wire_module_accepts(obj):
         ref = wire.decode_sample(payload)
     except wire.WireError as exc:
         with pytest.raises(wire.WireError) as got:
-            decode_sample(payload)
+            wire.read_sample(payload)
         assert str(got.value) == str(exc)
         return
-    d = decode_sample(payload)
+    d = wire.read_sample(payload)
     assert (d.seq, d.stamp_ns, d.joints) == (ref.seq, ref.stamp_ns, ref.joints)
     np.testing.assert_array_equal(d.velocity, ref.velocity)
     np.testing.assert_array_equal(d.torque, ref.torque)

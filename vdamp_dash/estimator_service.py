@@ -9,11 +9,12 @@ about once a second.
 
 Data flow inside the process::
 
-    Zenoh threads: sample / config / query callbacks --enqueue--> bounded queue
-    worker (run()): decode (vdamp_dash.wire) -> DeviceEstimator.on_sample -> publish estimate
+    Zenoh's receiving thread: sample callback -> decode (vdamp_dash.wire.read_sample)
+        -> DeviceEstimator.on_sample -> put the estimate         (config, query: likewise)
+    run(): a status per device once a second
 
-The callbacks only enqueue (a full queue drops the sample and counts it as ``dropped``); the
-worker does the work, so configs and state queries are handled between two samples, in order.
+Samples, configs and state queries are handled one at a time, in the order they arrived, so a
+config applies between two samples and a state reply is that after a whole sample.
 
 Bad input never stops the service: a malformed sample is ``rejected`` (the wire module names the
 field), a repeated ``seq`` is a ``duplicate``, a late one ``out_of_order``, a gap counts the
@@ -27,12 +28,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
-import queue
 import threading
 import time
-from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any
 
 import zenoh
 
@@ -40,7 +38,6 @@ from estimator import DampingEstimator, EstimatorParams
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
 from vdamp_dash.estimator_flags import add_estimator_arguments, params_from_args
-from vdamp_dash.publisher import VECTOR_FIELDS
 from vdamp_dash.service import (
     RESTART_GAP,
     STATUS_PERIOD,
@@ -51,8 +48,6 @@ from vdamp_dash.service import (
     RateMeter,
     Seq,
     SeqTracker,
-    boot_of,
-    json_bools,
     make_status,
     settle,
     setup_logging,
@@ -64,13 +59,10 @@ HELP = "estimate the damping of every device publishing samples on Zenoh"
 
 log = logging.getLogger("vdamp.estimator")
 
-#: samples waiting for the worker; beyond this the callback drops them (counted)
-QUEUE_SIZE = 4096
 #: the most devices one service estimates (a flood of device names cannot exhaust memory)
 MAX_DEVICES = 256
 
 _E = wire.LIMIT_ESTIMATE
-_SAMPLE, _CONFIG, _QUERY = 0, 1, 2
 
 
 def state_key(device: str) -> str:
@@ -147,7 +139,7 @@ class DeviceEstimator:
         counts = self.counts
         counts["received"] += 1
         try:
-            sample = decode_sample(payload)
+            sample = wire.read_sample(payload)
         except wire.WireError as exc:
             counts["rejected"] += 1
             self._problem("rejected sample", str(exc))
@@ -186,8 +178,8 @@ class DeviceEstimator:
                 self.last_seq,
             )
         out = est.update(sample.velocity, sample.torque)
-        payload = _ENCODER.encode(sample.seq, sample.stamp_ns, out, self.config_rev)
-        if payload is None or not math.isfinite(float(est.covariance.sum())):
+        payload = encode_estimate(sample.seq, sample.stamp_ns, out, self.config_rev)
+        if payload is None or not est.state_is_finite():
             counts["diverged"] += 1
             est.reset()
             self._problem(
@@ -267,7 +259,7 @@ class DeviceEstimator:
             )
         return out
 
-    def status(self, started: float, queue_length: int = 0) -> wire.Status:
+    def status(self, started: float) -> wire.Status:
         self._problems.flush()
         return make_status(
             "estimator",
@@ -283,143 +275,40 @@ class DeviceEstimator:
                 "config_rev": self.config_rev,
                 "seq": self.last_seq,
                 "boot": self.tracker.boot,
-                "queue": queue_length,
             },
         )
 
 
-class EstimateEncoder:
-    """Estimates to JSON in one format string (12 significant digits), cached per (J, n).
+def encode_estimate(seq: int, stamp_ns: int, out: Any, config_rev: int) -> bytes | None:
+    """The payload of an :class:`estimator.Estimate` of one sample (arrays of shape (J,)).
 
-    Numbers beyond ``wire.LIMIT_ESTIMATE`` are written as that bound (a diverging paper-variant
-    estimator shows ``1e12``). The output decodes with :func:`vdamp_dash.wire.decode_estimate`.
+    Floats are written shortest-exact (:func:`vdamp_dash.wire.estimate_payload`, the numbers of
+    :meth:`vdamp_dash.wire.Estimate.to_json`); numbers beyond ``wire.LIMIT_ESTIMATE`` are
+    written as that bound (a diverging paper-variant estimator shows ``1e12``). None if a number
+    is not finite (the estimator diverged): the encoder writes those as ``null``.
     """
-
-    def __init__(self) -> None:
-        self._formats: dict[tuple[int, int], str] = {}
-
-    def _format(self, joints: int, order: int) -> str:
-        fmt = self._formats.get((joints, order))
-        if fmt is None:
-            row = "[" + ",".join(["%.12g"] * joints) + "]"
-            w = "[" + ",".join(["[" + ",".join(["%.12g"] * order) + "]"] * joints) + "]"
-            fmt = (
-                '{"v":1,"seq":%d,"stamp_ns":%d,"damping":' + row + ',"torque_est":' + row
-                + ',"forgetting":' + row + ',"weights":' + w + ',"damping_std":' + row
-                + ',"updated":%s,"config_rev":%d,"error":' + row + "}"
-            )  # fmt: skip
-            self._formats[(joints, order)] = fmt
-        return fmt
-
-    def encode(self, seq: int, stamp_ns: int, out: Any, config_rev: int) -> bytes | None:
-        """The payload of an :class:`estimator.Estimate` of one sample (arrays of shape (J,)).
-
-        None if a number is not finite (NaN or infinite: the estimator diverged).
-        """
-        d, t, f = out.damping.tolist(), out.torque_est.tolist(), out.forgetting.tolist()
-        s, e = out.damping_std.tolist(), out.error.tolist()
-        w = out.weights.ravel().tolist()
-        # NaN and infinities propagate through the sum (and sums beyond 1e308 overflow to inf)
-        if not math.isfinite(sum(d) + sum(t) + sum(s) + sum(e) + sum(w) + sum(f)):
-            return None
-        if max(map(abs, d)) > _E or max(map(abs, t)) > _E or max(map(abs, w)) > _E:
-            d, t, w = _bound(d), _bound(t), _bound(w)
-        if max(s) > _E or max(map(abs, e)) > _E:
-            s, e = _bound(s), _bound(e)
-        fmt = self._format(len(d), out.weights.shape[1])
-        args = (seq, stamp_ns, *d, *t, *f, *w, *s, json_bools(out.updated), config_rev, *e)
-        return (fmt % args).encode("ascii")
+    d, t, f = out.damping.tolist(), out.torque_est.tolist(), out.forgetting.tolist()
+    s, e, w = out.damping_std.tolist(), out.error.tolist(), out.weights.tolist()
+    u = out.updated.tolist()
+    payload = wire.estimate_payload(seq, stamp_ns, d, t, f, w, s, u, config_rev, e)
+    if b"null" in payload:
+        return None
+    flat = out.weights.ravel().tolist()
+    if (
+        max(map(abs, d)) > _E
+        or max(map(abs, t)) > _E
+        or max(map(abs, flat)) > _E
+        or max(s) > _E
+        or max(map(abs, e)) > _E
+    ):
+        d, t, s, e = _bound(d), _bound(t), _bound(s), _bound(e)
+        w = [_bound(row) for row in w]
+        payload = wire.estimate_payload(seq, stamp_ns, d, t, f, w, s, u, config_rev, e)
+    return payload
 
 
 def _bound(values: list[float]) -> list[float]:
     return [min(max(x, -_E), _E) for x in values]
-
-
-def encode_estimate(seq: int, stamp_ns: int, out: Any, config_rev: int) -> bytes:
-    """The JSON of an :class:`estimator.Estimate` of one sample (arrays of shape (J,))."""
-    payload = _ENCODER.encode(seq, stamp_ns, out, config_rev)
-    if payload is None:
-        raise ValueError("estimate: not finite")
-    return payload
-
-
-_ENCODER = EstimateEncoder()
-
-
-class Decoded(NamedTuple):
-    """What the estimator needs of a sample."""
-
-    seq: int
-    stamp_ns: int
-    velocity: Sequence[float]
-    torque: Sequence[float]
-    joints: int
-    boot: str | None
-
-
-_NUMBERS = frozenset({float, int})
-_SCALARS = frozenset({str, int, float, bool, type(None)})
-_LIMITS = {name: (lo, hi) for name, lo, hi in VECTOR_FIELDS}
-
-
-def decode_sample(payload: Any) -> Decoded:
-    """Decode and validate a sample payload; raises :class:`vdamp_dash.wire.WireError`.
-
-    The common case (a sample as the vdamp publishers write it) is checked here in a few
-    vectorised operations; anything else goes through :meth:`vdamp_dash.wire.Sample.from_dict`,
-    which accepts exactly the same samples and names the offending field. ``tests`` check that
-    the fast path never accepts what the wire module rejects.
-    """
-    obj = wire.parse_payload(payload)
-    fast = _decode_plain(obj)
-    if fast is not None:
-        return fast
-    s = wire.Sample.from_dict(obj)
-    return Decoded(s.seq, s.stamp_ns, s.velocity, s.torque, s.joints, boot_of(s.extra))
-
-
-def _decode_plain(obj: Any) -> Decoded | None:
-    """The sample if it is plainly valid, else None (then the wire module decides).
-
-    Plain Python on the decoded lists: C-level ``sum``, ``min`` and ``max`` per field, no numpy
-    (whose per-call cost dominates at a few joints).
-    """
-    if type(obj) is not dict:
-        return None
-    v = obj.get("v", 1)
-    seq, stamp, pos = obj.get("seq"), obj.get("stamp_ns"), obj.get("position")
-    if type(v) is not int or v != 1 or type(seq) is not int or type(stamp) is not int:
-        return None
-    if not (0 <= seq <= wire.INT64_MAX and 0 <= stamp <= wire.INT64_MAX) or type(pos) is not list:
-        return None
-    J = len(pos)
-    if not 0 < J <= wire.MAX_JOINTS:
-        return None
-    boot = None
-    for k, val in obj.items():
-        limits = _LIMITS.get(k)
-        if limits is not None:
-            if type(val) is not list or len(val) != J or not set(map(type, val)) <= _NUMBERS:
-                return None
-            try:
-                total = sum(val)  # NaN if any is NaN (inf, -inf: caught by the bounds)
-            except OverflowError:
-                return None
-            if total != total or min(val) < limits[0] or max(val) > limits[1]:
-                return None
-        elif k == "saturated":
-            if type(val) is not list or len(val) != J or set(map(type, val)) != {bool}:
-                return None
-        elif k != "v" and k != "seq" and k != "stamp_ns":
-            t = type(val)
-            if t not in _SCALARS or (t is float and not math.isfinite(val)):
-                return None
-            if k == "boot" and (t is str or t is int):
-                boot = str(val)
-    velocity, torque = obj.get("velocity"), obj.get("torque")
-    if velocity is None or torque is None:
-        return None
-    return Decoded(seq, stamp, velocity, torque, J, boot)
 
 
 class EstimatorService(BackgroundService):
@@ -433,8 +322,6 @@ class EstimatorService(BackgroundService):
         Initial parameters of every device's estimator (changed per device by configs).
     device : str
         ``"*"`` (default): every device; or one device name.
-    queue_size : int
-        Samples waiting for the worker before the callback drops them.
     status_period : float
         Seconds between statuses.
     restart_gap : int
@@ -442,6 +329,13 @@ class EstimatorService(BackgroundService):
 
     Use :meth:`run` in a thread of your own (it returns when ``stop`` is set), or
     :meth:`start` / :meth:`stop` (or ``with``) to run it in a background thread.
+
+    Samples, configs and state queries are handled in Zenoh's own receiving thread, in the
+    order they arrive, one at a time (a lock): no hand-over to another Python thread, whose
+    wake-up and GIL hand-over would cost more than the estimate itself (a few tens of µs for a
+    joint). A machine too slow for the sample rate slows the receiving thread down and Zenoh's
+    flow control slows the publisher (``BLOCK`` congestion control) instead of a queue
+    overflowing here; the sample gaps that may cause are counted as ``missing``.
     """
 
     def __init__(
@@ -450,7 +344,6 @@ class EstimatorService(BackgroundService):
         params: EstimatorParams | None = None,
         *,
         device: str = "*",
-        queue_size: int = QUEUE_SIZE,
         status_period: float = STATUS_PERIOD,
         restart_gap: int = RESTART_GAP,
     ) -> None:
@@ -459,13 +352,11 @@ class EstimatorService(BackgroundService):
         self.session = session
         self.params = params if params is not None else EstimatorParams()
         self.device = device
-        self.queue_size = int(queue_size)
         self.status_period = float(status_period)
         self.restart_gap = restart_gap
         self.devices: dict[str, DeviceEstimator] = {}
-        self._queue: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
-        self._dropped: dict[str, int] = {}
-        self._drop_lock = threading.Lock()
+        self._lock = threading.Lock()
+        self._closed = False
         self._publishers: dict[str, tuple[zenoh.Publisher, zenoh.Publisher]] = {}
         self._problems = RateLimitedLog(log)
         self._started = time.monotonic()
@@ -473,38 +364,45 @@ class EstimatorService(BackgroundService):
         self._stop = threading.Event()
         self.error: BaseException | None = None
 
-    # -- Zenoh callbacks: enqueue only ---------------------------------------------------------
+    # -- Zenoh callbacks: the work, one message at a time ---------------------------------------
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         now = time.monotonic_ns()
-        if self._queue.qsize() >= self.queue_size:
-            key = str(sample.key_expr)
-            with self._drop_lock:
-                self._dropped[key] = self._dropped.get(key, 0) + 1
-            return
-        self._queue.put((_SAMPLE, str(sample.key_expr), sample.payload.to_bytes(), now))
+        with self._lock:
+            if self._closed:
+                return
+            try:
+                self._handle_sample(str(sample.key_expr), sample.payload.to_bytes(), now)
+            except Exception as exc:  # a bug: say so, keep estimating
+                self._problems.warning("bug: sample not estimated", f"{type(exc).__name__}: {exc}")
 
     def _on_config(self, sample: zenoh.Sample) -> None:
-        if self._queue.qsize() < 2 * self.queue_size:
-            self._queue.put((_CONFIG, str(sample.key_expr), sample.payload.to_bytes(), 0))
+        with self._lock:
+            if self._closed:
+                return
+            try:
+                self._handle_config(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception as exc:  # a bug: say so, keep estimating
+                self._problems.warning("bug: config not applied", f"{type(exc).__name__}: {exc}")
 
     def _on_query(self, query: zenoh.Query) -> None:
-        if self._queue.qsize() < 2 * self.queue_size:
-            self._queue.put((_QUERY, "", query, 0))
-        else:
-            query.reply_err(b"the estimator is overloaded; try again")
-            query.drop()
+        with self._lock:
+            if self._closed:
+                query.reply_err(b"the estimator is stopping")
+                query.drop()
+                return
+            self._answer(query)
 
-    # -- the worker ------------------------------------------------------------------------------
+    # -- the service -----------------------------------------------------------------------------
 
     def run(self, stop: threading.Event) -> None:
         """Estimate until ``stop`` is set; then publish final statuses and undeclare everything."""
         d = self.device
         s = self.session
+        self._closed = False
         with (
-            # Direct callbacks (on Zenoh's receiving thread, enqueue only): a config and the
-            # samples after it are enqueued in the order they arrived. (Indirect callbacks run
-            # in one Python thread per subscriber, which can reorder them.)
+            # Direct callbacks (on Zenoh's receiving thread): a config and the samples after it
+            # are handled in the order they arrived.
             s.declare_subscriber(
                 f"{wire.PREFIX}/{d}/sample",
                 zenoh.handlers.Callback(self._on_sample, indirect=False),
@@ -525,32 +423,19 @@ class EstimatorService(BackgroundService):
                 d,
             )
             try:
-                self._work(stop)
+                statuses = Periodic(self.status_period)
+                while not stop.wait(min(0.05, self.status_period)):
+                    if statuses.due():
+                        with self._lock:
+                            self._publish_statuses()
             finally:
-                self._publish_statuses()
-                for pubs in self._publishers.values():
-                    for p in pubs:
-                        p.undeclare()
-                self._publishers.clear()
-
-    def _work(self, stop: threading.Event) -> None:
-        get = self._queue.get
-        statuses = Periodic(self.status_period)
-        while not stop.is_set():
-            try:
-                item = get(timeout=0.05)
-            except queue.Empty:
-                item = None
-            if item is not None:
-                kind = item[0]
-                if kind == _SAMPLE:
-                    self._handle_sample(item[1], item[2], item[3])
-                elif kind == _CONFIG:
-                    self._handle_config(item[1], item[2])
-                else:
-                    self._answer(item[2])
-            if statuses.due():
-                self._publish_statuses()
+                with self._lock:
+                    self._closed = True
+                    self._publish_statuses()
+                    for pubs in self._publishers.values():
+                        for p in pubs:
+                            p.undeclare()
+                    self._publishers.clear()
 
     def _device(self, key: str, suffix: str) -> DeviceEstimator | None:
         name = key[len(wire.PREFIX) + 1 : len(key) - len(suffix)]
@@ -614,18 +499,10 @@ class EstimatorService(BackgroundService):
             query.drop()
 
     def _publish_statuses(self) -> None:
-        with self._drop_lock:
-            dropped, self._dropped = self._dropped, {}
-        for key, n in dropped.items():
-            dev = self._device(key, "/sample")
-            if dev is not None:
-                dev.counts["dropped"] += n
-                dev.counts["received"] += n
-                self._problems.warning(f"{dev.device}: dropped samples", f"{n} (queue full)")
-        qlen = self._queue.qsize()
+        """A status per device (called with the lock held)."""
         for name, dev in self.devices.items():
             try:
-                self._publishers[name][1].put(dev.status(self._started, qlen).to_json())
+                self._publishers[name][1].put(dev.status(self._started).to_json())
             except wire.WireError as exc:  # a bug: say so, keep estimating
                 log.error("%s: status not published: %s", name, exc)
         self._problems.flush()
@@ -644,12 +521,6 @@ class EstimatorService(BackgroundService):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--device", default="*", help="estimate this device only (default: every device)"
-    )
-    parser.add_argument(
-        "--queue-size",
-        type=int,
-        default=QUEUE_SIZE,
-        help=f"samples waiting for the worker before new ones are dropped (default {QUEUE_SIZE})",
     )
     parser.add_argument(
         "--log-level", default="info", choices=("debug", "info", "warning", "error")
@@ -671,12 +542,10 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(
                 f"--device {args.device!r}: {str(exc).partition(':')[2].strip()}"
             ) from None
-    if args.queue_size < 1:
-        raise CliError(f"--queue-size {args.queue_size}: must be >= 1")
     # Compile the numba kernel before joining the network, so the first sample is not late.
     DampingEstimator(params, 1).update(0.0, 0.0)
     settle()
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):
-        EstimatorService(session, params, device=args.device, queue_size=args.queue_size).run(stop)
+        EstimatorService(session, params, device=args.device).run(stop)
     return 0

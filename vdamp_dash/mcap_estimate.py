@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import csv
 import gc
-import json
 import math
 import os
 import sys
@@ -45,8 +44,9 @@ from collections import deque
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Annotated, Any, Literal
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 
@@ -65,307 +65,50 @@ PENDING_LIMIT = 10_000
 BLOCK = 4096
 
 # --------------------------------------------------------------------------------------------
-# Decoding samples and estimates fast, with the wire's rules
+# Decoding samples and estimates fast, with the wire's rules (vdamp_dash.wire's fast paths)
 # --------------------------------------------------------------------------------------------
-
-try:
-    import msgspec
-except ImportError:  # pragma: no cover - msgspec comes with viser
-    msgspec = None
 
 _ACCEPTED = (Seq.FIRST, Seq.NEXT, Seq.GAP, Seq.RESTART)
 
-if msgspec is not None:
-    from typing import Annotated, Literal
+DecodedSample = wire.SampleFields
+DecodedEstimate = wire.EstimateFields
+decode_sample = wire.read_sample
+decode_estimate = wire.read_estimate
 
-    _Meta = msgspec.Meta
-    _Int = Annotated[int, _Meta(ge=0, le=wire.INT64_MAX)]
-    _Jn = _Meta(min_length=1, max_length=wire.MAX_JOINTS)
-
-    def _vec(lo: float, hi: float):
-        return Annotated[list[Annotated[float, _Meta(ge=lo, le=hi)]], _Jn]
-
-    _Motion = _vec(-wire.LIMIT_MOTION, wire.LIMIT_MOTION)
-    _Unset = msgspec.UnsetType
-    _UNSET = msgspec.UNSET
-
-    class _FastSample(msgspec.Struct, forbid_unknown_fields=True):
-        """The wire's sample with the wire's bounds; unknown fields (other than ``boot``) and
-        everything else the wire would have to look at closer go to the wire's decoder."""
-
-        seq: _Int
-        stamp_ns: _Int
-        position: _Motion
-        velocity: _Motion
-        torque: _Motion
-        v: Literal[1] = 1
-        normal_force: _vec(-wire.LIMIT_FORCE, wire.LIMIT_FORCE) | _Unset = _UNSET
-        damping_ref: _vec(0.0, wire.LIMIT_DAMPING) | _Unset = _UNSET
-        true_velocity: _Motion | _Unset = _UNSET
-        true_torque: _Motion | _Unset = _UNSET
-        true_damping: _Motion | _Unset = _UNSET
-        saturated: Annotated[list[bool], _Jn] | _Unset = _UNSET
-        boot: Annotated[str, _Meta(max_length=64)] | _Unset = _UNSET
-
-    _E = wire.LIMIT_ESTIMATE
-    _Est = _vec(-_E, _E)
-
-    class _FastEstimate(msgspec.Struct, forbid_unknown_fields=True):
-        seq: _Int
-        stamp_ns: _Int
-        damping: _Est
-        torque_est: _Est
-        forgetting: _vec(0.0, 1.0)
-        weights: Annotated[
-            list[
-                Annotated[
-                    list[Annotated[float, _Meta(ge=-_E, le=_E)]],
-                    _Meta(min_length=1, max_length=wire.MAX_ORDER),
-                ]
-            ],
-            _Jn,
-        ]
-        damping_std: _vec(0.0, _E)
-        updated: Annotated[list[bool], _Jn]
-        config_rev: _Int
-        v: Literal[1] = 1
-        error: _Est | _Unset = _UNSET
-
-    class _LeanSample(msgspec.Struct):
-        """What the recursion needs of a sample (other fields skipped, not checked): for
-        samples whose recorded estimate shows the service accepted them."""
-
-        seq: _Int
-        stamp_ns: _Int
-        velocity: _Motion
-        torque: _Motion
-        v: Literal[1] = 1
-        boot: Any = _UNSET
-
-    class _SeqRev(msgspec.Struct):
-        """The ``seq`` and ``config_rev`` of an estimate (other fields skipped)."""
-
-        seq: int
-        config_rev: int
-
-    _sample_decoder = msgspec.json.Decoder(_FastSample)
-    _estimate_decoder = msgspec.json.Decoder(_FastEstimate)
-    _lean_decoder = msgspec.json.Decoder(_LeanSample)
-    _seq_rev_decoder = msgspec.json.Decoder(_SeqRev)
-    _SAMPLE_OPTIONAL = (
-        "normal_force",
-        "damping_ref",
-        "true_velocity",
-        "true_torque",
-        "true_damping",
-        "saturated",
-    )
+_Int = Annotated[int, msgspec.Meta(ge=0, le=wire.INT64_MAX)]
+_Motion = Annotated[
+    list[Annotated[float, msgspec.Meta(ge=-wire.LIMIT_MOTION, le=wire.LIMIT_MOTION)]],
+    msgspec.Meta(min_length=1, max_length=wire.MAX_JOINTS),
+]
 
 
-@dataclass
-class DecodedSample:
-    """The fields of a sample the re-estimation and the reports use (lists or arrays)."""
+class _LeanSample(msgspec.Struct):
+    """What the recursion needs of a sample (other fields skipped, not checked): for
+    samples whose recorded estimate shows the service accepted them."""
+
+    seq: _Int
+    stamp_ns: _Int
+    velocity: _Motion
+    torque: _Motion
+    v: Literal[1] = 1
+    boot: Any = msgspec.UNSET
+
+
+class _SeqRev(msgspec.Struct):
+    """The ``seq`` and ``config_rev`` of an estimate (other fields skipped)."""
 
     seq: int
-    stamp_ns: int
-    position: Any
-    velocity: Any
-    torque: Any
-    normal_force: Any = None
-    damping_ref: Any = None
-    true_velocity: Any = None
-    true_torque: Any = None
-    true_damping: Any = None
-    saturated: Any = None
-    boot: str | None = None
-
-    @property
-    def joints(self) -> int:
-        return len(self.velocity)
-
-
-def decode_sample(data: bytes) -> DecodedSample:
-    """Decode a sample payload with exactly the wire's verdict, fast when it is plainly valid.
-
-    Raises
-    ------
-    vdamp_dash.wire.WireError
-        Whenever :func:`vdamp_dash.wire.decode_sample` would.
-    """
-    if msgspec is not None and len(data) <= wire.MAX_PAYLOAD_BYTES:
-        try:
-            s = _sample_decoder.decode(data)
-        except (msgspec.ValidationError, msgspec.DecodeError):
-            s = None
-        if s is not None:
-            j = len(s.position)
-            ok = len(s.velocity) == j and len(s.torque) == j
-            nf, dr, tv, tt, td, sat, boot = (
-                s.normal_force,
-                s.damping_ref,
-                s.true_velocity,
-                s.true_torque,
-                s.true_damping,
-                s.saturated,
-                s.boot,
-            )
-            if nf is _UNSET:
-                nf = None
-            elif len(nf) != j:
-                ok = False
-            if dr is _UNSET:
-                dr = None
-            elif len(dr) != j:
-                ok = False
-            if tv is _UNSET:
-                tv = None
-            elif len(tv) != j:
-                ok = False
-            if tt is _UNSET:
-                tt = None
-            elif len(tt) != j:
-                ok = False
-            if td is _UNSET:
-                td = None
-            elif len(td) != j:
-                ok = False
-            if sat is _UNSET:
-                sat = None
-            elif len(sat) != j:
-                ok = False
-            if boot is _UNSET:
-                boot = None
-            elif ok:
-                try:
-                    boot.encode("utf-8")
-                except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
-                    ok = False
-            if ok:
-                return DecodedSample(
-                    s.seq,
-                    s.stamp_ns,
-                    s.position,
-                    s.velocity,
-                    s.torque,
-                    nf,
-                    dr,
-                    tv,
-                    tt,
-                    td,
-                    sat,
-                    boot,
-                )
-    m = wire.decode_sample(data)
-    from vdamp_dash.service import boot_of
-
-    return DecodedSample(
-        m.seq,
-        m.stamp_ns,
-        m.position,
-        m.velocity,
-        m.torque,
-        m.normal_force,
-        m.damping_ref,
-        m.true_velocity,
-        m.true_torque,
-        m.true_damping,
-        m.saturated,
-        boot_of(m.extra),
-    )
-
-
-@dataclass
-class DecodedEstimate:
-    seq: int
-    stamp_ns: int
-    damping: Any
-    torque_est: Any
-    forgetting: Any
-    weights: Any
-    damping_std: Any
-    updated: Any
     config_rev: int
-    error: Any = None
 
 
-def decode_estimate(data: bytes) -> DecodedEstimate:
-    """Decode an estimate payload with the wire's verdict (see :func:`decode_sample`)."""
-    if msgspec is not None and len(data) <= wire.MAX_PAYLOAD_BYTES:
-        try:
-            e = _estimate_decoder.decode(data)
-        except (msgspec.ValidationError, msgspec.DecodeError):
-            e = None
-        if e is not None:
-            j = len(e.damping)
-            n = len(e.weights[0])
-            ok = all(
-                len(x) == j
-                for x in (e.torque_est, e.forgetting, e.weights, e.damping_std, e.updated)
-            )
-            ok = ok and all(len(row) == n for row in e.weights) and min(e.forgetting) > 0.0
-            ok = ok and (e.error is _UNSET or len(e.error) == j)
-            if ok:
-                return DecodedEstimate(
-                    e.seq,
-                    e.stamp_ns,
-                    e.damping,
-                    e.torque_est,
-                    e.forgetting,
-                    e.weights,
-                    e.damping_std,
-                    e.updated,
-                    e.config_rev,
-                    None if e.error is _UNSET else e.error,
-                )
-    m = wire.decode_estimate(data)
-    return DecodedEstimate(
-        m.seq,
-        m.stamp_ns,
-        m.damping,
-        m.torque_est,
-        m.forgetting,
-        m.weights,
-        m.damping_std,
-        m.updated,
-        m.config_rev,
-        m.error,
-    )
+_lean_decoder = msgspec.json.Decoder(_LeanSample)
+_seq_rev_decoder = msgspec.json.Decoder(_SeqRev)
+_UNSET = msgspec.UNSET
 
 
 # --------------------------------------------------------------------------------------------
 # Encoding estimates fast (the bytes of wire.Estimate.to_json)
 # --------------------------------------------------------------------------------------------
-
-_ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, allow_nan=False)
-if msgspec is not None:
-    _encode = msgspec.json.Encoder().encode
-
-    class _EstimateOut(msgspec.Struct):
-        """An estimate payload's fields in the wire's order (encoded faster than a dict)."""
-
-        v: int
-        seq: int
-        stamp_ns: int
-        damping: list
-        torque_est: list
-        forgetting: list
-        weights: list
-        damping_std: list
-        updated: list
-        config_rev: int
-        error: list
-
-else:  # pragma: no cover
-
-    def _encode(obj: Any) -> bytes:
-        return _ENCODER.encode(obj).encode("utf-8")
-
-    def _EstimateOut(
-        v, seq, stamp_ns, damping, torque_est, forgetting, weights, std, updated, rev, error
-    ):  # noqa: E501
-        return {"v": v, "seq": seq, "stamp_ns": stamp_ns, "damping": damping,
-                "torque_est": torque_est, "forgetting": forgetting, "weights": weights,
-                "damping_std": std, "updated": updated, "config_rev": rev, "error": error}  # fmt: skip
 
 
 def _valid_rows(out: BlockEstimate) -> npt.NDArray[np.bool_]:
@@ -400,9 +143,9 @@ def encode_estimates(
     d, te, lam = listed(out.damping), listed(out.torque_est), out.forgetting.tolist()
     w, sd, err = listed(out.weights), listed(out.damping_std, 0.0), listed(out.error)
     up = out.updated.tolist()
-    enc, make, rev = _encode, _EstimateOut, int(config_rev)
+    enc, rev = wire.estimate_payload, int(config_rev)
     res: list[bytes | None] = [
-        enc(make(1, int(q), int(t), a, b, c, dd, f, g, rev, h)) if good else None
+        enc(int(q), int(t), a, b, c, dd, f, g, rev, h) if good else None
         for q, t, a, b, c, dd, f, g, h, good in zip(
             seq, stamp_ns, d, te, lam, w, sd, up, err, ok, strict=True
         )
@@ -740,7 +483,7 @@ class Reestimator:
     def _on_sample(self, device: str, i: int, log_time: int, data: bytes) -> None:
         st = self._dev.get(device) or self._device(device)
         s = None
-        if self.lean and st.follow_revs and msgspec is not None:
+        if self.lean and st.follow_revs:
             # its recorded estimate (or the lack of one) will tell whether the service took it
             try:
                 s = _lean_decoder.decode(data)
@@ -803,12 +546,11 @@ class Reestimator:
 
     def _on_estimate(self, st: _Device, i: int, data: bytes) -> None:
         rev = seq = None
-        if msgspec is not None:
-            try:
-                e = _seq_rev_decoder.decode(data)
-                rev, seq = e.config_rev, e.seq
-            except (msgspec.ValidationError, msgspec.DecodeError):
-                pass
+        try:
+            e = _seq_rev_decoder.decode(data)
+            rev, seq = e.config_rev, e.seq
+        except (msgspec.ValidationError, msgspec.DecodeError):
+            pass
         if rev is None or seq is None:
             try:
                 e = decode_estimate(data)

@@ -39,7 +39,6 @@ from vdamp_dash.service import (
     STATUS_PERIOD,
     RateLimitedLog,
     RateMeter,
-    json_bools,
     make_status,
     new_boot_id,
 )
@@ -100,30 +99,18 @@ def _numbers(value: Any, joints: int) -> list[Any] | None:
 class SampleEncoder:
     """The fast path of :meth:`DevicePublisher.publish`: plainly valid arrays straight to JSON.
 
-    The values are checked with C-level ``sum``, ``min`` and ``max`` per field and written with
-    one format string (12 significant digits), several times faster than building a
+    The values are checked with C-level ``min`` and ``max`` per field and the payload written
+    by msgspec (:func:`vdamp_dash.wire.sample_payload`: floats shortest-exact, so the
+    estimator sees exactly the numbers the driver had), several times faster than building a
     :class:`vdamp_dash.wire.Sample`. Anything unusual (a list holding booleans, a wrong length,
     NaN, a value out of range, a non-numeric type) returns None, and the caller falls back on the
     wire module, which names the offending field. The output decodes with
     :func:`vdamp_dash.wire.decode_sample`.
     """
 
-    def __init__(self, joints: int, extra_json: str = "") -> None:
+    def __init__(self, joints: int, boot: str | None = None) -> None:
         self.joints = joints
-        self.extra_json = extra_json
-        self._formats: dict[tuple[tuple[str, ...], bool], str] = {}
-
-    def _format(self, names: tuple[str, ...], saturated: bool) -> str:
-        key = (names, saturated)
-        fmt = self._formats.get(key)
-        if fmt is None:
-            row = "[" + ",".join(["%.12g"] * self.joints) + "]"
-            fmt = '{"v":1,"seq":%d,"stamp_ns":%d' + "".join(f',"{n}":{row}' for n in names)
-            if saturated:
-                fmt += ',"saturated":%s'
-            fmt += self.extra_json.replace("%", "%%") + "}"
-            self._formats[key] = fmt
-        return fmt
+        self.boot = boot
 
     def encode(self, seq: int, stamp_ns: int, given: Mapping[str, Any]) -> bytes | None:
         """The payload, or None if a value needs the wire module's full validation."""
@@ -132,28 +119,32 @@ class SampleEncoder:
         if not 0 <= stamp_ns <= wire.INT64_MAX:
             return None
         J = self.joints
-        names = tuple(n for n in _VECTOR_NAMES if n in given)
-        args: list[Any] = [seq, stamp_ns]
-        for n in names:
-            values = _numbers(given[n], J)
+        obj: dict[str, Any] = {"v": wire.WIRE_VERSION, "seq": seq, "stamp_ns": stamp_ns}
+        for n in _VECTOR_NAMES:
+            value = given.get(n)
+            if value is None:
+                continue
+            values = _numbers(value, J)
             if values is None:
                 return None
             lo, hi = _LIMITS[n]
-            try:
-                total = sum(values)  # NaN if any is NaN; infinities fail the bounds
-            except OverflowError:
+            # infinities fail the bounds; NaN may not (min and max skip it in some orders), but
+            # it is written as null, caught below
+            if not (min(values) >= lo and max(values) <= hi):
                 return None
-            if total != total or min(values) < lo or max(values) > hi:
-                return None
-            args.extend(values)
+            obj[n] = values
         sat = given.get("saturated")
         if sat is not None:
             if type(sat) is not np.ndarray:
                 sat = np.asarray(sat)
             if sat.dtype != np.bool_ or sat.shape != (J,):
                 return None
-            args.append(json_bools(sat))
-        return (self._format(names, sat is not None) % tuple(args)).encode("utf-8")
+            obj["saturated"] = sat.tolist()
+        if self.boot is not None:
+            obj["boot"] = self.boot
+        payload = wire.sample_payload(obj)
+        # no field of a plain sample can hold null; a boot id "...null..." just takes the slow path
+        return None if b"null" in payload else payload
 
 
 class DevicePublisher:
@@ -219,8 +210,7 @@ class DevicePublisher:
         self.boot = boot if boot is not None else new_boot_id()
         self.strict = strict
         self.status_fields = status_fields
-        self._boot_json = f',"boot":"{self.boot}"' if _plain(self.boot) else ""
-        self._encoder = SampleEncoder(joints, self._boot_json)
+        self._encoder = SampleEncoder(joints, self.boot)
         self._seq = int(seq)
         self.counts: dict[str, int] = {
             "published": 0,
@@ -333,7 +323,7 @@ class DevicePublisher:
         # Slow path: the wire module validates everything and names the offending field.
         if J == 1:  # scalars are fine for one joint
             given = {k: [v] if _scalar(v) else v for k, v in given.items()}
-        if "boot" not in others and self._boot_json:
+        if "boot" not in others:
             others["boot"] = self.boot
         clash = sorted(set(others) & _SAMPLE_FIELDS)
         if clash:
@@ -482,11 +472,6 @@ def _scalar(x: Any) -> bool:
     return isinstance(x, int | float | np.number | np.bool_) or (
         isinstance(x, np.ndarray) and x.ndim == 0
     )
-
-
-def _plain(text: str) -> bool:
-    """True if ``text`` needs no JSON escaping."""
-    return text.isascii() and text.isprintable() and '"' not in text and "\\" not in text
 
 
 def json_compact(obj: Any) -> str:

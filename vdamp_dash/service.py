@@ -11,8 +11,6 @@ Nothing here talks to the network: the services are thin shells that call these 
 - :class:`RateLimitedLog`: the first occurrence of each kind of problem is logged at once, later
   ones as one summary line per 10 s.
 - :class:`LatencyStats`, :class:`RateMeter`, :class:`Periodic`: what a status reports.
-- :func:`json_floats`, :func:`json_bools`: the compact number formatting of the hot paths (12
-  significant digits), about four times faster than :mod:`json` on float arrays.
 - :func:`make_status`: a :class:`vdamp_dash.wire.Status` with the common fields filled in.
 """
 
@@ -362,46 +360,6 @@ def make_status(
         last_error=last_error,
         extra=dict(extra or {}),
     )
-
-
-# --------------------------------------------------------------------------------------------
-# Compact number formatting for the hot paths
-# --------------------------------------------------------------------------------------------
-
-_FORMATS: dict[int, str] = {}
-
-
-def _format(n: int) -> str:
-    fmt = _FORMATS.get(n)
-    if fmt is None:
-        fmt = "[" + ",".join(["%.12g"] * n) + "]"
-        if len(_FORMATS) < 1024:
-            _FORMATS[n] = fmt
-    return fmt
-
-
-def json_floats(values: FloatArray) -> str:
-    """A JSON array of finite floats with 12 significant digits (relative error < 5e-12).
-
-    The caller guarantees the values are finite (``%g`` would write ``nan`` and ``inf``).
-
-    >>> json_floats(np.array([0.5, -2.0, 1e-5, 3.14159265358979]))
-    '[0.5,-2,1e-05,3.14159265359]'
-    """
-    return _format(values.size) % tuple(values.ravel().tolist())
-
-
-def json_matrix(values: FloatArray) -> str:
-    """A JSON array of arrays (one row per joint) of finite floats, like :func:`json_floats`."""
-    rows, cols = values.shape
-    row = ",".join(["%.12g"] * cols)
-    fmt = "[" + ",".join(["[" + row + "]"] * rows) + "]"
-    return fmt % tuple(values.ravel().tolist())
-
-
-def json_bools(values: npt.NDArray[np.bool_]) -> str:
-    """A JSON array of booleans."""
-    return "[" + ",".join(["true" if b else "false" for b in values.tolist()]) + "]"
 
 
 def all_within(values: FloatArray, limit: float) -> bool:

@@ -42,8 +42,9 @@ from dataclasses import dataclass, field, fields
 from functools import cache
 from importlib import resources
 from types import MappingProxyType
-from typing import Any, NoReturn
+from typing import Annotated, Any, Literal, NoReturn
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 
@@ -1211,3 +1212,293 @@ def decode_message(keyexpr: object, payload: Any) -> tuple[str, str, Message]:
 def encode(message: Message) -> bytes:
     """The payload of ``message``; the same as ``message.to_json()``."""
     return message.to_json()
+
+
+# --------------------------------------------------------------------------------------------
+# Fast paths: the services' 1 kHz decoding and encoding, with exactly the rules above
+# --------------------------------------------------------------------------------------------
+#
+# ``Sample.from_dict`` builds numpy arrays and checks every field in Python: about 40 µs for
+# one joint, a millisecond for a hundred. The estimator service, the re-estimator and the
+# reports decode with typed msgspec decoders instead, whose constraints (types, bounds, array
+# lengths) are the ones above and run in C. Whatever such a decoder does not accept at once
+# (an extra field other than ``boot``, a length mismatch, a value out of range, bad JSON) goes
+# to the full decoder, which has the last word and names the offending field, so the verdict is
+# always the wire's (``tests/test_replay_decode.py`` checks this on generated payloads).
+
+_Meta = msgspec.Meta
+_Int = Annotated[int, _Meta(ge=0, le=INT64_MAX)]
+_Jn = _Meta(min_length=1, max_length=MAX_JOINTS)
+_UNSET = msgspec.UNSET
+_Unset = msgspec.UnsetType
+
+
+def _fast_vector(lo: float, hi: float) -> Any:
+    return Annotated[list[Annotated[float, _Meta(ge=lo, le=hi)]], _Jn]
+
+
+_Motion = _fast_vector(-LIMIT_MOTION, LIMIT_MOTION)
+_Bools = Annotated[list[bool], _Jn]
+
+
+class _FastSample(msgspec.Struct, forbid_unknown_fields=True):
+    """The wire's sample with the wire's bounds (checked in C); unknown fields other than
+    ``boot`` make the full decoder decide."""
+
+    seq: _Int
+    stamp_ns: _Int
+    position: _Motion
+    velocity: _Motion
+    torque: _Motion
+    v: Literal[1] = 1
+    normal_force: _fast_vector(-LIMIT_FORCE, LIMIT_FORCE) | _Unset = _UNSET  # type: ignore[valid-type]
+    damping_ref: _fast_vector(0.0, LIMIT_DAMPING) | _Unset = _UNSET  # type: ignore[valid-type]
+    true_velocity: _Motion | _Unset = _UNSET  # type: ignore[valid-type]
+    true_torque: _Motion | _Unset = _UNSET  # type: ignore[valid-type]
+    true_damping: _Motion | _Unset = _UNSET  # type: ignore[valid-type]
+    saturated: _Bools | _Unset = _UNSET  # type: ignore[valid-type]
+    boot: Annotated[str, _Meta(max_length=64)] | _Unset = _UNSET
+
+
+_Est = _fast_vector(-LIMIT_ESTIMATE, LIMIT_ESTIMATE)
+
+
+class _FastEstimate(msgspec.Struct, forbid_unknown_fields=True):
+    seq: _Int
+    stamp_ns: _Int
+    damping: _Est  # type: ignore[valid-type]
+    torque_est: _Est  # type: ignore[valid-type]
+    forgetting: _fast_vector(0.0, 1.0)  # type: ignore[valid-type]
+    weights: Annotated[
+        list[
+            Annotated[
+                list[Annotated[float, _Meta(ge=-LIMIT_ESTIMATE, le=LIMIT_ESTIMATE)]],
+                _Meta(min_length=1, max_length=MAX_ORDER),
+            ]
+        ],
+        _Jn,
+    ]
+    damping_std: _fast_vector(0.0, LIMIT_ESTIMATE)  # type: ignore[valid-type]
+    updated: _Bools  # type: ignore[valid-type]
+    config_rev: _Int
+    v: Literal[1] = 1
+    error: _Est | _Unset = _UNSET  # type: ignore[valid-type]
+
+
+_sample_decoder = msgspec.json.Decoder(_FastSample)
+_estimate_decoder = msgspec.json.Decoder(_FastEstimate)
+_FAST_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
+
+
+@dataclass
+class SampleFields:
+    """A decoded sample as plain lists (what :func:`read_sample` returns; no numpy arrays)."""
+
+    seq: int
+    stamp_ns: int
+    position: Any
+    velocity: Any
+    torque: Any
+    normal_force: Any = None
+    damping_ref: Any = None
+    true_velocity: Any = None
+    true_torque: Any = None
+    true_damping: Any = None
+    saturated: Any = None
+    boot: str | None = None
+
+    @property
+    def joints(self) -> int:
+        return len(self.velocity)
+
+
+@dataclass
+class EstimateFields:
+    """A decoded estimate as plain lists (what :func:`read_estimate` returns)."""
+
+    seq: int
+    stamp_ns: int
+    damping: Any
+    torque_est: Any
+    forgetting: Any
+    weights: Any
+    damping_std: Any
+    updated: Any
+    config_rev: int
+    error: Any = None
+
+
+def _bytes_of(payload: Any) -> Any:
+    if type(payload) is bytes:
+        return payload
+    if hasattr(payload, "to_bytes") and not isinstance(payload, int):  # zenoh.ZBytes
+        return payload.to_bytes()
+    return payload
+
+
+def _boot_of(extra: Mapping[str, Any]) -> str | None:
+    boot = extra.get("boot")
+    if isinstance(boot, str):
+        return boot
+    if isinstance(boot, int) and not isinstance(boot, bool):
+        return str(boot)
+    return None
+
+
+def read_sample(payload: Any) -> SampleFields:
+    """Decode a sample payload with exactly :func:`decode_sample`'s verdict, fast.
+
+    Raises
+    ------
+    WireError
+        Whenever :func:`decode_sample` would, with its message.
+    """
+    data = _bytes_of(payload)
+    if type(data) is bytes and len(data) <= MAX_PAYLOAD_BYTES:
+        try:
+            s = _sample_decoder.decode(data)
+        except _FAST_ERRORS:
+            s = None
+        if s is not None:
+            j = len(s.position)
+            ok = len(s.velocity) == j and len(s.torque) == j
+            opt = [
+                s.normal_force,
+                s.damping_ref,
+                s.true_velocity,
+                s.true_torque,
+                s.true_damping,
+                s.saturated,
+            ]
+            for i, x in enumerate(opt):
+                if x is _UNSET:
+                    opt[i] = None
+                elif len(x) != j:
+                    ok = False
+            boot = s.boot
+            if boot is _UNSET:
+                boot = None
+            elif ok:
+                try:
+                    boot.encode("utf-8")
+                except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
+                    ok = False
+            if ok:
+                return SampleFields(s.seq, s.stamp_ns, s.position, s.velocity, s.torque, *opt, boot)
+    m = decode_sample(data)
+    return SampleFields(
+        m.seq,
+        m.stamp_ns,
+        m.position,
+        m.velocity,
+        m.torque,
+        m.normal_force,
+        m.damping_ref,
+        m.true_velocity,
+        m.true_torque,
+        m.true_damping,
+        m.saturated,
+        _boot_of(m.extra),
+    )
+
+
+def read_estimate(payload: Any) -> EstimateFields:
+    """Decode an estimate payload with exactly :func:`decode_estimate`'s verdict, fast."""
+    data = _bytes_of(payload)
+    if type(data) is bytes and len(data) <= MAX_PAYLOAD_BYTES:
+        try:
+            e = _estimate_decoder.decode(data)
+        except _FAST_ERRORS:
+            e = None
+        if e is not None:
+            j = len(e.damping)
+            n = len(e.weights[0])
+            ok = all(
+                len(x) == j
+                for x in (e.torque_est, e.forgetting, e.weights, e.damping_std, e.updated)
+            )
+            ok = ok and all(len(row) == n for row in e.weights) and min(e.forgetting) > 0.0
+            ok = ok and (e.error is _UNSET or len(e.error) == j)
+            if ok:
+                return EstimateFields(
+                    e.seq,
+                    e.stamp_ns,
+                    e.damping,
+                    e.torque_est,
+                    e.forgetting,
+                    e.weights,
+                    e.damping_std,
+                    e.updated,
+                    e.config_rev,
+                    None if e.error is _UNSET else e.error,
+                )
+    m = decode_estimate(data)
+    return EstimateFields(
+        m.seq,
+        m.stamp_ns,
+        m.damping,
+        m.torque_est,
+        m.forgetting,
+        m.weights,
+        m.damping_std,
+        m.updated,
+        m.config_rev,
+        m.error,
+    )
+
+
+class _EstimateOut(msgspec.Struct):
+    """An estimate payload's fields in the wire's order (encoded faster than a dict)."""
+
+    v: int
+    seq: int
+    stamp_ns: int
+    damping: list
+    torque_est: list
+    forgetting: list
+    weights: list
+    damping_std: list
+    updated: list
+    config_rev: int
+    error: list
+
+
+_fast_encode = msgspec.json.Encoder().encode
+
+
+def estimate_payload(
+    seq: int,
+    stamp_ns: int,
+    damping: list,
+    torque_est: list,
+    forgetting: list,
+    weights: list,
+    damping_std: list,
+    updated: list,
+    config_rev: int,
+    error: list,
+) -> bytes:
+    """The payload of one estimate from plain lists, unchecked: the fields, order and numbers of
+    :meth:`Estimate.to_json` (floats shortest-exact; a non-finite float comes out as ``null``,
+    which no decoder accepts, so callers check their numbers first)."""
+    return _fast_encode(
+        _EstimateOut(
+            WIRE_VERSION,
+            seq,
+            stamp_ns,
+            damping,
+            torque_est,
+            forgetting,
+            weights,
+            damping_std,
+            updated,
+            config_rev,
+            error,
+        )
+    )
+
+
+def sample_payload(fields_: Mapping[str, Any]) -> bytes:
+    """The payload of a sample from a dict of plain values in wire order, unchecked (see
+    :func:`estimate_payload`); ``DevicePublisher`` checks the numbers first."""
+    return _fast_encode(fields_)

@@ -55,11 +55,20 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-truth", action="store_true", help="the simulator leaves the ground truth out"
     )
+    parser.add_argument(
+        "--baseline",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="seconds of the baseline per J: a bare Python Zenoh relay in place of the "
+        "estimator (default 60; 0: none)",
+    )
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
 
 
 @dataclass
 class CaseResult:
+    case: str  # "estimator", or "relay" (the baseline)
     joints: int
     duration_s: float
     samples: int
@@ -132,8 +141,15 @@ def _terminate(proc: subprocess.Popen[bytes]) -> float:
 
 
 def run_case(
-    joints: int, duration: float, rate: float, warmup: float, truth: bool = True
+    joints: int,
+    duration: float,
+    rate: float,
+    warmup: float,
+    truth: bool = True,
+    case: str = "estimator",
 ) -> CaseResult:
+    """One case: ``vdamp sim`` and ``vdamp estimator`` (or, for ``case="relay"``, the bare
+    relay of :mod:`vdamp_dash.bench.relay`) watched from this process."""
     device = f"bench{joints}"
     endpoint = free_tcp_endpoint()
     net = ["--connect", endpoint, "--no-multicast", "--log-level", "warning"]
@@ -160,13 +176,17 @@ def run_case(
         probe = hub.declare_publisher(
             wire.sample_key(device), allowed_destination=zenoh.Locality.REMOTE
         )
-        est = subprocess.Popen(_vdamp("estimator", "--device", device, *net))
+        if case == "relay":
+            cmd = [sys.executable, "-m", "vdamp_dash.bench.relay", "--device", device, *net]
+        else:
+            cmd = _vdamp("estimator", "--device", device, *net)
+        est = subprocess.Popen(cmd)
         sim_proc = None
         try:
             deadline = time.monotonic() + 30
             while not probe.matching_status.matching:  # the estimator has subscribed
                 if est.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError("vdamp estimator did not start")
+                    raise RuntimeError(f"{case} did not start")
                 time.sleep(0.05)
             probe.undeclare()
             sim_args = ["--device", device, "--joints", str(joints), "--rate", str(rate)]
@@ -211,6 +231,7 @@ def run_case(
     lat_ms = lat / 1e6 if lat.size else np.array([np.nan])
     lat_est = last_est.get("latency_ms") or {}
     return CaseResult(
+        case=case,
         joints=joints,
         duration_s=round(elapsed, 1),
         samples=int(s_seq.size),
@@ -232,6 +253,22 @@ def run_case(
         sim_stop_s=round(sim_stop, 2),
         estimator_stop_s=round(est_stop, 2),
     )
+
+
+def sleep_jitter(period: float = 1e-3, n: int = 3000) -> tuple[float, float]:
+    """How late this machine wakes a thread sleeping to absolute deadlines ``period`` apart
+    (p50, p99 in ms): the floor of every real-time figure here."""
+    late = []
+    t0 = time.monotonic_ns()
+    step = round(period * 1e9)
+    for k in range(1, n + 1):
+        deadline = t0 + k * step
+        wait = (deadline - time.monotonic_ns()) / 1e9
+        if wait > 0:
+            time.sleep(wait)
+        late.append(time.monotonic_ns() - deadline)
+    p50, p99 = np.percentile(np.array(late, dtype=np.float64) / 1e6, [50, 99])
+    return round(float(p50), 3), round(float(p99), 3)
 
 
 def _lost(seq: np.ndarray, lo: int | None = None, hi: int | None = None) -> int:
@@ -256,6 +293,7 @@ def _sleep_with_progress(duration: float, joints: int) -> None:
 
 
 _COLUMNS = (
+    ("case", "case", "{}"),
     ("J", "joints", "{}"),
     ("s", "duration_s", "{:.0f}"),
     ("samples", "samples", "{}"),
@@ -287,7 +325,9 @@ def format_table(results: list[CaseResult]) -> str:
                 )
             elif title.startswith("in est."):
                 p50, p99 = r.est_p50_ms, r.est_p99_ms
-                cells.append("-" if p50 is None else f"{p50:.3f}/{p99:.3f}")
+                cells.append(
+                    "-" if p50 is None or r.case != "estimator" else f"{p50:.3f}/{p99:.3f}"
+                )
             elif title.startswith("dropped"):
                 cells.append(f"{r.sim_dropped}/{r.est_dropped + r.est_missing}")
             else:
@@ -324,11 +364,33 @@ def run_pipeline(args: argparse.Namespace) -> int:
         f"load average {os.getloadavg()[0]:.1f}",
         file=sys.stderr,
     )
+    if args.baseline < 0:
+        print("vdamp: error: --baseline must be >= 0", file=sys.stderr)
+        return 2
+    jitter = sleep_jitter(1.0 / args.rate)
     results = []
     for j in joints:
         print(f"  J={j} ...", file=sys.stderr, flush=True)
         results.append(run_case(j, args.duration, args.rate, args.warmup, not args.no_truth))
+        if args.baseline > 0:
+            print(f"  J={j}, baseline relay ...", file=sys.stderr, flush=True)
+            results.append(
+                run_case(j, args.baseline, args.rate, args.warmup, not args.no_truth, "relay")
+            )
     print(format_table(results))
+    print(
+        f"this machine's timer: a {1e3 / args.rate:g} ms sleep overshoots by p50 "
+        f"{jitter[0]:.3f} ms, p99 {jitter[1]:.3f} ms"
+    )
+    by = {(r.case, r.joints): r for r in results}
+    for j in joints:
+        e, b = by.get(("estimator", j)), by.get(("relay", j))
+        if e is not None and b is not None and b.latency_p50_ms > 0:
+            print(
+                f"J={j}: estimator latency p50 {e.latency_p50_ms / b.latency_p50_ms:.2f}x and "
+                f"p99 {e.latency_p99_ms / b.latency_p99_ms:.2f}x the bare relay's "
+                f"({b.latency_p50_ms:.3f} / {b.latency_p99_ms:.3f} ms)"
+            )
     print(
         "lost s/e: samples / estimates missing on the wire; latency: estimate arrival minus "
         "sample arrival at this process; in est.: the estimator's own processing latency "
@@ -338,6 +400,13 @@ def run_pipeline(args: argparse.Namespace) -> int:
     )
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump([asdict(r) for r in results], fh, indent=2)
+            json.dump(
+                {
+                    "cases": [asdict(r) for r in results],
+                    "sleep_overshoot_ms": {"p50": jitter[0], "p99": jitter[1]},
+                },
+                fh,
+                indent=2,
+            )
     ok = all(r.lost_samples == 0 and r.lost_estimates == 0 for r in results)
     return 0 if ok else 1
