@@ -221,6 +221,29 @@ def test_controller_publishes_reestimates_that_match_the_recorded(configs_sessio
     ]
 
 
+@pytest.mark.parametrize("how", ["reproduce", "what-if"])
+def test_reestimates_stream_right_behind_their_samples(configs_session, how):
+    """A live replay draws the re-estimate beside the recorded one as it plays, not at the end:
+    each re-estimate is published within a few messages of its sample."""
+    path, _ = configs_session
+    fake = FakeSession()
+    reest = True if how == "reproduce" else EstimatorParams(lambda_min=0.9)
+    with ReplayController(fake, reestimate=reest) as ctl:
+        ctl.load(path)
+        ctl.speed = 0
+        ctl.play()
+        assert ctl.wait(30) and ctl.error is None
+    at_sample: dict[int, int] = {}
+    lags = []
+    for i, (topic, data) in enumerate(fake.put):
+        if topic == wire.sample_key("rig1"):
+            at_sample[json.loads(data)["seq"]] = i
+        elif topic == reestimate_key("rig1"):
+            lags.append(i - at_sample[json.loads(data)["seq"]])
+    assert len(lags) > 2000
+    assert 0 < min(lags) and max(lags) <= 3  # after its sample (and the recorded estimate)
+
+
 def test_seeking_gives_the_same_reestimates_as_playing_through(configs_session, monkeypatch):
     import vdamp_dash.replay as replay
 

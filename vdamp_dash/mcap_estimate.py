@@ -369,7 +369,11 @@ class Reestimator:
                         st.joints = len(snap["weights"])
             else:
                 st = _Device(base)
-            st.follow_revs = self.estimate_devices is None or device in self.estimate_devices
+            # Only a reproduction waits for the recorded estimates (whose config_rev places the
+            # configs); a what-if run with configs ignored estimates each sample as it comes.
+            st.follow_revs = self.follow_configs and (
+                self.estimate_devices is None or device in self.estimate_devices
+            )
             self._dev[device] = st
         return st
 
