@@ -492,6 +492,33 @@ def test_load_rejects_a_bad_file(tmp_path):
         ctl.load(p)
 
 
+def test_remap_publishes_a_device_under_another_name(configs_session):
+    """--remap rig1=rig1-replay: every key moves to the new device, payloads unchanged except the
+    statuses' device (which the wire requires to match the key)."""
+    path, s = configs_session
+    fake = FakeSession()
+    with ReplayController(fake, reestimate=True, remap={"rig1": "rig1-replay"}) as ctl:
+        ctl.load(path)
+        ctl.speed = 0
+        ctl.play()
+        assert ctl.wait(30) and ctl.error is None
+    assert fake.put and all(t.startswith("vdamp/rig1-replay/") for t, _ in fake.put)
+    recorded = [(t.replace("vdamp/rig1/", "vdamp/rig1-replay/"), d) for t, d, _ in s.messages]
+    replayed = [(t, d) for t, d in fake.put if t != reestimate_key("rig1-replay")]
+    assert len(replayed) == len(recorded)
+    statuses = 0
+    for (t, d), (t0, d0) in zip(replayed, recorded, strict=True):
+        assert t == t0
+        if t.endswith("/status"):
+            statuses += 1
+            st = wire.decode_message(t, d)[2]  # the key's device and the payload's agree
+            assert st.device == "rig1-replay"
+            assert {**json.loads(d0), "device": "rig1-replay"} == json.loads(d)
+        else:
+            assert d == d0
+    assert statuses > 0 and ctl.reestimated > 2000
+
+
 def test_replay_command_with_start_and_end(peers, configs_session, capsys):
     a, b, ep = peers
     path, _ = configs_session
@@ -529,6 +556,9 @@ def test_replay_command_with_start_and_end(peers, configs_session, capsys):
         (["--speed", "-1"], "--speed"),
         (["--start", "2", "--end", "1"], "--end"),
         (["--start", "99"], "lasts"),
+        (["--remap", "rig1"], "--remap 'rig1': expected D=NEW"),
+        (["--remap", "rig1=a/b"], "--remap 'rig1=a/b'"),
+        (["--remap", "rig1=a", "--remap", "rig1=b"], "already remapped"),
     ],
 )
 def test_replay_command_errors(configs_session, argv, word, capsys):

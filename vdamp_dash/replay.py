@@ -25,13 +25,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime as dt
+import json
 import os
 import re
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -266,6 +267,36 @@ class _Clock:
     rel: int = 0
 
 
+def remap_topic(topic: str, remap: Mapping[str, str]) -> tuple[str, str | None]:
+    """``(key to publish on, new device name or None)`` for a recorded ``topic``."""
+    prefix, _, rest = topic.partition("/")
+    device, _, tail = rest.partition("/")
+    new = remap.get(device) if prefix == wire.PREFIX and tail else None
+    if new is None:
+        return topic, None
+    return f"{wire.PREFIX}/{new}/{tail}", new
+
+
+class _StatusRenamer:
+    """A publisher that rewrites the ``device`` of the statuses it puts (see ``remap``)."""
+
+    def __init__(self, pub: Any, device: str) -> None:
+        self._pub, self._device = pub, device
+
+    def put(self, data: bytes) -> None:
+        try:
+            obj = json.loads(data)
+        except ValueError:
+            obj = None
+        if isinstance(obj, dict) and "device" in obj:
+            obj["device"] = self._device
+            data = json.dumps(obj, separators=(",", ":")).encode()
+        self._pub.put(data)
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
 class ReplayController:
     """Play a recording on a Zenoh session from its own thread: play, pause, seek, speed, loop.
 
@@ -282,6 +313,10 @@ class ReplayController:
         Publish only these message kinds (:data:`vdamp_dash.wire.KINDS`); default all.
     devices : iterable of str, optional
         Publish (and re-estimate) only these devices; default all.
+    remap : mapping of str to str, optional
+        Publish device ``D``'s messages as device ``remap[D]`` (``vdamp/D/...`` becomes
+        ``vdamp/<remap[D]>/...``), so that a replay does not mix with a live device of the same
+        name. Payloads are unchanged except the ``device`` of statuses, which names the new one.
     on_end : callable, optional
         Called (from the replay thread) when the end of the range is reached without ``loop``.
 
@@ -298,8 +333,13 @@ class ReplayController:
         reestimate: bool | EstimatorParams | None = None,
         kinds: Iterable[str] | None = None,
         devices: Iterable[str] | None = None,
+        remap: Mapping[str, str] | None = None,
         on_end: Callable[[], None] | None = None,
     ) -> None:
+        self._remap = dict(remap or {})
+        for old, new in self._remap.items():
+            wire.check_device(old)
+            wire.check_device(new)
         self._session = session
         self._cv = threading.Condition()
         self._rec: mcap_io.Recording | None = None
@@ -522,16 +562,20 @@ class ReplayController:
                     self._cv.notify_all()
 
     def _publisher(self, topic: str) -> Any:
+        """The publisher of a recorded topic (on its remapped key, if its device is remapped)."""
         pub = self._publishers.get(topic)
         if pub is None:
             import zenoh
 
+            out, new_device = remap_topic(topic, self._remap)
             # BLOCK: a replay as fast as possible waits for the network rather than drop
             pub = self._session.declare_publisher(
-                topic,
+                out,
                 encoding=zenoh.Encoding.APPLICATION_JSON,
                 congestion_control=zenoh.CongestionControl.BLOCK,
             )
+            if new_device is not None and topic.endswith("/status"):
+                pub = _StatusRenamer(pub, new_device)
             self._publishers[topic] = pub
         return pub
 
@@ -775,6 +819,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="replay only this device (repeatable)",
     )
     parser.add_argument(
+        "--remap",
+        action="append",
+        metavar="D=NEW",
+        default=None,
+        help="publish device D as NEW (repeatable), so the replay does not mix with a live "
+        "device D; like ros2 bag play --remap",
+    )
+    parser.add_argument(
         "--kind",
         action="append",
         choices=[*wire.KINDS, "reestimate"],
@@ -784,6 +836,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_zenoh_arguments(parser)
     add_estimator_arguments(parser)
+
+
+def parse_remap(items: Iterable[str]) -> dict[str, str]:
+    """``["rig1=rig1-replay", ...]`` as a dict; CliError naming the bad ``--remap``."""
+    out: dict[str, str] = {}
+    for item in items:
+        old, sep, new = item.partition("=")
+        if not sep:
+            raise CliError(f"--remap {item!r}: expected D=NEW, e.g. rig1=rig1-replay")
+        for name in (old, new):
+            try:
+                wire.check_device(name)
+            except wire.WireError as exc:
+                raise CliError(f"--remap {item!r}: {exc}") from None
+        if old in out and out[old] != new:
+            raise CliError(f"--remap {item!r}: {old} is already remapped to {out[old]}")
+        out[old] = new
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -811,6 +881,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.start is not None and args.start > rec.duration_s:
         raise CliError(f"--start {args.start}: the recording lasts {rec.duration_s:.1f} s")
+    remap = parse_remap(args.remap or [])
     reest: bool | EstimatorParams | None = None
     if args.reestimate:
         reest = True
@@ -824,7 +895,7 @@ def run(args: argparse.Namespace) -> int:
 
     with stop_on_signals(stop), open_session(args) as session:
         with ReplayController(
-            session, reestimate=reest, kinds=args.kind, devices=args.device
+            session, reestimate=reest, kinds=args.kind, devices=args.device, remap=remap
         ) as ctl:
             ctl.load(args.file)
             ctl.speed = args.speed

@@ -147,6 +147,9 @@ class Dashboard:
         self.refresh_hz = float(refresh_hz)
         self.scene_period = 1.0 / float(scene_hz)
         self._scene_at = -math.inf
+        #: the 3D view's next (position, normal force), sent apart from the chart data
+        self._pose: tuple[float, float] | None = None
+        self._label: tuple[float, float] | None = None
         self.max_points = int(max_points)
         self.live_model = DashboardModel()
         self.replay_model = DashboardModel()
@@ -466,6 +469,14 @@ class Dashboard:
 
     # ---------------------------------------------------------------- refresh
     def _refresh_loop(self) -> None:
+        """Charts every period; the 3D view half a period later, in a batch of its own.
+
+        The page applies a batch of GUI-only messages (chart data) at once, but holds any batch
+        that touches the 3D scene, and everything queued behind it, until its next WebGL frame.
+        Sent together, the charts would refresh only as fast as the browser renders 3D frames
+        (a few a second without a GPU); sent apart, the charts keep their rate and the 3D view
+        takes the frames the browser can render.
+        """
         period = 1.0 / self.refresh_hz
         next_tick = time.monotonic()
         next_slow = next_tick
@@ -480,6 +491,17 @@ class Dashboard:
             except Exception:  # never let one bad refresh stop the page
                 log.exception("refresh failed")
             next_tick += period
+            pose, self._pose = self._pose, None
+            label, self._label = self._label, None
+            if (pose or label) and not self._stop.wait(max(0.0, next_tick - period / 2 - now)):
+                try:
+                    with self.server.atomic():
+                        if pose is not None:
+                            self.scene.update(*pose)
+                        if label is not None:
+                            self.scene.update_label(*label)
+                except Exception:
+                    log.exception("3D view update failed")
             delay = next_tick - time.monotonic()
             if delay < -period:  # fell behind: do not try to catch up in a burst
                 next_tick = time.monotonic()
@@ -509,18 +531,15 @@ class Dashboard:
         scene = now - self._scene_at >= self.scene_period
         if scene:
             self._scene_at = now
+        if scene:
+            self._pose = (r.position, r.normal_force)  # sent by the loop, apart from the charts
         if sel.paused:
-            if scene:
-                with self.server.atomic():
-                    self.scene.update(r.position, r.normal_force)
             return key
         # the re-estimate is drawn once there is one (a chart's series are fixed for its life)
         reestimate = reestimate and bool(np.isfinite(win.e_y[:, 7]).any())
         data = charts.chart_data(win, reestimate)
         order = len(data["weights"]) - 1
         with self.server.atomic():
-            if scene:
-                self.scene.update(r.position, r.normal_force)
             if reestimate != self._chart_reestimate:
                 self._replace_chart("damping", charts.damping_series(reestimate))
                 self._chart_reestimate = reestimate
@@ -569,7 +588,8 @@ class Dashboard:
             g.only_joint.visible = info is not None and info["joints"] > 1
             if readouts is not None:
                 g.readouts.content = _readouts_md(readouts, sel, info)
-                self.scene.update_label(readouts.normal_force, readouts.damping)
+                # the 3D label goes with the 3D view's batch (see _refresh_loop)
+                self._label = (readouts.normal_force, readouts.damping)
             g.status.content = _status_md(info, statuses, rejected, last_error)
         self._sync_controls(statuses, now)
         if self.recording is not None:

@@ -15,8 +15,22 @@ import numpy as np
 import trimesh
 import viser
 
-#: web_assets/ at the repository root (the parent of the vdamp_dash package's folder)
-ASSETS = Path(__file__).resolve().parents[2] / "web_assets"
+
+def _assets() -> Path:
+    """``web_assets/`` at the repository root (a checkout or an editable install), else the copy
+    a wheel installs beside the package (``pyproject.toml`` ships it as package data)."""
+    here = Path(__file__).resolve().parents[2] / "web_assets"
+    if (here / "vpda" / "vpda.json").is_file():
+        return here
+    import importlib.util
+
+    spec = importlib.util.find_spec("web_assets")
+    if spec is not None and spec.submodule_search_locations:
+        return Path(next(iter(spec.submodule_search_locations)))
+    return here  # missing: build_scene's error names this path
+
+
+ASSETS = _assets()
 MODEL_DIR = ASSETS / "vpda"
 #: normal force drawn as full red, N (the rig's F_max is 250 N; the paper tests up to 230 N)
 FORCE_FULL_SCALE = 250.0
@@ -75,6 +89,11 @@ class VpdaScene:
 
 def load_parts(model_dir: Path = MODEL_DIR) -> list[tuple[dict, trimesh.Trimesh]]:
     """The parts listed in ``vpda.json`` with their meshes."""
+    if not (model_dir / "vpda.json").is_file():
+        raise FileNotFoundError(
+            f"the dashboard's 3D model is missing: no {model_dir / 'vpda.json'} "
+            "(web_assets/vpda of the vdamp repository; python web_assets/make_vpda.py makes it)"
+        )
     manifest = json.loads((model_dir / "vpda.json").read_text())
     return [(p, trimesh.load_mesh(model_dir / p["file"])) for p in manifest["parts"]]
 
