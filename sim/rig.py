@@ -455,6 +455,29 @@ class Rig:
         self._seq += 1
         return sample
 
+    def computed_ahead(self) -> int:
+        """Samples from the next one on that are computed already (0: the next :meth:`step` or
+        :meth:`run` computes a block of :data:`BLOCK`)."""
+        b = self._block
+        return b.stop - self._seq if b is not None and b.k0 <= self._seq < b.stop else 0
+
+    def rewind(self, seq: int) -> None:
+        """Go back to sample ``seq`` of the samples computed last, so that they come again.
+
+        For a real-time loop that runs the rig ahead of its deadlines: a live change (a
+        reference, an excitation) that must apply from the next sample not yet published
+        rewinds to it first. Samples before ``seq`` stay as they were; the later ones are the
+        same as before unless a setting changes. ``seq`` must be within the block computed
+        last (at most :data:`BLOCK` samples back).
+        """
+        b = self._block
+        if isinstance(seq, bool) or not isinstance(seq, int | np.integer):
+            raise ValueError(f"seq: must be an integer, got {seq!r}")
+        if b is None or not b.k0 <= seq <= self._seq:
+            lo = "-" if b is None else b.k0
+            raise ValueError(f"seq: {seq} is not within the samples computed last ({lo}..)")
+        self._seq = int(seq)
+
     def run(self, n: int) -> SimResult:
         """The next ``n`` samples as arrays (same values as ``n`` calls of :meth:`step`)."""
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:

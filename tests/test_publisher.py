@@ -134,3 +134,54 @@ def test_status_once_per_period_and_nothing_after_close():
         n = len(statuses.messages)
         time.sleep(0.4)
         assert len(statuses.messages) == n
+
+
+class _Capture:
+    """A stand-in for the Zenoh publisher inside DevicePublisher: keeps what is put."""
+
+    def __init__(self) -> None:
+        self.put_payloads: list[bytes] = []
+
+    def put(self, payload: bytes) -> None:
+        self.put_payloads.append(bytes(payload))
+
+    def undeclare(self) -> None:
+        pass
+
+
+def test_encode_block_gives_the_payloads_publish_would_give():
+    """The simulator's block path and the per-sample path write the same bytes."""
+    rng = np.random.default_rng(2)
+    n, J = 7, 3
+    fields = {
+        "position": rng.normal(size=(n, J)),
+        "velocity": rng.normal(size=(n, J)),
+        "torque": rng.normal(size=(n, J)),
+        "normal_force": rng.uniform(0, 200, size=(n, J)),
+        "damping_ref": rng.uniform(0, 10, size=(n, J)),
+        "true_damping": rng.normal(size=(n, J)),
+        "saturated": rng.random(size=(n, J)) < 0.5,
+    }
+    stamps = [1_000 + k for k in range(n)]
+    with hub() as (_, ep), peer(ep) as s:
+        with DevicePublisher(s, "blk", joints=J, status_period=None, seq=40) as a, DevicePublisher(
+            s, "blk2", joints=J, status_period=None, seq=40, boot=None
+        ) as b:
+            b.boot = a.boot
+            b._encoder.boot = a.boot
+            a._pub, b._pub = _Capture(), _Capture()
+            payloads = a.encode_block(stamps, fields)
+            assert payloads is not None and a.seq == 40  # nothing published yet
+            for p in payloads:
+                a.put_encoded(p)
+            for k in range(n):
+                b.publish(**{f: v[k] for f, v in fields.items()}, stamp_ns=stamps[k])
+            assert a._pub.put_payloads == b._pub.put_payloads
+            assert a.seq == b.seq == 40 + n and a.counts["published"] == n
+            assert wire.decode_sample(payloads[3]).seq == 43
+            # anything unusual is left to publish(), which names the field
+            bad = {**fields, "velocity": fields["velocity"].copy()}
+            bad["velocity"][2, 1] = np.nan
+            assert a.encode_block(stamps, bad) is None
+            assert a.encode_block(stamps, {**fields, "torque": fields["torque"][:, :2]}) is None
+            assert a.encode_block(stamps, {"position": fields["position"]}) is None

@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+import sim as sim_module
 from estimator import EstimatorParams
 from tests.test_services_util import TIMEOUT, Watch, hub, peer, status_of
 from vdamp_dash import wire
@@ -42,6 +43,19 @@ def test_sim_and_estimator_sharing_one_session():
             assert all(
                 np.all(m.damping_ref == 5.0) for m in samples.messages if m.seq >= changed.seq
             )
+            # the sim computes samples ahead and rewinds for the change: what it published is
+            # what a rig given the same reference at the same sample makes
+            offline = sim_module.Rig(None, 2, 3, 500.0)
+            pre = offline.run(changed.seq)
+            offline.set_reference({"profile": "constant", "value": 5.0})
+            post = offline.run(later.seq + 1 - changed.seq)
+            got = {m.seq: m for m in samples.messages}
+            for k in range(max(0, changed.seq - 60), later.seq + 1):
+                if k in got:
+                    ref = pre if k < changed.seq else post
+                    i = k if k < changed.seq else k - changed.seq
+                    np.testing.assert_array_equal(got[k].torque, ref.torque[i])
+                    np.testing.assert_array_equal(got[k].position, ref.position[i])
             # refused: out of range (wire), a joint the rig does not have (sim); 5 is kept
             h.put(wire.reference_key("sim1"), b'{"profile": "constant", "value": 500}')
             h.put(wire.reference_key("sim1"), b'{"profile": "sine", "mean": 3, "amplitude": 1, '

@@ -209,6 +209,24 @@ def test_tick_equals_batch_with_live_changes():
     np.testing.assert_array_equal(a.seq, np.arange(a.seq.size))
 
 
+def test_rewind_recomputes_from_an_earlier_sample_as_if_never_run_ahead():
+    """A real-time loop runs the rig ahead, then a change must apply from an earlier sample."""
+    a, b = Rig(joints=2, seed=5), Rig(joints=2, seed=5)
+    a.run(120)
+    assert a.computed_ahead() == 80  # the rest of the first block of 200
+    a.run(30)  # ahead of where the change applies
+    a.rewind(137)
+    assert a.seq == 137
+    a.set_reference({"profile": "constant", "value": 6.0})
+    b.run(137)
+    b.set_reference({"profile": "constant", "value": 6.0})
+    _equal(a.run(400), b.run(400))
+    with pytest.raises(ValueError, match="seq: 10 is not within"):
+        a.rewind(10)  # that block is gone
+    with pytest.raises(ValueError, match="seq"):
+        Rig().rewind(0)
+
+
 def test_joints_are_independent_and_shapes_right():
     one = simulate(2.0, joints=1, seed=5)
     three = simulate(2.0, joints=3, seed=5)

@@ -49,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="initial damping reference: eq31 (the paper's eq. 31, default) or constant 3 N m s/rad",
     )
     parser.add_argument(
+        "--truth",
+        action="store_true",
+        help="the simulator also publishes its ground truth (true_velocity, true_torque, "
+        "true_damping, saturated) with each sample, for recordings; the page does not show it",
+    )
+    parser.add_argument(
         "--log-level", default="warning", choices=("debug", "info", "warning", "error")
     )
     add_web_arguments(parser)
@@ -110,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
                 rate=args.rate,
                 seed=args.seed,
                 reference=REFERENCES[args.reference],
+                truth=args.truth,
             )
             estimator = EstimatorService(session)
             with estimator, sim:

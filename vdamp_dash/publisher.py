@@ -302,6 +302,60 @@ class DevicePublisher:
         self._rate.tick()
         return seq
 
+    def encode_block(
+        self, stamps_ns: list[int], fields: Mapping[str, np.ndarray]
+    ) -> list[bytes] | None:
+        """The payloads of the next ``n`` samples, from ``seq`` on, without publishing them.
+
+        For a loop that computes its samples ahead (the simulator): ``fields`` maps sample
+        fields (``position``, ``velocity``, ``torque`` and any of ``normal_force``,
+        ``damping_ref``, ``true_velocity``, ``true_torque``, ``true_damping``, ``saturated``) to
+        arrays of shape (n, J), checked once for the whole block. Publish the payloads in order
+        with :meth:`put_encoded`; payloads not published (a live change made them stale) are
+        simply dropped and encoded again. None if a value needs :meth:`publish`'s per-sample
+        path (which names the offending field).
+        """
+        J, n = self.joints, len(stamps_ns)
+        names = [name for name in _VECTOR_NAMES if fields.get(name) is not None]
+        if not {"position", "velocity", "torque"} <= set(names):
+            return None
+        rows: list[list[Any]] = []
+        for name in names:
+            a = fields[name]
+            if type(a) is not np.ndarray or a.shape != (n, J) or a.dtype.kind != "f":
+                return None
+            lo, hi = _LIMITS[name]
+            if n and not (a.min() >= lo and a.max() <= hi):  # NaN fails both
+                return None
+            rows.append(a.tolist())
+        sat = fields.get("saturated")
+        if sat is not None:
+            if type(sat) is not np.ndarray or sat.shape != (n, J) or sat.dtype != np.bool_:
+                return None
+            names.append("saturated")
+            rows.append(sat.tolist())
+        seq0 = self._seq
+        if seq0 + n > wire.INT64_MAX or any(not 0 <= t <= wire.INT64_MAX for t in stamps_ns):
+            return None
+        encode, boot, v = wire.sample_payload, self.boot, wire.WIRE_VERSION
+        out = []
+        for i, stamp in enumerate(stamps_ns):
+            obj: dict[str, Any] = {"v": v, "seq": seq0 + i, "stamp_ns": stamp}
+            for name, values in zip(names, rows, strict=True):
+                obj[name] = values[i]
+            obj["boot"] = boot
+            out.append(encode(obj))
+        return out
+
+    def put_encoded(self, payload: bytes) -> int:
+        """Publish the next payload of :meth:`encode_block`; returns its ``seq``."""
+        seq = self._seq
+        self._seq = seq + 1
+        self._pub.put(payload)
+        self.counts["published"] += 1
+        self._rate.tick()
+        return seq
+
     def _encode(self, seq, stamp_ns, position, velocity, torque, normal_force, damping_ref, extra):
         J = self.joints
         given = {"position": position, "velocity": velocity, "torque": torque}

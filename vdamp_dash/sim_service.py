@@ -63,6 +63,22 @@ MAX_BEHIND = 1.0
 LATE_FRACTION = 0.5
 #: longest single sleep (s), so that a stop request is seen quickly at low rates
 _MAX_SLEEP = 0.05
+#: samples computed and encoded at a time, ahead of their deadlines
+LOOKAHEAD = 50
+
+
+def _sleep_until(deadline_ns: int, stop: threading.Event) -> bool:
+    """Sleep until ``time.monotonic_ns()`` reaches ``deadline_ns``; False if ``stop`` was set."""
+    while True:
+        wait = (deadline_ns - time.monotonic_ns()) / 1e9
+        if wait <= 0:
+            return True
+        if wait > _MAX_SLEEP:
+            if stop.wait(_MAX_SLEEP):
+                return False
+        else:
+            time.sleep(wait)
+            return True
 
 
 def excitation_key(device: str) -> str:
@@ -244,6 +260,10 @@ class SimService(BackgroundService):
             pub.publish_status()
 
     def _loop(self, pub: DevicePublisher, stop: threading.Event) -> None:
+        """Publish on absolute deadlines, computing and encoding up to :data:`LOOKAHEAD`
+        samples at a time (one numpy pass and one bounds check per block instead of per
+        sample). A live change rewinds the rig to the first sample not yet published, so it
+        still applies from the next sample."""
         rig, rate = self.rig, self.rate
         period_ns = 1e9 / rate
         late_ns = LATE_FRACTION * period_ns
@@ -252,49 +272,95 @@ class SimService(BackgroundService):
         t0 = time.monotonic_ns()
         wall0 = time.time_ns()
         k0 = rig.seq
+        ahead: list[bytes] = []  # payloads of samples next, ..., computed but not published
+        next_i = 0
         while not stop.is_set():
-            self._apply_pending(pub)
-            s = rig.step()
-            offset = round((s.seq - k0) * period_ns)
-            deadline = t0 + offset
+            if self._pending.qsize():
+                if next_i < len(ahead):
+                    rig.rewind(pub.seq)  # the samples computed ahead are computed again
+                ahead, next_i = [], 0
+                self._apply_pending(pub)
+            if next_i >= len(ahead):
+                ahead, next_i = self._compute_ahead(pub, t0, wall0, k0, period_ns, truth), 0
+                if not ahead:  # a value the fast path leaves to publish(): one sample
+                    offset = round((rig.seq - k0) * period_ns)
+                    if not _sleep_until(t0 + offset, stop):
+                        return
+                    self._publish_one(pub, wall0 + offset, truth)
+                    continue
+            seq = pub.seq
+            deadline = t0 + round((seq - k0) * period_ns)
             now = time.monotonic_ns()
             if now < deadline:
-                while True:
-                    wait = (deadline - now) / 1e9
-                    if wait > _MAX_SLEEP:
-                        if stop.wait(_MAX_SLEEP):
-                            return
-                    else:
-                        time.sleep(wait)
-                        break
-                    now = time.monotonic_ns()
+                if not _sleep_until(deadline, stop):
+                    return
+                if self._pending.qsize():
+                    continue  # apply it to this sample
+                now = time.monotonic_ns()
             elif now - deadline > behind_ns:
                 # Badly behind: skip the samples whose time has passed (the estimator sees a gap).
-                # s and the samples due before now are dropped; the next one is due after now.
-                skip = math.ceil((now - t0) / period_ns) - (s.seq - k0)
-                rig.run(skip - 1)
+                # This sample and the ones due before now are dropped; the next one is due after
+                # now.
+                skip = math.ceil((now - t0) / period_ns) - (seq - k0)
+                rig.rewind(seq)
+                rig.run(skip)
                 pub.skip(skip)
+                ahead, next_i = [], 0
                 self.counts["dropped"] += skip
                 log.warning("%.0f ms behind: skipped %d samples", (now - deadline) / 1e6, skip)
                 continue
             elif now - deadline > late_ns:
                 self.counts["late"] += 1
-            stamp = wall0 + offset
-            if truth:
-                pub.publish(
-                    s.position,
-                    s.velocity,
-                    s.torque,
-                    s.normal_force,
-                    s.damping_ref,
-                    stamp,
-                    true_velocity=s.true_velocity,
-                    true_torque=s.true_torque,
-                    true_damping=s.true_damping,
-                    saturated=s.saturated,
-                )
-            else:
-                pub.publish(s.position, s.velocity, s.torque, s.normal_force, s.damping_ref, stamp)
+            pub.put_encoded(ahead[next_i])
+            next_i += 1
+
+    def _compute_ahead(
+        self, pub: DevicePublisher, t0: int, wall0: int, k0: int, period_ns: float, truth: bool
+    ) -> list[bytes]:
+        """The payloads of the next samples, up to :data:`LOOKAHEAD` and within one rig block."""
+        rig = self.rig
+        n = min(LOOKAHEAD, rig.computed_ahead() or LOOKAHEAD)
+        seq0 = rig.seq
+        r = rig.run(n)
+        stamps = [wall0 + round((k - k0) * period_ns) for k in range(seq0, seq0 + n)]
+        fields = {
+            "position": r.position,
+            "velocity": r.velocity,
+            "torque": r.torque,
+            "normal_force": r.normal_force,
+            "damping_ref": r.damping_ref,
+        }
+        if truth:
+            fields.update(
+                true_velocity=r.true_velocity,
+                true_torque=r.true_torque,
+                true_damping=r.true_damping,
+                saturated=r.saturated,
+            )
+        payloads = pub.encode_block(stamps, fields)
+        if payloads is None:
+            rig.rewind(seq0)
+            return []
+        return payloads
+
+    def _publish_one(self, pub: DevicePublisher, stamp: int, truth: bool) -> None:
+        """One sample through :meth:`DevicePublisher.publish`, which names a bad value."""
+        s = self.rig.step()
+        if truth:
+            pub.publish(
+                s.position,
+                s.velocity,
+                s.torque,
+                s.normal_force,
+                s.damping_ref,
+                stamp,
+                true_velocity=s.true_velocity,
+                true_torque=s.true_torque,
+                true_damping=s.true_damping,
+                saturated=s.saturated,
+            )
+        else:
+            pub.publish(s.position, s.velocity, s.torque, s.normal_force, s.damping_ref, stamp)
 
     # -- in-process use ----------------------------------------------------------------------------
 

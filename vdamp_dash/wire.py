@@ -1288,6 +1288,23 @@ class _FastEstimate(msgspec.Struct, forbid_unknown_fields=True):
 _sample_decoder = msgspec.json.Decoder(_FastSample)
 _estimate_decoder = msgspec.json.Decoder(_FastEstimate)
 _FAST_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
+#: what the typed decoders raise for a payload they leave to the full decoder
+FAST_ERRORS = _FAST_ERRORS
+#: an optional field left out, in what the typed decoders return
+UNSET = _UNSET
+
+
+def fast_sample_decoder() -> msgspec.json.Decoder:
+    """The typed decoder behind :func:`read_sample` (for callers that batch): it returns a
+    struct with the sample's fields (optional ones :data:`UNSET` when left out), or raises one
+    of :data:`FAST_ERRORS`; lengths, ``boot`` encoding and payload size are the caller's to
+    check, as :func:`read_sample` does."""
+    return _sample_decoder
+
+
+def fast_estimate_decoder() -> msgspec.json.Decoder:
+    """The typed decoder behind :func:`read_estimate` (see :func:`fast_sample_decoder`)."""
+    return _estimate_decoder
 
 
 @dataclass

@@ -195,6 +195,52 @@ def _bounds(names: tuple[str, ...], limits: dict[str, tuple[float, float]]):
     return lo, hi
 
 
+def _typed_samples(payloads: list[Any]) -> SampleBlock | None:
+    """The usual batch (every payload plainly valid, one J) through the wire's typed msgspec
+    decoder, which checks types and bounds in C; None if any payload needs a closer look."""
+    decode = wire.fast_sample_decoder().decode
+    rows = []
+    try:
+        for p in payloads:
+            if len(p) > wire.MAX_PAYLOAD_BYTES:
+                return None
+            rows.append(decode(p))
+    except (*wire.FAST_ERRORS, TypeError):
+        return None
+    J = len(rows[0].position)
+    cols: dict[str, list[Any]] = {c: [] for c in SAMPLE_COLUMNS}
+    unset = wire.UNSET
+    for r in rows:
+        for c in SAMPLE_COLUMNS:
+            v = getattr(r, c)
+            if v is unset:
+                v = None
+            elif len(v) != J:
+                return None
+            cols[c].append(v)
+        for extra in (r.true_velocity, r.true_torque, r.true_damping, r.saturated):
+            if extra is not unset and len(extra) != J:
+                return None
+        if r.boot is not unset:
+            try:
+                r.boot.encode("utf-8")
+            except UnicodeEncodeError:
+                return None
+    n = len(rows)
+    fields: dict[str, FloatArray] = {}
+    for c, values in cols.items():
+        if all(v is None for v in values):
+            fields[c] = np.full((n, J), np.nan)
+        elif any(v is None for v in values):
+            nan = [math.nan] * J
+            fields[c] = np.array([nan if v is None else v for v in values], dtype=np.float64)
+        else:
+            fields[c] = np.array(values, dtype=np.float64)
+    seq = np.fromiter((r.seq for r in rows), np.int64, n)
+    stamp = np.fromiter((r.stamp_ns for r in rows), np.int64, n)
+    return SampleBlock(seq, stamp, fields)
+
+
 def decode_samples(payloads: list[Any]) -> tuple[list[SampleBlock], list[str]]:
     """Decode sample payloads of one device.
 
@@ -206,6 +252,10 @@ def decode_samples(payloads: list[Any]) -> tuple[list[SampleBlock], list[str]]:
     errors : list of str
         The wire module's error of every payload rejected.
     """
+    if payloads:
+        block = _typed_samples(payloads)
+        if block is not None:
+            return [block], []
     errors: list[str] = []
     out: list[tuple[int, int, int, dict[str, FloatArray]]] = []  # index, seq, stamp, fields
     groups: dict[tuple[int, tuple[str, ...]], list[tuple[int, Any, list[list[Any]]]]] = {}
@@ -284,11 +334,52 @@ def _sample_blocks(rows: list[tuple[int, int, int, dict[str, FloatArray]]]) -> l
     return blocks
 
 
+def _typed_estimates(payloads: list[Any]) -> EstimateBlock | None:
+    """The usual batch of estimates through the wire's typed decoder (see
+    :func:`_typed_samples`)."""
+    decode = wire.fast_estimate_decoder().decode
+    rows = []
+    try:
+        for p in payloads:
+            if len(p) > wire.MAX_PAYLOAD_BYTES:
+                return None
+            rows.append(decode(p))
+    except (*wire.FAST_ERRORS, TypeError):
+        return None
+    J, order = len(rows[0].damping), len(rows[0].weights[0])
+    for r in rows:
+        if not (
+            len(r.damping) == J
+            and len(r.torque_est) == J
+            and len(r.forgetting) == J
+            and len(r.damping_std) == J
+            and len(r.updated) == J
+            and len(r.weights) == J
+            and (r.error is wire.UNSET or len(r.error) == J)
+            and all(len(w) == order for w in r.weights)
+            and min(r.forgetting) > 0.0
+        ):
+            return None
+    n = len(rows)
+    fields = {
+        c: np.array([getattr(r, c) for r in rows], dtype=np.float64) for c in ESTIMATE_COLUMNS
+    }
+    weights = np.array([r.weights for r in rows], dtype=np.float64)
+    seq = np.fromiter((r.seq for r in rows), np.int64, n)
+    stamp = np.fromiter((r.stamp_ns for r in rows), np.int64, n)
+    rev = np.fromiter((r.config_rev for r in rows), np.int64, n)
+    return EstimateBlock(seq, stamp, rev, fields, weights)
+
+
 def decode_estimates(payloads: list[Any]) -> tuple[list[EstimateBlock], list[str]]:
     """Decode estimate payloads of one device (see :func:`decode_samples`).
 
     Blocks are runs of consecutive estimates with the same number of joints and order.
     """
+    if payloads:
+        block = _typed_estimates(payloads)
+        if block is not None:
+            return [block], []
     errors: list[str] = []
     out: list[tuple[int, int, int, int, dict[str, FloatArray], FloatArray]] = []
     groups: dict[tuple, list[tuple[int, Any, list[list[Any]], list[Any]]]] = {}
