@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -101,13 +102,21 @@ def type_number(page, label: str, value: float) -> None:
 
 
 def choose(page, label: str, option: str) -> None:
-    """Pick ``option`` in the dropdown ``label``."""
+    """Pick ``option`` in the dropdown ``label`` (again if a forced click on the opening list
+    was lost on a page too busy to take it), until the page shows it."""
     box = row(page, label).locator("input[role=combobox]")
     box.wait_for(state="visible")
-    box.click(force=True)
-    item = page.locator("[role=option]", has_text=option).first
-    item.wait_for(state="visible")
-    item.click(force=True)
+    for _ in range(3):
+        box.click(force=True)
+        item = page.locator("[role=option]", has_text=option).first
+        item.wait_for(state="visible")
+        item.click(force=True)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            if box.input_value() == option:
+                return
+            time.sleep(0.1)
+    raise AssertionError(f"the page did not take {option!r} in {label!r}")
 
 
 def chart_hashes(page) -> list[str]:
@@ -163,8 +172,12 @@ def test_estimator_parameter_from_the_page_is_adopted(page, on_wire):
     rev = on_wire.config_rev()
     thumb = row(page, "λ_min").locator("[role=slider]")
     thumb.focus()
-    for _ in range(20):  # a slider moved with the keyboard: 20 steps of 0.001
-        thumb.press("ArrowLeft")
+    for _ in range(80):  # a slider moved with the keyboard, 0.001 a step, to 0.93
+        shown = float(number_box(page, "λ_min").input_value())
+        if abs(shown - 0.93) < 5e-4:
+            break
+        thumb.press("ArrowLeft" if shown > 0.93 else "ArrowRight")
+        time.sleep(0.05)  # a busy page may take a key late, or drop it
     wait_until(
         lambda: on_wire.estimator_param("lambda_min") == pytest.approx(0.93),
         60,

@@ -103,8 +103,9 @@ def build_scene(server: viser.ViserServer, model_dir: Path = MODEL_DIR) -> VpdaS
 
     The scene is kept cheap to render (an ambient and one directional light instead of viser's
     default rig, no environment map, no shadows, no floor grid): a browser without a GPU
-    renders WebGL in software, and viser handles incoming messages, chart updates included, in
-    its 3D render loop, so a costly scene slows the charts down with it.
+    renders WebGL in software. (The dashboard sends the scene's updates apart from the chart
+    data, which the page then applies without waiting for a 3D frame; see
+    ``Dashboard._refresh_loop``.)
     """
     scene = server.scene
     scene.set_up_direction("+z")
