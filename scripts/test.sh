@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Install everything the tests need (Debian's chromium for the browser tests, the package with its
-# test extras) and run the test suite. Used by the README and by .ci/run.
+# Install everything the tests need (Debian's chromium for the browser tests, Node.js and the
+# TypeScript MCAP libraries for the second MCAP reader, the package with its test extras) and run
+# the test suite. Used by the README and by .ci/run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v chromium >/dev/null 2>&1; then
@@ -10,5 +11,13 @@ if ! command -v chromium >/dev/null 2>&1; then
     sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
   fi
 fi
+if ! command -v npm >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ]; then
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nodejs npm >/dev/null
+  else
+    sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nodejs npm >/dev/null
+  fi
+fi
+(cd tests/js && npm install --no-audit --no-fund --silent)
 python3 -m pip install -q -e ".[test]"
 python3 -m pytest "$@"

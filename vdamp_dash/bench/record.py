@@ -58,8 +58,8 @@ POOL = 2000  # distinct payloads the publisher cycles through: 2 s, four 0.5 s c
 
 def _bodies(joints: int, count: int = POOL, rate: float = 1000.0, seed: int = 0):
     """``count`` samples and estimates of J joints (the fields after ``seq`` and ``stamp_ns``):
-    smooth signals with sensor noise, written as the services write them (12 significant
-    digits), so the compression is that of a real session."""
+    smooth signals with sensor noise, written by the services' own encoders (shortest-exact
+    floats), so the compression is that of a real session."""
     rng = np.random.default_rng(seed)
     t = np.arange(count)[:, None] / rate
     f = rng.uniform(0.2, 1.5, joints)
@@ -75,21 +75,25 @@ def _bodies(joints: int, count: int = POOL, rate: float = 1000.0, seed: int = 0)
     std = np.abs(rng.normal(0.01, 0.002, vel.shape))
     err = rng.normal(0, 0.02, vel.shape)
 
-    vec = "[" + ",".join(["%.12g"] * joints) + "]"
-    w = "[" + ",".join(["[%.12g,%.12g]"] * joints) + "]"
-    up = "[" + ",".join(["true"] * joints) + "]"
-    s_fmt = f'"position":{vec},"velocity":{vec},"torque":{vec},"normal_force":{vec},"damping_ref":{vec}}}'
-    e_fmt = (
-        f'"damping":{vec},"torque_est":{vec},"forgetting":{vec},"weights":{w},'
-        f'"damping_std":{vec},"updated":{up},"config_rev":0,"error":{vec}}}'
-    )
+    from vdamp_dash import wire
+
     samples, estimates = [], []
+    up = [True] * joints
     for k in range(count):
-        samples.append((s_fmt % (*pos[k], *vel[k], *tau[k], *force[k], *ref[k])).encode())
-        weights = np.column_stack([d[k], w2[k]]).ravel()
-        estimates.append(
-            (e_fmt % (*d[k], *(tau[k] + err[k]), *lam[k], *weights, *std[k], *err[k])).encode()
-        )
+        sample = {
+            "position": pos[k].tolist(),
+            "velocity": vel[k].tolist(),
+            "torque": tau[k].tolist(),
+            "normal_force": force[k].tolist(),
+            "damping_ref": ref[k].tolist(),
+        }
+        samples.append(wire.sample_payload(sample)[1:])  # the fields after '{'
+        weights = np.column_stack([d[k], w2[k]]).tolist()
+        est = wire.estimate_payload(
+            0, 0, d[k].tolist(), (tau[k] + err[k]).tolist(), lam[k].tolist(), weights,
+            std[k].tolist(), up, 0, err[k].tolist(),
+        )  # fmt: skip
+        estimates.append(est[est.index(b',"damping"') + 1 :])
     return samples, estimates
 
 
