@@ -165,16 +165,6 @@ class SeqTracker:
         return verdict, missing
 
 
-def boot_of(extra: Mapping[str, Any]) -> str | None:
-    """The ``boot`` id of a sample's extra fields (a string or an integer), else None."""
-    boot = extra.get("boot")
-    if isinstance(boot, str):
-        return boot
-    if isinstance(boot, int) and not isinstance(boot, bool):
-        return str(boot)
-    return None
-
-
 # --------------------------------------------------------------------------------------------
 # Logging without flooding
 # --------------------------------------------------------------------------------------------
