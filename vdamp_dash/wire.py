@@ -1362,6 +1362,16 @@ def _boot_of(extra: Mapping[str, Any]) -> str | None:
     return None
 
 
+def _typed(decoder: msgspec.json.Decoder, data: Any) -> Any:
+    """The struct of a typed decoder, or None: the payload needs the full decoder."""
+    if type(data) is not bytes or len(data) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        return decoder.decode(data)
+    except _FAST_ERRORS:
+        return None
+
+
 def read_sample(payload: Any) -> SampleFields:
     """Decode a sample payload with exactly :func:`decode_sample`'s verdict, fast.
 
@@ -1371,37 +1381,34 @@ def read_sample(payload: Any) -> SampleFields:
         Whenever :func:`decode_sample` would, with its message.
     """
     data = _bytes_of(payload)
-    if type(data) is bytes and len(data) <= MAX_PAYLOAD_BYTES:
-        try:
-            s = _sample_decoder.decode(data)
-        except _FAST_ERRORS:
-            s = None
-        if s is not None:
-            j = len(s.position)
-            ok = len(s.velocity) == j and len(s.torque) == j
-            opt = [
-                s.normal_force,
-                s.damping_ref,
-                s.true_velocity,
-                s.true_torque,
-                s.true_damping,
-                s.saturated,
-            ]
-            for i, x in enumerate(opt):
-                if x is _UNSET:
-                    opt[i] = None
-                elif len(x) != j:
-                    ok = False
-            boot = s.boot
-            if boot is _UNSET:
-                boot = None
-            elif ok:
-                try:
-                    boot.encode("utf-8")
-                except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
-                    ok = False
-            if ok:
-                return SampleFields(s.seq, s.stamp_ns, s.position, s.velocity, s.torque, *opt, boot)
+    s = _typed(_sample_decoder, data)
+    if s is not None:
+        # the struct's lengths and boot, as the full decoder checks them
+        j = len(s.position)
+        ok = len(s.velocity) == j and len(s.torque) == j
+        opt = [
+            s.normal_force,
+            s.damping_ref,
+            s.true_velocity,
+            s.true_torque,
+            s.true_damping,
+            s.saturated,
+        ]
+        for i, x in enumerate(opt):
+            if x is _UNSET:
+                opt[i] = None
+            elif len(x) != j:
+                ok = False
+        boot = s.boot
+        if boot is _UNSET:
+            boot = None
+        elif ok:
+            try:
+                boot.encode("utf-8")
+            except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
+                ok = False
+        if ok:
+            return SampleFields(s.seq, s.stamp_ns, s.position, s.velocity, s.torque, *opt, boot)
     m = decode_sample(data)
     return SampleFields(
         m.seq,
@@ -1422,33 +1429,29 @@ def read_sample(payload: Any) -> SampleFields:
 def read_estimate(payload: Any) -> EstimateFields:
     """Decode an estimate payload with exactly :func:`decode_estimate`'s verdict, fast."""
     data = _bytes_of(payload)
-    if type(data) is bytes and len(data) <= MAX_PAYLOAD_BYTES:
-        try:
-            e = _estimate_decoder.decode(data)
-        except _FAST_ERRORS:
-            e = None
-        if e is not None:
-            j = len(e.damping)
-            n = len(e.weights[0])
-            ok = all(
-                len(x) == j
-                for x in (e.torque_est, e.forgetting, e.weights, e.damping_std, e.updated)
+    e = _typed(_estimate_decoder, data)
+    if e is not None:
+        # the struct's lengths, as the full decoder checks them
+        j = len(e.damping)
+        n = len(e.weights[0])
+        ok = all(
+            len(x) == j for x in (e.torque_est, e.forgetting, e.weights, e.damping_std, e.updated)
+        )
+        ok = ok and all(len(row) == n for row in e.weights) and min(e.forgetting) > 0.0
+        ok = ok and (e.error is _UNSET or len(e.error) == j)
+        if ok:
+            return EstimateFields(
+                e.seq,
+                e.stamp_ns,
+                e.damping,
+                e.torque_est,
+                e.forgetting,
+                e.weights,
+                e.damping_std,
+                e.updated,
+                e.config_rev,
+                None if e.error is _UNSET else e.error,
             )
-            ok = ok and all(len(row) == n for row in e.weights) and min(e.forgetting) > 0.0
-            ok = ok and (e.error is _UNSET or len(e.error) == j)
-            if ok:
-                return EstimateFields(
-                    e.seq,
-                    e.stamp_ns,
-                    e.damping,
-                    e.torque_est,
-                    e.forgetting,
-                    e.weights,
-                    e.damping_std,
-                    e.updated,
-                    e.config_rev,
-                    None if e.error is _UNSET else e.error,
-                )
     m = decode_estimate(data)
     return EstimateFields(
         m.seq,

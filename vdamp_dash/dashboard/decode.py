@@ -195,17 +195,25 @@ def _bounds(names: tuple[str, ...], limits: dict[str, tuple[float, float]]):
     return lo, hi
 
 
-def _typed_samples(payloads: list[Any]) -> SampleBlock | None:
-    """The usual batch (every payload plainly valid, one J) through the wire's typed msgspec
-    decoder, which checks types and bounds in C; None if any payload needs a closer look."""
-    decode = wire.fast_sample_decoder().decode
+def _typed_rows(decoder: Any, payloads: list[Any]) -> list[Any] | None:
+    """Every payload through a typed decoder of the wire, or None at the first it leaves to the
+    full decoder."""
     rows = []
     try:
         for p in payloads:
             if len(p) > wire.MAX_PAYLOAD_BYTES:
                 return None
-            rows.append(decode(p))
+            rows.append(decoder.decode(p))
     except (*wire.FAST_ERRORS, TypeError):
+        return None
+    return rows
+
+
+def _typed_samples(payloads: list[Any]) -> SampleBlock | None:
+    """The usual batch (every payload plainly valid, one J) through the wire's typed msgspec
+    decoder, which checks types and bounds in C; None if any payload needs a closer look."""
+    rows = _typed_rows(wire.fast_sample_decoder(), payloads)
+    if rows is None:
         return None
     J = len(rows[0].position)
     cols: dict[str, list[Any]] = {c: [] for c in SAMPLE_COLUMNS}
@@ -337,14 +345,8 @@ def _sample_blocks(rows: list[tuple[int, int, int, dict[str, FloatArray]]]) -> l
 def _typed_estimates(payloads: list[Any]) -> EstimateBlock | None:
     """The usual batch of estimates through the wire's typed decoder (see
     :func:`_typed_samples`)."""
-    decode = wire.fast_estimate_decoder().decode
-    rows = []
-    try:
-        for p in payloads:
-            if len(p) > wire.MAX_PAYLOAD_BYTES:
-                return None
-            rows.append(decode(p))
-    except (*wire.FAST_ERRORS, TypeError):
+    rows = _typed_rows(wire.fast_estimate_decoder(), payloads)
+    if rows is None:
         return None
     J, order = len(rows[0].damping), len(rows[0].weights[0])
     for r in rows:
