@@ -281,7 +281,7 @@ class SimService(BackgroundService):
                 ahead, next_i = [], 0
                 self._apply_pending(pub)
             if next_i >= len(ahead):
-                ahead, next_i = self._compute_ahead(pub, t0, wall0, k0, period_ns, truth), 0
+                ahead, next_i = self._compute_ahead(pub, wall0, k0, period_ns, truth), 0
                 if not ahead:  # a value the fast path leaves to publish(): one sample
                     offset = round((rig.seq - k0) * period_ns)
                     if not _sleep_until(t0 + offset, stop):
@@ -315,7 +315,7 @@ class SimService(BackgroundService):
             next_i += 1
 
     def _compute_ahead(
-        self, pub: DevicePublisher, t0: int, wall0: int, k0: int, period_ns: float, truth: bool
+        self, pub: DevicePublisher, wall0: int, k0: int, period_ns: float, truth: bool
     ) -> list[bytes]:
         """The payloads of the next samples, up to :data:`LOOKAHEAD` and within one rig block."""
         rig = self.rig
