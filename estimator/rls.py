@@ -98,9 +98,12 @@ BoolArray = npt.NDArray[np.bool_]
 _SIGMA_FLOOR = 1e-300
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Estimate:
     """What the estimator says about one sample (shape (J,)) or a block (shape (T, J)).
+
+    Not frozen: made once per sample at 1 kHz, and a frozen dataclass costs four times as much
+    to make (its ``__init__`` goes through ``object.__setattr__``). Treat it as read-only.
 
     Attributes
     ----------
@@ -148,38 +151,43 @@ class EstimatorState:
 _STATE_FIELDS = ("weights", "covariance", "sigma", "last_v")
 
 
+#: the order of the kernel's parameter array (``DampingEstimator._kernel_params``)
+_KERNEL_PARAMS = (
+    "robust",
+    "lambda_min",
+    "lambda_c",
+    "rho",
+    "delta",
+    "v_hold",
+    "p_max",
+    "outlier",
+    "v_max",
+    "tau_max",
+)
+
+
 @numba.njit(cache=True, nogil=True)
-def _rls_block(  # noqa: PLR0913 - a kernel: flat arguments are what numba compiles fast
-    vel,
-    tau,
-    w,
-    P,
-    sigma,
-    last_v,
-    robust,
-    lambda_min,
-    lambda_c,
-    rho,
-    delta,
-    v_hold,
-    p_max,
-    outlier,
-    v_max,
-    tau_max,
-    out_d,
-    out_t,
-    out_w,
-    out_l,
-    out_e,
-    out_s,
-    out_u,
-):
-    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v)."""
+def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
+    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v).
+
+    ``prm`` holds the parameters in the order of :data:`_KERNEL_PARAMS` (``robust`` as 1.0 or
+    0.0); the outputs go to ``out`` (5, T, J: damping, torque_est, forgetting, error,
+    damping_std), ``out_w`` (T, J, n) and ``out_u`` (T, J). Few arguments, because each one
+    costs the call about 0.15 µs, more than the recursion of one sample and joint.
+
+    Returns whether the state is finite afterwards (every number of w, P and sigma), and the
+    largest magnitude among the outputs (inf if one of them is not finite)."""
+    robust = prm[0] != 0.0
+    lambda_min, lambda_c, rho, delta, v_hold = prm[1], prm[2], prm[3], prm[4], prm[5]
+    p_max, outlier, v_max, tau_max = prm[6], prm[7], prm[8], prm[9]
+    out_d, out_t, out_l, out_e, out_s = out[0], out[1], out[2], out[3], out[4]
     T, J = vel.shape
     n = w.shape[1]
     v = np.empty(n)
     vp = np.empty(n)
     pv = np.empty(n)
+    peak = 0.0  # the largest |output| (damping, torque_est, weights, error, damping_std)
+    outputs = 0.0  # their sum (with the forgetting factors): not finite if one of them is not
     for i in range(T):
         for j in range(J):
             x = vel[i, j]
@@ -266,6 +274,9 @@ def _rls_block(  # noqa: PLR0913 - a kernel: flat arguments are what numba compi
                 d += vp[q] * w[j, q]
                 t_est += v[q] * w[j, q]
                 out_w[i, j, q] = w[j, q]
+                a_w = abs(w[j, q])
+                if a_w > peak:
+                    peak = a_w
             quad = 0.0
             for a in range(n):
                 acc = 0.0
@@ -273,12 +284,29 @@ def _rls_block(  # noqa: PLR0913 - a kernel: flat arguments are what numba compi
                     acc += P[j, a, b] * vp[b]
                 quad += vp[a] * acc
             s2 = (1.0 - lambda_c) * sigma[j]
+            e_out = eps if np.isfinite(y) else 0.0
+            s_out = np.sqrt(s2 * quad) if quad > 0.0 else 0.0
             out_d[i, j] = d
             out_t[i, j] = t_est
             out_l[i, j] = lam
-            out_e[i, j] = eps if np.isfinite(y) else 0.0
-            out_s[i, j] = np.sqrt(s2 * quad) if quad > 0.0 else 0.0
+            out_e[i, j] = e_out
+            out_s[i, j] = s_out
             out_u[i, j] = use and not hold
+            outputs += d + t_est + lam + e_out + s_out
+            for a_o in (abs(d), abs(t_est), abs(e_out), s_out):
+                if a_o > peak:
+                    peak = a_o
+    if not np.isfinite(outputs):
+        peak = np.inf  # (a NaN fails every comparison: a max() would lose it)
+    # NaN and inf propagate through the recursion, so the final state tells whether any did.
+    total = 0.0
+    for j in range(J):
+        total += sigma[j]
+        for a in range(n):
+            total += w[j, a]
+            for b in range(n):
+                total += P[j, a, b]
+    return np.isfinite(total), peak
 
 
 class DampingEstimator:
@@ -306,7 +334,7 @@ class DampingEstimator:
             raise ValueError("params: must be an EstimatorParams")
         self.joints = int(joints)
         #: (params, the kernel's parameter arguments), recomputed when the params change
-        self._kernel_params: tuple[EstimatorParams | None, tuple] = (None, ())
+        self._kernel_params: tuple[EstimatorParams | None, FloatArray] = (None, np.empty(0))
         self.reset()
 
     # -- state -------------------------------------------------------------------------------
@@ -336,10 +364,19 @@ class DampingEstimator:
         self._P = np.tile(np.eye(n) * p.p0, (J, 1, 1))
         self._sigma = np.full(J, p.sigma0, dtype=np.float64)
         self._last_v = np.zeros(J, dtype=np.float64)
+        #: whether w, P and sigma are all finite; None: not known (state_is_finite computes it)
+        self._finite: bool | None = None
+        #: the largest magnitude among the outputs of the last update or run (damping,
+        #: torque_est, weights, error, damping_std), inf if one was not finite; a service
+        #: bounding what it publishes can skip its own checks when this is within its bound
+        self.last_peak = math.inf
 
     def state_is_finite(self) -> bool:
-        """True if every number of w, P and sigma is finite (cheap: no copies)."""
-        return math.isfinite(self._w.sum() + self._P.sum() + self._sigma.sum())
+        """True if every number of w, P and sigma is finite (known from the last run: free)."""
+        finite = self._finite
+        if finite is None:
+            finite = self._finite = math.isfinite(self._w.sum() + self._P.sum() + self._sigma.sum())
+        return finite
 
     def get_state(self) -> EstimatorState:
         """A copy of the state (w, P, sigma, last velocity)."""
@@ -374,6 +411,7 @@ class DampingEstimator:
             raise ValueError("sigma: must be > 0")
         self._w, self._P = new["weights"], new["covariance"]
         self._sigma, self._last_v = new["sigma"], new["last_v"]
+        self._finite = True
 
     def set_params(self, params: EstimatorParams | None = None, **changes: object) -> bool:
         """Change parameters live; returns True if the state had to be reset.
@@ -405,11 +443,10 @@ class DampingEstimator:
         ) or (J == 1 and tv is float and tt is float):
             # the per-sample path of the services (1 kHz): no reshaping, no shape checks beyond
             # the lengths; a value that is not a number still raises in the assignment
-            vel, tau = np.empty((1, J)), np.empty((1, J))
-            vel[0], tau[0] = velocity, torque
-            if vel.shape == (1, J) and vel.dtype == np.float64:
-                d, t, w, lam, e, sd, u = self._run(vel, tau)
-                return Estimate(d[0], t[0], w[0], lam[0], e[0], sd[0], u[0])
+            vt = np.empty((2, 1, J))
+            vt[0, 0], vt[1, 0] = velocity, torque
+            d, t, w, lam, e, sd, u = self._run(vt[0], vt[1])
+            return Estimate(d[0], t[0], w[0], lam[0], e[0], sd[0], u[0])
         vel = np.asarray(velocity, dtype=np.float64).reshape(1, -1)
         tau = np.asarray(torque, dtype=np.float64).reshape(1, -1)
         self._check_block(vel, tau)
@@ -445,29 +482,23 @@ class DampingEstimator:
     def _run(self, vel: FloatArray, tau: FloatArray) -> tuple[np.ndarray, ...]:
         p = self._params
         if self._kernel_params[0] is not p:
-            self._kernel_params = (
-                p,
-                (p.variant == "robust", p.lambda_min, p.lambda_c, p.rho, p.delta, p.v_hold)
-                + (p.p_max, p.outlier, p.v_max, p.tau_max),
-            )
+            prm = [float(getattr(p, name)) for name in _KERNEL_PARAMS[1:]]
+            robust = 1.0 if p.variant == "robust" else 0.0
+            self._kernel_params = (p, np.array([robust, *prm], dtype=np.float64))
         T, J = vel.shape
         out_w = np.empty((T, J, p.order))
         out = np.empty((5, T, J))  # damping, torque_est, forgetting, error, std
         out_u = np.empty((T, J), dtype=np.bool_)
-        _rls_block(
+        self._finite, self.last_peak = _rls_block(
             vel if vel.flags.c_contiguous else np.ascontiguousarray(vel),
             tau if tau.flags.c_contiguous else np.ascontiguousarray(tau),
             self._w,
             self._P,
             self._sigma,
             self._last_v,
-            *self._kernel_params[1],
-            out[0],
-            out[1],
+            self._kernel_params[1],
+            out,
             out_w,
-            out[2],
-            out[3],
-            out[4],
             out_u,
         )
         return out[0], out[1], out_w, out[2], out[3], out[4], out_u
