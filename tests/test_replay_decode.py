@@ -7,6 +7,7 @@ same numbers; the estimate encoder must write what the wire decodes to the same 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -195,3 +196,39 @@ def test_encoded_estimates_decode_to_the_estimator_output(variant):
         )
         assert e == w
         assert json.loads(p) == json.loads(w.to_json())
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    joints=st.integers(1, 4),
+    order=st.integers(1, 4),
+    scale=st.sampled_from([1e-9, 1e-3, 1.0, 1e6, 1e15]),
+    seed=st.integers(0, 2**16),
+)
+def test_block_payloads_are_the_bytes_the_service_publishes(joints, order, scale, seed):
+    """A re-estimate equals the recorded estimate byte for byte only if the block encoder
+    (orjson, one call per field) writes what the service's per-sample encoder writes,
+    clipping and all."""
+    from estimator.rls import Estimate
+    from vdamp_dash.estimator_service import encode_estimate
+
+    rng = np.random.default_rng(seed)
+    T = 40
+    out = Estimate(
+        damping=rng.normal(0, scale, (T, joints)),
+        torque_est=rng.normal(0, scale, (T, joints)),
+        weights=rng.normal(0, scale, (T, joints, order)),
+        forgetting=rng.choice([0.5, 0.97, 1.0], (T, joints)),
+        error=rng.normal(0, scale, (T, joints)),
+        damping_std=np.abs(rng.normal(0, scale, (T, joints))),
+        updated=rng.random((T, joints)) < 0.5,
+    )
+    out.damping[3, 0] = np.nan  # rows with a non-finite number are not published
+    out.error[5, -1] = -np.inf
+    seq = rng.integers(0, 2**62, T).tolist()
+    stamps = rng.integers(0, 2**62, T).tolist()
+    block = mcap_estimate.encode_estimates(seq, stamps, out, 11)
+    for k in range(T):
+        row = Estimate(**{f.name: getattr(out, f.name)[k] for f in dataclasses.fields(out)})
+        assert block[k] == encode_estimate(seq[k], stamps[k], row, 11), k
+    assert block[3] is None and block[5] is None

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from estimator import DampingEstimator, EstimatorParams
@@ -176,6 +176,15 @@ def test_sample_encoder_catches_nan_wherever_min_and_max_would_skip_it(where):
     assert SampleEncoder(3).encode(0, 0, {**given_, "velocity": np.ones(3)}) is not None
 
 
+def _listed_payload(seq, stamp_ns, out, rev):
+    """wire.estimate_payload, msgspec from lists: the encoder the payloads must equal."""
+    lists = [
+        getattr(out, name).tolist()
+        for name in ("damping", "torque_est", "forgetting", "weights", "damping_std", "updated")
+    ]
+    return wire.estimate_payload(seq, stamp_ns, *lists, rev, out.error.tolist())
+
+
 def test_estimate_encoder_matches_the_wire_estimate():
     est = DampingEstimator(EstimatorParams(order=3), joints=4)
     rng = np.random.default_rng(1)
@@ -200,6 +209,59 @@ def test_estimate_encoder_matches_the_wire_estimate():
     for name in ("damping", "torque_est", "forgetting", "weights", "damping_std", "error"):
         np.testing.assert_array_equal(getattr(e, name), getattr(ref, name))  # shortest-exact
     np.testing.assert_array_equal(e.updated, ref.updated)
+    # the bytes of the wire's list encoder (which the re-estimator writes), whether or not the
+    # estimator's peak is given
+    assert payload == _listed_payload(42, 99, out, 3)
+    assert encode_estimate(42, 99, out, 3, est.last_peak) == payload
+    assert 0 < est.last_peak < wire.LIMIT_ESTIMATE
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    values=st.lists(
+        st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=9, max_size=9
+    ),
+    exponent=st.integers(-30, 30),
+)
+def test_estimate_encoder_writes_any_number_as_the_wire_module(values, exponent):
+    """Shortest-exact floats in every notation (1e-07, 1e+22, ...), and the bound."""
+    from estimator.rls import Estimate
+
+    x = np.array(values) * 10.0**exponent
+    assume(np.isfinite(x).all())
+    out = Estimate(
+        damping=x[0:1],
+        torque_est=x[1:2],
+        weights=x[2:5].reshape(1, 3),
+        forgetting=np.array([0.97]),
+        error=x[5:6],
+        damping_std=np.abs(x[6:7]),
+        updated=np.array([True]),
+    )
+    payload = encode_estimate(7, 8, out, 1)
+    E = wire.LIMIT_ESTIMATE
+    ref = wire.Estimate(
+        seq=7,
+        stamp_ns=8,
+        damping=np.clip(out.damping, -E, E),
+        torque_est=np.clip(out.torque_est, -E, E),
+        forgetting=out.forgetting,
+        weights=np.clip(out.weights, -E, E),
+        damping_std=np.clip(out.damping_std, 0, E),
+        updated=out.updated,
+        config_rev=1,
+        error=np.clip(out.error, -E, E),
+    )
+    assert payload == _listed_payload(7, 8, ref, 1)
+    assert wire.decode_estimate(payload).to_json() == ref.to_json()
+
+
+def test_estimate_encoder_refuses_non_finite_numbers():
+    est = DampingEstimator(EstimatorParams(variant="paper"), joints=2)
+    out = est.update([0.5, float("nan")], [1.0, 1.0])
+    assert est.last_peak == math.inf and not est.state_is_finite()
+    assert encode_estimate(1, 2, out, 0, est.last_peak) is None
+    assert encode_estimate(1, 2, out, 0) is None
 
 
 @st.composite

@@ -32,6 +32,7 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from estimator import DampingEstimator, EstimatorParams
@@ -178,7 +179,7 @@ class DeviceEstimator:
                 self.last_seq,
             )
         out = est.update(sample.velocity, sample.torque)
-        payload = encode_estimate(sample.seq, sample.stamp_ns, out, self.config_rev)
+        payload = encode_estimate(sample.seq, sample.stamp_ns, out, self.config_rev, est.last_peak)
         if payload is None or not est.state_is_finite():
             counts["diverged"] += 1
             est.reset()
@@ -279,36 +280,28 @@ class DeviceEstimator:
         )
 
 
-def encode_estimate(seq: int, stamp_ns: int, out: Any, config_rev: int) -> bytes | None:
+def encode_estimate(
+    seq: int, stamp_ns: int, out: Any, config_rev: int, peak: float | None = None
+) -> bytes | None:
     """The payload of an :class:`estimator.Estimate` of one sample (arrays of shape (J,)).
 
-    Floats are written shortest-exact (:func:`vdamp_dash.wire.estimate_payload`, the numbers of
-    :meth:`vdamp_dash.wire.Estimate.to_json`); numbers beyond ``wire.LIMIT_ESTIMATE`` are
-    written as that bound (a diverging paper-variant estimator shows ``1e12``). None if a number
-    is not finite (the estimator diverged): the encoder writes those as ``null``.
+    Floats are written shortest-exact (:func:`vdamp_dash.wire.estimate_payload_arrays`, the
+    numbers of :meth:`vdamp_dash.wire.Estimate.to_json`); numbers beyond
+    ``wire.LIMIT_ESTIMATE`` are written as that bound (a diverging paper-variant estimator
+    shows ``1e12``). None if a number is not finite (the estimator diverged).
+
+    ``peak``: the largest magnitude among the numbers to bound, if known
+    (``DampingEstimator.last_peak``); within the bound, nothing needs checking.
     """
-    d, t, f = out.damping.tolist(), out.torque_est.tolist(), out.forgetting.tolist()
-    s, e, w = out.damping_std.tolist(), out.error.tolist(), out.weights.tolist()
-    u = out.updated.tolist()
-    payload = wire.estimate_payload(seq, stamp_ns, d, t, f, w, s, u, config_rev, e)
-    if b"null" in payload:
-        return None
-    flat = out.weights.ravel().tolist()
-    if (
-        max(map(abs, d)) > _E
-        or max(map(abs, t)) > _E
-        or max(map(abs, flat)) > _E
-        or max(s) > _E
-        or max(map(abs, e)) > _E
-    ):
-        d, t, s, e = _bound(d), _bound(t), _bound(s), _bound(e)
-        w = [_bound(row) for row in w]
-        payload = wire.estimate_payload(seq, stamp_ns, d, t, f, w, s, u, config_rev, e)
-    return payload
-
-
-def _bound(values: list[float]) -> list[float]:
-    return [min(max(x, -_E), _E) for x in values]
+    d, t, f, w = out.damping, out.torque_est, out.forgetting, out.weights
+    s, u, e = out.damping_std, out.updated, out.error
+    if peak is None or not peak <= _E:
+        bounded = (d, t, w, s, e)
+        if not all(np.isfinite(x).all() for x in bounded) or not np.isfinite(f).all():
+            return None
+        if max(float(np.abs(x).max(initial=0.0)) for x in bounded) > _E:
+            d, t, w, s, e = (np.clip(x, -_E, _E) for x in bounded)
+    return wire.estimate_payload_arrays(seq, stamp_ns, d, t, f, w, s, u, config_rev, e)
 
 
 class EstimatorService(BackgroundService):

@@ -126,31 +126,38 @@ def _valid_rows(out: BlockEstimate) -> npt.NDArray[np.bool_]:
 def encode_estimates(
     seq: Sequence[int], stamp_ns: Sequence[int], out: BlockEstimate, config_rev: int
 ) -> list[bytes | None]:
-    """The estimate payloads of a block: the fields, order and numbers of
-    ``wire.Estimate(...).to_json()`` (floats written shortest-exact, exponents as ``1e-6``),
-    numbers clipped to ``wire.LIMIT_ESTIMATE`` as the service clips them.
+    """The estimate payloads of a block: the bytes the estimator service publishes
+    (:func:`wire.estimate_payloads`: the fields, order and numbers of ``wire.Estimate``,
+    floats shortest-exact), numbers clipped to ``wire.LIMIT_ESTIMATE`` as the service clips them.
 
     A row with a non-finite number is ``None``.
     """
     e = wire.LIMIT_ESTIMATE
-    ok = _valid_rows(out).tolist()
+    ok = _valid_rows(out)
 
-    def listed(x: np.ndarray, lo: float = -e) -> list:
-        if x.size and (x.min() < lo or x.max() > e):
-            x = np.clip(x, lo, e)
-        return x.tolist()
+    def bounded(x: np.ndarray, lo: float = -e) -> np.ndarray:
+        if x.size and not (x.min() >= lo and x.max() <= e):
+            x = np.clip(x, lo, e)  # (NaN stays NaN, and its row is None)
+        return x
 
-    d, te, lam = listed(out.damping), listed(out.torque_est), out.forgetting.tolist()
-    w, sd, err = listed(out.weights), listed(out.damping_std, 0.0), listed(out.error)
-    up = out.updated.tolist()
-    enc, rev = wire.estimate_payload, int(config_rev)
-    res: list[bytes | None] = [
-        enc(int(q), int(t), a, b, c, dd, f, g, rev, h) if good else None
-        for q, t, a, b, c, dd, f, g, h, good in zip(
-            seq, stamp_ns, d, te, lam, w, sd, up, err, ok, strict=True
+    payloads: list[bytes | None] = list(
+        wire.estimate_payloads(
+            np.asarray(seq, dtype=np.int64),
+            np.asarray(stamp_ns, dtype=np.int64),
+            bounded(out.damping),
+            bounded(out.torque_est),
+            out.forgetting,
+            bounded(out.weights),
+            bounded(out.damping_std, 0.0),
+            out.updated,
+            config_rev,
+            bounded(out.error),
         )
-    ]
-    return res
+    )
+    if not ok.all():
+        for k in np.flatnonzero(~ok).tolist():
+            payloads[k] = None
+    return payloads
 
 
 @contextmanager
