@@ -273,3 +273,31 @@ def test_state_round_trip_continues_exactly_and_bad_state_is_refused():
             weights=saved.weights, covariance=saved.covariance, sigma=[0.0], last_v=saved.last_v
         )
     np.testing.assert_array_equal(c.weights, before.weights)
+
+
+@pytest.mark.parametrize("variant", ["paper", "robust"])
+def test_last_peak_and_finiteness_come_from_the_kernel(variant):
+    """``last_peak`` is the largest |output| the service would have to bound, and
+    ``state_is_finite`` what summing the state says, both without looking at the arrays."""
+    rng = np.random.default_rng(3)
+    v = rng.normal(0, 1, (400, 3))
+    est = DampingEstimator(EstimatorParams(variant=variant, order=3), joints=3)
+    out = est.run(v, 2 * v + rng.normal(0, 0.05, v.shape))
+    peak = max(
+        np.abs(x).max()
+        for x in (out.damping, out.torque_est, out.weights, out.error, out.damping_std)
+    )
+    assert est.last_peak == peak
+    assert est.state_is_finite()
+    one = est.update(v[0], 2 * v[0])
+    assert est.last_peak == max(
+        np.abs(x).max()
+        for x in (one.damping, one.torque_est, one.weights, one.error, one.damping_std)
+    )
+    est.update([np.nan, 0.1, 0.2], [1.0, 1.0, 1.0])
+    if variant == "paper":  # NaN gets into the state and the outputs
+        assert est.last_peak == np.inf and not est.state_is_finite()
+        est.reset()
+        assert est.state_is_finite()
+    else:  # rejected: the state is untouched
+        assert np.isfinite(est.last_peak) and est.state_is_finite()

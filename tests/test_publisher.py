@@ -164,9 +164,10 @@ def test_encode_block_gives_the_payloads_publish_would_give():
     }
     stamps = [1_000 + k for k in range(n)]
     with hub() as (_, ep), peer(ep) as s:
-        with DevicePublisher(s, "blk", joints=J, status_period=None, seq=40) as a, DevicePublisher(
-            s, "blk2", joints=J, status_period=None, seq=40, boot=None
-        ) as b:
+        with (
+            DevicePublisher(s, "blk", joints=J, status_period=None, seq=40) as a,
+            DevicePublisher(s, "blk2", joints=J, status_period=None, seq=40, boot=None) as b,
+        ):
             b.boot = a.boot
             b._encoder.boot = a.boot
             a._pub, b._pub = _Capture(), _Capture()
@@ -185,3 +186,12 @@ def test_encode_block_gives_the_payloads_publish_would_give():
             assert a.encode_block(stamps, bad) is None
             assert a.encode_block(stamps, {**fields, "torque": fields["torque"][:, :2]}) is None
             assert a.encode_block(stamps, {"position": fields["position"]}) is None
+            # a boot id of the driver's own, with what a byte template must escape
+            a.boot = b.boot = b._encoder.boot = 'run%d-ü"'
+            a._pub, b._pub = _Capture(), _Capture()
+            for p in a.encode_block(stamps[:2], {f: v[:2] for f, v in fields.items()}):
+                a.put_encoded(p)
+            for k in range(2):
+                b.publish(**{f: v[k] for f, v in fields.items()}, stamp_ns=stamps[k])
+            assert a._pub.put_payloads == b._pub.put_payloads
+            assert wire.read_sample(a._pub.put_payloads[0]).boot == 'run%d-ü"'

@@ -978,9 +978,11 @@ def reestimate(
                 if topics is not None:
                     msgs = [m for m in msgs if m.topic in topics]
                 for b in r.feed(msgs):
+                    b.samples = []  # not returned: the collector need not walk them at every pass
                     per.setdefault(b.device, []).append(b)
             bar.update(len(msgs))
         for b in r.finish():
+            b.samples = []
             per.setdefault(b.device, []).append(b)
     return {d: _stack_reestimates(blocks, rec.start_ns) for d, blocks in per.items()}, r
 

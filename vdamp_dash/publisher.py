@@ -319,7 +319,7 @@ class DevicePublisher:
         names = [name for name in _VECTOR_NAMES if fields.get(name) is not None]
         if not {"position", "velocity", "torque"} <= set(names):
             return None
-        rows: list[list[Any]] = []
+        arrays: dict[str, np.ndarray] = {}
         for name in names:
             a = fields[name]
             if type(a) is not np.ndarray or a.shape != (n, J) or a.dtype.kind != "f":
@@ -327,25 +327,16 @@ class DevicePublisher:
             lo, hi = _LIMITS[name]
             if n and not (a.min() >= lo and a.max() <= hi):  # NaN fails both
                 return None
-            rows.append(a.tolist())
+            arrays[name] = a
         sat = fields.get("saturated")
         if sat is not None:
             if type(sat) is not np.ndarray or sat.shape != (n, J) or sat.dtype != np.bool_:
                 return None
-            names.append("saturated")
-            rows.append(sat.tolist())
+            arrays["saturated"] = sat
         seq0 = self._seq
         if seq0 + n > wire.INT64_MAX or any(not 0 <= t <= wire.INT64_MAX for t in stamps_ns):
             return None
-        encode, boot, v = wire.sample_payload, self.boot, wire.WIRE_VERSION
-        out = []
-        for i, stamp in enumerate(stamps_ns):
-            obj: dict[str, Any] = {"v": v, "seq": seq0 + i, "stamp_ns": stamp}
-            for name, values in zip(names, rows, strict=True):
-                obj[name] = values[i]
-            obj["boot"] = boot
-            out.append(encode(obj))
-        return out
+        return wire.sample_payloads(seq0, np.asarray(stamps_ns, dtype=np.int64), arrays, self.boot)
 
     def put_encoded(self, payload: bytes) -> int:
         """Publish the next payload of :meth:`encode_block`; returns its ``seq``."""

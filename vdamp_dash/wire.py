@@ -1612,6 +1612,28 @@ def estimate_payloads(
     ]
 
 
+def sample_payloads(
+    seq0: int, stamps_ns: np.ndarray, fields_: Mapping[str, np.ndarray], boot: str | None
+) -> list[bytes]:
+    """The payloads of a block of n samples, ``seq0`` to ``seq0 + n - 1``: for each row the bytes
+    :func:`sample_payload` writes for ``{"v", "seq", "stamp_ns", *fields_, "boot"}`` in that
+    order (``fields_`` maps names to arrays (n, J), in wire order), one orjson call per field as
+    :func:`estimate_payloads`. Unchecked as well."""
+    n = len(stamps_ns)
+    if n == 0:
+        return []
+    head = b'{"v":%d,"seq":%%b,"stamp_ns":%%b' % WIRE_VERSION
+    body = b"".join(b',"%s":[%%b]' % name.encode() for name in fields_)
+    tail = b"}" if boot is None else b',"boot":' + orjson.dumps(boot).replace(b"%", b"%%") + b"}"
+    row = head + body + tail
+    cols = [
+        _rows_text(np.arange(seq0, seq0 + n, dtype=np.int64)),
+        _rows_text(np.asarray(stamps_ns, dtype=np.int64)),
+        *(_rows_text(np.asarray(a)) for a in fields_.values()),
+    ]
+    return [row % values for values in zip(*cols, strict=True)]
+
+
 def sample_payload(fields_: Mapping[str, Any]) -> bytes:
     """The payload of a sample from a dict of plain values in wire order, unchecked (see
     :func:`estimate_payload`); ``DevicePublisher`` checks the numbers first."""

@@ -11,7 +11,9 @@ Reported per J, over ``--duration`` seconds after a ``--warmup``:
   ``dropped`` / ``missing`` / ``late`` counts);
 - latency: estimate arrival minus sample arrival, both seen by this process (p50, p99, max);
 - CPU: the simulator's and the estimator's user + system time over the window, in % of one core
-  (from ``/proc/<pid>/stat``);
+  (from ``/proc/<pid>/stat``), and this process's (the hub: the Zenoh router both connect to,
+  which forwards every message, and the subscribers that timestamp them), which shares the
+  same cores;
 - stop: how long each service took to exit after SIGTERM.
 
 Wall-clock figures depend on the machine (and what else runs on it); the bench prints them, the
@@ -80,6 +82,7 @@ class CaseResult:
     latency_max_ms: float
     sim_cpu_pct: float
     estimator_cpu_pct: float
+    hub_cpu_pct: float  # this process: the router both services connect to, and the watcher
     sim_late: int
     sim_dropped: int
     est_dropped: int
@@ -197,13 +200,13 @@ def run_case(
             if sim_proc.poll() is not None or est.poll() is not None:
                 raise RuntimeError("a service exited during the warm-up")
             counts0 = {k: dict(v.get("counts", {})) for k, v in statuses.items()}
-            cpu0 = (_cpu_seconds(sim_proc.pid), _cpu_seconds(est.pid))
+            cpu0 = (_cpu_seconds(sim_proc.pid), _cpu_seconds(est.pid), time.process_time())
             t0 = time.monotonic()
             samples.recording = estimates.recording = True
             _sleep_with_progress(duration, joints)
             samples.recording = estimates.recording = False
             elapsed = time.monotonic() - t0
-            cpu1 = (_cpu_seconds(sim_proc.pid), _cpu_seconds(est.pid))
+            cpu1 = (_cpu_seconds(sim_proc.pid), _cpu_seconds(est.pid), time.process_time())
             time.sleep(1.5)  # the last statuses
             counts1 = {k: dict(v.get("counts", {})) for k, v in statuses.items()}
             last_est = statuses.get("estimator", {})
@@ -243,6 +246,7 @@ def run_case(
         latency_max_ms=round(float(np.max(lat_ms)), 3),
         sim_cpu_pct=round(100 * (cpu1[0] - cpu0[0]) / elapsed, 1),
         estimator_cpu_pct=round(100 * (cpu1[1] - cpu0[1]) / elapsed, 1),
+        hub_cpu_pct=round(100 * (cpu1[2] - cpu0[2]) / elapsed, 1),
         sim_late=delta("sim", "late"),
         sim_dropped=delta("sim", "dropped"),
         est_dropped=delta("estimator", "dropped"),
@@ -301,6 +305,7 @@ _COLUMNS = (
     ("latency p50/p99/max ms", None, None),
     ("sim CPU %", "sim_cpu_pct", "{:.1f}"),
     ("est. CPU %", "estimator_cpu_pct", "{:.1f}"),
+    ("hub CPU %", "hub_cpu_pct", "{:.1f}"),
     ("in est. p50/p99 ms", None, None),
     ("late", "sim_late", "{}"),
     ("dropped s/e", None, None),
