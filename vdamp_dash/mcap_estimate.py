@@ -142,8 +142,8 @@ def encode_estimates(
 
     payloads: list[bytes | None] = list(
         wire.estimate_payloads(
-            np.asarray(seq, dtype=np.int64),
-            np.asarray(stamp_ns, dtype=np.int64),
+            seq,
+            stamp_ns,
             bounded(out.damping),
             bounded(out.torque_est),
             out.forgetting,

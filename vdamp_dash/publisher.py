@@ -336,7 +336,7 @@ class DevicePublisher:
         seq0 = self._seq
         if seq0 + n > wire.INT64_MAX or any(not 0 <= t <= wire.INT64_MAX for t in stamps_ns):
             return None
-        return wire.sample_payloads(seq0, np.asarray(stamps_ns, dtype=np.int64), arrays, self.boot)
+        return wire.sample_payloads(seq0, stamps_ns, arrays, self.boot)
 
     def put_encoded(self, payload: bytes) -> int:
         """Publish the next payload of :meth:`encode_block`; returns its ``seq``."""

@@ -37,7 +37,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from functools import cache
 from importlib import resources
@@ -1565,7 +1565,7 @@ def estimate_payload_arrays(
 
 #: one estimate payload with its fields' texts put in (the bytes of estimate_payload)
 _ESTIMATE_ROW = (
-    b'{"v":%d,"seq":%%b,"stamp_ns":%%b,"damping":[%%b],"torque_est":[%%b],'
+    b'{"v":%d,"seq":%%d,"stamp_ns":%%d,"damping":[%%b],"torque_est":[%%b],'
     b'"forgetting":[%%b],"weights":[[%%b]],"damping_std":[%%b],"updated":[%%b],'
     b'"config_rev":%%d,"error":[%%b]}' % WIRE_VERSION
 )
@@ -1575,6 +1575,8 @@ def _rows_text(a: np.ndarray) -> list[bytes]:
     """The JSON text inside each row of ``a`` (T rows): ``[[1.5,2],[3,4]]`` gives ``1.5,2`` and
     ``3,4``. One orjson call for the whole array; numbers hold no brackets, so the separator
     between rows, ``],[`` (``]],[[`` one level deeper), occurs nowhere else."""
+    if a.ndim > 1 and a.shape[1] == 1:  # one joint: the same text from a flatter array, which
+        a = a.reshape(a.shape[0], *a.shape[2:])  # orjson writes faster (one list, not T)
     depth = a.ndim
     text = orjson.dumps(a, option=_ORJSON_NUMPY, default=_tolist)
     if depth == 1:
@@ -1583,8 +1585,8 @@ def _rows_text(a: np.ndarray) -> list[bytes]:
 
 
 def estimate_payloads(
-    seq: np.ndarray,
-    stamp_ns: np.ndarray,
+    seq: Sequence[int],
+    stamp_ns: Sequence[int],
     damping: np.ndarray,
     torque_est: np.ndarray,
     forgetting: np.ndarray,
@@ -1594,26 +1596,27 @@ def estimate_payloads(
     config_rev: int,
     error: np.ndarray,
 ) -> list[bytes]:
-    """The payloads of a block of T estimates (arrays (T,), (T, J) and weights (T, J, n)): for
+    """The payloads of a block of T estimates (ints, arrays (T, J) and weights (T, J, n)): for
     each row the bytes of :func:`estimate_payload`, at a fraction of the cost of T calls (one
     orjson call per field, then one ``%`` per row). Unchecked as well."""
     if len(seq) == 0:
         return []
-    cols = [
-        _rows_text(np.asarray(a))
-        for a in (seq, stamp_ns, damping, torque_est, forgetting, weights, damping_std, updated)
-    ]
+    cols = [_rows_text(a) for a in (damping, torque_est, forgetting, weights, damping_std, updated)]
     err = _rows_text(error)
+    if type(seq) is np.ndarray:
+        seq = seq.tolist()
+    if type(stamp_ns) is np.ndarray:
+        stamp_ns = stamp_ns.tolist()
     rev = int(config_rev)
     row = _ESTIMATE_ROW
     return [
         row % (q, t, d, te, f, w, sd, u, rev, e)
-        for q, t, d, te, f, w, sd, u, e in zip(*cols, err, strict=True)
+        for q, t, d, te, f, w, sd, u, e in zip(seq, stamp_ns, *cols, err, strict=True)
     ]
 
 
 def sample_payloads(
-    seq0: int, stamps_ns: np.ndarray, fields_: Mapping[str, np.ndarray], boot: str | None
+    seq0: int, stamps_ns: Sequence[int], fields_: Mapping[str, np.ndarray], boot: str | None
 ) -> list[bytes]:
     """The payloads of a block of n samples, ``seq0`` to ``seq0 + n - 1``: for each row the bytes
     :func:`sample_payload` writes for ``{"v", "seq", "stamp_ns", *fields_, "boot"}`` in that
@@ -1622,16 +1625,13 @@ def sample_payloads(
     n = len(stamps_ns)
     if n == 0:
         return []
-    head = b'{"v":%d,"seq":%%b,"stamp_ns":%%b' % WIRE_VERSION
+    head = b'{"v":%d,"seq":%%d,"stamp_ns":%%d' % WIRE_VERSION
     body = b"".join(b',"%s":[%%b]' % name.encode() for name in fields_)
     tail = b"}" if boot is None else b',"boot":' + orjson.dumps(boot).replace(b"%", b"%%") + b"}"
     row = head + body + tail
-    cols = [
-        _rows_text(np.arange(seq0, seq0 + n, dtype=np.int64)),
-        _rows_text(np.asarray(stamps_ns, dtype=np.int64)),
-        *(_rows_text(np.asarray(a)) for a in fields_.values()),
-    ]
-    return [row % values for values in zip(*cols, strict=True)]
+    stamps = stamps_ns.tolist() if type(stamps_ns) is np.ndarray else stamps_ns
+    cols = [_rows_text(np.asarray(a)) for a in fields_.values()]
+    return [row % values for values in zip(range(seq0, seq0 + n), stamps, *cols, strict=True)]
 
 
 def sample_payload(fields_: Mapping[str, Any]) -> bytes:
