@@ -286,6 +286,28 @@ def test_a_damaged_chunk_is_skipped_and_named(session_file, tmp_path):
         assert len(list(rec.messages())) == rec.message_count
 
 
+def test_chunks_read_ahead_are_the_chunks_read_one_by_one(session_file, tmp_path):
+    path, _ = session_file
+    with mcap_io.open_recording(path) as rec:
+        chunks = list(rec.readable_chunks())
+        ahead = [(c, rec.chunk_messages(c, data)) for c, data in rec.chunks_ahead(chunks)]
+        assert [c for c, _ in ahead] == chunks and len(chunks) > 3
+        assert [m for _, m in ahead] == [rec.chunk_messages(c) for c in chunks]
+        assert list(rec.chunks_ahead([])) == []
+        chunk = rec.chunks[2]
+    # a damaged chunk raises when it is reached, after the ones before it
+    data = bytearray(path.read_bytes())
+    data[chunk.data_offset + chunk.data_length // 2] ^= 0xFF
+    p = tmp_path / "damaged.mcap"
+    p.write_bytes(bytes(data))
+    with mcap_io.open_recording(p) as rec:
+        got = []
+        with pytest.raises(mcap_io.RecordingError, match="chunk at byte"):
+            for c, _ in rec.chunks_ahead(rec.chunks):
+                got.append(c)
+        assert got == rec.chunks[:2]
+
+
 @pytest.mark.parametrize(
     "content, word",
     [

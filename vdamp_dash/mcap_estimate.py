@@ -972,9 +972,9 @@ def reestimate(
         topics = [wire.key(kind, d) for d in devices for kind in ("sample", "estimate", "config")]
     per: dict[str, list[Reestimates]] = {}
     with _progress(rec.message_count, "re-estimating", progress) as bar:
-        for chunk in rec.readable_chunks():
+        for chunk, data in rec.chunks_ahead(rec.readable_chunks()):
             with gc_paused():
-                msgs = rec.chunk_messages(chunk)
+                msgs = rec.chunk_messages(chunk, data)
                 if topics is not None:
                     msgs = [m for m in msgs if m.topic in topics]
                 for b in r.feed(msgs):
