@@ -103,7 +103,10 @@ def test_banners_devices_and_joints(setup):
     assert dash.gui.device.visible  # several devices: the selector is shown
     dash.gui.device.value = "arm"
     wait_until(lambda: dash.gui.joint.options == ("0", "1"), 10, what="arm's two joints")
-    assert dash.gui.joint.visible and dash.gui.only_joint.visible
+    # "selected joint only" is shown by the slow refresh, up to a period after the joint list
+    wait_until(
+        lambda: dash.gui.joint.visible and dash.gui.only_joint.visible, 5, what="joint selectors"
+    )
     wait_until(lambda: "No estimator answers for arm" in banner(dash), 10, what="no estimator")
     dash.gui.device.value = "rig"
     wait_until(lambda: not dash.gui.joint.visible, 10, what="one joint: no joint selector")
