@@ -17,7 +17,7 @@ import zenoh
 
 from tests.conftest import free_port, wait_until
 from vdamp_dash import wire
-from vdamp_dash.dashboard.app import Dashboard, check_port_free
+from vdamp_dash.dashboard.app import TOUCH_HOLD_S, Dashboard, check_port_free
 from vdamp_dash.errors import CliError
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
@@ -158,6 +158,43 @@ def test_controls_send_validated_messages(setup):
     xkey = f"vdamp/{device}/sim/excitation"
     wait_until(lambda: xkey in got, 10, what="the excitation")
     assert json.loads(got[xkey][-1])["kind"] == "hold"
+
+
+def test_a_stale_status_never_undoes_a_users_change(setup):
+    """The device's reported reference is shown on the controls, but a report that has not
+    caught up with a user's change yet must not undo it, not even in the instant between viser
+    setting the control's value and the control's callback sending it."""
+    dash, got, pub = setup
+    pub.thread.start()
+    wait_until(lambda: dash.selection().device is not None, 20, what="a device selected")
+    device = dash.selection().device
+    g = dash.gui
+    reported = {"profile": "constant", "value": 4.5}
+    status = wire.Status(
+        "sim", device, time.time_ns(), 1, 1000.0, {}, 1.0, extra={"reference": reported}
+    )
+    pub.session.put(wire.status_key(device), status.to_json())
+    wait_until(
+        lambda: g.profile.value == "constant"
+        and g.profile_params["constant"]["value"].value == 4.5,
+        20,
+        what="the reported reference on the controls",
+    )
+    # a tab picks sine: viser stores the value, then runs the callback; a refresh in between
+    # still has the report of constant 4.5
+    g.profile._impl.value = "sine"
+    dash._sync_controls(dash.model.status_of(device), time.monotonic())
+    assert g.profile.value == "sine"
+    assert dash.send_reference()  # what the callback does
+    key = wire.reference_key(device)
+    wait_until(lambda: key in got, 10, what="the reference on the wire")
+    assert wire.decode_reference(got[key][-1]).profile == "sine"
+    # within the hold the old report is not shown; after it, a device that did not take the
+    # change is shown as it is
+    dash._sync_controls(dash.model.status_of(device), time.monotonic())
+    assert g.profile.value == "sine"
+    dash._sync_controls(dash.model.status_of(device), time.monotonic() + TOUCH_HOLD_S + 0.1)
+    assert g.profile.value == "constant"
 
 
 def test_a_taken_port_is_refused_before_anything_starts():

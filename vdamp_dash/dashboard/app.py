@@ -165,7 +165,8 @@ class Dashboard:
         self._sel = Selection(window_s=clamp_window(window_s))
         self.gui.window.value = self._sel.window_s
         self._sel_lock = threading.RLock()
-        self._touched: dict[str, float] = {}
+        self._touched: dict[str, float] = {}  # kind -> when a user last sent a change of it
+        self._shown: dict[str, tuple[str | None, Any]] = {}  # kind -> (device, report) shown
         self._last_valid: dict[str, Any] = {}
         self._stop = threading.Event()
         self.outbox = Outbox(session).start()
@@ -370,6 +371,7 @@ class Dashboard:
             key = f"{wire.PREFIX}/{device}/sim/excitation"
         self.outbox.put(key, payload, None if slot is None else (key, slot))
         self._touched[kind] = time.monotonic()
+        self._shown.pop(kind, None)  # show the next report, whether or not the device took it
         return True
 
     def reference_from_controls(self) -> wire.Reference:
@@ -681,19 +683,38 @@ class Dashboard:
 
     def _sync_controls(self, statuses: dict, now: float) -> None:
         """Show on the controls what the services say they use (unless a user just changed it)."""
+        device = self.selection().device
         sim_status = statuses.get("sim")
         if sim_status is not None:
             extra = sim_status.status.extra
             ref = extra.get("reference")
-            if isinstance(ref, dict) and now - self._touched.get("reference", -1e9) > TOUCH_HOLD_S:
+            if isinstance(ref, dict) and self._status_news("reference", device, ref, now):
                 self._set_reference_controls(ref)
             exc = extra.get("excitation")
-            if isinstance(exc, dict) and now - self._touched.get("excitation", -1e9) > TOUCH_HOLD_S:
+            if isinstance(exc, dict) and self._status_news("excitation", device, exc, now):
                 self._set_excitation_controls(exc)
         est_status = statuses.get("estimator")
         if est_status is not None and est_status.status.params is not None:
-            if now - self._touched.get("config", -1e9) > TOUCH_HOLD_S:
-                self._set_config_controls(est_status.status.params)
+            params = est_status.status.params
+            if self._status_news("config", device, params, now):
+                self._set_config_controls(params)
+
+    def _status_news(self, kind: str, device: str | None, reported: Any, now: float) -> bool:
+        """Whether the controls of ``kind`` should now show what a service ``reported``.
+
+        Only news is shown: a report that differs from the one the controls last showed for
+        this device, or any report once the user has sent a change of ``kind`` (so a device
+        that refused or missed it is shown as it is). Never within TOUCH_HOLD_S of the user's
+        last change. A level check ("controls differ from the report") would race with a
+        user's change: viser sets a control's value before its callback sends the change, and
+        a refresh in between would put the stale report back and have the callback send that.
+        """
+        if now - self._touched.get(kind, -1e9) <= TOUCH_HOLD_S:
+            return False
+        if self._shown.get(kind) == (device, reported):
+            return False
+        self._shown[kind] = (device, reported)
+        return True
 
     def _set_reference_controls(self, ref: dict) -> None:
         g = self.gui
