@@ -485,6 +485,37 @@ def test_pause_play_seek_loop_and_range(configs_session):
     ctl.close()
 
 
+def test_a_seek_while_a_message_is_being_published_is_not_lost(configs_session):
+    """A seek that lands while the replay thread is inside ``put`` (after it checked for a seek,
+    before it noted the message's position) moves the replay all the same."""
+    path, _ = configs_session
+    fake = FakeSession()
+    ctl = ReplayController(fake, kinds=["sample"])
+    ctl.load(path)
+    ctl.speed = 0
+    put = fake.declare_publisher
+
+    def declare_publisher(topic, **kw):
+        pub = put(topic, **kw)
+        inner = pub.put
+
+        def hooked(data):
+            inner(data)
+            if len(fake.put) == 200:
+                ctl.seek(2.0)
+
+        pub.put = hooked
+        return pub
+
+    fake.declare_publisher = declare_publisher
+    ctl.play()
+    assert ctl.wait(10)
+    seqs = [json.loads(p)["seq"] for _, p in fake.put]
+    assert seqs[:200] == list(range(700, 900))
+    assert seqs[200] == pytest.approx(2700, abs=2)  # 2 s after the first recorded sample
+    ctl.close()
+
+
 def test_load_rejects_a_bad_file(tmp_path):
     p = tmp_path / "x.mcap"
     p.write_text("hello")

@@ -349,7 +349,8 @@ class ReplayController:
         self._speed = 1.0
         self._timing = 0  # bumped when the speed changes
         self._loop = False
-        self._pos_ns = 0  # from the recording's first message
+        self._pos_ns = 0  # from the recording's first message; written by the replay thread
+        self._start_at: int | None = None  # where the next generation starts (a seek)
         self._start_ns = 0
         self._end_ns: int | None = None
         self._reestimate: bool | EstimatorParams | None = reestimate or None
@@ -381,7 +382,8 @@ class ReplayController:
     @property
     def position_s(self) -> float:
         """Where the replay is, in s from the recording's start."""
-        return self._pos_ns / 1e9
+        at = self._start_at
+        return (at if at is not None else self._pos_ns) / 1e9
 
     @property
     def playing(self) -> bool:
@@ -460,6 +462,7 @@ class ReplayController:
             self._ended = False
             self._error = None
             self._pos_ns = 0
+            self._start_at = 0
             self._start_ns = 0
             self._end_ns = None
             self.published = 0
@@ -484,7 +487,7 @@ class ReplayController:
                 raise ValueError("no recording loaded")
             if self._ended:
                 self._ended = False
-                self._pos_ns = self._start_ns
+                self._pos_ns = self._start_at = self._start_ns
                 self._gen += 1
             self._playing = True
             self._timing += 1
@@ -499,7 +502,7 @@ class ReplayController:
         """Go to ``seconds`` from the recording's start (clamped to the recording)."""
         with self._cv:
             total = int(self._rec.end_ns - self._rec.start_ns) if self._rec else 0
-            self._pos_ns = min(max(0, int(round(float(seconds) * 1e9))), total)
+            self._pos_ns = self._start_at = min(max(0, int(round(float(seconds) * 1e9))), total)
             self._ended = False
             self._gen += 1
             self._cv.notify_all()
@@ -552,7 +555,11 @@ class ReplayController:
                 for old in self._old:
                     old.close()
                 self._old = []
-                gen, rec, start = self._gen, self._rec, self._pos_ns
+                gen, rec = self._gen, self._rec
+                # a seek's target, not _pos_ns: the thread may have written the position of
+                # the message it was publishing after the seek set it
+                start = self._start_at if self._start_at is not None else self._pos_ns
+                self._start_at = None
             try:
                 self._play_from(rec, gen, start)
             except Exception as exc:  # a damaged chunk, a closed session: stop, never crash
