@@ -11,11 +11,14 @@ import math
 import threading
 import time
 from collections.abc import Iterator
+from types import SimpleNamespace
 
 import pytest
 import zenoh
 
+from estimator import EstimatorParams
 from tests.conftest import free_port, wait_until
+from tests.test_record_fixtures import session_messages, write_session
 from vdamp_dash import wire
 from vdamp_dash.dashboard.app import TOUCH_HOLD_S, Dashboard, check_port_free
 from vdamp_dash.errors import CliError
@@ -175,8 +178,9 @@ def test_a_stale_status_never_undoes_a_users_change(setup):
     )
     pub.session.put(wire.status_key(device), status.to_json())
     wait_until(
-        lambda: g.profile.value == "constant"
-        and g.profile_params["constant"]["value"].value == 4.5,
+        lambda: (
+            g.profile.value == "constant" and g.profile_params["constant"]["value"].value == 4.5
+        ),
         20,
         what="the reported reference on the controls",
     )
@@ -195,6 +199,97 @@ def test_a_stale_status_never_undoes_a_users_change(setup):
     assert g.profile.value == "sine"
     dash._sync_controls(dash.model.status_of(device), time.monotonic() + TOUCH_HOLD_S + 0.1)
     assert g.profile.value == "constant"
+
+
+class Tab:
+    """The browser tab a control's event comes from (what the callbacks use of it)."""
+
+    def __init__(self) -> None:
+        self.notes: list[str] = []
+
+    def add_notification(self, title: str, body: str, **kw) -> None:
+        self.notes.append(title)
+
+
+def from_tab(handle, tab: Tab | None = None) -> SimpleNamespace:
+    return SimpleNamespace(client=tab or Tab(), client_id=1, target=handle)
+
+
+def report(pub: Publisher, device: str, **extra) -> None:
+    """The simulator's status, as it reports its reference and excitation."""
+    status = wire.Status("sim", device, time.time_ns(), 1, 1000.0, {}, 1.0, extra=extra)
+    pub.session.put(wire.status_key(device), status.to_json())
+
+
+def test_a_refused_change_goes_back_to_what_the_device_reported(setup):
+    dash, _, pub = setup
+    pub.thread.start()
+    wait_until(lambda: dash.selection().device is not None, 20, what="a device selected")
+    device, g = dash.selection().device, dash.gui
+    sine = g.profile_params["sine"]
+    g.profile.value = "sine"
+    sine["mean"].value, sine["amplitude"].value = 3.0, 1.0
+    assert dash.send_reference(from_tab(sine["mean"]))  # sent: sine 3 +- 1
+    # then the device reports sine 6 +- 5 (set from another tab, or the command line)
+    report(pub, device, reference={"profile": "sine", "mean": 6.0, "amplitude": 5.0})
+    wait_until(lambda: "sim" in dash.model.status_of(device), 10, what="the status")
+    dash._sync_controls(dash.model.status_of(device), time.monotonic() + TOUCH_HOLD_S + 0.1)
+    assert (sine["mean"].value, sine["amplitude"].value) == (6.0, 5.0)
+    # a tab moves the mean to 4: 4 +- 5 goes below zero, refused, and back to 6 (not to 3)
+    sine["mean"]._impl.value = 4.0  # viser stores it, then runs the callback
+    tab = Tab()
+    assert not dash.send_reference(from_tab(sine["mean"], tab))
+    assert tab.notes == ["Reference not sent"]
+    assert (sine["mean"].value, sine["amplitude"].value) == (6.0, 5.0)
+
+
+def test_a_report_does_not_undo_a_change_in_flight(setup):
+    """Also a report that is news (after the hold) leaves a control alone whose new value a
+    tab has set and whose callback has not sent yet."""
+    dash, _, pub = setup
+    pub.thread.start()
+    wait_until(lambda: dash.selection().device is not None, 20, what="a device selected")
+    device, g = dash.selection().device, dash.gui
+    value = g.profile_params["constant"]["value"]
+    g.profile.value = "constant"
+    value.value = 4.0
+    assert dash.send_reference(from_tab(value))
+    report(pub, device, reference={"profile": "constant", "value": 4.0})
+    wait_until(lambda: "sim" in dash.model.status_of(device), 10, what="the status")
+    value._impl.value = 7.0  # a tab's move, its callback pending
+    dash._sync_controls(dash.model.status_of(device), time.monotonic() + TOUCH_HOLD_S + 0.1)
+    assert value.value == 7.0
+    assert dash.send_reference(from_tab(value))  # what the callback then does
+    assert dash.reference_from_controls().params["value"] == 7.0
+
+
+def test_replay_seek_and_settings(tmp_path):
+    """A seek from a tab is not undone by the refresh moving the slider with the replay, and a
+    replay's recorded settings are not put on the controls of the live devices."""
+    path = tmp_path / "a.mcap"
+    params = EstimatorParams(order=4, variant="paper")
+    write_session(path, session_messages(duration=8.0, record_from=0.5, params=params))
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(tmp_path))  # not started: refreshed here
+        try:
+            rec = dash.recording
+            rec.refresh(force=True)
+            assert rec.sessions.value == "a.mcap"
+            assert rec.start_replay()
+            rec.controller.speed = 1.0
+            wait_until(lambda: rec.controller.position_s > 0.5, 10, what="the replay playing")
+            rec.refresh()
+            rec.seek._impl.value = 6.0  # a tab drags the slider to 6 s; a refresh comes first
+            rec.refresh()
+            assert rec.seek.value == 6.0
+            for callback in rec.seek._impl.update_cb:
+                callback(from_tab(rec.seek))
+            wait_until(lambda: rec.controller.position_s >= 6.0, 10, what="the seek to 6 s")
+            dash._refresh_slow(time.monotonic())
+            assert dash.gui.estimator["order"].value == 2  # the live default, not the recorded 4
+            assert dash.gui.variant.value == "robust"
+        finally:
+            dash.close()
 
 
 def test_a_taken_port_is_refused_before_anything_starts():

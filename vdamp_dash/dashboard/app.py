@@ -167,7 +167,10 @@ class Dashboard:
         self._sel_lock = threading.RLock()
         self._touched: dict[str, float] = {}  # kind -> when a user last sent a change of it
         self._shown: dict[str, tuple[str | None, Any]] = {}  # kind -> (device, report) shown
-        self._last_valid: dict[str, Any] = {}
+        # id(control) -> the value it last showed from a service or sent: where a refused change
+        # goes back to, and how a user's change not sent yet is told (see _show_reported)
+        self._settled: dict[int, Any] = {}
+        self._settle(*self._synced_controls())
         self._stop = threading.Event()
         self.outbox = Outbox(session).start()
         self.feed = Feed(session, self.live_model)
@@ -279,11 +282,10 @@ class Dashboard:
 
         @g.pause.on_click
         def _(event: viser.GuiEvent) -> None:
-            with self._sel_lock:
-                self._sel.paused = not self._sel.paused
-                paused = self._sel.paused
-            g.pause.label = "Resume" if paused else "Pause"
-            g.pause.icon = viser.Icon.PLAYER_PLAY if paused else viser.Icon.PLAYER_PAUSE
+            with self._sel_lock:  # (two quick clicks: the label goes with the state)
+                self._sel.paused = paused = not self._sel.paused
+                g.pause.label = "Resume" if paused else "Pause"
+                g.pause.icon = viser.Icon.PLAYER_PLAY if paused else viser.Icon.PLAYER_PAUSE
 
         # damping reference: every control sends the whole reference
         @g.profile.on_update
@@ -366,6 +368,7 @@ class Dashboard:
                 key, payload = wire.key(kind, device), wire.encode(message)
         except (wire.WireError, ValueError) as exc:
             self._notify(event, what, str(exc))
+            self._shown.pop(kind, None)  # show the device's settings again
             return False
         if kind == "excitation":
             key = f"{wire.PREFIX}/{device}/sim/excitation"
@@ -392,12 +395,51 @@ class Dashboard:
 
     def send_reference(self, event: viser.GuiEvent | None = None) -> bool:
         ok = self._send(event, "reference", "Reference not sent", self.reference_from_controls)
-        handles = [h for params in self.gui.profile_params.values() for h in params.values()]
+        g = self.gui
+        params = [h for p in g.profile_params.values() for h in p.values()]
         if ok:
-            self._last_valid.update({id(h): h.value for h in handles})
-        elif event is not None and id(event.target) in self._last_valid:
-            event.target.value = self._last_valid[id(event.target)]  # back to where it was valid
+            self._settle(g.profile, *params)
+        elif event is not None and any(event.target is h for h in params):
+            self._revert(event.target)  # (a profile picked stays, to have its values set)
         return ok
+
+    # ---------------------------------------------------------------- controls and reports
+    def _synced_controls(self) -> list[viser.GuiInputHandle]:
+        """The controls that show what the services report (and send what a user sets)."""
+        g = self.gui
+        return [
+            g.profile,
+            *(h for p in g.profile_params.values() for h in p.values()),
+            *self._excitation_controls(),
+            g.variant,
+            *g.estimator.values(),
+            *g.estimator_log.values(),
+        ]
+
+    def _excitation_controls(self) -> tuple[viser.GuiInputHandle, ...]:
+        g = self.gui
+        return (g.hold, g.excitation_kind, g.amplitude, g.frequency)
+
+    def _settle(self, *handles: viser.GuiInputHandle) -> None:
+        for h in handles:
+            self._settled[id(h)] = h.value
+
+    def _revert(self, handle: viser.GuiInputHandle) -> None:
+        """Put a control whose value was refused back to its last settled value."""
+        if id(handle) in self._settled:
+            handle.value = self._settled[id(handle)]
+
+    def _show_reported(self, handle: viser.GuiInputHandle, value: Any, differs: bool) -> None:
+        """Put a service's reported ``value`` on ``handle`` (if it ``differs`` from what the
+        control shows), unless a user's change of this control is in flight: the control then
+        holds a value the dashboard neither showed nor sent (viser stores a tab's new value
+        before the control's callback sends it; showing the report then would have the
+        callback send the report back)."""
+        if handle.value != self._settled.get(id(handle), handle.value):
+            return
+        if differs:
+            handle.value = value
+        self._settled[id(handle)] = handle.value
 
     def _current_excitation(self) -> dict[str, Any]:
         device = self.selection().device
@@ -427,7 +469,12 @@ class Dashboard:
             payload = json.dumps({"v": wire.WIRE_VERSION, **change}, separators=(",", ":"))
             return "", payload.encode()
 
-        return self._send(event, "excitation", "Excitation not sent", make)
+        ok = self._send(event, "excitation", "Excitation not sent", make)
+        if ok:
+            self._settle(*self._excitation_controls())
+        elif event is not None and any(event.target is h for h in self._excitation_controls()):
+            self._revert(event.target)
+        return ok
 
     def config_value(self, name: str) -> Any:
         """The value of estimator parameter ``name`` on its control."""
@@ -453,9 +500,9 @@ class Dashboard:
             slot=name,  # a change of another parameter must not replace this one
         )
         if ok:
-            self._last_valid[name] = self._control_of(name).value
-        elif name in self._last_valid:  # put the control back where it was valid
-            self._control_of(name).value = self._last_valid[name]
+            self._settle(self._control_of(name))
+        else:  # put the control back where it was valid
+            self._revert(self._control_of(name))
         self._update_estimator_note()
         return ok
 
@@ -593,7 +640,8 @@ class Dashboard:
                 # the 3D label goes with the 3D view's batch (see _refresh_loop)
                 self._label = (readouts.normal_force, readouts.damping)
             g.status.content = _status_md(info, statuses, rejected, last_error)
-        self._sync_controls(statuses, now)
+        if sel.source == "live":  # (a replay's recorded settings are not the live devices')
+            self._sync_controls(statuses, now)
         if self.recording is not None:
             self.recording.refresh()
 
@@ -721,55 +769,66 @@ class Dashboard:
         profile = ref.get("profile")
         if profile not in g.profile_params:
             return
+        show = self._show_reported
         with self.server.atomic():
+            show(g.profile, profile, g.profile.value != profile)
             if g.profile.value != profile:
-                g.profile.value = profile
+                return  # a user's choice of profile is in flight
             for name, handle in g.profile_params[profile].items():
                 value = ref.get(name, wire.EQ31_DEFAULTS.get(name) if profile == "eq31" else None)
                 if value is None:
                     continue
                 if name == "values":
                     text = ", ".join(f"{v:g}" for v in value)
-                    if _parse_values(handle.value) != tuple(float(v) for v in value):
-                        handle.value = text
-                elif isinstance(value, int | float) and abs(handle.value - value) > 1e-9:
-                    handle.value = _clip_to(handle, float(value))
+                    try:
+                        differs = _parse_values(handle.value) != tuple(float(v) for v in value)
+                    except ValueError:
+                        differs = True
+                    show(handle, text, differs)
+                elif isinstance(value, int | float):
+                    show(handle, _clip_to(handle, float(value)), abs(handle.value - value) > 1e-9)
 
     def _set_excitation_controls(self, exc: dict) -> None:
         g = self.gui
         kind = exc.get("kind")
+        show = self._show_reported
         with self.server.atomic():
-            if (kind == "hold") != g.hold.value:
-                g.hold.value = kind == "hold"
-            if kind in ("manual", "sine", "chirp") and g.excitation_kind.value != kind:
-                g.excitation_kind.value = kind
+            show(g.hold, kind == "hold", (kind == "hold") != g.hold.value)
+            if kind in ("manual", "sine", "chirp"):
+                show(g.excitation_kind, kind, g.excitation_kind.value != kind)
             amp = exc.get("amplitude")
-            if isinstance(amp, int | float) and abs(g.amplitude.value - amp) > 1e-9:
-                g.amplitude.value = _clip_to(g.amplitude, float(amp))
+            if isinstance(amp, int | float):
+                show(
+                    g.amplitude,
+                    _clip_to(g.amplitude, float(amp)),
+                    abs(g.amplitude.value - amp) > 1e-9,
+                )
             kind = kind if kind != "hold" else g.excitation_kind.value
             freq = exc.get("frequency" if kind == "sine" else "f_max")
-            if isinstance(freq, int | float) and abs(g.frequency.value - freq) > 1e-9:
-                g.frequency.value = _clip_to(g.frequency, float(freq))
+            if isinstance(freq, int | float):
+                show(
+                    g.frequency,
+                    _clip_to(g.frequency, float(freq)),
+                    abs(g.frequency.value - freq) > 1e-9,
+                )
 
     def _set_config_controls(self, params: Any) -> None:
         g = self.gui
+        show = self._show_reported
         with self.server.atomic():
             variant = params.get("variant")
-            if variant in wire.VARIANTS and g.variant.value != variant:
-                g.variant.value = variant
+            if variant in wire.VARIANTS:
+                show(g.variant, variant, g.variant.value != variant)
             for name, handle in g.estimator.items():
                 value = params.get(name)
-                if isinstance(value, int | float) and abs(handle.value - value) > 1e-12:
-                    handle.value = _clip_to(handle, float(value))
+                if isinstance(value, int | float):
+                    show(handle, _clip_to(handle, float(value)), abs(handle.value - value) > 1e-12)
             for name, handle in g.estimator_log.items():
                 value = params.get(name)
                 if isinstance(value, int | float) and value > 0:
                     exp = math.log10(value)
-                    if abs(handle.value - exp) > 1e-6:
-                        handle.value = _clip_to(handle, exp)
+                    show(handle, _clip_to(handle, exp), abs(handle.value - exp) > 1e-6)
             self._update_estimator_note()
-        for name in (*g.estimator, *g.estimator_log, "variant"):
-            self._last_valid[name] = self._control_of(name).value
 
 
 def _recorder_available() -> bool:

@@ -102,6 +102,7 @@ class RecordingControls:
             self.pause = gui.add_button("Pause replay", icon=viser.Icon.PLAYER_PAUSE)
             self.speed = gui.add_dropdown("speed", tuple(SPEEDS), initial_value="1×")
             self.seek = gui.add_slider("position (s)", 0.0, 1.0, 0.1, 0.0)
+            self._seek_shown = 0.0  # the position the refresh last put on the slider
             self.position = gui.add_markdown("")
             self.reestimate = gui.add_checkbox(
                 "re-estimate", False, hint="the estimator on the replayed samples, with the "
@@ -164,7 +165,8 @@ class RecordingControls:
         @self.seek.on_update
         def _(event: viser.GuiEvent) -> None:
             if event.client is not None and self.controller is not None and self.loaded:
-                self.controller.seek(float(self.seek.value))
+                self._seek_shown = target = self.seek.value
+                self.controller.seek(float(target))
 
         @self.reestimate.on_update
         def _(event: viser.GuiEvent) -> None:
@@ -249,7 +251,7 @@ class RecordingControls:
                 self.loaded = name
                 self.dash.reset_replay_view()
                 self.seek.max = max(0.1, round(self.controller.duration_s, 1))
-                self.seek.value = 0.0
+                self.seek.value = self._seek_shown = 0.0
                 self.update_reestimation(event)
             self.controller.speed = SPEEDS.get(self.speed.value, 1.0)
             self.controller.play()
@@ -286,8 +288,10 @@ class RecordingControls:
             err = f" · ⚠ {c.error}" if c.error else ""
             self.position.content = f"`{self.loaded}` · {pos:.1f} / {dur:.1f} s · {state}{err}"
             value = min(self.seek.max, round(pos, 1))
-            if abs(self.seek.value - value) >= 0.1:
-                self.seek.value = value  # from the program: no seek
+            # not while a tab's move of the slider is in flight (viser stores it before the
+            # callback seeks): the old position put back then would be what the callback seeks to
+            if self.seek.value == self._seek_shown and abs(self.seek.value - value) >= 0.1:
+                self.seek.value = self._seek_shown = value  # from the program: no seek
         else:
             self.position.content = ""
 
