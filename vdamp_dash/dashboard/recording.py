@@ -82,7 +82,8 @@ class RecordingControls:
         self.recorder: Recorder | None = None
         self.controller: ReplayController | None = None
         self.loaded: str | None = None
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # starting and stopping the recorder
+        self._list_lock = threading.Lock()  # listing the folder (the refresh, a button)
         self._listed_at = -math.inf
         self._infos: dict[str, Any] = {}
         self._last_saved = ""
@@ -273,7 +274,9 @@ class RecordingControls:
                 + (f" · {st.dropped} dropped" if st.dropped else "")
             )
         elif rec is not None and rec.error and self.record.label != "Record":
-            self._stop_recording()
+            with self._lock:  # (the Record button may be stopping it at the same time)
+                if self.recorder is rec and self.record.label != "Record":
+                    self._stop_recording()
         else:
             saved = self._last_saved or "*not recording*"
             self.record_info.content = f"{saved} · folder `{self.folder}`"
@@ -296,6 +299,10 @@ class RecordingControls:
             self.position.content = ""
 
     def _list(self) -> None:
+        with self._list_lock:
+            self._list_locked()
+
+    def _list_locked(self) -> None:
         try:
             infos = list_recordings(self.folder)
         except OSError as exc:
