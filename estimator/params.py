@@ -11,6 +11,13 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 VARIANTS = ("paper", "robust")
+#: Upper bounds of the initial state, far above any sensible setting but below trouble. Measured
+#: on 10 s of the simulated rig (eq. 31 reference), both variants: P(0) = 1e15 I still loses no
+#: sample and 1e20 I starts to (non-finite state, reset); w(0) = 1e6 is forgotten within the
+#: 10 s, 1e9 is not; sigma(0) up to 1e20 changes nothing, 1e308 overflows.
+P0_MAX = 1e12
+W0_MAX = 1e6
+SIGMA0_MAX = 1e12
 
 
 @dataclass(frozen=True)
@@ -30,11 +37,11 @@ class EstimatorParams:
     delta : float
         Correction factor of the Bittanti covariance update (eq. 17), in [0, 0.01].
     p0 : float
-        Initial covariance ``P(0) = p0 I``, > 0.
+        Initial covariance ``P(0) = p0 I``, in (0, 1e12].
     w0 : float
-        Initial value of every coefficient, ``w(0) = w0 * 1``.
+        Initial value of every coefficient, ``w(0) = w0 * 1``, in [-1e6, 1e6].
     sigma0 : float
-        Initial error energy ``sigma(0)``, > 0.
+        Initial error energy ``sigma(0)``, in (0, 1e12].
     variant : str
         ``"paper"``: eqs. 11-14 and 17-21 as printed. ``"robust"`` (default): the same algorithm with
         the safeguards below (see :mod:`estimator.rls` for why each exists).
@@ -99,10 +106,9 @@ class EstimatorParams:
         _check(self.delta, 0.0, 0.01, "delta")
         if self.rho < 0:
             raise ValueError(f"rho: must be >= 0, got {self.rho}")
-        if self.p0 <= 0:
-            raise ValueError(f"p0: must be > 0, got {self.p0}")
-        if self.sigma0 <= 0:
-            raise ValueError(f"sigma0: must be > 0, got {self.sigma0}")
+        _check(self.p0, 0.0, P0_MAX, "p0", low_open=True)
+        _check(self.w0, -W0_MAX, W0_MAX, "w0")
+        _check(self.sigma0, 0.0, SIGMA0_MAX, "sigma0", low_open=True)
         if self.v_hold < 0:
             raise ValueError(f"v_hold: must be >= 0, got {self.v_hold}")
         if self.p_max <= 0:

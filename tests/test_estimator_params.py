@@ -31,6 +31,10 @@ def test_paper_defaults():
         ("w0", math.inf),
         ("variant", "fast"),
         ("p0", "big"),
+        # initial states that stop the estimator (it diverges and resets to them again)
+        ("p0", 1e13),
+        ("w0", -2e6),
+        ("sigma0", 1e308),
     ],
 )
 def test_invalid_values_name_the_field(field, value):
@@ -41,6 +45,7 @@ def test_invalid_values_name_the_field(field, value):
 def test_boundaries_are_accepted():
     EstimatorParams(lambda_min=1.0, lambda_c=1.0, delta=0.0)
     EstimatorParams(delta=0.01, order=1, variant="paper")
+    EstimatorParams(p0=1e12, w0=-1e6, sigma0=1e12)
 
 
 def test_replace_validates_and_rejects_unknown_fields():

@@ -427,9 +427,17 @@ def test_device_estimator_configs_refused_or_applied_with_revision():
 
 @pytest.mark.parametrize("variant", ["paper", "robust"])
 def test_device_estimator_never_keeps_a_non_finite_state(variant):
-    # P(0) = 1e300 I is a valid config; with phidot = 1000 rad/s, r = v^T P v overflows
-    dev = DeviceEstimator("rig1", EstimatorParams(variant=variant, p0=1e300))
+    # a covariance of 1e300 I (no config sets one: p0 <= 1e12; set here as a state restored from
+    # elsewhere could be): with phidot = 1000 rad/s, r = v^T P v overflows
+    dev = DeviceEstimator("rig1", EstimatorParams(variant=variant))
     assert dev.on_sample(_payload(0, 0.5, 1.5)) is not None
+    state = dev.estimator.get_state()
+    dev.estimator.set_state(
+        weights=state.weights,
+        covariance=np.full_like(state.covariance, 0.0) + 1e300 * np.eye(2),
+        sigma=state.sigma,
+        last_v=state.last_v,
+    )
     assert dev.on_sample(_payload(1, 1000.0, 3000.0)) is None
     assert dev.counts["diverged"] == 1 and "estimator diverged" in dev.last_error
     assert np.isfinite(dev.estimator.covariance).all()

@@ -921,9 +921,9 @@ CONFIG_FIELDS: dict[str, tuple[str, float, float, bool]] = {
     "lambda_c": ("float", 0.0, 1.0, True),
     "rho": ("float", 0.0, math.inf, False),
     "delta": ("float", 0.0, 0.01, False),
-    "p0": ("float", 0.0, math.inf, True),
-    "w0": ("float", -math.inf, math.inf, False),
-    "sigma0": ("float", 0.0, math.inf, True),
+    "p0": ("float", 0.0, 1e12, True),  # (estimator.params.P0_MAX and the others: why)
+    "w0": ("float", -1e6, 1e6, False),
+    "sigma0": ("float", 0.0, 1e12, True),
     "variant": ("variant", 0, 0, False),
     "v_hold": ("float", 0.0, math.inf, False),
     "p_max": ("float", 0.0, math.inf, True),
