@@ -133,3 +133,73 @@ def test_estimator_keeps_devices_apart_and_one_device_filter():
         devices = {(m.device, m.extra["joints"]) for m in statuses.messages if m.counts["received"]}
         assert devices == {("devA", 1), ("devB", 3)}
         assert set(est_one.devices) == {"devB"} and set(est_all.devices) == {"devA", "devB"}
+
+
+def _sample(seq: int, boot: str | None = None, joints: int = 1) -> bytes:
+    v = 0.5 + (seq % 7) * 0.1
+    s = wire.Sample(
+        seq=seq, stamp_ns=1 + seq % 1000, position=np.zeros(joints), velocity=np.full(joints, v),
+        torque=np.full(joints, 3 * v), extra={} if boot is None else {"boot": boot},
+    )  # fmt: skip
+    return s.to_json()
+
+
+def test_made_up_devices_in_configs_do_not_lock_real_ones_out():
+    from vdamp_dash.estimator_service import MAX_DEVICES
+
+    with hub() as (h, ep), peer(ep) as s:
+        est = EstimatorService(s, status_period=0.2)
+        estimates = Watch(h, "vdamp/realdev/estimate")
+        with est:
+            time.sleep(0.5)
+            for i in range(MAX_DEVICES + 20):  # junk: refused, no device made
+                h.put(f"vdamp/junk{i}/estimator/config", b"garbage")
+            h.put("vdamp/probe/estimator/config", b'{"rho": 100}')  # (after the junk: in order)
+            deadline = time.monotonic() + TIMEOUT
+            while "probe" not in est.devices and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert set(est.devices) == {"probe"}  # a valid config makes a device known
+            for i in range(MAX_DEVICES + 20):  # valid configs on made-up names fill the table
+                h.put(f"vdamp/cfg{i}/estimator/config", b'{"rho": 100}')
+            while len(est.devices) < MAX_DEVICES and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(0.3)
+            assert len(est.devices) == MAX_DEVICES
+            # a device that publishes samples still gets estimated (a config-only one is forgotten)
+            for k in range(5):
+                h.put(wire.sample_key("realdev"), _sample(k))
+            estimates.wait_for(lambda m: m.seq == 4, what="the real device's estimate")
+            assert "realdev" in est.devices and len(est.devices) == MAX_DEVICES
+        assert est.error is None
+
+
+def test_extreme_seq_jumps_and_flapping_boots_neither_stop_statuses_nor_flood_the_log(caplog):
+    with hub() as (h, ep), peer(ep) as s:
+        est = EstimatorService(s, status_period=0.2)
+        statuses = Watch(h, "vdamp/*/status")
+        with caplog.at_level("WARNING", logger="vdamp.estimator"), est:
+            time.sleep(0.5)
+            for seq in (0, 2**63 - 1, 0, 2**63 - 1, 0):  # each valid; gaps add up beyond int64
+                h.put(wire.sample_key("jumpy"), _sample(seq))
+            # two publishers on one device name (or a flapping boot id): a restart each sample
+            for k in range(300):
+                h.put(wire.sample_key("twins"), _sample(k // 2, boot="ab"[k % 2]))
+            for k in range(300):  # and a joint count that changes at every sample
+                h.put(wire.sample_key("shifty"), _sample(k, joints=1 + k % 2))
+            jumpy = statuses.wait_for(
+                lambda m: m.device == "jumpy" and m.counts["received"] == 5, what="jumpy's status"
+            )
+            twins = statuses.wait_for(
+                lambda m: m.device == "twins" and m.counts["received"] == 300, what="twins' status"
+            )
+            shifty = statuses.wait_for(
+                lambda m: m.device == "shifty" and m.counts["received"] == 300, what="a status"
+            )
+            later = statuses.wait_for(lambda m: m.device == "jumpy" and m.stamp_ns > jumpy.stamp_ns)
+        assert jumpy.counts["missing"] == later.counts["missing"] == wire.INT64_MAX  # saturated
+        assert twins.counts["restarts"] == 299
+        assert shifty.counts["joints_changed"] == 299
+        lines = [r.getMessage() for r in caplog.records]
+        assert sum("twins" in line for line in lines) <= 3, lines[:10]
+        assert sum("shifty" in line for line in lines) <= 3, lines[:10]
+        assert not any("status not published" in line for line in lines)

@@ -110,6 +110,7 @@ class DeviceEstimator:
             "out_of_order": 0,
             "missing": 0,
             "restarts": 0,
+            "joints_changed": 0,
             "configs": 0,
             "configs_refused": 0,
             "diverged": 0,
@@ -148,11 +149,10 @@ class DeviceEstimator:
         est = self.estimator
         if est is None or est.joints != sample.joints:
             if est is not None:
-                log.warning(
-                    "%s: %d joints instead of %d: a fresh estimator",
-                    self.device,
-                    sample.joints,
-                    est.joints,
+                counts["joints_changed"] += 1
+                self._problems.warning(
+                    f"{self.device}: joint count changed",
+                    f"{sample.joints} joints instead of {est.joints}: a fresh estimator",
                 )
             est = self.estimator = DampingEstimator(self.params, sample.joints)
             self.tracker.reset()
@@ -172,11 +172,10 @@ class DeviceEstimator:
         elif verdict is Seq.RESTART:
             counts["restarts"] += 1
             est.reset()
-            log.warning(
-                "%s: the device restarted (seq %d after %s): estimator reset",
-                self.device,
-                sample.seq,
-                self.last_seq,
+            # (rate-limited: two publishers on one device name restart it at every sample)
+            self._problems.warning(
+                f"{self.device}: device restarted",
+                f"seq {sample.seq} after {self.last_seq}: estimator reset",
             )
         out = est.update(sample.velocity, sample.torque)
         payload = encode_estimate(sample.seq, sample.stamp_ns, out, self.config_rev, est.last_peak)
@@ -440,7 +439,7 @@ class EstimatorService(BackgroundService):
         except wire.WireError as exc:
             self._problems.warning("ignored key", f"{key}: {exc}")
             return None
-        if len(self.devices) >= MAX_DEVICES:
+        if len(self.devices) >= MAX_DEVICES and not (suffix == "/sample" and self._evict_idle()):
             self._problems.warning("ignored device", f"{name}: more than {MAX_DEVICES} devices")
             return None
         dev = DeviceEstimator(name, self.params, self.restart_gap, self._problems)
@@ -460,6 +459,20 @@ class EstimatorService(BackgroundService):
         log.info("new device %s", name)
         return dev
 
+    def _evict_idle(self) -> bool:
+        """Make room for a device that publishes samples: forget the oldest device known only
+        from configs (names anyone can make up); False if every device has sent samples."""
+        for name, dev in self.devices.items():
+            if dev.counts["received"] == 0:
+                del self.devices[name]
+                for p in self._publishers.pop(name, ()):
+                    p.undeclare()
+                self._problems.warning(
+                    "forgot device", f"{name}: configs but no sample, {MAX_DEVICES} devices known"
+                )
+                return True
+        return False
+
     def _handle_sample(self, key: str, payload: bytes, received_ns: int) -> None:
         dev = self._device(key, "/sample")
         if dev is None:
@@ -470,7 +483,16 @@ class EstimatorService(BackgroundService):
             dev.published(time.monotonic_ns() - received_ns)
 
     def _handle_config(self, key: str, payload: bytes) -> None:
-        dev = self._device(key, "/estimator/config")
+        suffix = "/estimator/config"
+        if key[len(wire.PREFIX) + 1 : len(key) - len(suffix)] not in self.devices:
+            # a device not heard of: only a valid config makes it known (junk on made-up names
+            # must not fill the table of devices)
+            try:
+                self.params.replace(**wire.decode_config(payload).params)
+            except ValueError as exc:
+                self._problems.warning("config refused", f"{key}: {exc}")
+                return
+        dev = self._device(key, suffix)
         if dev is not None:
             dev.on_config(payload)
 

@@ -343,7 +343,7 @@ def make_status(
         stamp_ns=time.time_ns(),
         pid=os.getpid(),
         rate_hz=round(max(rate_hz, 0.0), 3),
-        counts=dict(counts),
+        counts={k: min(v, wire.INT64_MAX) for k, v in counts.items()},  # (a seq jump of 2**63)
         uptime_s=round(max(time.monotonic() - started, 0.0), 3),
         latency_ms=latency_ms,
         params=params,
