@@ -43,6 +43,21 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 KINDS = ("manual", "sine", "chirp", "hold")
+#: largest value of each bounded field (rad, Hz, rad/s, s); |offset| <= OFFSET_MAX rad. With
+#: these a sine's velocity is at most 2 pi 20 Hz 10 rad = 1257 rad/s, and the torque at the
+#: highest damping (100 N m s/rad) about 1.3e5 N m: within the wire's bounds (1e6).
+_MAX = {
+    "amplitude": 10.0,
+    "frequency": 20.0,
+    "f_min": 20.0,
+    "f_max": 20.0,
+    "v_max": 100.0,
+    "sweep": 1e6,
+    "hold_duration": 1e6,
+    "hold_every": 1e6,
+    "blend": 60.0,
+}
+OFFSET_MAX = 100.0
 
 
 @dataclass(frozen=True)
@@ -54,21 +69,21 @@ class Excitation:
     kind : str
         ``"manual"``, ``"sine"``, ``"chirp"`` or ``"hold"``.
     amplitude : float
-        rad, >= 0. Sine/chirp amplitude; manual: typical stroke end, targets at
+        rad, in [0, 10]. Sine/chirp amplitude; manual: typical stroke end, targets at
         ``amplitude * U(0.5, 1.5)`` either side of ``offset``.
     frequency : float
-        Hz, > 0. Sine frequency.
+        Hz, in (0, 20]. Sine frequency.
     f_min, f_max : float
-        Hz, ``0 < f_min <= f_max``. Manual: band of the strokes (a stroke lasts ``1 / (2 f)``);
+        Hz, ``0 < f_min <= f_max <= 20``. Manual: band of the strokes (a stroke lasts ``1 / (2 f)``);
         chirp: the sweep's bottom and top.
     sweep : float
         s, > 0. Chirp: time to sweep from ``f_min`` to ``f_max``.
     v_max : float
-        rad/s, > 0. Manual: cap on each stroke's peak velocity.
+        rad/s, in (0, 100]. Manual: cap on each stroke's peak velocity.
     pause_probability : float
         In [0, 1]. Manual: probability of a short pause (0.1-0.5 s) after a stroke.
     offset : float
-        rad. Centre of the motion; where the link starts and ``"hold"`` holds at start.
+        rad, in [-100, 100]. Centre of the motion; where the link starts and ``"hold"`` holds at start.
     hold_duration : float
         s, >= 0. Periodic holds: time held exactly still in each ``hold_every``; 0 disables.
     hold_every : float
@@ -105,8 +120,17 @@ class Excitation:
         for name in ("frequency", "f_min", "sweep", "v_max"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+        # upper bounds: a hand's motion, with room to spare; far beyond (an amplitude and offset
+        # of 1e308 were accepted once) the rig's state overflows and no later change recovers it
+        for name, hi in _MAX.items():
+            if getattr(self, name) > hi:
+                raise ValueError(f"{name}: must be at most {hi:g}, got {getattr(self, name)}")
         if self.amplitude < 0:
             raise ValueError(f"amplitude: must be >= 0, got {self.amplitude}")
+        if abs(self.offset) > OFFSET_MAX:
+            raise ValueError(
+                f"offset: must be in [-{OFFSET_MAX:g}, {OFFSET_MAX:g}], got {self.offset}"
+            )
         if self.f_max < self.f_min:
             raise ValueError(f"f_max: must be >= f_min ({self.f_min}), got {self.f_max}")
         if not 0.0 <= self.pause_probability <= 1.0:

@@ -77,6 +77,13 @@ def test_sim_and_estimator_sharing_one_session():
             assert exc.extra["excitation"]["frequency"] == 0.25
             assert exc.extra["excitation"]["amplitude"] == 0.6
             assert "amplitude" in exc.last_error
+            # a sine of amplitude and offset 1e308 once overflowed the rig for good: refused
+            h.put(excitation_key("sim1"), b'{"kind": "sine", "amplitude": 1e308, "offset": 1e308}')
+            exc = statuses.wait_for(status_of("sim", excitations_rejected=2), what="refused")
+            assert "amplitude: must be at most 10" in exc.last_error
+            assert exc.extra["excitation"]["amplitude"] == 0.6
+            at = samples.messages[-1].seq
+            samples.wait_for(lambda m: m.seq > at + 100, what="samples after it")
 
             # configs: a refused one keeps the parameters; an accepted one bumps config_rev
             h.put(wire.config_key("sim1"), b'{"lambda_min": 1.5}')

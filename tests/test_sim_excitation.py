@@ -170,6 +170,11 @@ def test_live_changes_never_jump():
         (dict(hold_duration=2.0, hold_every=2.5), "hold_every"),
         (dict(amplitude="big"), "amplitude"),
         (dict(amplitude=True), "amplitude"),
+        (dict(amplitude=1e308), "amplitude"),
+        (dict(offset=-1e308), "offset"),
+        (dict(frequency=21.0), "frequency"),
+        (dict(f_max=100.0), "f_max"),
+        (dict(v_max=1e3), "v_max"),
     ],
 )
 def test_excitation_validation_names_the_field(changes, field):
