@@ -612,6 +612,13 @@ class Sample:
             put(self, "saturated", _bools("saturated", self.saturated))
             _same_length("saturated", self.saturated, joints, "position")
         put(self, "extra", _extra(_SAMPLE_FIELDS, self.extra))
+        if "boot" in self.extra:
+            boot = self.extra["boot"]
+            if not (type(boot) is int or (isinstance(boot, str) and len(boot) <= 64)):
+                _fail(
+                    "boot",
+                    f"must be a string of at most 64 characters or an integer, got {_show(boot)}",
+                )
 
     @property
     def joints(self) -> int:
