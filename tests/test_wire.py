@@ -137,7 +137,8 @@ def test_every_field_is_documented():
 
 
 def test_schema_fields_match_the_python_messages():
-    assert _schema_properties(wire.load_schema("sample")) == wire._SAMPLE_FIELDS | {"v"}
+    # boot stays in Sample.extra (it is optional and free of meaning to the estimate) but has a type
+    assert _schema_properties(wire.load_schema("sample")) == wire._SAMPLE_FIELDS | {"v", "boot"}
     assert _schema_properties(wire.load_schema("estimate")) == wire._ESTIMATE_FIELDS | {"v"}
     assert _schema_properties(wire.load_schema("status")) == wire._STATUS_FIELDS | {"v"}
     assert set(wire.load_schema("sample")["required"]) == set(wire._SAMPLE_REQUIRED)
@@ -449,6 +450,10 @@ MALFORMED: list[tuple[str, bytes, str, bool]] = [
         "params.a.b.c.d.e.f.g",
         False,
     ),
+    ("sample", mutate("sample", boot="b" * 65), "boot", True),
+    ("sample", mutate("sample", boot=1.5), "boot", True),
+    ("sample", mutate("sample", boot=True), "boot", True),
+    ("sample", mutate("sample", boot=["b"]), "boot", True),
     ("sample", mutate("sample", v=2), "v", True),
     ("sample", mutate("sample", v="1"), "v", True),
     ("sample", mutate("sample", v=True), "v", True),
