@@ -91,6 +91,37 @@ def test_rows_become_samples_on_their_recorded_schedule(tmp_path):
     assert st.extra["rows"] == 200 and st.extra["speed"] == 4.0
 
 
+def test_one_absurd_velocity_is_rejected_alone(tmp_path, caplog):
+    """A velocity beyond the wire's bounds is one rejected row; the position integrated from
+    the velocities does not take it in (it carried every later row out of bounds)."""
+    t, v, tau = _log(200)
+    rows = [(f"{a:.3f}", b, c, 3.0) for a, b, c in zip(t, v, tau, strict=True)]
+    rows[100] = (rows[100][0], 2e9, rows[100][2], 3.0)
+    path = _write(tmp_path / "log.csv", rows)
+    with hub() as (h, ep), peer(ep) as s:
+        samples = Watch(h, "vdamp/c2/sample")
+        wait_subscribed(s, "vdamp/c2/sample")
+        counts = play(s, path, "c2", speed=4.0)
+        samples.wait_for(lambda m: m.seq == 199)
+    assert counts["published"] == 199 and counts["rejected"] == 1
+    got = {m.seq: m for m in samples.messages}
+    assert max(abs(m.position[0]) for m in got.values()) < 1.0
+
+
+def test_a_long_pause_in_the_file_is_announced(tmp_path, caplog):
+    path = _write(tmp_path / "gap.csv", [(0, 1, 1), (0.001, 1, 1), (500.0, 1, 1), (500.001, 1, 1)],
+                  header="t,velocity,torque")  # fmt: skip
+    info = check_csv(path)
+    assert info.longest_gap == (pytest.approx(499.999), 4)  # line 4 (after the header)
+    stop = threading.Event()
+    with hub() as (h, ep), peer(ep) as s, caplog.at_level("WARNING", logger="vdamp.play-csv"):
+        threading.Timer(1.0, stop.set).start()
+        play(s, path, "c3", stop=stop, info=info)
+    assert any(
+        "line 4 comes 500 s after the row before it" in r.getMessage() for r in caplog.records
+    )
+
+
 def test_loop_starts_over_with_seq_continuing(tmp_path):
     t, v, tau = _log(50)
     path = _write(

@@ -4,7 +4,9 @@ FILE has a header with ``t,velocity,torque`` (s, rad/s, N m) and optionally ``po
 ``normal_force`` and ``damping_ref`` columns (other columns are ignored); each row becomes one
 sample on ``vdamp/D/sample``, published when its ``t`` comes (relative to the first row, divided
 by ``--speed``), so the estimator and the dashboard see the device as it was recorded. Without a
-``position`` column the position is the integral of the velocity (trapezoids, from 0).
+``position`` column the position is the integral of the velocity (trapezoids, from 0, over the
+rows whose velocity the wire accepts: one bad cell must not carry the position out of bounds
+for every row after it).
 
 The file is checked before anything is published (errors name the line and the column: see
 :mod:`vdamp_dash.csvlog`; ``t`` must not go back). With ``--loop`` it starts over after the last
@@ -56,6 +58,8 @@ class CsvInfo:
     #: typical interval between rows (median), s
     interval: float
     columns: tuple[str, ...]
+    #: the longest interval between two rows (s) and the line of the row after it
+    longest_gap: tuple[float, int] = (0.0, 0)
 
     @property
     def period(self) -> float:
@@ -69,6 +73,7 @@ def check_csv(path: str) -> CsvInfo:
     t0 = t1 = math.nan
     last = -math.inf
     gaps: list[np.ndarray] = []
+    longest = (0.0, 0)
     columns: tuple[str, ...] = ()
     for header, block in read_blocks(path, numeric=OPTIONAL_COLUMNS):
         columns = tuple(c for c in OPTIONAL_COLUMNS if c in header)
@@ -89,7 +94,11 @@ def check_csv(path: str) -> CsvInfo:
             )
         if rows == 0:
             t0 = float(t[0])
-        gaps.append(np.diff(np.concatenate(([last], t)) if rows else t))
+        gap = np.diff(np.concatenate(([last], t)) if rows else t)
+        if gap.size and float(gap.max()) > longest[0]:
+            k = int(np.argmax(gap))
+            longest = (float(gap[k]), block.lines[k + (1 if rows == 0 else 0)])
+        gaps.append(gap)
         rows += t.shape[0]
         last = t1 = float(t[-1])
     if rows == 0:
@@ -97,7 +106,7 @@ def check_csv(path: str) -> CsvInfo:
     d = np.concatenate(gaps)
     d = d[d > 0]
     interval = float(np.median(d)) if d.size else 1e-3
-    return CsvInfo(rows, t0, t1, interval, columns)
+    return CsvInfo(rows, t0, t1, interval, columns, longest)
 
 
 def _rows(path: str) -> Iterator[tuple[float, float, float, dict[str, float]]]:
@@ -112,10 +121,11 @@ def _rows(path: str) -> Iterator[tuple[float, float, float, dict[str, float]]]:
         ):
             extra = {c: col[i] for c, col in zip(have, extra_cols, strict=True)}
             if "position" not in extra:
-                if t_prev is not None and math.isfinite(v) and math.isfinite(v_prev):
-                    position += 0.5 * (v + v_prev) * (t - t_prev)
+                if abs(v) <= wire.LIMIT_MOTION:  # (False for NaN): else the row is rejected
+                    if t_prev is not None:
+                        position += 0.5 * (v + v_prev) * (t - t_prev)
+                    t_prev, v_prev = t, v
                 extra["position"] = position
-            t_prev, v_prev = t, v
             yield t, v, tau, extra
 
 
@@ -158,6 +168,12 @@ def play(
             device,
             ", looping" if loop else "",
         )
+        gap, line = info.longest_gap
+        if gap > max(1.0, 10 * info.interval):
+            log.warning(
+                "%s: line %d comes %.4g s after the row before it: nothing is published "
+                "for %.4g s there", path, line, gap, gap / speed,
+            )  # fmt: skip
         start = time.monotonic_ns()
         wall0 = time.time_ns()
         p = 0
