@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 
 import numpy as np
@@ -91,7 +92,7 @@ def test_rows_become_samples_on_their_recorded_schedule(tmp_path):
     assert st.extra["rows"] == 200 and st.extra["speed"] == 4.0
 
 
-def test_one_absurd_velocity_is_rejected_alone(tmp_path, caplog):
+def test_one_absurd_velocity_is_rejected_alone(tmp_path):
     """A velocity beyond the wire's bounds is one rejected row; the position integrated from
     the velocities does not take it in (it carried every later row out of bounds)."""
     t, v, tau = _log(200)
@@ -108,18 +109,28 @@ def test_one_absurd_velocity_is_rejected_alone(tmp_path, caplog):
     assert max(abs(m.position[0]) for m in got.values()) < 1.0
 
 
-def test_a_long_pause_in_the_file_is_announced(tmp_path, caplog):
+def test_a_long_pause_in_the_file_is_announced(tmp_path):
     path = _write(tmp_path / "gap.csv", [(0, 1, 1), (0.001, 1, 1), (500.0, 1, 1), (500.001, 1, 1)],
                   header="t,velocity,torque")  # fmt: skip
     info = check_csv(path)
     assert info.longest_gap == (pytest.approx(499.999), 4)  # line 4 (after the header)
+    # (a handler of its own: the CLI tests before this one set the vdamp loggers up)
+    lines: list[str] = []
+    handler = logging.Handler(logging.WARNING)
+    handler.emit = lambda record: lines.append(record.getMessage())
+    logger = logging.getLogger("vdamp.play-csv")
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.WARNING)
     stop = threading.Event()
-    with hub() as (h, ep), peer(ep) as s, caplog.at_level("WARNING", logger="vdamp.play-csv"):
-        threading.Timer(1.0, stop.set).start()
-        play(s, path, "c3", stop=stop, info=info)
-    assert any(
-        "line 4 comes 500 s after the row before it" in r.getMessage() for r in caplog.records
-    )
+    try:
+        with hub() as (h, ep), peer(ep) as s:
+            threading.Timer(1.0, stop.set).start()
+            play(s, path, "c3", stop=stop, info=info)
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    assert any("line 4 comes 500 s after the row before it" in line for line in lines), lines
 
 
 def test_loop_starts_over_with_seq_continuing(tmp_path):
