@@ -516,6 +516,45 @@ def test_a_seek_while_a_message_is_being_published_is_not_lost(configs_session):
     ctl.close()
 
 
+def test_topics_that_cannot_be_published_are_named_and_left_out(tmp_path, capsys):
+    """A foreign file: a ROS-style topic (no Zenoh key expression) and protobuf messages on a
+    vdamp key are not replayed, each named with the reason; the rest is."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "foreign.mcap"
+    good = []
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema("vdamp.v1.sample", "jsonschema", wire.schema_bytes("sample"))
+        ok = w.register_channel(wire.sample_key("d"), "json", sid)
+        ros = w.register_channel("/joint_states", "json", 0)
+        proto = w.register_channel(wire.sample_key("p"), "protobuf", 0)
+        for k in range(50):
+            t = 1_765_000_000_000_000_000 + k * 1_000_000
+            data = sample(k).to_json()
+            good.append(data)
+            w.add_message(ok, t, data, t)
+            w.add_message(ros, t, b'{"position": [0.1]}', t)
+            w.add_message(proto, t, b"\x08\x01", t)
+        w.finish()
+    fake = FakeSession()
+    with ReplayController(fake) as ctl:
+        ctl.load(path)
+        assert set(ctl.unplayable) == {"/joint_states", wire.sample_key("p")}
+        assert "not a Zenoh key expression" in ctl.unplayable["/joint_states"]
+        assert "protobuf, not JSON" in ctl.unplayable[wire.sample_key("p")]
+        ctl.speed = 0
+        ctl.play()
+        assert ctl.wait(10) and ctl.error is None
+    assert [p for _, p in fake.put] == good
+    with zenoh.open(test_config()) as session, ReplayController(session) as ctl:
+        ctl.load(path)
+        ctl.speed = 0
+        ctl.play()
+        assert ctl.wait(10) and ctl.error is None and ctl.published == 50
+
+
 def test_load_rejects_a_bad_file(tmp_path):
     p = tmp_path / "x.mcap"
     p.write_text("hello")

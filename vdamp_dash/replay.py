@@ -297,6 +297,22 @@ class _StatusRenamer:
         self._pub.undeclare()
 
 
+def _unplayable(channel: mcap_io.ChannelInfo, remap: Mapping[str, str]) -> str | None:
+    """Why a recorded channel cannot be replayed on Zenoh as vdamp publishes, or None."""
+    if channel.message_encoding != "json":
+        return f"its messages are {channel.message_encoding or 'of no stated encoding'}, not JSON"
+    key = remap_topic(channel.topic, remap)[0]
+    if "*" in key or "$" in key:
+        return "a wildcard is no key to publish on"
+    try:
+        import zenoh
+
+        zenoh.KeyExpr(key)
+    except zenoh.ZError as exc:
+        return f"not a Zenoh key expression ({str(exc).split(':')[0]})"
+    return None
+
+
 class ReplayController:
     """Play a recording on a Zenoh session from its own thread: play, pause, seek, speed, loop.
 
@@ -362,6 +378,7 @@ class ReplayController:
         self._checkpoints: dict[int, Any] = {}
         self._recorded: dict[str, EstimatorParams] | None = None
         self._recorded_topics: dict[str, bool] = {}  # recorded topic -> whether it is replayed
+        self._unplayable: dict[str, str] = {}  # recorded topic -> why it is not replayed
         self._error: str | None = None
         self._ended = False
         self.published = 0
@@ -384,6 +401,12 @@ class ReplayController:
         """Where the replay is, in s from the recording's start."""
         at = self._start_at
         return (at if at is not None else self._pos_ns) / 1e9
+
+    @property
+    def unplayable(self) -> dict[str, str]:
+        """Topics of the loaded recording that are not replayed, and why (not JSON, or not a
+        key expression one can publish on)."""
+        return dict(self._unplayable)
 
     @property
     def playing(self) -> bool:
@@ -451,12 +474,18 @@ class ReplayController:
         """
         rec = mcap_io.open_recording(path)
         recorded = recorded_params(rec)
+        unplayable = {}
+        for ch in rec.channels.values():
+            why = _unplayable(ch, self._remap)
+            if why is not None:
+                unplayable[ch.topic] = why
         with self._cv:
             if self._rec is not None:
                 self._old.append(self._rec)
             self._rec = rec
             self._recorded = recorded
             self._recorded_topics = {}
+            self._unplayable = unplayable
             self._checkpoints = {}
             self._playing = False
             self._ended = False
@@ -588,6 +617,8 @@ class ReplayController:
 
     def _wanted(self, topic: str, cache: dict[str, bool]) -> bool:
         ok = cache.get(topic)
+        if ok is None and topic in self._unplayable:
+            ok = cache[topic] = False
         if ok is None:
             device, kind = mcap_io._topic_kind(topic)
             if topic.endswith("/" + REESTIMATE_SUFFIX):
@@ -905,6 +936,8 @@ def run(args: argparse.Namespace) -> int:
             session, reestimate=reest, kinds=args.kind, devices=args.device, remap=remap
         ) as ctl:
             ctl.load(args.file)
+            for topic, why in ctl.unplayable.items():
+                print(f"{rec.name}: topic {topic!r} not replayed: {why}", file=sys.stderr)
             ctl.speed = args.speed
             ctl.loop = args.loop
             if args.start is not None or args.end is not None:
