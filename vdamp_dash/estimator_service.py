@@ -360,6 +360,8 @@ class EstimatorService(BackgroundService):
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         now = time.monotonic_ns()
+        if self._closed:  # (also before the lock: a flood must not keep a stop waiting for it)
+            return
         with self._lock:
             if self._closed:
                 return
@@ -421,8 +423,8 @@ class EstimatorService(BackgroundService):
                         with self._lock:
                             self._publish_statuses()
             finally:
+                self._closed = True  # the callbacks return at once from now on
                 with self._lock:
-                    self._closed = True
                     self._publish_statuses()
                     for pubs in self._publishers.values():
                         for p in pubs:
