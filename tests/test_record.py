@@ -11,6 +11,7 @@ import io
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -306,6 +307,140 @@ def test_chunks_read_ahead_are_the_chunks_read_one_by_one(session_file, tmp_path
             for c, _ in rec.chunks_ahead(rec.chunks):
                 got.append(c)
         assert got == rec.chunks[:2]
+
+
+@pytest.fixture(scope="module")
+def long_session_file(tmp_path_factory):
+    """The tester's recording: 6,004 messages in six zstd chunks of about 1,000 messages."""
+    path = tmp_path_factory.mktemp("rec") / "long.mcap"
+    s = session_messages(duration=3.0, record_from=0.0)
+    write_session(path, s)
+    return path, s
+
+
+def first_full_chunk(path) -> mcap_io.ChunkInfo:
+    with mcap_io.open_recording(path) as rec:
+        assert rec.intact and len(rec.chunks) > 3
+        return next(c for c in rec.chunks if sum(c.counts.values()) > 100)
+
+
+def repaired(path, out, capsys) -> tuple[str, dict[str, str], list]:
+    """``vdamp record --repair``: what it printed, its vdamp.repair metadata, and the messages
+    of the copy as the mcap package reads them."""
+    assert cli.main(["record", "--repair", str(path), "-o", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    with open(out, "rb") as f:
+        meta = [m for m in make_reader(f).iter_metadata() if m.name == mcap_io.REPAIR_METADATA]
+    assert len(meta) == 1
+    return err, dict(meta[0].metadata), standard_messages(out)
+
+
+@pytest.mark.parametrize("damage", ["opcode", "length"])
+def test_a_chunk_whose_record_is_damaged_is_read_by_the_summary_index(
+    long_session_file, tmp_path, capsys, damage
+):
+    path, s = long_session_file
+    chunk = first_full_chunk(path)
+    data = bytearray(path.read_bytes())
+    if damage == "opcode":
+        assert data[chunk.offset] == 0x06
+        data[chunk.offset] = 0xF9  # a private record's opcode: a reader skips it by its length
+    else:
+        data[chunk.offset + 1] ^= 0x10  # the record's length no longer matches the index
+    p = tmp_path / f"{damage}.mcap"
+    p.write_bytes(bytes(data))
+    want = [(t, d) for t, d, _ in s.messages]
+    assert len(want) == 6004
+    for verify in (True, False):
+        with mcap_io.open_recording(p, verify=verify) as rec:
+            assert rec.message_count == 6004
+            assert rec.counts["vdamp/rig1/sample"] == 3000
+            assert [(m.topic, m.data) for m in rec.messages()] == want
+            assert not rec.intact
+            assert "chunk index" in rec.problem and f"byte {chunk.offset:,}" in rec.problem
+            assert f"{sum(chunk.counts.values()):,} messages recovered" in rec.problem
+    err, meta, got = repaired(p, tmp_path / "fixed.mcap", capsys)
+    assert "nothing was wrong" not in err and "6,004 messages" in err
+    assert meta["messages"] == "6004" and "chunk index" in meta["problem"]
+    assert [(t, d) for t, d, _, _ in got] == want
+    with mcap_io.open_recording(tmp_path / "fixed.mcap") as fixed:
+        assert fixed.intact and fixed.message_count == 6004
+
+
+def test_a_damaged_chunk_whose_record_is_damaged_too_is_named_with_what_was_lost(
+    long_session_file, tmp_path, capsys
+):
+    path, s = long_session_file
+    chunk = first_full_chunk(path)
+    lost = sum(chunk.counts.values())
+    data = bytearray(path.read_bytes())
+    data[chunk.offset] = 0xF9
+    data[chunk.data_offset + chunk.data_length // 2] ^= 0xFF
+    p = tmp_path / "both.mcap"
+    p.write_bytes(bytes(data))
+    with mcap_io.open_recording(path) as rec:
+        t0 = rec.start_ns  # of the undamaged file
+    with mcap_io.open_recording(p) as rec:
+        assert rec.message_count == 6004 - lost
+        assert f"1 damaged chunk(s) ({lost:,} messages) skipped" in rec.problem
+        span = f"t={(chunk.start_ns - t0) / 1e9:.1f}-{(chunk.end_ns - t0) / 1e9:.1f} s"
+        assert span in rec.problem and "opcode 0xf9" in rec.problem
+        read = [(m.topic, m.data) for m in rec.messages()]
+    err, meta, got = repaired(p, tmp_path / "fixed.mcap", capsys)
+    assert "nothing was wrong" not in err and f"{6004 - lost:,} messages" in err
+    assert meta["messages"] == str(6004 - lost) and "damaged chunk" in meta["problem"]
+    assert [(t, d) for t, d, _, _ in got] == read
+
+
+def test_messages_the_summary_counts_but_cannot_be_read_are_named(
+    long_session_file, tmp_path, capsys
+):
+    """A chunk skipped without a trace (its opcode flipped to a private one, and the summary's
+    index of it damaged too): the summary's statistics still say what is missing."""
+    path, s = long_session_file
+    chunk = first_full_chunk(path)
+    lost = sum(chunk.counts.values())
+    data = bytearray(path.read_bytes())
+    data[chunk.offset] = 0xF9
+    with open(path, "rb") as f:
+        (ci,) = [
+            c
+            for c in make_reader(f).get_summary().chunk_indexes
+            if c.chunk_start_offset == chunk.offset
+        ]
+    key = struct.pack("<QQQ", ci.message_start_time, ci.message_end_time, ci.chunk_start_offset)
+    at = bytes(data).rindex(key)
+    data[at + 16 : at + 24] = struct.pack("<Q", 1 << 62)  # the index points nowhere
+    data[-12:-8] = b"\0\0\0\0"  # and the summary's CRC is not checked
+    p = tmp_path / "unindexed.mcap"
+    p.write_bytes(bytes(data))
+    with mcap_io.open_recording(p) as rec:
+        assert rec.message_count == 6004 - lost
+        assert f"its summary counts 6,004 messages, {6004 - lost:,} can be read" in rec.problem
+        assert "vdamp/rig1/sample: 3,000 counted" in rec.problem
+    err, meta, got = repaired(p, tmp_path / "fixed.mcap", capsys)
+    assert "nothing was wrong" not in err and f"{6004 - lost:,} messages" in err
+    assert meta["messages"] == str(6004 - lost) == str(len(got))
+    assert "summary counts 6,004" in meta["problem"]
+
+
+def test_a_file_cut_inside_a_chunk_keeps_its_completed_blocks(long_session_file, tmp_path):
+    path, s = long_session_file
+    with mcap_io.open_recording(path) as rec:
+        chunk = rec.chunks[3]
+        before = sum(sum(c.counts.values()) for c in rec.chunks[:3])
+    assert chunk.uncompressed_size > 2 * (128 << 10)  # more than two zstd blocks
+    data = path.read_bytes()
+    p = tmp_path / "cut.mcap"
+    p.write_bytes(data[: chunk.data_offset + int(chunk.data_length * 0.9)])
+    with mcap_io.open_recording(p) as rec, mcap_io.open_recording(p, verify=False) as quick:
+        got = [(m.topic, m.data) for m in rec.messages()]
+        assert before < len(got) == rec.message_count < before + sum(chunk.counts.values())
+        assert got == [(t, d) for t, d, _ in s.messages[: len(got)]]
+        assert f"({len(got) - before:,} messages recovered from the chunk" in rec.problem
+        assert quick.counts == rec.counts
+    out, fixed = mcap_io.repair(p)
+    assert fixed.written == len(got) == len(standard_messages(out))
 
 
 @pytest.mark.parametrize(

@@ -17,9 +17,14 @@ damaged) and returns a :class:`Recording`. It walks the data section record by r
 reads a file that has no summary (the recorder was killed), a file cut at any byte, and a file
 with damaged chunks (checked against their CRC); it says what was lost in
 :attr:`Recording.problem`, e.g. ``file was not closed properly (no summary): read 12,345
-messages up to t=41.2 s; the last 0.4 s were lost``. :func:`repair` writes a fixed copy that
-every MCAP reader opens. A file that is not MCAP at all raises :class:`RecordingError` with what
-it looks like instead.
+messages up to t=41.2 s; the last 0.4 s were lost``. When the file has a valid summary, its
+chunk indexes are checked against the records found: a chunk whose record is damaged (opcode,
+length) is read where the index says its compressed bytes are, and kept when its CRC checks
+(else named as damaged, with the time span and message count of the index); the summary's
+statistics are checked against the messages that can be read. Of a chunk the file was cut in,
+the completed zstd blocks are read. :func:`repair` writes a fixed copy that every MCAP reader
+opens, and says how many messages it wrote. A file that is not MCAP at all raises
+:class:`RecordingError` with what it looks like instead.
 
 Times are integer nanoseconds: ``log_time`` is when the recorder received a message,
 ``publish_time`` the message's own ``stamp_ns`` when it has one.
@@ -27,6 +32,7 @@ Times are integer nanoseconds: ``log_time`` is when the recorder received a mess
 
 from __future__ import annotations
 
+import bisect
 import errno
 import io
 import json
@@ -122,6 +128,22 @@ class ChunkInfo:
     counts: dict[int, int] = field(default_factory=dict)  # channel id -> messages
     ok: bool | None = None  # None: not checked yet
     error: str = ""
+    #: how it was found when not by its own record: "index" (read where the summary's chunk
+    #: index says it is), "cut" (the file ends inside it: its completed zstd blocks are read)
+    found: str = ""
+
+
+class _IndexedChunk(NamedTuple):
+    """A chunk index record of the summary."""
+
+    start_ns: int
+    end_ns: int
+    offset: int  # of the chunk record
+    length: int  # of the chunk record, opcode and length included
+    message_indexes: dict[int, int]  # channel id -> offset of its message index record
+    compression: str
+    compressed_size: int
+    uncompressed_size: int
 
 
 def _topic_kind(topic: str) -> tuple[str | None, str | None]:
@@ -469,6 +491,8 @@ class Recording:
         :data:`SESSION_METADATA` and :data:`SESSION_END_METADATA` merged, JSON values parsed.
     profile, library : str
         From the file's header.
+    written : int or None
+        The messages :func:`repair` wrote to a fixed copy of it (None otherwise).
     """
 
     def __init__(self, path: str) -> None:
@@ -488,6 +512,7 @@ class Recording:
         self.library = ""
         self.lost_bytes = 0
         self.has_summary = False
+        self.written: int | None = None  # messages written by :func:`repair`
         self._loose: list[tuple[int, int]] = []  # (offset, length) of messages outside chunks
         self._fh: IO[bytes] | None = None
         self._mm: mmap.mmap | bytes = b""
@@ -643,10 +668,13 @@ class Recording:
 
     def _chunk_bytes(self, chunk: ChunkInfo) -> bytes:
         raw = self._mm[chunk.data_offset : chunk.data_offset + chunk.data_length]
+        if chunk.found == "cut":
+            return self._cut_chunk_bytes(chunk, raw)
         try:
             if chunk.compression == "zstd":
                 if chunk.uncompressed_size > _MAX_CHUNK_BYTES:
                     raise ValueError(f"claims {chunk.uncompressed_size:,} bytes uncompressed")
+                _check_frame(raw, chunk.uncompressed_size)
                 # a decompressor per call: a Recording may be read from several threads
                 data = zstandard.ZstdDecompressor().decompress(
                     raw, max_output_size=chunk.uncompressed_size
@@ -674,6 +702,34 @@ class Recording:
             raise RecordingError(f"{self.name}: chunk at byte {chunk.offset:,}: CRC mismatch")
         return data
 
+    def _cut_chunk_bytes(self, chunk: ChunkInfo, raw) -> bytes:
+        """What can be decompressed of a chunk the file ends in: its completed zstd blocks (the
+        message records cut at the end are left out by the readers)."""
+        limit = min(chunk.uncompressed_size, _MAX_CHUNK_BYTES)
+        if chunk.compression == "":
+            return bytes(raw[:limit])
+        parts: list[bytes] = []
+        n = 0
+        why = "cut before its first block"
+        try:
+            _check_frame(raw, limit)
+        except (ValueError, zstandard.ZstdError) as exc:
+            raise RecordingError(f"{self.name}: chunk at byte {chunk.offset:,}: {exc}") from None
+        dobj = zstandard.ZstdDecompressor().decompressobj()
+        for i in range(0, len(raw), 1 << 14):  # in pieces: stop at the size it claims
+            try:
+                parts.append(dobj.decompress(raw[i : i + (1 << 14)]))
+            except zstandard.ZstdError as exc:  # keep what came before
+                why = str(exc)
+                break
+            n += len(parts[-1])
+            if n >= limit:
+                break
+        data = b"".join(parts)[:limit]
+        if not data:
+            raise RecordingError(f"{self.name}: chunk at byte {chunk.offset:,}: {why}")
+        return data
+
     # -- metadata ------------------------------------------------------------------------------
     def _merge_session(self) -> None:
         session: dict[str, Any] = {}
@@ -693,6 +749,14 @@ class Recording:
                     continue
                 session[k] = value
         self.session = session
+
+
+def _check_frame(raw, size: int) -> None:
+    """Raise ValueError if the zstd frame header in ``raw`` claims another uncompressed size
+    than the chunk's ``size`` (a damaged frame header would have zstd allocate what it claims)."""
+    claims = zstandard.get_frame_parameters(bytes(raw[:18])).content_size
+    if claims != zstandard.CONTENTSIZE_UNKNOWN and claims != size:
+        raise ValueError(f"its zstd frame claims {claims:,} bytes uncompressed, the chunk {size:,}")
 
 
 def open_recording(path: str | os.PathLike[str], *, verify: bool = True) -> Recording:
@@ -777,6 +841,9 @@ class _Scanner:
         self.corrupt_regions: list[tuple[int, int]] = []
         self.damaged_chunks: list[ChunkInfo] = []
         self.last_chunk_idx: dict[int, int] = {}  # chunk offset -> index (for message indexes)
+        self.indexed: list[_IndexedChunk] = []  # the summary's chunk indexes, by offset
+        self.indexed_starts: list[int] = []
+        self.misplaced: list[tuple[ChunkInfo, str]] = []  # chunks read by the index: why
 
     # -- summary -------------------------------------------------------------------------------
     def read_footer(self) -> None:
@@ -813,6 +880,7 @@ class _Scanner:
         mm = self.mm
         p = start
         stats = None
+        chunks: list[_IndexedChunk] = []
         while p < stop:
             if p + 9 > stop:
                 raise ValueError("summary record cut")
@@ -824,6 +892,24 @@ class _Scanner:
                 self.schema(_Buf(mm, q, p))
             elif op == _OP_CHANNEL:
                 self.channel(_Buf(mm, q, p))
+            elif op == _OP_CHUNK_INDEX:
+                b = _Buf(mm, q, p)
+                start_ns, end_ns, offset, length = b.u64(), b.u64(), b.u64(), b.u64()
+                n = b.u32()
+                b.need(n)
+                idx = {}
+                for _ in range(n // 10):
+                    cid = b.u16()
+                    idx[cid] = b.u64()
+                b.u64()  # message_index_length
+                compression = b.text()
+                csize, usize = b.u64(), b.u64()
+                if 8 <= offset and offset + length <= start and 0 <= csize <= length:
+                    chunks.append(
+                        _IndexedChunk(
+                            start_ns, end_ns, offset, length, idx, compression, csize, usize
+                        )
+                    )
             elif op == _OP_STATISTICS:
                 b = _Buf(mm, q, p)
                 b.need(42)  # message, schema, channel, attachment, metadata, chunk counts; times
@@ -834,6 +920,13 @@ class _Scanner:
                     cid = b.u16()
                     stats[cid] = b.u64()
         self.summary_stats = stats
+        chunks.sort(key=lambda c: c.offset)
+        self.indexed = [
+            c
+            for i, c in enumerate(chunks)
+            if not i or c.offset >= chunks[i - 1].offset + chunks[i - 1].length
+        ]  # overlapping entries (a damaged index): the first of them
+        self.indexed_starts = [c.offset for c in self.indexed]
 
     # -- records -------------------------------------------------------------------------------
     def schema(self, b: _Buf) -> None:
@@ -866,6 +959,13 @@ class _Scanner:
         self.read_footer()
         stop = self.summary_start if self.footer_ok and self.summary_start else self.size
         self.scan(8, stop)
+        if self.indexed:
+            read = sorted((c.offset, c.data_offset + c.data_length) for c in rec.chunks)
+            for ic in self.indexed:
+                i = bisect.bisect_right(read, (ic.offset, 1 << 64))
+                if not i or read[i - 1][1] <= ic.offset:  # not read, nor inside a chunk read
+                    self.chunk_by_index(ic, "reading the file did not reach it")
+            rec.chunks.sort(key=lambda c: c.offset)
         self.check_chunks()
         self.finish(stop)
         rec._merge_session()
@@ -880,7 +980,31 @@ class _Scanner:
             op, length = _RECORD.unpack_from(mm, p)
             q = p + 9
             end = q + length
+            if self.indexed and not (op == _OP_CHUNK and self.plausible_chunk(p, stop)):
+                # (a well-formed chunk record is read as it is, whatever the index says)
+                ic, nxt_start = self.indexed_near(p)
+                if ic is not None and (p != ic.offset or op != _OP_CHUNK or end != p + ic.length):
+                    # the summary's chunk index says a chunk is here, the record does not agree
+                    if p != ic.offset:
+                        why = f"the record before it runs into it (byte {p:,})"
+                    elif op != _OP_CHUNK:
+                        why = f"it does not start with a chunk record (opcode 0x{op:02x})"
+                    else:
+                        why = (
+                            f"its record length ({9 + length:,} bytes) disagrees with the "
+                            f"chunk index ({ic.length:,})"
+                        )
+                    prev_chunk = self.chunk_by_index(ic, why)
+                    p = ic.offset + ic.length
+                    continue
+                if ic is None and nxt_start is not None and end > nxt_start:
+                    # a damaged length: what follows up to the indexed chunk is skipped
+                    prev_chunk = None
+                    self.corrupt(p, nxt_start, "a record that runs into an indexed chunk")
+                    p = nxt_start
+                    continue
             if op not in _KNOWN_OPS and op < 0x80:
+                prev_chunk = None
                 nxt = self.resync(p + 1, stop)
                 self.corrupt(p, nxt, f"an unknown record (opcode 0x{op:02x})")
                 if nxt is None:
@@ -888,6 +1012,7 @@ class _Scanner:
                 p = nxt
                 continue
             if end > stop:
+                prev_chunk = None
                 nxt = self.resync(p + 1, stop)
                 if nxt is None:
                     self.cut(p, stop, op)
@@ -895,6 +1020,8 @@ class _Scanner:
                 self.corrupt(p, nxt, "a record whose length runs past the end")
                 p = nxt
                 continue
+            if op != _OP_MESSAGE_INDEX:
+                prev_chunk = None  # message indexes follow their chunk directly
             try:
                 if op == _OP_CHUNK:
                     prev_chunk = self.chunk(p, q, end)
@@ -920,6 +1047,7 @@ class _Scanner:
                 elif op == _OP_FOOTER:
                     return
             except (ValueError, UnicodeDecodeError, struct.error):
+                prev_chunk = None
                 nxt = self.resync(p + 1, stop)
                 self.corrupt(p, nxt, "a damaged record")
                 if nxt is None:
@@ -939,10 +1067,55 @@ class _Scanner:
         self.rec.chunks.append(info)
         return info
 
+    def indexed_near(self, p: int) -> tuple[_IndexedChunk | None, int | None]:
+        """The indexed chunk whose extent holds ``p`` (or None), and the offset of the next
+        indexed chunk after ``p`` (or None)."""
+        i = bisect.bisect_right(self.indexed_starts, p)
+        ic = self.indexed[i - 1] if i else None
+        if ic is not None and p >= ic.offset + ic.length:
+            ic = None
+        nxt = self.indexed_starts[i] if i < len(self.indexed_starts) else None
+        return ic, nxt
+
+    def chunk_by_index(self, ic: _IndexedChunk, why: str) -> ChunkInfo:
+        """A chunk whose record is damaged, located by the summary's chunk index: its compressed
+        bytes end the record, the CRC is the header's (if the header is damaged, the CRC check
+        fails and the chunk is reported damaged)."""
+        mm = self.mm
+        crc_at = ic.offset + 9 + 24
+        crc = _U32.unpack_from(mm, crc_at)[0] if crc_at + 4 <= self.size else 0
+        info = ChunkInfo(
+            ic.offset,
+            ic.offset + ic.length - ic.compressed_size,
+            ic.compressed_size,
+            ic.compression,
+            ic.uncompressed_size,
+            crc,
+            ic.start_ns,
+            ic.end_ns,
+            found="index",
+        )
+        for cid, off in ic.message_indexes.items():  # what it holds, if they are intact
+            if 0 < off and off + 15 <= self.size and mm[off] == _OP_MESSAGE_INDEX:
+                if _U16.unpack_from(mm, off + 9)[0] == cid:
+                    info.counts[cid] = _U32.unpack_from(mm, off + 11)[0] // 16
+        self.rec.chunks.append(info)
+        self.misplaced.append((info, why))
+        self.rec.intact = False
+        return info
+
     def resync(self, p: int, stop: int) -> int | None:
-        """The offset of the next plausible chunk record after a damaged stretch, or None."""
+        """The offset of the next plausible chunk record after a damaged stretch, or None.
+
+        Not past the next chunk the summary indexes (it is read by the index if its record is
+        damaged)."""
         mm = self.mm
         best = None
+        if self.indexed:
+            _, nxt = self.indexed_near(p)
+            if nxt is not None and nxt < stop:
+                stop = nxt
+                best = nxt
         for marker in (b"\x04\x00\x00\x00zstd", b"\x00\x00\x00\x00", b"\x03\x00\x00\x00lz4"):
             i = p
             while best is None or i < best:
@@ -952,23 +1125,29 @@ class _Scanner:
                 # the compression string's length follows opcode, length, 3 x u64 and a u32 crc
                 start = i - 37
                 i += 1
-                if start < p or mm[start] != _OP_CHUNK:
-                    continue
-                length = _U64.unpack_from(mm, start + 1)[0]
-                if start + 9 + length > stop:
-                    continue
-                try:
-                    b = _Buf(mm, start + 9, start + 9 + length)
-                    b.p += _CHUNK_HEAD.size
-                    b.text()
-                    dlen = b.u64()
-                    if b.p + dlen != start + 9 + length:
-                        continue
-                except (ValueError, UnicodeDecodeError):
+                if start < p or not self.plausible_chunk(start, stop):
                     continue
                 best = start
                 break
         return best
+
+    def plausible_chunk(self, start: int, stop: int) -> bool:
+        """Whether a well-formed chunk record starts at ``start``: its compressed bytes end
+        where its length says the record ends."""
+        mm = self.mm
+        if start + 9 > stop or mm[start] != _OP_CHUNK:
+            return False
+        length = _U64.unpack_from(mm, start + 1)[0]
+        if start + 9 + length > stop:
+            return False
+        try:
+            b = _Buf(mm, start + 9, start + 9 + length)
+            b.p += _CHUNK_HEAD.size
+            b.text()
+            dlen = b.u64()
+        except (ValueError, UnicodeDecodeError):
+            return False
+        return b.p + dlen == start + 9 + length
 
     def corrupt(self, p: int, nxt: int | None, what: str) -> None:
         self.corrupt_regions.append((p, nxt if nxt is not None else self.size))
@@ -982,18 +1161,32 @@ class _Scanner:
             start_ns, end_ns = struct.unpack_from("<QQ", self.mm, p + 9)
             if 0 < start_ns <= end_ns:
                 self.lost_interval = (start_ns, end_ns)
+            try:  # the completed zstd blocks of what was written of it can still be read
+                b = _Buf(self.mm, p + 9, stop)
+                b.need(_CHUNK_HEAD.size)
+                _, _, usize, ucrc = _CHUNK_HEAD.unpack_from(self.mm, b.p)
+                b.p += _CHUNK_HEAD.size
+                compression = b.text()
+                b.u64()
+            except (ValueError, UnicodeDecodeError):
+                compression = None
+            if compression in ("zstd", "") and b.p < stop and 0 < start_ns <= end_ns:
+                info = ChunkInfo(
+                    p, b.p, stop - b.p, compression, usize, ucrc, start_ns, end_ns, found="cut"
+                )
+                self.rec.chunks.append(info)
         self.tail = "cut"
 
     # -- checking chunks -------------------------------------------------------------------------
     def check_chunks(self) -> None:
         rec = self.rec
         need_parse = self.summary_stats is None or not self.footer_ok
-        last = (
-            rec.chunks[-1] if rec.chunks and not self.footer_ok else None
-        )  # its indexes may be cut
-        for chunk in rec.chunks:
+        whole = [c for c in rec.chunks if c.found != "cut"]
+        last = whole[-1] if whole and not self.footer_ok else None  # its indexes may be cut
+        for chunk in list(rec.chunks):
             if (
                 not self.verify
+                and not chunk.found
                 and chunk is not last
                 and chunk.counts
                 and all(c in rec.channels for c in chunk.counts)
@@ -1006,11 +1199,14 @@ class _Scanner:
             except RecordingError as exc:
                 chunk.ok = False
                 chunk.error = str(exc).split(": ", 2)[-1]
-                self.damaged_chunks.append(chunk)
                 rec.intact = False
+                if chunk.found == "cut":  # nothing of it could be decompressed: as before
+                    rec.chunks.remove(chunk)
+                    continue
+                self.damaged_chunks.append(chunk)
                 continue
             chunk.ok = True
-            if need_parse or not chunk.counts:
+            if need_parse or not chunk.counts or chunk.found:
                 self.parse_chunk(chunk, data)
 
     def parse_chunk(self, chunk: ChunkInfo, data: bytes) -> None:
@@ -1054,6 +1250,7 @@ class _Scanner:
                     ch.schema_id,
                 )
         counts: dict[str, int] = {}
+        by_channel: dict[int, int] = {}  # readable messages per channel id
         starts, ends = [], []
         for chunk in rec.chunks:
             if chunk.ok is False:
@@ -1063,6 +1260,7 @@ class _Scanner:
                 ch = rec.channels.get(cid)
                 if ch is not None:
                     counts[ch.topic] = counts.get(ch.topic, 0) + c
+                    by_channel[cid] = by_channel.get(cid, 0) + c
                     n += c
             if n:
                 starts.append(chunk.start_ns)
@@ -1072,6 +1270,7 @@ class _Scanner:
             ch = rec.channels.get(cid)
             if ch is not None:
                 counts[ch.topic] = counts.get(ch.topic, 0) + 1
+                by_channel[cid] = by_channel.get(cid, 0) + 1
                 starts.append(log_time)
                 ends.append(log_time)
         rec.counts = counts
@@ -1103,11 +1302,31 @@ class _Scanner:
                         f"; anything received in the last ~{CHUNK_INTERVAL_S:g} s before it "
                         "stopped was lost"
                     )
+                cut = [c for c in rec.chunks if c.found == "cut" and c.ok]
+                if cut:
+                    n_cut = sum(cut[0].counts.values())
+                    lost += (
+                        f" ({n_cut:,} messages recovered from the chunk the file ends in)"
+                        if n_cut
+                        else ""
+                    )
                 words.append(
                     "file was not closed properly (no summary): read "
                     f"{rec.message_count:,} messages up to t={_fmt_s(rec.end_ns - t0)} s{lost}"
                 )
         words.extend(self.notes)
+        read_back = [c for c, _ in self.misplaced if c.ok]
+        if read_back:
+            c0, why0 = next((c, w) for c, w in self.misplaced if c.ok)
+            n_back = sum(sum(c.counts.values()) for c in read_back)
+            words.append(
+                f"{len(read_back)} chunk record(s) damaged (at byte {c0.offset:,}: {why0}) but "
+                f"read where the summary's chunk index says, CRC checked: {n_back:,} messages "
+                "recovered"
+            )
+        for c, why in self.misplaced:
+            if not c.ok:
+                c.error = f"{why}; read by the chunk index: {c.error}"
         if self.corrupt_regions:
             nbytes = sum(b - a for a, b in self.corrupt_regions)
             words.append(
@@ -1115,6 +1334,15 @@ class _Scanner:
             )
         if self.damaged_chunks:
             lost_msgs = sum(sum(c.counts.values()) for c in self.damaged_chunks)
+            if t0:  # times from the recording's start, a damaged first chunk included
+                t0 = min(
+                    [t0]
+                    + [
+                        c.start_ns
+                        for c in self.damaged_chunks
+                        if 0 < c.start_ns <= c.end_ns and 0 <= t0 - c.start_ns < 1e15
+                    ]
+                )
             spans = ", ".join(
                 f"t={_fmt_s(c.start_ns - t0)}-{_fmt_s(c.end_ns - t0)} s"
                 if t0 and c.start_ns >= t0 and c.end_ns - t0 < 1e15
@@ -1127,19 +1355,50 @@ class _Scanner:
                 f"{len(self.damaged_chunks)} damaged chunk(s){n_txt} skipped: {spans}{more} "
                 f"({self.damaged_chunks[0].error})"
             )
-        if self.summary_stats is not None and self.footer_ok and not self.damaged_chunks:
-            expected = sum(self.summary_stats.values())
-            if expected != rec.message_count and not self.corrupt_regions and rec.chunks:
-                if all(c.ok is not None for c in rec.chunks):
-                    words.append(
-                        f"its summary counts {expected:,} messages, {rec.message_count:,} were found"
+        if self.summary_stats is not None and self.footer_ok:
+            # what the summary counts against what can be read (and what is known lost)
+            lost_by_channel: dict[int, int] = {}
+            for c in self.damaged_chunks:
+                for cid, k in c.counts.items():
+                    lost_by_channel[cid] = lost_by_channel.get(cid, 0) + k
+            off = []
+            for cid in sorted(set(self.summary_stats) | set(by_channel)):
+                want = self.summary_stats.get(cid, 0)
+                got = by_channel.get(cid, 0)
+                if want != got + lost_by_channel.get(cid, 0):
+                    ch = rec.channels.get(cid)
+                    off.append(
+                        f"{ch.topic if ch else f'channel {cid}'}: {want:,} counted, {got:,} read"
                     )
+            if off:
+                expected = sum(self.summary_stats.values())
+                more = "" if len(off) <= 3 else ", ..."
+                words.append(
+                    f"its summary counts {expected:,} messages, {rec.message_count:,} can be "
+                    f"read ({', '.join(off[:3])}{more})"
+                )
         if words:
             rec.intact = False
             rec.problem = "; ".join(words)
         if not rec.chunks and not rec._loose and not rec.metadata and not rec.channels:
             if rec.problem:
                 raise RecordingError(f"{rec.name}: {rec.problem}; nothing could be recovered")
+
+
+def _repair_messages(rec: Recording, unread: list[str]) -> Iterator[RecordedMessage]:
+    """Every readable message of ``rec`` in file order; a chunk that fails now (it checked when
+    the file was opened) is named in ``unread`` and skipped."""
+    for chunk in rec.readable_chunks():
+        try:
+            msgs = rec.chunk_messages(chunk)
+        except RecordingError as exc:
+            unread.append(str(exc).split(": ", 1)[-1])
+            continue
+        yield from msgs
+    for offset, length in rec._loose:
+        m = rec._loose_message(offset, length)
+        if m is not None:
+            yield m
 
 
 def repair(
@@ -1160,7 +1419,8 @@ def repair(
     -------
     output, recording : str, Recording
         The path written and the (closed) recording that was read, whose ``problem`` says what
-        was lost.
+        was lost (also when fewer messages could be written than were counted) and whose
+        ``written`` is the number of messages in the copy.
     """
     path = os.fspath(path)
     if output is None:
@@ -1181,15 +1441,7 @@ def repair(
             for name, data in rec.metadata:
                 if name != SESSION_METADATA:
                     w.add_metadata(name, data)
-            w.add_metadata(
-                REPAIR_METADATA,
-                {
-                    "source": os.path.basename(path),
-                    "problem": rec.problem or "none",
-                    "messages": str(rec.message_count),
-                    "repaired_ns": str(time.time_ns()),
-                },
-            )
+            unread: list[str] = []
             with tqdm(
                 total=rec.message_count,
                 unit="msg",
@@ -1197,9 +1449,27 @@ def repair(
                 file=sys.stderr,
                 mininterval=0.5,
             ) as bar:
-                for m in rec.messages():
+                for m in _repair_messages(rec, unread):
                     w.write(m.topic, m.data, m.log_time, m.publish_time)
                     bar.update()
+            written = w.messages
+            words = [rec.problem] if rec.problem else []
+            if unread:
+                words.append(f"{len(unread)} chunk(s) could not be read again ({unread[0]})")
+            if written != rec.message_count:
+                words.append(f"{written:,} of the {rec.message_count:,} messages were written")
+            rec.problem = "; ".join(words) or None
+            rec.written = written
+            # after the messages, so that it counts what was written
+            w.add_metadata(
+                REPAIR_METADATA,
+                {
+                    "source": os.path.basename(path),
+                    "problem": rec.problem or "none",
+                    "messages": str(written),
+                    "repaired_ns": str(time.time_ns()),
+                },
+            )
             w.finish()
             fh.flush()
             os.fsync(fh.fileno())

@@ -575,7 +575,8 @@ def _repair(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CliError(_os_message(exc, args.output or args.repair)) from None
     print(f"{rec.name}: {rec.problem or 'nothing was wrong'}", file=sys.stderr)
-    print(f"wrote {out}: {rec.message_count:,} messages, {rec.duration_s:.1f} s", file=sys.stderr)
+    written = rec.message_count if rec.written is None else rec.written
+    print(f"wrote {out}: {written:,} messages, {rec.duration_s:.1f} s", file=sys.stderr)
     return 0
 
 
