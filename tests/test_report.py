@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import re
 
 import numpy as np
 import pytest
@@ -294,3 +296,168 @@ def test_commands_on_a_truncated_recording_say_what_was_lost(recording, tmp_path
         assert cli.main(argv) == 0, name
         err = capsys.readouterr().err
         assert "not closed properly" in err and "messages up to t=" in err, (name, err)
+
+
+# --------------------------------------------------------------------------------------------
+# Files that cannot be written, and foreign MCAP files (written with the mcap package)
+# --------------------------------------------------------------------------------------------
+
+
+def foreign_recording(path, topics: dict[str, tuple[str, list[bytes]]], shuffle=False) -> None:
+    """An MCAP file as another tool writes it: ``topics`` maps a topic to its message encoding
+    and payloads (message ``k`` at ``T0 + k`` ms; written in a shuffled order if asked)."""
+    from mcap.writer import Writer
+
+    rng = np.random.default_rng(0)
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        for topic, (encoding, payloads) in topics.items():
+            cid = w.register_channel(topic=topic, message_encoding=encoding, schema_id=0)
+            order = rng.permutation(len(payloads)) if shuffle else range(len(payloads))
+            for k in order:
+                t = T0 + int(k) * 10**6
+                w.add_message(channel_id=cid, log_time=t, publish_time=t, data=payloads[k])
+        w.finish()
+
+
+def sample_payloads(n: int, position: bool = True) -> list[bytes]:
+    out = []
+    for k in range(n):
+        v = float(np.sin(k / 50))
+        s = wire.Sample(
+            seq=k, stamp_ns=T0 + k * 10**6, position=[0.0], velocity=[v], torque=[0.3 * v]
+        )
+        obj = json.loads(s.to_json())
+        if not position:
+            del obj["position"]
+        out.append(json.dumps(obj).encode())
+    return out
+
+
+def test_report_says_which_file_it_cannot_write(recording, tmp_path, capsys):
+    path, _ = recording
+    base = ["report", str(path), "--no-progress", "--joint", "0", "-o"]
+    # a figure's file name taken by a folder: the folder check passes, the write fails
+    out = tmp_path / "figs"
+    (out / "rig1_j0_fig5_torque_velocity.png").mkdir(parents=True)
+    assert cli.main([*base, str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert err.startswith(
+        f"vdamp: error: cannot write {out / 'rig1_j0_fig5_torque_velocity.png'}: Is a directory"
+    ), err
+    # the summary's
+    out = tmp_path / "summary"
+    (out / "summary.csv").mkdir(parents=True)
+    assert cli.main([*base, str(out), "--no-figures"]) == 2
+    assert f"cannot write {out / 'summary.csv'}: Is a directory" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_report_on_a_full_disk_names_the_file(recording, tmp_path, capsys):
+    path, _ = recording
+    # /dev/full opens, and every write to it fails with ENOSPC: a full disk
+    out = tmp_path / "csv"
+    out.mkdir()
+    (out / "vdamp_rig1_sample.csv").symlink_to("/dev/full")
+    argv = ["report", str(path), "-o", str(out), "--no-figures", "--csv", "all", "--joint", "0"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert (
+        f"vdamp: error: cannot write {out / 'vdamp_rig1_sample.csv'}: No space left on device"
+    ) in err, err
+    assert "Traceback" not in err
+    out = tmp_path / "fig"
+    out.mkdir()
+    (out / "rig1_j0_fig6_force_velocity.png").symlink_to("/dev/full")
+    assert cli.main(["report", str(path), "-o", str(out), "--joint", "0", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert f"{out / 'rig1_j0_fig6_force_velocity.png'}: No space left on device" in err, err
+
+
+def test_csv_names_of_odd_topics_are_safe_and_distinct(tmp_path, capsys):
+    path = tmp_path / "odd.mcap"
+    odd = ["a\0b", "a b", "a_b", "t" * 300, "t" * 300 + "u", "..", ""]
+    foreign_recording(
+        path, {t: ("json", [json.dumps({"k": i}).encode()]) for i, t in enumerate(odd)}
+    )
+    out = tmp_path / "out"
+    assert cli.main(["report", str(path), "-o", str(out), "--csv", "all"]) == 0
+    names = sorted(p.name for p in out.glob("*.csv"))
+    assert len(names) == len(odd), names
+    assert all(re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,110}\.csv", n) for n in names), names
+    got = {read_csv(out / n)[0]["k"] for n in names}
+    assert got == {str(i) for i in range(len(odd))}  # one file per topic, none overwritten
+    assert "a_b.csv" in names  # a name that needed no change keeps it
+    assert "Traceback" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "encoding, payload, reason",
+    [
+        ("protobuf", b"\x08\x01\x12\x03abc", "3,000 are not JSON (message encoding protobuf)"),
+        ("text", b"seq=1 velocity=0.5", "3,000 are not JSON (message encoding text)"),
+        ("cbor", b"\xa1cseq\x01", "3,000 are not JSON (message encoding cbor)"),
+        ("json", None, "position: required field of a sample is missing (first of 3,000)"),
+    ],
+)
+def test_commands_say_why_no_sample_of_a_foreign_file_can_be_read(
+    tmp_path, capsys, encoding, payload, reason
+):
+    path = tmp_path / "foreign.mcap"
+    payloads = [payload] * 3000 if payload else sample_payloads(3000, position=False)
+    foreign_recording(path, {"vdamp/x/sample": (encoding, payloads)})
+    want = f"vdamp: error: foreign.mcap: x: none of its 3,000 samples could be read: {reason}"
+    for name, argv in commands(path, tmp_path).items():
+        if name == "replay":
+            continue
+        assert cli.main(argv) == 2, name
+        err = capsys.readouterr().err
+        assert want in err and "Traceback" not in err, (name, err)
+    out = tmp_path / "csv"
+    argv = ["report", str(path), "-o", str(out), "--no-figures", "--csv", "all"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    if payload:  # said, not exported silently
+        assert (
+            f"vdamp/x/sample: 3,000 of its 3,000 messages are not JSON "
+            f"(message encoding {encoding})"
+        ) in err
+    assert want in err
+
+
+def test_report_warns_about_a_device_it_cannot_read_and_reports_the_others(tmp_path, capsys):
+    path = tmp_path / "two.mcap"
+    foreign_recording(
+        path,
+        {
+            "vdamp/x/sample": ("protobuf", [b"\x08\x01"] * 100),
+            "vdamp/y/sample": ("json", sample_payloads(500)),
+        },
+    )
+    out = tmp_path / "out"
+    assert cli.main(["report", str(path), "-o", str(out), "--no-figures", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: two.mcap: x: none of its 100 samples could be read: 100 are not JSON" in err
+    assert [r["device"] for r in read_csv(out / "summary.csv")] == ["y"]
+
+
+def test_identify_warns_about_samples_it_cannot_read(tmp_path, capsys):
+    path = tmp_path / "some.mcap"
+    payloads = sample_payloads(200)
+    payloads[10:15] = [b"{}"] * 5
+    foreign_recording(path, {"vdamp/x/sample": ("json", payloads)})
+    assert cli.main(["identify", str(path), "--no-progress"]) == 2  # no normal_force
+    err = capsys.readouterr().err
+    assert "x: 5 of its 200 samples could not be read: seq: required field" in err, err
+
+
+def test_report_duration_of_messages_out_of_log_time_order(tmp_path):
+    path = tmp_path / "shuffled.mcap"
+    foreign_recording(path, {"vdamp/x/sample": ("json", sample_payloads(3000))}, shuffle=True)
+    out = tmp_path / "out"
+    assert cli.main(["report", str(path), "-o", str(out), "--no-figures", "--no-progress"]) == 0
+    (row,) = read_csv(out / "summary.csv")
+    assert float(row["duration_s"]) == pytest.approx(2.999, abs=1e-9)

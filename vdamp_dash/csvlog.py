@@ -1,7 +1,8 @@
 """Reading logged samples from CSV: ``t,velocity,torque`` plus any other columns.
 
 A malformed file raises :class:`CsvError` naming the line and the column; nothing is guessed.
-Rows are read in blocks so a file of hours at 1 kHz needs little memory.
+Rows are read in blocks so a file of hours at 1 kHz needs little memory. The text is UTF-8, with
+or without a byte order mark (Excel's "CSV UTF-8"), separated by commas.
 """
 
 from __future__ import annotations
@@ -33,15 +34,42 @@ class CsvBlock:
     extra: dict[str, np.ndarray]
 
 
+def _shown(cell: str) -> str:
+    return repr(cell if len(cell) <= 40 else cell[:40] + "...")
+
+
 def _number(cell: str, path: str, line: int, column: str) -> float:
     try:
         value = float(cell)
     except ValueError:
-        shown = cell if len(cell) <= 40 else cell[:40] + "..."
-        raise CsvError(f"{path}: line {line}, column {column!r}: not a number: {shown!r}") from None
+        raise CsvError(
+            f"{path}: line {line}, column {column!r}: not a number: {_shown(cell)}"
+        ) from None
     if math.isinf(value):
         raise CsvError(f"{path}: line {line}, column {column!r}: infinite value {cell!r}")
     return value
+
+
+#: UTF-8 with or without a byte order mark
+ENCODING = "utf-8-sig"
+
+
+def _not_utf8(path: str) -> CsvError:
+    """The error for a file that is not UTF-8, naming the first line that is not."""
+    with open(path, "rb") as fh:
+        head = fh.read(2)
+        if head in (b"\xff\xfe", b"\xfe\xff"):
+            return CsvError(f"{path}: line 1: UTF-16 text; save it as UTF-8 (Excel: CSV UTF-8)")
+        fh.seek(0)
+        for n, raw in enumerate(fh, 1):  # a UTF-8 sequence never holds a newline byte
+            try:
+                raw.decode(ENCODING if n == 1 else "utf-8")
+            except UnicodeDecodeError as exc:
+                return CsvError(
+                    f"{path}: line {n}, byte {exc.start + 1}: not UTF-8 text "
+                    f"({raw[exc.start : exc.start + 1]!r}; is it a CSV file, or Latin-1 text?)"
+                )
+    return CsvError(f"{path}: not UTF-8 text")
 
 
 def _first_row(path: str, reader) -> list[str]:
@@ -52,19 +80,26 @@ def _first_row(path: str, reader) -> list[str]:
             f"{path}: the file is empty (expected a header with t,velocity,torque)"
         ) from None
     except UnicodeDecodeError:
-        raise CsvError(f"{path}: line 1: not UTF-8 text (is it a CSV file?)") from None
+        raise _not_utf8(path) from None
     except csv.Error as exc:
         raise CsvError(f"{path}: line 1: not a CSV file ({exc})") from None
 
 
 def read_header(path: str) -> list[str]:
-    with open(path, newline="", encoding="utf-8") as fh:
+    with open(path, newline="", encoding=ENCODING) as fh:
         return _first_row(path, csv.reader(fh))
 
 
 def _check_header(path: str, header: list[str]) -> list[str]:
     header = [h.strip() for h in header]
     missing = [c for c in REQUIRED if c not in header]
+    if missing and len(header) == 1:
+        seps = [sep for sep in (";", "\t", "|") if sep in header[0]]
+        if seps:
+            raise CsvError(
+                f"{path}: line 1: the header has one column ({_shown(header[0])}): is the file "
+                f"separated by {seps[0]!r} rather than ','?"
+            )
     if missing:
         raise CsvError(
             f"{path}: line 1: the header lacks column(s) {', '.join(missing)} "
@@ -82,7 +117,7 @@ def read_blocks(
     path: str, block: int = 50_000, numeric: tuple[str, ...] = ()
 ) -> Iterator[tuple[list[str], CsvBlock]]:
     """Yield ``(header, block)``; ``numeric`` names extra columns to parse as numbers."""
-    with open(path, newline="", encoding="utf-8") as fh:
+    with open(path, newline="", encoding=ENCODING) as fh:
         reader = csv.reader(fh)
         header = _first_row(path, reader)
         idx = {c: header.index(c) for c in REQUIRED}
@@ -90,23 +125,28 @@ def read_blocks(
         width = len(header)
         rows: list[list[str]] = []
         lines: list[int] = []
-        line = 1
+        line = reader.line_num  # the last line read
         try:
             for row in reader:
-                line = reader.line_num
+                start, line = line + 1, reader.line_num  # a quoted field may span lines
                 if not row or (len(row) == 1 and not row[0].strip()):
                     continue  # blank line
                 if len(row) != width:
+                    span = (
+                        f" (the row runs to line {line}: a quote left open?)"
+                        if line > start
+                        else ""
+                    )
                     raise CsvError(
-                        f"{path}: line {line}: {len(row)} columns, the header has {width}"
+                        f"{path}: line {start}: {len(row)} columns, the header has {width}{span}"
                     )
                 rows.append(row)
-                lines.append(line)
+                lines.append(start)
                 if len(rows) >= block:
                     yield header, _parse(path, rows, lines, idx, extra_idx)
                     rows, lines = [], []
-        except UnicodeDecodeError as exc:
-            raise CsvError(f"{path}: after line {line}: not UTF-8 text ({exc.reason})") from None
+        except UnicodeDecodeError:
+            raise _not_utf8(path) from None
         except csv.Error as exc:
             raise CsvError(f"{path}: line {line + 1}: {exc}") from None
         if rows:

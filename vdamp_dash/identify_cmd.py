@@ -99,6 +99,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"{rec.name}: {rec.problem}", file=sys.stderr)
         device = pick_device(rec, args.device)
         s = load_samples(rec, device, progress=not args.no_progress)
+    if s.joints == 0:
+        raise CliError(f"{rec.name}: {s.why.describe(device)}")
+    if s.rejected:
+        print(f"warning: {rec.name}: {s.why.describe(device)}", file=sys.stderr)
     if not 0 <= args.joint < s.joints:
         raise CliError(f"--joint {args.joint}: {device} has joints 0 to {s.joints - 1}")
     force = s.optional.get("normal_force")

@@ -37,9 +37,7 @@ import argparse
 import csv
 import gc
 import math
-import os
 import sys
-import tempfile
 from collections import deque
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -801,6 +799,70 @@ def recorded_params(rec: mcap_io.Recording) -> dict[str, EstimatorParams]:
 
 
 @dataclass
+class Rejections:
+    """The messages of a topic that could not be read, and why.
+
+    ``not_json`` payloads are not JSON at all (another message encoding, such as protobuf or
+    cbor); ``invalid`` ones are JSON the wire rejects (``first`` is the wire's reason for the
+    first of them); ``other_joints`` have another joint count than the first valid one.
+    """
+
+    what: str = "sample"
+    encoding: str = "json"
+    total: int = 0
+    not_json: int = 0
+    invalid: int = 0
+    first: str = ""
+    other_joints: int = 0
+    joints: int = 0
+
+    @property
+    def count(self) -> int:
+        return self.not_json + self.invalid + self.other_joints
+
+    def add(self, exc: wire.WireError) -> None:
+        """Count a message the wire's decoder rejected with ``exc``."""
+        text = str(exc)
+        if text.startswith(("payload: not JSON", "payload: not UTF-8")):
+            self.not_json += 1
+        else:
+            self.invalid += 1
+            self.first = self.first or text
+
+    def reasons(self) -> str:
+        """Why, e.g. ``3000 are not JSON (message encoding protobuf)`` or ``position: required
+        field of a sample is missing (first of 3000)``."""
+        parts = []
+        if self.not_json:
+            parts.append(f"{self.not_json:,} are not JSON (message encoding {self.encoding})")
+        if self.invalid:
+            parts.append(
+                self.first if self.invalid == 1 else f"{self.first} (first of {self.invalid:,})"
+            )
+        if self.other_joints:
+            parts.append(
+                f"{self.other_joints:,} have another joint count than the first ({self.joints})"
+            )
+        return "; ".join(parts)
+
+    def describe(self, device: str) -> str:
+        """One sentence: ``x: none of its 3000 samples could be read: ...`` (or ``12 of its``)."""
+        if not self.total:
+            return f"{device}: no {self.what}s"
+        if self.count >= self.total:
+            head = f"none of its {self.total:,} {self.what}s could be read"
+        else:
+            head = f"{self.count:,} of its {self.total:,} {self.what}s could not be read"
+        return f"{device}: {head}: {self.reasons()}"
+
+
+def encoding_of(rec: mcap_io.Recording, topic: str) -> str:
+    """The message encoding of ``topic``'s channel(s) (``json`` for vdamp's own files)."""
+    found = sorted({ch.message_encoding for ch in rec.channels.values() if ch.topic == topic})
+    return ", ".join(e or "none" for e in found) or "unknown"
+
+
+@dataclass
 class SampleArrays:
     """A device's recorded samples: ``t`` in s from the recording's start, the rest (T, J)."""
 
@@ -812,6 +874,7 @@ class SampleArrays:
     torque: FloatArray
     optional: dict[str, np.ndarray]  # normal_force, damping_ref, true_*, saturated (if recorded)
     rejected: int = 0
+    why: Rejections = field(default_factory=Rejections)  # what was rejected, and why
 
     @property
     def joints(self) -> int:
@@ -862,20 +925,22 @@ def load_samples(
     """Every valid sample of ``device``, in recorded order (``t`` from the receive time)."""
     topic = wire.sample_key(device)
     t0 = rec.start_ns if t0_ns is None else t0_ns
-    t, samples, rejected = [], [], 0
+    t, samples = [], []
+    why = Rejections("sample", encoding_of(rec, topic))
     joints = None
     with _progress(rec.counts.get(topic, 0), f"samples {device}", progress) as bar:
         for m in rec.messages([topic]):
             bar.update()
+            why.total += 1
             try:
                 s = decode_sample(m.data)
-            except wire.WireError:
-                rejected += 1
+            except wire.WireError as exc:
+                why.add(exc)
                 continue
             if joints is None:
-                joints = s.joints
+                joints = why.joints = s.joints
             if s.joints != joints:
-                rejected += 1
+                why.other_joints += 1
                 continue
             t.append((m.log_time - t0) / 1e9)
             samples.append(s)
@@ -898,7 +963,8 @@ def load_samples(
         stack("velocity"),
         stack("torque"),
         optional,
-        rejected,
+        why.count,
+        why,
     )
 
 
@@ -1088,7 +1154,13 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
             raise CliError(f"{exc.filename or args.output}: {exc.strerror}") from None
     for w in r.warnings[:5]:
         print(f"warning: {w}", file=sys.stderr)
-    how = "with the recorded parameters and state" if not explicit else "with the given parameters"
+    from vdamp_dash.estimate_cmd import describe_reproduction
+
+    how = (
+        describe_reproduction(rec.session, device, r)
+        if not explicit
+        else "with the given parameters"
+    )
     print(
         f"wrote {args.output}: {rows} rows of {device} re-estimated {how}"
         + (f" ({r.rejected} samples rejected)" if r.rejected else ""),
@@ -1105,82 +1177,79 @@ def _write_csv(
     output: str,
     progress: bool,
 ) -> int:
+    from vdamp_dash.output_file import replacing
+
     topics = [wire.key(kind, device) for kind in ("sample", "estimate", "config")]
-    out_dir = os.path.dirname(os.path.abspath(output))
-    fd, tmp = tempfile.mkstemp(prefix=".vdamp-estimate-", suffix=".csv", dir=out_dir)
     rows = 0
     header: list[str] | None = None
     columns: tuple[list[str], list[int]] | None = None
-    try:
-        with (
-            os.fdopen(fd, "w", newline="", encoding="utf-8") as fh,
-            _progress(sum(rec.counts.get(t, 0) for t in topics), "estimating", progress) as bar,
-        ):
-            writer = csv.writer(fh)
+    with (
+        replacing(output) as fh,
+        _progress(sum(rec.counts.get(t, 0) for t in topics), "estimating", progress) as bar,
+    ):
+        writer = csv.writer(fh)
 
-            def emit(blocks: list[Reestimates]) -> None:
-                nonlocal rows, header, columns
-                for b in blocks:
-                    J, n = b.out.damping.shape[1], b.out.weights.shape[-1]
-                    if columns is None:
-                        if joint is not None and not 0 <= joint < J:
-                            raise CliError(f"--joint {joint}: {device} has joints 0 to {J - 1}")
-                        js = [joint] if joint is not None else list(range(J))
-                        opt = [c for c in _OPTIONAL_COLUMNS if getattr(b.samples[0], c) is not None]
-                        per = [
-                            "position",
-                            "velocity",
-                            "torque",
-                            *opt,
-                            "damping",
-                            "torque_est",
-                            "forgetting",
-                            *[f"w{q + 1}" for q in range(n)],
-                            "damping_std",
-                            "error",
-                            "updated",
+        def emit(blocks: list[Reestimates]) -> None:
+            nonlocal rows, header, columns
+            for b in blocks:
+                J, n = b.out.damping.shape[1], b.out.weights.shape[-1]
+                if columns is None:
+                    if joint is not None and not 0 <= joint < J:
+                        raise CliError(f"--joint {joint}: {device} has joints 0 to {J - 1}")
+                    js = [joint] if joint is not None else list(range(J))
+                    opt = [c for c in _OPTIONAL_COLUMNS if getattr(b.samples[0], c) is not None]
+                    per = [
+                        "position",
+                        "velocity",
+                        "torque",
+                        *opt,
+                        "damping",
+                        "torque_est",
+                        "forgetting",
+                        *[f"w{q + 1}" for q in range(n)],
+                        "damping_std",
+                        "error",
+                        "updated",
+                    ]
+                    suffix = (lambda c, j: c) if len(js) == 1 else (lambda c, j: f"{c}_{j}")
+                    header = ["t", "seq", "stamp_ns"] + [suffix(c, j) for j in js for c in per]
+                    columns = (opt, js)
+                    writer.writerow(header)
+                opt, js = columns
+                o = b.out
+                for k, s in enumerate(b.samples):
+                    if len(s.velocity) != J or max(js) >= J:
+                        continue
+                    row = [_fmt((b.log_time[k] - rec.start_ns) / 1e9), s.seq, s.stamp_ns]
+                    for j in js:
+                        row += [_fmt(s.position[j]), _fmt(s.velocity[j]), _fmt(s.torque[j])]
+                        for c in opt:
+                            v = getattr(s, c)
+                            row.append("" if v is None else _fmt(v[j]))
+                        row += [
+                            _fmt(o.damping[k, j]),
+                            _fmt(o.torque_est[k, j]),
+                            _fmt(o.forgetting[k, j]),
                         ]
-                        suffix = (lambda c, j: c) if len(js) == 1 else (lambda c, j: f"{c}_{j}")
-                        header = ["t", "seq", "stamp_ns"] + [suffix(c, j) for j in js for c in per]
-                        columns = (opt, js)
-                        writer.writerow(header)
-                    opt, js = columns
-                    o = b.out
-                    for k, s in enumerate(b.samples):
-                        if len(s.velocity) != J or max(js) >= J:
-                            continue
-                        row = [_fmt((b.log_time[k] - rec.start_ns) / 1e9), s.seq, s.stamp_ns]
-                        for j in js:
-                            row += [_fmt(s.position[j]), _fmt(s.velocity[j]), _fmt(s.torque[j])]
-                            for c in opt:
-                                v = getattr(s, c)
-                                row.append("" if v is None else _fmt(v[j]))
-                            row += [
-                                _fmt(o.damping[k, j]),
-                                _fmt(o.torque_est[k, j]),
-                                _fmt(o.forgetting[k, j]),
-                            ]
-                            row += [_fmt(x) for x in o.weights[k, j]]
-                            row += ["" for _ in range(n - o.weights.shape[-1])]
-                            row += [
-                                _fmt(o.damping_std[k, j]),
-                                _fmt(o.error[k, j]),
-                                "1" if o.updated[k, j] else "0",
-                            ]
-                        writer.writerow(row)
-                        rows += 1
+                        row += [_fmt(x) for x in o.weights[k, j]]
+                        row += ["" for _ in range(n - o.weights.shape[-1])]
+                        row += [
+                            _fmt(o.damping_std[k, j]),
+                            _fmt(o.error[k, j]),
+                            "1" if o.updated[k, j] else "0",
+                        ]
+                    writer.writerow(row)
+                    rows += 1
 
-            for chunk in rec.readable_chunks():
-                with gc_paused():
-                    msgs = [m for m in rec.chunk_messages(chunk) if m.topic in topics]
-                    emit(r.feed(msgs))
-                bar.update(len(msgs))
-            emit(r.finish())
-        if rows == 0:
+        for chunk in rec.readable_chunks():
+            with gc_paused():
+                msgs = [m for m in rec.chunk_messages(chunk) if m.topic in topics]
+                emit(r.feed(msgs))
+            bar.update(len(msgs))
+        emit(r.finish())
+        if rows == 0:  # (raised inside: the output is left as it was)
+            why = load_samples(rec, device).why
+            if why.count >= why.total:  # the reason is that no sample could be read
+                raise CliError(f"{rec.name}: {why.describe(device)}")
             raise CliError(f"{rec.name}: no valid sample of {device} to estimate")
-        os.replace(tmp, output)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return rows

@@ -32,11 +32,14 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import math
 import os
+import re
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,6 +52,7 @@ from vdamp_dash.estimator_flags import explicit_changes
 from vdamp_dash.mcap_estimate import (
     EstimateArrays,
     SampleArrays,
+    encoding_of,
     load_estimates,
     load_samples,
     recorded_params,
@@ -168,10 +172,21 @@ def summarise(
                     )
                 except ValueError:
                     pass
-    duration = float(samples.t[-1] - samples.t[0]) if samples.t.size else 0.0
+    # max - min: the messages of a file not written by vdamp need not be in log-time order
+    duration = float(np.ptp(samples.t)) if samples.t.size else 0.0
     return JointSummary(
         device, j, int(v.size), duration, how, d, trend, torque_pct, med, p95, mx, count
     )
+
+
+@contextmanager
+def writing(path: str) -> Iterator[None]:
+    """Turn an ``OSError`` while writing ``path`` into a CliError naming the file and why
+    (``cannot write DIR/summary.csv: No space left on device``)."""
+    try:
+        yield
+    except OSError as exc:
+        raise CliError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -205,8 +220,11 @@ def figures(
     def save(fig, name: str) -> None:
         path = prefix + name + ".png"
         fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        try:
+            with writing(path):
+                fig.savefig(path, dpi=110)
+        finally:
+            plt.close(fig)
         written.append(path)
 
     # Fig. 5: torque against velocity, with the trend line
@@ -365,19 +383,51 @@ def csv_topics(rec: mcap_io.Recording, wanted: Iterable[str]) -> list[str]:
     return topics
 
 
-def export_csv(rec: mcap_io.Recording, topic: str, path: str) -> int:
-    """Write every message of ``topic`` as a CSV row; returns the rows written."""
+#: longest CSV file name made from a topic (without the hash and ``.csv``)
+MAX_NAME = 100
+
+
+def csv_name(topic: str) -> str:
+    """The CSV file name of ``topic``: ``vdamp/rig1/sample`` -> ``vdamp_rig1_sample.csv``.
+
+    Characters outside ``[A-Za-z0-9._-]`` become ``_``; a name that had others than ``/``, that
+    starts with a dot or is longer than :data:`MAX_NAME` is cut to it and gets a short hash of
+    the whole topic, so that different topics keep different names.
+    """
+    name = re.sub(r"[^A-Za-z0-9._-]", "_", topic)
+    if name == topic.replace("/", "_") and 0 < len(name) <= MAX_NAME and name[0] != ".":
+        return name + ".csv"
+    if not name or name[0] == ".":
+        name = "_" + name
+    return f"{name[:MAX_NAME]}-{_digest(topic)}.csv"
+
+
+def _digest(topic: str) -> str:
+    return hashlib.sha1(topic.encode("utf-8", "surrogatepass")).hexdigest()[:10]
+
+
+def shown(topic: str) -> str:
+    """``topic`` as printed: quoted if it holds unprintable characters, cut if very long."""
+    text = topic if topic.isprintable() else repr(topic)
+    return text if len(text) <= 120 else text[:100] + f"... ({len(topic)} characters)"
+
+
+def export_csv(rec: mcap_io.Recording, topic: str, path: str) -> tuple[int, int]:
+    """Write every JSON message of ``topic`` as a CSV row; returns the rows written and the
+    messages left out because they are not JSON. Raises CliError if the file cannot be written."""
     columns: dict[str, None] = {}
+    skipped = 0
     for m in rec.messages([topic]):
         try:
             obj = json.loads(m.data)
         except ValueError:
+            skipped += 1
             continue
         for k in flatten(obj):
             columns.setdefault(k)
     names = list(columns)
     rows = 0
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with writing(path), open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["log_time_ns", "t", *names])
         for m in rec.messages([topic]):
@@ -388,7 +438,7 @@ def export_csv(rec: mcap_io.Recording, topic: str, path: str) -> int:
             t = (m.log_time - rec.start_ns) / 1e9
             w.writerow([m.log_time, f"{t:.6f}", *(flat.get(c, "") for c in names)])
             rows += 1
-    return rows
+    return rows, skipped
 
 
 # --------------------------------------------------------------------------------------------
@@ -404,7 +454,8 @@ def _cell(x: Any) -> str:
 
 def write_summary(rows: list[JointSummary], out_dir: str) -> str:
     """``summary.csv`` and ``summary.md`` in ``out_dir``; returns the markdown table."""
-    with open(os.path.join(out_dir, "summary.csv"), "w", newline="", encoding="utf-8") as fh:
+    path = os.path.join(out_dir, "summary.csv")
+    with writing(path), open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(SUMMARY_COLUMNS)
         for r in rows:
@@ -415,7 +466,8 @@ def write_summary(rows: list[JointSummary], out_dir: str) -> str:
     sep = "|" + "|".join("---" for _ in SUMMARY_COLUMNS) + "|"
     lines = [head, sep] + ["| " + " | ".join(_cell(x) for x in r.row()) + " |" for r in rows]
     table = "\n".join(lines)
-    with open(os.path.join(out_dir, "summary.md"), "w", encoding="utf-8") as fh:
+    path = os.path.join(out_dir, "summary.md")
+    with writing(path), open(path, "w", encoding="utf-8") as fh:
         fh.write(table + "\n")
     return table
 
@@ -485,13 +537,29 @@ def run(args: argparse.Namespace) -> int:
                     f"--device {d}: no samples of it in {rec.name} "
                     f"(devices with samples: {', '.join(with_samples) or 'none'})"
                 )
+        exported = 0
         if args.csv:
+            names: set[str] = set()
             for topic in csv_topics(rec, args.csv):
-                path = os.path.join(args.output, topic.replace("/", "_") + ".csv")
-                n = export_csv(rec, topic, path)
+                name = csv_name(topic)
+                if name in names:  # another topic made the same name: tell them apart
+                    name = f"{name.removesuffix('.csv')}-{_digest(topic)}.csv"
+                names.add(name)
+                path = os.path.join(args.output, name)
+                n, skipped = export_csv(rec, topic, path)
+                exported += n
                 print(f"wrote {path}: {n} rows", file=sys.stderr)
+                if skipped:
+                    print(
+                        f"warning: {shown(topic)}: {skipped:,} of its "
+                        f"{skipped + n:,} messages are not JSON (message encoding "
+                        f"{encoding_of(rec, topic)}) and are not in {path}",
+                        file=sys.stderr,
+                    )
         if not devices:
             if args.csv:
+                if not exported and rec.message_count:
+                    raise CliError(f"{rec.name}: no message of the topics asked for is JSON")
                 return 0
             raise CliError(f"{rec.name}: the recording holds no samples")
         explicit = explicit_changes(args)
@@ -516,10 +584,14 @@ def run(args: argparse.Namespace) -> int:
                 print(f"warning: {w}", file=sys.stderr)
         rows: list[JointSummary] = []
         written: list[str] = []
+        unreadable: list[str] = []  # devices none of whose samples could be read, and why
         for d in devices:
             samples = load_samples(rec, d, progress=progress)
             if samples.joints == 0:
+                unreadable.append(samples.why.describe(d))
                 continue
+            if samples.rejected:
+                print(f"warning: {rec.name}: {samples.why.describe(d)}", file=sys.stderr)
             if d in need:
                 est, how = re_est.get(d), "re-estimated"
             else:
@@ -532,6 +604,10 @@ def run(args: argparse.Namespace) -> int:
                 rows.append(summary)
                 if not args.no_figures:
                     written += figures(args.output, d, j, samples, est, summary)
+        if unreadable and not rows:
+            raise CliError(f"{rec.name}: " + "; ".join(unreadable))
+        for text in unreadable:
+            print(f"warning: {rec.name}: {text}; it is not in the report", file=sys.stderr)
         table = write_summary(rows, args.output)
     print(table)
     print(
