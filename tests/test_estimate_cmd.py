@@ -368,3 +368,26 @@ def test_estimate_of_a_recording_keeps_a_symlink_writes_a_fifo_and_gives_the_usu
     out = tmp_path / "nodir" / "out.csv"
     assert estimate(path, out) == 2
     assert f"{out}: No such file or directory" in capsys.readouterr().err
+
+
+def test_estimate_of_a_recording_says_why_samples_were_rejected(tmp_path, capsys):
+    s = session_messages(duration=1.5, record_from=0.5)
+    broken = 0
+    for i, (topic, data, log_time) in enumerate(s.messages):
+        if topic.endswith("/sample") and broken < 5 and i > 100:
+            s.messages[i] = (topic, data.replace(b'"position"', b'"pos"'), log_time)
+            broken += 1
+    path = tmp_path / "rec.mcap"
+    write_session(path, s)
+    assert estimate(path, tmp_path / "out.csv") == 0
+    err = capsys.readouterr().err
+    assert "(5 samples rejected: position: required field of a sample is missing" in err, err
+
+
+def test_a_recording_named_csv_is_named_for_what_it_is(tmp_path, capsys):
+    path = tmp_path / "rec.mcap"
+    _recording(path, _KEEP)
+    wrong = tmp_path / "rec.csv"
+    wrong.write_bytes(path.read_bytes())
+    assert estimate(wrong, tmp_path / "out.csv") == 2
+    assert "an MCAP recording, not CSV: name it .mcap" in capsys.readouterr().err

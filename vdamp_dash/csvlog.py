@@ -57,7 +57,10 @@ ENCODING = "utf-8-sig"
 def _not_utf8(path: str) -> CsvError:
     """The error for a file that is not UTF-8, naming the first line that is not."""
     with open(path, "rb") as fh:
-        head = fh.read(2)
+        head = fh.read(8)
+        if head.startswith(b"\x89MCAP"):
+            return CsvError(f"{path}: an MCAP recording, not CSV: name it .mcap to read it as one")
+        head = head[:2]
         if head in (b"\xff\xfe", b"\xfe\xff"):
             return CsvError(f"{path}: line 1: UTF-16 text; save it as UTF-8 (Excel: CSV UTF-8)")
         fh.seek(0)

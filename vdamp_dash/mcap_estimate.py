@@ -1152,6 +1152,7 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
             rows = _write_csv(rec, r, device, joint, args.output, progress)
         except OSError as exc:
             raise CliError(f"{exc.filename or args.output}: {exc.strerror}") from None
+        why = f": {load_samples(rec, device).why.reasons()}" if r.rejected else ""
     for w in r.warnings[:5]:
         print(f"warning: {w}", file=sys.stderr)
     from vdamp_dash.estimate_cmd import describe_reproduction
@@ -1163,7 +1164,7 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
     )
     print(
         f"wrote {args.output}: {rows} rows of {device} re-estimated {how}"
-        + (f" ({r.rejected} samples rejected)" if r.rejected else ""),
+        + (f" ({r.rejected} samples rejected{why})" if r.rejected else ""),
         file=sys.stderr,
     )
     return 0
