@@ -684,5 +684,12 @@ def run(args: argparse.Namespace) -> int:
     )
     if final.error:
         print(f"vdamp: error: {final.error}", file=sys.stderr)
+        if final.path:  # what a reader gets of it (the messages after the last chunk are lost)
+            try:
+                with mcap_io.open_recording(final.path) as back:
+                    readable = sum(back.counts.values())
+                print(f"{final.path}: {readable:,} messages can be read", file=sys.stderr)
+            except (mcap_io.RecordingError, OSError) as exc:
+                print(f"{final.path}: cannot be read back: {exc}", file=sys.stderr)
         return 1
     return 0
