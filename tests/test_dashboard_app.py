@@ -263,6 +263,30 @@ def test_a_report_does_not_undo_a_change_in_flight(setup):
     assert dash.reference_from_controls().params["value"] == 7.0
 
 
+def test_a_typed_value_beyond_a_slider_goes_to_its_end_as_a_slider_move(setup):
+    dash, got, pub = setup
+    pub.thread.start()
+    wait_until(lambda: dash.selection().device is not None, 20, what="a device selected")
+    device, g = dash.selection().device, dash.gui
+    g.profile.value = "constant"
+    value, rho = g.profile_params["constant"]["value"], g.estimator_log["rho"]
+
+    def typed(handle, x: float) -> None:  # viser stores what the box sent, then the callbacks
+        handle._impl.value = x
+        for callback in handle._impl.update_cb:
+            callback(from_tab(handle))
+
+    typed(value, 50.0)  # the slider goes to 10
+    typed(rho, 400.0)  # log10: 10 ** 400 overflows a float; the slider goes to 6
+    typed(g.window, 1000.0)
+    assert (value.value, rho.value, g.window.value) == (10.0, 6.0, 60.0)
+    rkey, ckey = wire.reference_key(device), wire.config_key(device)
+    wait_until(lambda: rkey in got and ckey in got, 10, what="the reference and the config")
+    time.sleep(0.3)
+    assert [wire.decode_reference(p).params["value"] for p in got[rkey]] == [10.0]
+    assert [wire.decode_config(p).params["rho"] for p in got[ckey]] == [1e6]
+
+
 def test_replay_seek_and_settings(tmp_path):
     """A seek from a tab is not undone by the refresh moving the slider with the replay, and a
     replay's recorded settings are not put on the controls of the live devices."""

@@ -277,6 +277,8 @@ class Dashboard:
         @g.window.on_update
         def _(event: viser.GuiEvent) -> None:
             value = clamp_window(float(g.window.value))
+            if event.client is not None and value != g.window.value:
+                g.window.value = value  # a typed 1000 shows as the 60 s the charts use
             with self._sel_lock:
                 self._sel.window_s = value
 
@@ -322,9 +324,20 @@ class Dashboard:
                     handle.visible = name == profile
             g.profile_help.content = PROFILE_HELP.get(profile, "")
 
+    @staticmethod
+    def _into_range(handle: Any) -> None:
+        """A value typed into a slider's number box beyond the slider's range goes to its end,
+        as a slider move would (Mantine clamps the box only when it loses focus, after the value
+        was sent: the out-of-range value and then the clamped one would both go out)."""
+        if isinstance(handle, viser.GuiSliderHandle):
+            value = handle.value
+            if not handle.min <= value <= handle.max:  # (NaN too)
+                handle.value = _clip_to(handle, value) if value == value else handle.min
+
     def _on_reference_control(self, event: viser.GuiEvent) -> None:
         if event.client is None:  # set by the program (a status), not by a user
             return
+        self._into_range(event.target)
         owner = next(
             (p for p, params in self.gui.profile_params.items() if event.target in params.values()),
             None,
@@ -334,10 +347,12 @@ class Dashboard:
 
     def _on_excitation_control(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
+            self._into_range(event.target)
             self.send_excitation(event)
 
     def _on_config_control(self, event: viser.GuiEvent, name: str) -> None:
         if event.client is not None:
+            self._into_range(event.target)
             self.send_config(event, name)
 
     # ---------------------------------------------------------------- what the controls send
@@ -366,7 +381,7 @@ class Dashboard:
                 key, payload = message
             else:
                 key, payload = wire.key(kind, device), wire.encode(message)
-        except (wire.WireError, ValueError) as exc:
+        except (wire.WireError, ValueError, OverflowError) as exc:  # (10 ** 400: OverflowError)
             self._notify(event, what, str(exc))
             self._shown.pop(kind, None)  # show the device's settings again
             return False
