@@ -47,11 +47,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def output_columns(params: EstimatorParams) -> list[str]:
+    return estimate_columns(params.order)
+
+
+def estimate_columns(order: int) -> list[str]:
+    """The estimate's columns of an output CSV (CSV and MCAP input alike), for ``order`` terms."""
     return [
         "damping",
         "torque_est",
         "forgetting",
-        *[f"w{j + 1}" for j in range(params.order)],
+        *[f"w{j + 1}" for j in range(order)],
         "damping_std",
         "error",
         "updated",

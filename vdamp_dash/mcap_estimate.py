@@ -1178,6 +1178,7 @@ def _write_csv(
     output: str,
     progress: bool,
 ) -> int:
+    from vdamp_dash.estimate_cmd import estimate_columns
     from vdamp_dash.output_file import replacing
 
     topics = [wire.key(kind, device) for kind in ("sample", "estimate", "config")]
@@ -1199,19 +1200,7 @@ def _write_csv(
                         raise CliError(f"--joint {joint}: {device} has joints 0 to {J - 1}")
                     js = [joint] if joint is not None else list(range(J))
                     opt = [c for c in _OPTIONAL_COLUMNS if getattr(b.samples[0], c) is not None]
-                    per = [
-                        "position",
-                        "velocity",
-                        "torque",
-                        *opt,
-                        "damping",
-                        "torque_est",
-                        "forgetting",
-                        *[f"w{q + 1}" for q in range(n)],
-                        "damping_std",
-                        "error",
-                        "updated",
-                    ]
+                    per = ["position", "velocity", "torque", *opt, *estimate_columns(n)]
                     suffix = (lambda c, j: c) if len(js) == 1 else (lambda c, j: f"{c}_{j}")
                     header = ["t", "seq", "stamp_ns"] + [suffix(c, j) for j in js for c in per]
                     columns = (opt, js)
