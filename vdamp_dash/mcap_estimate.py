@@ -42,6 +42,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
+from itertools import chain, islice
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -89,7 +90,7 @@ class _LeanSample(msgspec.Struct):
     velocity: _Motion
     torque: _Motion
     v: Literal[1] = 1
-    boot: Any = msgspec.UNSET
+    boot: Any = None
 
 
 class _SeqRev(msgspec.Struct):
@@ -101,7 +102,6 @@ class _SeqRev(msgspec.Struct):
 
 _lean_decoder = msgspec.json.Decoder(_LeanSample)
 _seq_rev_decoder = msgspec.json.Decoder(_SeqRev)
-_UNSET = msgspec.UNSET
 
 
 # --------------------------------------------------------------------------------------------
@@ -453,33 +453,115 @@ class Reestimator:
         return dk
 
     def feed(self, messages: Sequence[mcap_io.RecordedMessage]) -> list[Reestimates]:
-        """Process recorded messages in order; returns the re-estimates that became known."""
+        """Process recorded messages in order; returns the re-estimates that became known.
+
+        Until the drain at the end, a device's samples only queue up (``queue``), and in a
+        reproduction its estimates and configs too (``revs``, ``configs``): so they are gathered
+        per device and kind and taken in batches, which leaves the same state as taking them one
+        by one in message order, at a fraction of the calls. The one exception is a config of a
+        device without recorded estimates: it runs the samples queued before it, so that
+        device's samples gathered so far are taken first.
+        """
         blocks: list[Reestimates] = []
         base = self.fed
         kinds = self._kinds
         follow = self.follow_configs
-        on_sample, on_estimate = self._on_sample, self._on_estimate
         devs = self._dev
+        samples: dict[str, tuple[list[int], list[mcap_io.RecordedMessage]]] = {}
+        estimates: dict[str, tuple[list[int], list[bytes]]] = {}
         for i, m in enumerate(messages, base):
-            topic = m[0]
-            dk = kinds.get(topic)
+            dk = kinds.get(m[0])
             if dk is None:
-                dk = self._kind(topic)
+                dk = self._kind(m[0])
             device, kind = dk
             if kind == "sample":
-                on_sample(device, i, m[1], m[3])
+                g = samples.get(device)
+                if g is None:
+                    if device not in devs:
+                        self._device(device)  # devices are made in the order they appear
+                    g = samples[device] = ([], [])
+                g[0].append(i)
+                g[1].append(m)
             elif kind == "estimate":
                 if follow:
-                    st = devs.get(device)
-                    if st is not None and st.follow_revs:
-                        on_estimate(st, i, m[3])
+                    e = estimates.get(device)
+                    if e is None:
+                        st = devs.get(device)
+                        if st is None or not st.follow_revs:
+                            continue  # before the device's first sample: not one of its own
+                        e = estimates[device] = ([], [])
+                    e[0].append(i)
+                    e[1].append(m[3])
             elif kind == "config" and follow:
+                st = devs.get(device)
+                if st is not None and not st.follow_revs and device in samples:
+                    self._take_samples(st, device, *samples.pop(device))
                 self._on_config(device, m[3], blocks)
+        for device, (index, msgs) in samples.items():
+            self._take_samples(devs[device], device, index, msgs)
+        for device, (index, datas) in estimates.items():
+            self._take_estimates(devs[device], index, datas)
         self.fed = base + len(messages)
         for device, st in self._dev.items():
             if st.queue:
                 self._drain(st, device, blocks)
         return blocks
+
+    def _take_samples(
+        self, st: _Device, device: str, index: list[int], msgs: list[mcap_io.RecordedMessage]
+    ) -> None:
+        """Queue a device's samples (``index``: their message indices): in one go when they
+        simply continue the sequence (the common case), else one by one (:meth:`_on_sample`)."""
+        if self.lean and st.follow_revs:
+            dec = _lean_decoder.decode
+            try:
+                decoded = [dec(m[3]) for m in msgs]
+            except (msgspec.ValidationError, msgspec.DecodeError):
+                pass
+            else:
+                if self._continues(st, decoded):
+                    log_times = [m[1] for m in msgs]
+                    no = [False] * len(index)
+                    st.queue.extend(zip(index, log_times, decoded, index, no, strict=True))
+                    return
+        for i, m in zip(index, msgs, strict=True):
+            self._on_sample(device, i, m[1], m[3])
+
+    def _continues(self, st: _Device, decoded: list[_LeanSample]) -> bool:
+        """Whether lean-decoded samples are each the next of the sequence, with the device's
+        joint count and boot id, and valid; if so they are taken (what :meth:`_on_sample` does
+        with each such sample, done for all at once)."""
+        tr, joints, n = st.tracker, st.joints, len(decoded)
+        last = tr.last
+        if last is None or joints is None or not n:
+            return False
+        if [s.seq for s in decoded] != list(range(last + 1, last + 1 + n)):
+            return False
+        boots = [s.boot for s in decoded]
+        b0 = boots[0]
+        if boots.count(b0) != n or (
+            b0 is not None and (type(b0) is not str or tr.boot not in (None, b0))
+        ):
+            return False
+        if not all(len(s.velocity) == joints == len(s.torque) for s in decoded):
+            return False
+        tr.last = last + n
+        if b0 is not None:
+            tr.boot = b0
+        st.started = True
+        self.samples += n
+        return True
+
+    def _take_estimates(self, st: _Device, index: list[int], datas: list[bytes]) -> None:
+        """Note the ``seq`` and ``config_rev`` of a device's recorded estimates."""
+        dec = _seq_rev_decoder.decode
+        try:
+            es = [dec(d) for d in datas]
+        except (msgspec.ValidationError, msgspec.DecodeError):
+            for i, d in zip(index, datas, strict=True):
+                self._on_estimate(st, i, d)
+            return
+        st.revs.extend(zip([e.seq for e in es], [e.config_rev for e in es], index, strict=True))
 
     def finish(self) -> list[Reestimates]:
         """Estimate the samples still held back (the end of the recording)."""
@@ -596,17 +678,27 @@ class Reestimator:
         rev0 = st.rev
         if rev0 is not None and revs:
             # the common case, cheaply: each sample followed by its estimate, same revision
-            for item, r in zip(q, revs):  # noqa: B905 - the shorter one bounds the prefix
-                if item[2].seq != r[0] or r[1] != rev0:
-                    break
-                k += 1
+            m = min(n, len(revs))
+            head = list(islice(revs, m))
+            if [it[2].seq for it in q[:m]] == [r[0] for r in head] and [r[1] for r in head].count(
+                rev0
+            ) == m:
+                k = m
+            else:
+                for item, r in zip(q, head):  # noqa: B905 - the shorter one bounds the prefix
+                    if item[2].seq != r[0] or r[1] != rev0:
+                        break
+                    k += 1
             if k:
                 run = [
                     (it[0], it[1], it[2], max(it[0], r[2]), it[4])
-                    for it, r in zip(q[:k], list(revs)[:k], strict=True)
+                    for it, r in zip(q[:k], head[:k], strict=True)
                 ]
-                for _ in range(k):
-                    revs.popleft()
+                if k == len(revs):
+                    revs.clear()
+                else:
+                    for _ in range(k):
+                        revs.popleft()
         while k < n:
             item = q[k]
             seq = item[2].seq
@@ -688,10 +780,14 @@ class Reestimator:
         estimate) when the estimator diverges."""
         start = 0
         n = len(items)
+        lengths = [len(x[2].velocity) for x in items]
+        restarts = [x[4] for x in items]
         while start < n:
-            joints = len(items[start][2].velocity)
+            joints = lengths[start]
             stop = start + 1
-            while stop < n and len(items[stop][2].velocity) == joints and not items[stop][4]:
+            if start == 0 and lengths.count(joints) == n and not any(restarts[1:]):
+                stop = n  # the common case: one block
+            while stop < n and lengths[stop] == joints and not restarts[stop]:
                 stop += 1
             part = items[start:stop]
             est = st.est
@@ -704,8 +800,7 @@ class Reestimator:
             elif part[0][4]:
                 est.reset()  # the device restarted
             samples = [x[2] for x in part]
-            vel = np.array([s.velocity for s in samples], dtype=np.float64)
-            tau = np.array([s.torque for s in samples], dtype=np.float64)
+            vel, tau = _motion(samples, joints)
             before = est.get_state()
             out = est.run(vel, tau)
             if not _all_finite(out, est):
@@ -715,8 +810,7 @@ class Reestimator:
                     start = stop
                     continue
                 samples = [x[2] for x in part]
-                vel = np.array([s.velocity for s in samples], dtype=np.float64)
-                tau = np.array([s.torque for s in samples], dtype=np.float64)
+                vel, tau = _motion(samples, joints)
             blocks.append(
                 Reestimates(
                     device,
@@ -751,6 +845,15 @@ class Reestimator:
             *(np.stack([getattr(o, f.name) for o in outs]) for f in fields(BlockEstimate))
         )
         return kept, out
+
+
+def _motion(samples: Sequence[Any], joints: int) -> tuple[FloatArray, FloatArray]:
+    """The velocities and torques of samples with ``joints`` joints each, as (T, J) arrays
+    (through one flat iterator each: half the time of ``np.array`` of the lists)."""
+    n = len(samples) * joints
+    vel = np.fromiter(chain.from_iterable([s.velocity for s in samples]), np.float64, n)
+    tau = np.fromiter(chain.from_iterable([s.torque for s in samples]), np.float64, n)
+    return vel.reshape(-1, joints), tau.reshape(-1, joints)
 
 
 def _all_finite(out: BlockEstimate, est: DampingEstimator) -> bool:

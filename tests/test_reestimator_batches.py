@@ -1,0 +1,117 @@
+"""The re-estimator takes a chunk's messages in batches per device and kind
+(:meth:`Reestimator.feed`): on a stream full of what the service treats specially (gaps,
+duplicates, late samples, restarts with and without boot ids, a joint count that changes,
+invalid samples, configs of devices with and without recorded estimates, estimates before a
+device's first sample), chunks of any size give what feeding one message at a time gives."""
+
+from __future__ import annotations
+
+import json
+import random
+
+import pytest
+
+from estimator import EstimatorParams
+from vdamp_dash import mcap_io, wire
+from vdamp_dash.mcap_estimate import Reestimator
+
+
+def _sample(seq: int, joints: int, boot=None, bad: bool = False) -> bytes:
+    d = {
+        "v": 1,
+        "seq": seq,
+        "stamp_ns": 1_000_000 * seq,
+        "position": [0.0] * joints,
+        "velocity": [0.3 + 0.01 * ((seq * 7) % 13)] * joints,
+        "torque": [-1.1 + 0.02 * ((seq * 5) % 11)] * joints,
+    }
+    if boot is not None:
+        d["boot"] = boot
+    if bad:
+        d["velocity"] = [float("nan")] * joints if seq % 2 else "fast"
+    return json.dumps(d).encode()
+
+
+def _estimate(seq: int, rev: int) -> bytes:
+    return (
+        b'{"v":1,"seq":%d,"stamp_ns":%d,"damping":[1.0],"torque_est":[0.0],"forgetting":[1.0],'
+        b'"weights":[[1.0,1.0]],"damping_std":[1.0],"updated":[false],"config_rev":%d,'
+        b'"error":[0.0]}' % (seq, 1_000_000 * seq, rev)
+    )
+
+
+def _stream(seed: int) -> list[mcap_io.RecordedMessage]:
+    """Two devices with recorded estimates (rig1 with boot ids, rig2 without) and one without
+    (rig3), with every kind of anomaly at random places."""
+    rnd = random.Random(seed)
+    out: list[mcap_io.RecordedMessage] = []
+    t = 0
+    seqs = {"rig1": 5000, "rig2": 5000, "rig3": 5000}
+    joints = {"rig1": 1, "rig2": 2, "rig3": 1}
+    boots = {"rig1": "b0", "rig2": None, "rig3": None}
+    rev = {"rig1": 0, "rig2": 0}
+
+    def put(topic: str, data: bytes, seq: int = 0) -> None:
+        nonlocal t
+        t += 1
+        out.append(mcap_io.RecordedMessage(topic, t, t, data, seq))
+
+    put(wire.estimate_key("rig2"), _estimate(5000, 0))  # before rig2's first sample
+    for _ in range(1500):
+        dev = rnd.choice(("rig1", "rig1", "rig2", "rig3"))
+        r = rnd.random()
+        if r < 0.02:
+            seqs[dev] += rnd.randint(2, 40)  # a gap
+        elif r < 0.03:
+            seqs[dev] -= rnd.randint(1, 3)  # duplicate or late
+        elif r < 0.035:
+            if boots[dev] is not None:
+                boots[dev] = f"b{rnd.randint(1, 9)}"  # a restart with a new boot id
+            else:
+                seqs[dev] -= 1000  # a restart without one
+        elif r < 0.04:
+            joints[dev] = 3 - joints[dev]  # another joint count
+        elif r < 0.05 and dev != "rig3":
+            put(wire.config_key(dev), b'{"lambda_min": %.3f}' % rnd.uniform(0.8, 0.99))
+            rev[dev] += 1
+        elif r < 0.055:
+            put(wire.config_key("rig3"), b'{"lambda_c": %.3f}' % rnd.uniform(0.8, 0.99))
+        seq = seqs[dev]
+        bad = rnd.random() < 0.02
+        put(wire.sample_key(dev), _sample(seq, joints[dev], boots[dev], bad))
+        if dev != "rig3" and not bad and rnd.random() > 0.02:  # some estimates not recorded
+            put(wire.estimate_key(dev), _estimate(seq, rev[dev]))
+        seqs[dev] += 1
+    return out
+
+
+def _run(messages, size: int, **kw) -> tuple[list, tuple, list]:
+    r = Reestimator(EstimatorParams(), **kw)
+    r.lean = True
+    got = []
+    blocks = []
+    for k in range(0, len(messages), size):
+        blocks += r.feed(messages[k : k + size])
+    blocks += r.finish()
+    for b in blocks:
+        for k, payload in enumerate(b.payloads()):
+            got.append((b.device, b.index[k], b.at[k], b.seq[k], b.config_rev, payload))
+    counts = (r.rejected, r.ignored, r.skipped, r.diverged, r.samples, r.fed)
+    return sorted(got), counts, sorted(r.warnings)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"estimate_devices": ["rig1", "rig2"]},  # a reproduction
+        {"follow_configs": False},  # a what-if run
+    ],
+    ids=["reproduce", "what-if"],
+)
+def test_chunks_of_any_size_give_what_one_message_at_a_time_gives(seed, kw):
+    messages = _stream(seed)
+    one = _run(messages, 1, **kw)
+    assert one[1][0] > 0 and one[1][1] > 0 and len(one[0]) > 1000  # rejected, ignored, estimated
+    for size in (7, 500, len(messages)):
+        assert _run(messages, size, **kw) == one
