@@ -611,7 +611,7 @@ class Dashboard:
                 self._replace_chart("weights", charts.coefficient_series(order))
                 self._chart_order = order
             for name, arrays in data.items():
-                self.gui.charts[name].data = arrays
+                charts.set_data(self.gui.charts[name], arrays)
         self.refreshes += 1
         return key
 

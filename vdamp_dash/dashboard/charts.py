@@ -146,6 +146,29 @@ def _columns(t: np.ndarray, y: np.ndarray, cols: list[int] | slice) -> tuple[np.
     )
 
 
+def set_data(handle: viser.GuiUplotHandle, arrays: tuple[np.ndarray, ...]) -> None:
+    """``handle.data = arrays``, without viser's type cast at every assignment.
+
+    viser (1.x) casts an assigned uPlot ``data`` by comparing its type hint with
+    ``npt.NDArray[np.float16]``, ``[np.float32]`` and ``[np.float64]``, for the tuple and for
+    each array; each such subscription of a typing alias costs about 20 us on Python 3.11 (on
+    the build VM), so the six charts' 17 arrays cost 2.5 ms per refresh: 5-6 % of a core at 20
+    refreshes a second. This does what the setter does after its cast: each array as a float64
+    copy (so the message queued for the page aliases nothing that changes later), stored on the
+    handle and queued as an update. A handle without the internals this relies on (another
+    viser version), or a removed one, goes through the setter.
+    """
+    impl = getattr(handle, "_impl", None)
+    queue = getattr(handle, "_queue_update", None)
+    props = getattr(impl, "props", None)
+    if queue is None or not hasattr(props, "data") or getattr(impl, "removed", True):
+        handle.data = arrays
+        return
+    data = tuple(np.array(a, dtype=np.float64) for a in arrays)
+    props.data = data
+    queue("data", data)
+
+
 def chart_data(win: Window, reestimate: bool = False) -> dict[str, tuple[np.ndarray, ...]]:
     """The data tuple of every chart for ``win`` (x first); ``reestimate``: with the re-estimate."""
     return {
