@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -15,6 +16,7 @@ from types import SimpleNamespace
 
 import pytest
 import zenoh
+from viser import UploadedFile
 
 from estimator import EstimatorParams
 from tests.conftest import free_port, wait_until
@@ -312,6 +314,56 @@ def test_replay_seek_and_settings(tmp_path):
             dash._refresh_slow(time.monotonic())
             assert dash.gui.estimator["order"].value == 2  # the live default, not the recorded 4
             assert dash.gui.variant.value == "robust"
+        finally:
+            dash.close()
+
+
+class NotedTab(Tab):
+    """A tab that keeps its notifications' title, body and color."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.shown: list[tuple[str, str, str | None]] = []
+
+    def add_notification(self, title: str, body: str, **kw) -> None:
+        super().add_notification(title, body, **kw)
+        self.shown.append((title, body, kw.get("color")))
+
+
+def test_an_upload_cut_short_is_saved_with_a_warning_of_what_was_lost(tmp_path):
+    """A tab uploads a whole recording (green), its first 60 % (orange, naming what was lost),
+    and a file that is not MCAP (red, nothing saved); a German name is kept as it is."""
+    source = tmp_path / "source.mcap"
+    write_session(source, session_messages(duration=3.0, record_from=0.5))
+    data = source.read_bytes()
+    folder = tmp_path / "recordings"
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(folder))  # not started: driven here
+        try:
+            rec = dash.recording
+
+            def upload(name: str, content: bytes) -> tuple[str, str, str | None]:
+                tab = NotedTab()
+                rec.upload._impl.value = UploadedFile(name, content)  # what a tab sends
+                for callback in rec.upload._impl.update_cb:
+                    callback(from_tab(rec.upload, tab))
+                assert len(tab.shown) == 1
+                return tab.shown[0]
+
+            title, body, color = upload("Messung_Dämpfer_1.mcap", data)
+            assert (title, color) == ("Recording uploaded", "green")
+            assert "Messung_Dämpfer_1.mcap" in body
+            assert rec.sessions.value == "Messung_Dämpfer_1.mcap"
+
+            title, body, color = upload("Messung_Dämpfer_2.mcap", data[: len(data) * 6 // 10])
+            assert (title, color) == ("Recording uploaded, damaged", "orange")
+            assert "not closed properly" in body and "lost" in body
+            assert rec.sessions.value == "Messung_Dämpfer_2.mcap"
+            assert (folder / "Messung_Dämpfer_2.mcap").stat().st_size == len(data) * 6 // 10
+
+            title, body, color = upload("notes.mcap", b"hello")
+            assert (title, color) == ("Upload refused", "red") and "not an MCAP file" in body
+            assert sorted(os.listdir(folder)) == [f"Messung_Dämpfer_{k}.mcap" for k in (1, 2)]
         finally:
             dash.close()
 

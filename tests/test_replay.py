@@ -6,12 +6,16 @@ from __future__ import annotations
 import json
 import os
 import queue
+import tempfile
 import threading
 import time
+import unicodedata
 
 import numpy as np
 import pytest
 import zenoh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from estimator import DampingEstimator, EstimatorParams
 from tests.test_record import publish_kinds, sample, wait_until
@@ -689,15 +693,83 @@ def test_resolve_recording_finds_a_recording(configs_session, tmp_path):
 def test_validate_upload_saves_a_safe_copy(configs_session, tmp_path):
     path, _ = configs_session
     data = path.read_bytes()
-    p1 = validate_upload("../../evil name!.mcap", data, folder=tmp_path)
-    assert p1 == str(tmp_path / "evil_name.mcap")
-    p2 = validate_upload("evil name!.mcap", data, folder=tmp_path)
+    p1, problem = validate_upload("../../evil name!.mcap", data, folder=tmp_path)
+    assert p1 == str(tmp_path / "evil_name.mcap") and problem is None
+    p2, _ = validate_upload("evil name!.mcap", data, folder=tmp_path)
     assert p2 == str(tmp_path / "evil_name-2.mcap")
     assert open(p2, "rb").read() == data
-    p3 = validate_upload("cut.mcap", data[: len(data) // 2], folder=tmp_path)  # readable part
+    p3, _ = validate_upload("cut.mcap", data[: len(data) // 2], folder=tmp_path)  # readable part
     assert os.path.getsize(p3) == len(data) // 2
     assert sorted(os.listdir(tmp_path)) == ["cut.mcap", "evil_name-2.mcap", "evil_name.mcap"]
     assert safe_name("..") == "upload.mcap" and safe_name("a\\b\\c.MCAP") == "c.mcap"
+
+
+def test_a_truncated_upload_says_what_was_lost(configs_session, tmp_path):
+    """An upload cut short is saved (its readable part), and what open_recording reports as lost
+    comes back with it."""
+    path, s = configs_session
+    data = path.read_bytes()
+    cut = data[: len(data) * 6 // 10]  # the first 60 %: no summary, the last chunk cut in two
+    saved, problem = validate_upload("cut.mcap", cut, folder=tmp_path)
+    assert open(saved, "rb").read() == cut
+    with mcap_io.open_recording(saved) as rec:
+        assert not rec.intact and 0 < rec.message_count < len(s.messages)
+        assert problem == rec.problem
+    assert "not closed properly" in problem and "lost" in problem
+    assert f"read {rec.message_count:,} messages" in problem
+    _, problem = validate_upload("whole.mcap", data, folder=tmp_path)
+    assert problem is None
+
+
+@pytest.mark.parametrize(
+    "name, saved",
+    [
+        ("Messung_Dämpfer_1.mcap", "Messung_Dämpfer_1.mcap"),
+        ("Da\u0308mpfer.mcap", "Dämpfer.mcap"),  # decomposed (macOS): composed
+        ("测量 数据.MCAP", "测量_数据.mcap"),
+        ("हिन्दी.mcap", "हिन्दी.mcap"),  # vowel signs and virama (marks) after letters kept
+        ("Ελληνικά-2.mcap", "Ελληνικά-2.mcap"),
+        ("..\\..\\Über/Straße.mcap", "Straße.mcap"),
+        ("._-Ärger", "Ärger.mcap"),
+        ("\u0308x.mcap", "x.mcap"),  # a mark after nothing
+        ("run\u202egpj.exe.mcap", "run_gpj.exe.mcap"),  # right-to-left override
+        ("a\u200bb\u00a0c\u2028d.mcap", "a_b_c_d.mcap"),  # zero width space, nbsp, line sep.
+        ("a\0b\x1fc\"d'e<f>g|h?i*j:k.mcap", "a_b_c_d_e_f_g_h_i_j_k.mcap"),
+        ("\u202e\u200f.mcap", "upload.mcap"),
+        ("ü" * 300, "ü" * 100 + ".mcap"),  # 100 characters
+        ("𝔘" * 300, "𝔘" * 50 + ".mcap"),  # 200 bytes of UTF-8 (4 each)
+    ],
+    ids=lambda x: ascii(x)[1:-1][:24],
+)
+def test_safe_name_keeps_unicode_letters(name, saved):
+    assert safe_name(name) == saved
+
+
+def test_an_upload_with_a_unicode_name_is_a_recording_of_the_folder(configs_session, tmp_path):
+    path, _ = configs_session
+    saved, _ = validate_upload("Messung_Dämpfer_1.mcap", path.read_bytes(), folder=tmp_path)
+    assert saved == str(tmp_path / "Messung_Dämpfer_1.mcap")
+    assert [i.name for i in list_recordings(tmp_path)] == ["Messung_Dämpfer_1.mcap"]
+    assert resolve_recording("Messung_Dämpfer_1.mcap", tmp_path) == saved
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(st.characters(exclude_categories=()), max_size=400))
+def test_safe_name_is_a_plain_file_name_of_the_folder(name):
+    out = safe_name(name)
+    stem = out[:-5]
+    assert out.endswith(".mcap") and stem and unicodedata.is_normalized("NFC", out)
+    assert len(stem) <= 100 and len(out.encode()) <= 205
+    assert not stem.startswith((".", "_", "-"))
+    for k, ch in enumerate(stem):
+        mark = unicodedata.category(ch).startswith("M") and k > 0
+        assert ch.isalnum() or ch in "._-" or mark, (ch, unicodedata.name(ch, "?"))
+    with tempfile.TemporaryDirectory() as folder:
+        with open(os.path.join(folder, out), "wb") as fh:
+            fh.write(b"x")
+        assert os.listdir(folder) == [out]
+        assert resolve_recording(out, folder) == os.path.join(folder, out)
+        assert [i.name for i in list_recordings(folder)] == [out]
 
 
 @pytest.mark.parametrize(

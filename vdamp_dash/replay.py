@@ -32,6 +32,7 @@ import sys
 import tempfile
 import threading
 import time
+import unicodedata
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -50,7 +51,8 @@ REESTIMATE_SUFFIX = "reestimate"
 CHECKPOINT_EVERY = 20
 #: largest upload :func:`validate_upload` accepts by default (bytes)
 MAX_UPLOAD_BYTES = 1 << 30
-_SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]+")
+#: runs of characters an upload's name does not keep (\w is Unicode: letters, digits, "_")
+_SAFE_NAME = re.compile(r"[^\w.-]+")
 
 
 def reestimate_key(device: str) -> str:
@@ -180,10 +182,27 @@ def resolve_recording(name: str, folder: str | os.PathLike[str] | None = None) -
 
 
 def safe_name(name: str) -> str:
-    """A file name made of ``[A-Za-z0-9._-]`` from an uploaded file's name, ending in ``.mcap``."""
-    base = os.path.basename(str(name).replace("\\", "/"))
-    stem = base[:-5] if base.lower().endswith(".mcap") else base
-    stem = _SAFE_NAME.sub("_", stem).strip("._-")[:100] or "upload"
+    """The file name an upload named ``name`` is saved as: its last path part, ending in ``.mcap``.
+
+    Kept are Unicode letters and digits (``str.isalnum``: ``Dämpfer``, ``测量``), the combining
+    marks that follow them (the vowel signs of ``हिन्दी``), ``.``, ``_`` and ``-``; every run of
+    anything else (spaces, quotes, path separators, control and format characters such as U+202E)
+    becomes one ``_``. The name is NFC-normalised first and loses leading and trailing ``._-`` (no
+    hidden or dot names); its stem is cut to 100 characters and 200 bytes of UTF-8 (file systems
+    allow 255); an empty stem is ``upload``.
+    """
+    base = os.path.basename(unicodedata.normalize("NFC", str(name)).replace("\\", "/"))
+    stem = base[:-5] if base[-5:].lower() == ".mcap" else base
+
+    def keep_marks(m: re.Match[str]) -> str:  # the marks that go with the letter before them
+        run, k = m.group(), 0
+        if m.start() and m.string[m.start() - 1].isalnum():
+            while k < len(run) and unicodedata.category(run[k]).startswith("M"):
+                k += 1
+        return run[:k] + ("_" if k < len(run) else "")
+
+    stem = _SAFE_NAME.sub(keep_marks, stem).lstrip("._-")[:100]
+    stem = stem.encode()[:200].decode("utf-8", "ignore").rstrip("._-") or "upload"
     return stem + ".mcap"
 
 
@@ -192,13 +211,23 @@ def validate_upload(
     data: bytes,
     max_bytes: int = MAX_UPLOAD_BYTES,
     folder: str | os.PathLike[str] | None = None,
-) -> str:
-    """Check an uploaded recording and save it in the recordings folder; returns its path.
+) -> tuple[str, str | None]:
+    """Check an uploaded recording and save it in the recordings folder.
 
     Checks that it is not empty and at most ``max_bytes``, starts with the MCAP magic, and can be
-    read (a recording cut short is accepted: it is read up to where it ends). The file is saved
-    under :func:`safe_name` of ``name`` (with ``-2``, ``-3``, ... if taken); nothing is written
-    when a check fails.
+    read (a recording cut short or damaged is accepted: it is read up to where it ends, damaged
+    chunks skipped). The file is saved under :func:`safe_name` of ``name`` (with ``-2``, ``-3``,
+    ... if taken); nothing is written when a check fails.
+
+    Returns
+    -------
+    path : str
+        Where it was saved.
+    problem : str or None
+        What :func:`vdamp_dash.mcap_io.open_recording` found wrong with it and what was lost
+        (:attr:`vdamp_dash.mcap_io.Recording.problem`, e.g. ``"file was not closed properly (no
+        summary): read 2,892 messages up to t=1.4 s; the last 0.1 s were lost"``); None when it
+        is intact.
 
     Raises
     ------
@@ -231,6 +260,7 @@ def validate_upload(
             with mcap_io.open_recording(tmp) as rec:
                 if not rec.message_count:
                     raise ValueError(f"{shown}: the recording holds no message")
+                problem = None if rec.intact else rec.problem or "damaged"
         except mcap_io.RecordingError as exc:
             raise ValueError(f"{shown}: {str(exc).split(': ', 1)[-1]}") from None
         stem = shown[:-5]
@@ -247,7 +277,7 @@ def validate_upload(
                     os.replace(tmp, path)
                     break
                 n += 1
-        return path
+        return path, problem
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

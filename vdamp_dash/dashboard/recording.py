@@ -131,7 +131,7 @@ class RecordingControls:
         def _(event: viser.GuiEvent) -> None:
             up = self.upload.value
             try:
-                path = validate_upload(up.name, up.content, MAX_UPLOAD_BYTES, self.folder)
+                path, problem = validate_upload(up.name, up.content, MAX_UPLOAD_BYTES, self.folder)
             except ValueError as exc:
                 self.dash._notify(event, "Upload refused", str(exc))
                 return
@@ -139,7 +139,14 @@ class RecordingControls:
             self.refresh(force=True)
             if name in self.sessions.options:
                 self.sessions.value = name
-            if event.client is not None:
+            if problem is not None:  # saved, but only part of it can be read
+                log.warning("upload %s is damaged: %s", name, problem)
+                if event.client is not None:
+                    event.client.add_notification(
+                        "Recording uploaded, damaged", f"{name} is in {self.folder}: {problem}",
+                        color="orange", auto_close_seconds=15.0,
+                    )  # fmt: skip
+            elif event.client is not None:
                 event.client.add_notification(
                     "Recording uploaded", f"{name} is in {self.folder}", color="green",
                     auto_close_seconds=5.0,
