@@ -427,7 +427,10 @@ def test_a_live_session_over_zenoh_is_reproduced_from_its_recording(peers, tmp_p
                     cfg.put(wire.Config({"rho": 300.0, "p0": 50.0}, reset=True).to_json())
                 if k % 50 == 0:
                     time.sleep(0.005)
-            assert wait_until(lambda: rec.stats.counts.get(wire.estimate_key("rig1"), 0) >= 1699)
+            # (30 s: on a loaded machine the service and recorder take seconds to catch up)
+            assert wait_until(
+                lambda: rec.stats.counts.get(wire.estimate_key("rig1"), 0) >= 1699, timeout=30
+            )
     finally:
         svc.close()
     with mcap_io.open_recording(rec.path) as f:
