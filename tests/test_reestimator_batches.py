@@ -2,7 +2,8 @@
 (:meth:`Reestimator.feed`): on a stream full of what the service treats specially (gaps,
 duplicates, late samples, restarts with and without boot ids, a joint count that changes,
 invalid samples, configs of devices with and without recorded estimates, estimates before a
-device's first sample), chunks of any size give what feeding one message at a time gives."""
+device's first sample), chunks of any size give what feeding one message at a time, each
+sample through :meth:`Reestimator._on_sample`, gives."""
 
 from __future__ import annotations
 
@@ -85,9 +86,9 @@ def _stream(seed: int) -> list[mcap_io.RecordedMessage]:
     return out
 
 
-def _run(messages, size: int, **kw) -> tuple[list, tuple, list]:
+def _run(messages, size: int, lean: bool, **kw) -> tuple[list, tuple, list]:
     r = Reestimator(EstimatorParams(), **kw)
-    r.lean = True
+    r.lean = lean
     got = []
     blocks = []
     for k in range(0, len(messages), size):
@@ -101,6 +102,7 @@ def _run(messages, size: int, **kw) -> tuple[list, tuple, list]:
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("lean", [True, False], ids=["lean", "full"])
 @pytest.mark.parametrize(
     "kw",
     [
@@ -109,9 +111,11 @@ def _run(messages, size: int, **kw) -> tuple[list, tuple, list]:
     ],
     ids=["reproduce", "what-if"],
 )
-def test_chunks_of_any_size_give_what_one_message_at_a_time_gives(seed, kw):
+def test_chunks_of_any_size_give_what_one_message_at_a_time_gives(seed, lean, kw, monkeypatch):
     messages = _stream(seed)
-    one = _run(messages, 1, **kw)
+    with monkeypatch.context() as m:  # the reference: every sample through _on_sample
+        m.setattr(Reestimator, "_continues", lambda self, st, decoded: False)
+        one = _run(messages, 1, lean, **kw)
     assert one[1][0] > 0 and one[1][1] > 0 and len(one[0]) > 1000  # rejected, ignored, estimated
-    for size in (7, 500, len(messages)):
-        assert _run(messages, size, **kw) == one
+    for size in (1, 7, 500, len(messages)):
+        assert _run(messages, size, lean, **kw) == one

@@ -510,20 +510,20 @@ class Reestimator:
     def _take_samples(
         self, st: _Device, device: str, index: list[int], msgs: list[mcap_io.RecordedMessage]
     ) -> None:
-        """Queue a device's samples (``index``: their message indices): in one go when they
-        simply continue the sequence (the common case), else one by one (:meth:`_on_sample`)."""
-        if self.lean and st.follow_revs:
-            dec = _lean_decoder.decode
-            try:
-                decoded = [dec(m[3]) for m in msgs]
-            except (msgspec.ValidationError, msgspec.DecodeError):
-                pass
-            else:
-                if self._continues(st, decoded):
-                    log_times = [m[1] for m in msgs]
-                    no = [False] * len(index)
-                    st.queue.extend(zip(index, log_times, decoded, index, no, strict=True))
-                    return
+        """Queue a device's samples (``index``: their message indices): in one go when each
+        decodes and they simply continue the sequence (the common case), else one by one
+        (:meth:`_on_sample`, which also counts the rejected and ignored ones)."""
+        dec = _lean_decoder.decode if self.lean and st.follow_revs else decode_sample
+        try:
+            decoded = [dec(m[3]) for m in msgs]
+        except (msgspec.ValidationError, msgspec.DecodeError, wire.WireError):
+            pass
+        else:
+            if self._continues(st, decoded):
+                log_times = [m[1] for m in msgs]
+                no = [False] * len(index)
+                st.queue.extend(zip(index, log_times, decoded, index, no, strict=True))
+                return
         for i, m in zip(index, msgs, strict=True):
             self._on_sample(device, i, m[1], m[3])
 
