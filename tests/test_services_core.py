@@ -56,20 +56,6 @@ def test_seq_tracker_boot_change_is_a_restart_whatever_the_seq():
     assert t.check(4) == (Seq.NEXT, 0)  # a sample without boot: compared by seq only
 
 
-def test_seq_tracker_a_boot_id_appearing_with_seq_not_ahead_is_a_restart():
-    """A device without boot ids restarts within its first 500 samples with software that
-    sends one: its samples are new, not late ones of the device before."""
-    t = SeqTracker()
-    for seq in range(300):
-        t.check(seq)
-    assert t.check(0, "b1") == (Seq.RESTART, 0)
-    assert t.check(1, "b1") == (Seq.NEXT, 0)
-    t = SeqTracker()
-    t.check(7)
-    assert t.check(8, "b1") == (Seq.NEXT, 0)  # seq ahead: the same run, now with an id
-    assert t.check(3) == (Seq.OUT_OF_ORDER, 0)  # no id on a late one: compared by seq only
-
-
 # --------------------------------------------------------------------------------------------
 # Logging without flooding, status figures
 # --------------------------------------------------------------------------------------------

@@ -115,10 +115,9 @@ class Seq(enum.Enum):
 class SeqTracker:
     """Sans-IO bookkeeping of one device's sample sequence numbers.
 
-    A device restart is recognised by a change of the sample's ``boot`` field (or a ``boot``
-    appearing, with ``seq`` not ahead of the last one), or, for devices that do not send one, by
-    ``seq`` going back by more than ``restart_gap``; samples a little below the last one are late
-    and are ignored (the recursion cannot go back in time).
+    A device restart is recognised by a change of the sample's ``boot`` field, or, for devices
+    that do not send one, by ``seq`` going back by more than ``restart_gap``; samples a little
+    below the last one are late and are ignored (the recursion cannot go back in time).
 
     Examples
     --------
@@ -149,10 +148,6 @@ class SeqTracker:
         if last is None:
             verdict, missing = Seq.FIRST, 0
         elif boot is not None and self.boot is not None and boot != self.boot:
-            verdict, missing = Seq.RESTART, 0
-        elif boot is not None and self.boot is None and seq <= last:
-            # a boot id where there was none, and seq not ahead: a device that started afresh
-            # (with software that sends one), not a late sample of the one before
             verdict, missing = Seq.RESTART, 0
         elif seq == last + 1:
             verdict, missing = Seq.NEXT, 0
