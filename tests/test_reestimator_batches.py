@@ -10,9 +10,10 @@ from __future__ import annotations
 import json
 import random
 
+import numpy as np
 import pytest
 
-from estimator import EstimatorParams
+from estimator import DampingEstimator, EstimatorParams
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.mcap_estimate import Reestimator
 
@@ -119,3 +120,72 @@ def test_chunks_of_any_size_give_what_one_message_at_a_time_gives(seed, lean, kw
     assert one[1][0] > 0 and one[1][1] > 0 and len(one[0]) > 1000  # rejected, ignored, estimated
     for size in (1, 7, 500, len(messages)):
         assert _run(messages, size, lean, **kw) == one
+
+
+def _plain_sample(seq: int, joints: int = 1) -> bytes:
+    return json.dumps(
+        {
+            "v": 1,
+            "seq": seq,
+            "stamp_ns": seq * 1_000_000,
+            "position": [0.0] * joints,
+            "velocity": [0.3 + 0.01 * (seq % 7)] * joints,
+            "torque": [-1.0 + 0.02 * (seq % 5)] * joints,
+        }
+    ).encode()
+
+
+@pytest.mark.parametrize("size", [1, 2, 5])
+def test_a_config_recorded_after_the_first_estimate_applies_after_it(size):
+    """Without a state snapshot the first estimate's config_rev (3: configs from before the
+    recording) sets the revision; a config recorded after that estimate is not one of them,
+    whatever the chunk size (in one chunk it was counted, and applied to sample 0)."""
+    topics = ("vdamp/rig/sample", "vdamp/rig/estimate", "vdamp/rig/estimator/config")
+    m = [
+        (topics[0], _plain_sample(0)),
+        (topics[1], _estimate(0, 3)),
+        (topics[2], b'{"lambda_min": 0.8}'),
+        (topics[0], _plain_sample(1)),
+        (topics[1], _estimate(1, 4)),
+    ]
+    msgs = [mcap_io.RecordedMessage(t, k, k, d, k) for k, (t, d) in enumerate(m)]
+    r = Reestimator(EstimatorParams(), estimate_devices=["rig"])
+    r.lean = True
+    blocks = []
+    for k in range(0, len(msgs), size):
+        blocks += r.feed(msgs[k : k + size])
+    blocks += r.finish()
+    got = [(s, b.config_rev, b.out.damping[k, 0]) for b in blocks for k, s in enumerate(b.seq)]
+    assert [(s, rev) for s, rev, _ in got] == [(0, 3), (1, 4)]
+    est = DampingEstimator(EstimatorParams(), 1)  # sample 0 with the parameters at the start
+    first = est.update(np.array([0.3]), np.array([-1.0]))
+    est.set_params(lambda_min=0.8)  # sample 1 after the config
+    second = est.update(np.array([0.31]), np.array([-0.98]))
+    assert got[0][2] == first.damping[0] and got[1][2] == second.damping[0]
+    assert r.warnings == []
+
+
+def test_a_checkpoint_keeps_the_joint_count_and_the_counts():
+    """A seek restores a checkpoint: a joint count that changes after it is still a fresh
+    estimator (it was taken for late samples), and the counts and warnings come back."""
+    one = [(q, 1) for q in range(10)]
+    two = [(q, 2) for q in range(10)]  # another joint count, seq from 0 again
+    msgs = [
+        mcap_io.RecordedMessage("vdamp/rig/sample", k, k, _plain_sample(q, j), k)
+        for k, (q, j) in enumerate(one + two)
+    ]
+
+    def run(seek: bool):
+        r = Reestimator(EstimatorParams(), follow_configs=False)
+        out = r.feed(msgs[:10])
+        if seek:
+            cp = r.checkpoint()
+            r = Reestimator(EstimatorParams(), follow_configs=False)
+            r.restore(cp)
+        out += r.feed(msgs[10:]) + r.finish()
+        counts = (r.rejected, r.ignored, r.skipped, r.diverged, r.samples, r.fed)
+        return sum(len(b) for b in out), counts, r.warnings
+
+    straight = run(False)
+    assert straight[0] == 20
+    assert run(True) == straight

@@ -249,7 +249,7 @@ class _Device:
     est: DampingEstimator | None = None
     tracker: SeqTracker = field(default_factory=SeqTracker)
     queue: list[tuple[int, int, DecodedSample, int, bool]] = field(default_factory=list)
-    configs: deque = field(default_factory=deque)
+    configs: deque = field(default_factory=deque)  # (index, config) of recorded configs
     revs: deque = field(default_factory=deque)  # (seq, config_rev, index) of recorded estimates
     follow_revs: bool = True
     started: bool = False
@@ -406,6 +406,7 @@ class Reestimator:
                 "follow_revs": st.follow_revs,
                 "snapshot": st.snapshot,
                 "started": st.started,
+                "joints": st.joints,
                 "est": None
                 if est is None
                 else (
@@ -417,7 +418,8 @@ class Reestimator:
                     est.get_state().last_v,
                 ),
             }
-        return {"devices": snap, "counts": (self.rejected, self.ignored, self.samples, self.fed)}
+        counts = (self.rejected, self.ignored, self.skipped, self.diverged, self.samples, self.fed)
+        return {"devices": snap, "counts": counts, "warnings": list(self.warnings)}
 
     def restore(self, cp: Mapping[str, Any]) -> None:
         """Back to a :meth:`checkpoint`."""
@@ -426,6 +428,7 @@ class Reestimator:
             st = _Device(d["params"], snapshot=d["snapshot"], follow_revs=d["follow_revs"])
             st.rev = d["rev"]
             st.started = d["started"]
+            st.joints = d["joints"]
             st.tracker.last, st.tracker.boot = d["tracker"]
             st.queue = list(d["queue"])
             st.configs = deque(d["configs"])
@@ -437,7 +440,10 @@ class Reestimator:
                     st.est, {"weights": w, "covariance": P, "sigma": sigma, "last_v": last_v}
                 )
             self._dev[device] = st
-        self.rejected, self.ignored, self.samples, self.fed = cp["counts"]
+        self.rejected, self.ignored, self.skipped, self.diverged, self.samples, self.fed = cp[
+            "counts"
+        ]
+        self.warnings = list(cp["warnings"])
 
     # -- feeding ---------------------------------------------------------------------------------
     def _kind(self, topic: str) -> tuple[str | None, str | None]:
@@ -496,7 +502,7 @@ class Reestimator:
                 st = devs.get(device)
                 if st is not None and not st.follow_revs and device in samples:
                     self._take_samples(st, device, *samples.pop(device))
-                self._on_config(device, m[3], blocks)
+                self._on_config(device, i, m[3], blocks)
         for device, (index, msgs) in samples.items():
             self._take_samples(devs[device], device, index, msgs)
         for device, (index, datas) in estimates.items():
@@ -621,14 +627,14 @@ class Reestimator:
         self.samples += 1
         st.queue.append((i, log_time, s, i, restart and not fresh))
 
-    def _on_config(self, device: str, data: bytes, blocks: list[Reestimates]) -> None:
+    def _on_config(self, device: str, i: int, data: bytes, blocks: list[Reestimates]) -> None:
         try:
             cfg = wire.decode_config(data)
         except wire.WireError:
             return  # the estimator rejects it too: no new revision
         st = self._device(device)
         if st.follow_revs:
-            st.configs.append(cfg)  # applied where the recorded estimates say
+            st.configs.append((i, cfg))  # applied where the recorded estimates say
             return
         if st.queue:  # no recorded estimates: it applies where it was recorded
             self._run(st, device, st.queue, blocks)
@@ -707,7 +713,9 @@ class Reestimator:
             if revs and revs[0][0] == seq:
                 _, rev, at = revs[0]
                 if st.rev is None:
-                    st.rev = max(0, rev - len(st.configs))
+                    # the configs recorded before this estimate were applied before it (not
+                    # those after it in the same chunk)
+                    st.rev = max(0, rev - sum(1 for k, _ in st.configs if k < at))
                 need = rev - st.rev
                 if need > 0:
                     if len(st.configs) < need and not force:
@@ -716,7 +724,7 @@ class Reestimator:
                         self._run(st, device, run, blocks)
                         run = []
                     while st.configs and st.rev < rev:
-                        self._apply(st, st.configs.popleft())
+                        self._apply(st, st.configs.popleft()[1])
                     if st.rev < rev:
                         self._warn(
                             f"{device}: config_rev {rev} at seq {seq} but only {st.rev} "
@@ -744,7 +752,7 @@ class Reestimator:
             self._run(st, device, run, blocks)
         if force:
             while st.configs:
-                self._apply(st, st.configs.popleft())
+                self._apply(st, st.configs.popleft()[1])
         st.queue = q[k:]
 
     def _apply(self, st: _Device, cfg: wire.Config) -> None:
