@@ -364,6 +364,12 @@ def test_an_upload_cut_short_is_saved_with_a_warning_of_what_was_lost(tmp_path):
             title, body, color = upload("notes.mcap", b"hello")
             assert (title, color) == ("Upload refused", "red") and "not an MCAP file" in body
             assert sorted(os.listdir(folder)) == [f"Messung_Dämpfer_{k}.mcap" for k in (1, 2)]
+
+            folder_file = tmp_path / "not-a-folder"
+            folder_file.write_text("")
+            rec.folder = str(folder_file)  # the recordings folder cannot be written: said
+            title, body, color = upload("more.mcap", data)
+            assert (title, color) == ("Upload failed", "red") and str(folder_file) in body
         finally:
             dash.close()
 

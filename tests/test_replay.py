@@ -739,6 +739,10 @@ def test_a_truncated_upload_says_what_was_lost(configs_session, tmp_path):
         ("a\u200bb\u00a0c\u2028d.mcap", "a_b_c_d.mcap"),  # zero width space, nbsp, line sep.
         ("a\0b\x1fc\"d'e<f>g|h?i*j:k.mcap", "a_b_c_d_e_f_g_h_i_j_k.mcap"),
         ("\u202e\u200f.mcap", "upload.mcap"),
+        ("report\u3164.mcap", "report.mcap"),  # a Hangul filler: a letter that shows as nothing
+        ("\u3164\u115f.mcap", "upload.mcap"),
+        ("Dämpfer\ufe0f.mcap", "Dämpfer.mcap"),  # a variation selector: an invisible mark
+        ("a\u034fb\u17b4c.mcap", "a_b_c.mcap"),
         ("ü" * 300, "ü" * 100 + ".mcap"),  # 100 characters
         ("𝔘" * 300, "𝔘" * 50 + ".mcap"),  # 200 bytes of UTF-8 (4 each)
     ],

@@ -181,18 +181,36 @@ def resolve_recording(name: str, folder: str | os.PathLike[str] | None = None) -
     return path
 
 
+#: Unicode's Default_Ignorable_Code_Point ranges (DerivedCoreProperties.txt): characters that
+#: show as nothing, some of them letters (U+3164 HANGUL FILLER) or marks (U+FE0F), so a name
+#: holding them would look like another one on the page
+_IGNORABLE = (
+    (0x00AD, 0x00AD), (0x034F, 0x034F), (0x061C, 0x061C), (0x115F, 0x1160), (0x17B4, 0x17B5),
+    (0x180B, 0x180F), (0x200B, 0x200F), (0x202A, 0x202E), (0x2060, 0x206F), (0x3164, 0x3164),
+    (0xFE00, 0xFE0F), (0xFEFF, 0xFEFF), (0xFFA0, 0xFFA0), (0xFFF0, 0xFFF8), (0x1BCA0, 0x1BCA3),
+    (0x1D173, 0x1D17A), (0xE0000, 0xE0FFF),
+)  # fmt: skip
+
+
+def _ignorable(c: str) -> bool:
+    o = ord(c)
+    return any(lo <= o <= hi for lo, hi in _IGNORABLE)
+
+
 def safe_name(name: str) -> str:
     """The file name an upload named ``name`` is saved as: its last path part, ending in ``.mcap``.
 
     Kept are Unicode letters and digits (``str.isalnum``: ``Dämpfer``, ``测量``), the combining
     marks that follow them (the vowel signs of ``हिन्दी``), ``.``, ``_`` and ``-``; every run of
-    anything else (spaces, quotes, path separators, control and format characters such as U+202E)
-    becomes one ``_``. The name is NFC-normalised first and loses leading and trailing ``._-`` (no
+    anything else (spaces, quotes, path separators, control and format characters such as U+202E,
+    and characters that show as nothing, such as U+3164 HANGUL FILLER, which Unicode counts as a
+    letter) becomes one ``_``. The name is NFC-normalised first and loses leading and trailing ``._-`` (no
     hidden or dot names); its stem is cut to 100 characters and 200 bytes of UTF-8 (file systems
     allow 255); an empty stem is ``upload``.
     """
     base = os.path.basename(unicodedata.normalize("NFC", str(name)).replace("\\", "/"))
     stem = base[:-5] if base[-5:].lower() == ".mcap" else base
+    stem = "".join("\0" if _ignorable(c) else c for c in stem)  # (NUL: replaced below)
 
     def keep_marks(m: re.Match[str]) -> str:  # the marks that go with the letter before them
         run, k = m.group(), 0

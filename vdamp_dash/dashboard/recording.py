@@ -135,6 +135,12 @@ class RecordingControls:
             except ValueError as exc:
                 self.dash._notify(event, "Upload refused", str(exc))
                 return
+            except OSError as exc:  # the folder cannot be written (missing, read-only, full)
+                log.warning("upload %r not saved: %s", up.name, exc)
+                self.dash._notify(
+                    event, "Upload failed", f"could not save it in {self.folder}: {exc}"
+                )
+                return
             name = os.path.basename(path)
             self.refresh(force=True)
             if name in self.sessions.options:
