@@ -83,7 +83,10 @@ class Feed:
             t0 = time.monotonic()
             batch: list[tuple[str, bytes]] = []
             while len(batch) < 4 * RING_CAPACITY:
-                sample = sub.try_recv()
+                try:
+                    sample = sub.try_recv()
+                except zenoh.ZError:  # the subscriber (or its session) closed under us: stopping
+                    return
                 if sample is None:
                     break
                 batch.append((str(sample.key_expr), sample.payload.to_bytes()))
