@@ -14,7 +14,7 @@ def nrmse(measured: npt.ArrayLike, estimated: npt.ArrayLike) -> float:
         NRMSE = \frac{100}{\max(\tau_d) - \min(\tau_d)} \sqrt{\frac{1}{m}\,\epsilon^T \epsilon},
         \qquad \epsilon = \tau_d - \hat\tau_d
 
-    normalised by the range of the *measured* signal (NOTES.md). Non-finite pairs are ignored.
+    normalised by the range of the *measured* signal, as in eq. 30. Non-finite pairs are ignored.
     """
     y = np.asarray(measured, dtype=np.float64).ravel()
     yh = np.asarray(estimated, dtype=np.float64).ravel()

@@ -23,7 +23,7 @@ For each joint and each sample :math:`i`:
 
 with :math:`c = 1/(\beta^{-1} + r)`. Substituting eq. 18,
 :math:`\beta = \lambda - (1-\lambda)/r`, gives the same update without the inverse of
-:math:`\beta`, which is exactly zero when :math:`r = (1-\lambda)/\lambda` (NOTES.md):
+:math:`\beta`, which is exactly zero when :math:`r = (1-\lambda)/\lambda`:
 
 .. math::
 
@@ -51,8 +51,9 @@ Variants
    fast as the paper's; what would wind it up is bounded by safeguard 3. (With
    :math:`r \to 0`, :math:`c \to -(1-\lambda)/(\lambda r)` and eq. 17 multiplies :math:`P` by
    :math:`1/\lambda` along :math:`v` at every sample whatever the size of :math:`v`: the classic
-   covariance wind-up of exponential forgetting under poor excitation; NOTES.md reports damping
-   of order 1e12 after seconds of holding with the printed algorithm.)
+   covariance wind-up of exponential forgetting under poor excitation: with the printed algorithm
+   the damping estimate passes 1e3, or turns NaN, within seconds of holding the link still
+   (``tests/test_estimator_rls.py``).)
 3. **Bounded covariance** (``p_max``). While :math:`\mathrm{tr}\,P >` ``p_max`` the covariance is
    updated with :math:`\lambda = 1` (no forgetting), so :math:`P` cannot grow without bound under
    any excitation (:math:`\mathrm{tr}\,P \le` ``p_max`` :math:`/\lambda_{min} + n\delta`) (bounded-trace forgetting: Salgado, Goodwin & Middleton, *Int. J. Control*

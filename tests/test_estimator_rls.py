@@ -153,7 +153,7 @@ def test_paper_variant_winds_up_when_held_and_robust_does_not():
     paper = DampingEstimator(EstimatorParams(variant="paper")).run(vel, tau)
     robust_est = DampingEstimator(EstimatorParams(variant="robust"))
     robust = robust_est.run(vel, tau)
-    # NOTES.md: the printed algorithm's covariance grows by 1/lambda per held sample.
+    # the printed algorithm's covariance grows by 1/lambda per held sample (estimator/rls.py)
     assert np.nanmax(np.abs(paper.damping[start:])) > 1e3 or not np.isfinite(paper.damping).all()
     held = robust.damping[start:]
     assert np.isfinite(held).all()
