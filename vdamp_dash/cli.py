@@ -7,7 +7,8 @@ Each subcommand lives in its own module, which defines
 - ``run(args) -> int``: does the work and returns the exit code.
 
 Modules are imported only when their subcommand runs, so ``vdamp estimate`` does not pay for
-viser or Zenoh. ``bench`` has subcommands of its own (``vdamp bench paper|speed|pipeline|dash``).
+viser or Zenoh. ``bench`` has subcommands of its own (``vdamp bench NAME``, listed by
+:data:`vdamp_dash.bench.cli.BENCHES`).
 """
 
 from __future__ import annotations
@@ -56,10 +57,11 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
             mod.add_arguments(p)
             p.set_defaults(_run=mod.run)
         else:
-            sub.add_parser(name, help=_HELP_FALLBACK.get(name, ""), add_help=False)
+            sub.add_parser(name, help=_short_help(name), add_help=False)
     return parser
 
 
+#: the summaries of the subcommands whose modules are slow to import (viser, Zenoh, matplotlib)
 _HELP_FALLBACK = {
     "estimate": "estimate damping offline from a CSV or MCAP log",
     "sim": "run the simulated actuator rig and publish samples on Zenoh",
@@ -71,8 +73,16 @@ _HELP_FALLBACK = {
     "replay": "replay an MCAP recording on Zenoh",
     "report": "figures and a summary table from a recording",
     "identify": "identify the friction parameters (Tables I, II) from a recording",
-    "bench": "benchmarks: paper, speed, pipeline, dash",
 }
+
+
+def _short_help(name: str) -> str:
+    """The summary of a subcommand not asked for: :data:`_HELP_FALLBACK`, or the module's own
+    ``HELP`` for a module that is cheap to import (``bench``: its list of benchmarks is made
+    from the one list of them, so ``vdamp --help`` cannot miss one)."""
+    if name in _HELP_FALLBACK:
+        return _HELP_FALLBACK[name]
+    return _load(name).HELP
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import importlib
 
-HELP = "benchmarks: paper (reproduce the experiments), speed, soak, pipeline, dash"
-
 BENCHES = {
     "paper": ("vdamp_dash.bench.paper", "reproduce the paper's experiments on the simulator"),
     "speed": ("vdamp_dash.bench.speed", "estimator throughput against padasip's FilterRLS"),
@@ -15,6 +13,9 @@ BENCHES = {
     "dash": ("vdamp_dash.bench.dash", "the demo with one browser tab: CPU and refresh rate"),
     "record": ("vdamp_dash.bench.record", "recording at 1 kHz and replay with re-estimation"),
 }
+
+#: the one-line summary of ``vdamp --help`` and ``vdamp bench --help``, from :data:`BENCHES`
+HELP = "benchmarks: " + ", ".join(BENCHES)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
