@@ -87,13 +87,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def run(args: argparse.Namespace) -> int:
+#: what to do with a CSV log, which ``vdamp identify`` does not read
+CSV_HINT = (
+    "vdamp identify reads MCAP recordings only; to identify a CSV log with a normal_force "
+    "column, record it (vdamp record --device D) while vdamp play-csv FILE --device D streams "
+    "it, or pass its columns to estimator.identify_friction(velocity, normal_force, torque)"
+)
+
+
+def _open(path: str) -> mcap_io.Recording:
+    try:
+        return mcap_io.open_recording(path)
+    except mcap_io.RecordingError as exc:
+        msg = str(exc)
+        head, sep, _ = msg.partition("; use vdamp estimate on a CSV directly")
+        if sep:  # vdamp estimate reads a CSV, but does not identify friction
+            msg = f"{head}); {CSV_HINT}"
+        raise CliError(msg) from None
+
+
+def _check_flags(args: argparse.Namespace) -> None:
+    """CliError naming the first flag whose value cannot be right."""
     if not args.tolerance > 0:
         raise CliError(f"--tolerance {args.tolerance}: must be > 0 newtons")
-    try:
-        rec = mcap_io.open_recording(args.file)
-    except mcap_io.RecordingError as exc:
-        raise CliError(str(exc)) from None
+    if not 0 <= args.min_share <= 1:
+        raise CliError(
+            f"--min-share {args.min_share}: must be in [0, 1], a share of the samples (0.05 is 5 %)"
+        )
+    for flag, value in (("--start", args.start), ("--end", args.end)):
+        if value is not None and not value >= 0:
+            raise CliError(f"{flag} {value}: must be >= 0 seconds")
+    if args.start is not None and args.end is not None and args.end <= args.start:
+        raise CliError(f"--end {args.end}: must be after --start {args.start}")
+    for level in args.level or ():
+        if not np.isfinite(level):
+            raise CliError(f"--level {level}: must be a finite force in newtons")
+
+
+def _levels(values: list[float]) -> str:
+    return ", ".join(f"{v:g}" for v in values) + " N"
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_flags(args)
+    rec = _open(args.file)
     with rec:
         if rec.problem:
             print(f"{rec.name}: {rec.problem}", file=sys.stderr)
@@ -115,10 +152,16 @@ def run(args: argparse.Namespace) -> int:
         sel &= s.t >= args.start
     if args.end is not None:
         sel &= s.t < args.end
+    if not sel.any():
+        span = f"{s.t.min():.1f} to {s.t.max():.1f} s"
+        raise CliError(
+            f"--start/--end: no samples of {device} from {args.start or 0:g} s"
+            + (f" to {args.end:g} s" if args.end is not None else "")
+            + f" (its samples: {span} after the recording's start)"
+        )
     j = args.joint
-    levels = args.level
-    if levels is None:
-        levels = constant_levels(force[sel, j], args.tolerance, args.min_share)
+    found = constant_levels(force[sel, j], args.tolerance, args.min_share)
+    levels = found if args.level is None else args.level
     try:
         fit = identify_friction(
             s.velocity[sel, j],
@@ -148,6 +191,25 @@ def run(args: argparse.Namespace) -> int:
     for level, value in sorted(fit.nrmse_by_force.items()):
         count = int((np.abs(f - level) <= args.tolerance).sum())
         print(f"| {level:>8.1f} | {count:>9,} | {value:>9.2f} |")
-    if not fit.nrmse_by_force:
-        print("(no constant force level holds enough samples; give levels with --level)")
+    if args.level is None:
+        if not fit.nrmse_by_force:
+            print(
+                f"(no constant force level holds --min-share {args.min_share:g} of the samples "
+                f"(within --tolerance {args.tolerance:g} N); give levels with --level)"
+            )
+        return 0
+    missing = [level for level in args.level if level not in fit.nrmse_by_force]
+    if missing:
+        counts = [int((np.abs(f - level) <= args.tolerance).sum()) for level in missing]
+        print(
+            f"(--level {', '.join(f'{v:g}' for v in missing)} "
+            + ("holds" if len(missing) == 1 else "hold")
+            + f" too few samples for Table II: {', '.join(f'{c:,}' for c in counts)} within "
+            f"--tolerance {args.tolerance:g} N (2 needed, with varying torque); "
+            + (
+                f"the force levels of the recording: {_levels(found)})"
+                if found
+                else f"no force level of the recording holds --min-share {args.min_share:g})"
+            )
+        )
     return 0

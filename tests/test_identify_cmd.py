@@ -1,0 +1,58 @@
+"""``vdamp identify``'s flags and messages: levels without samples, out-of-range values, a CSV
+given instead of a recording."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.test_report import constant_force_recording
+from vdamp_dash import cli
+
+
+@pytest.fixture(scope="module")
+def ident(tmp_path_factory):
+    path = tmp_path_factory.mktemp("identify") / "ident.mcap"
+    constant_force_recording(path)  # 0, 55 and 135 N, 0.8 s each
+    return str(path)
+
+
+def test_a_given_level_without_samples_is_named_with_the_levels_found(ident, capsys):
+    assert cli.main(["identify", ident, "--no-progress", "--level", "500", "--level", "55"]) == 0
+    out = capsys.readouterr().out
+    assert "|     55.0 |       800 |" in out
+    note = out.strip().splitlines()[-1]
+    assert note.startswith("(--level 500 holds too few samples for Table II: 0 within"), note
+    assert "the force levels of the recording: 0, 55, 135 N" in note
+    assert "give levels with --level" not in out
+
+
+def test_no_level_found_names_min_share(ident, capsys):
+    assert cli.main(["identify", ident, "--no-progress", "--min-share", "0.9"]) == 0
+    note = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "--min-share 0.9" in note and "give levels with --level" in note, note
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--min-share", "2"], "--min-share 2.0: must be in [0, 1]"),
+        (["--min-share", "-0.1"], "--min-share -0.1: must be in [0, 1]"),
+        (["--start", "5", "--end", "2"], "--end 2.0: must be after --start 5.0"),
+        (["--start", "-1"], "--start -1.0: must be >= 0 seconds"),
+        (["--level", "nan"], "--level nan: must be a finite force"),
+        (["--start", "5"], "--start/--end: no samples of rig1 from 5 s"),
+    ],
+)
+def test_bad_values_are_refused_naming_the_flag(ident, capsys, flags, message):
+    assert cli.main(["identify", ident, "--no-progress", *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vdamp: error: ") and message in err, err
+
+
+def test_a_csv_log_gets_advice_that_identifies_friction(tmp_path, capsys):
+    path = tmp_path / "log.csv"
+    path.write_text("t,velocity,torque,normal_force\n0,1,1,0\n0.001,1,1,0\n")
+    assert cli.main(["identify", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "looks like CSV text" in err and "vdamp estimate" not in err, err
+    assert "vdamp play-csv" in err and "estimator.identify_friction" in err, err
