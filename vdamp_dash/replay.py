@@ -967,15 +967,35 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.start is not None and args.start > rec.duration_s:
         raise CliError(f"--start {args.start}: the recording lasts {rec.duration_s:.1f} s")
+    in_file = rec.devices
+    for d in args.device or ():
+        if d not in in_file:
+            raise CliError(
+                f"--device {d}: no messages of it in {rec.name} "
+                f"(devices with messages: {', '.join(in_file) or 'none'})"
+            )
     remap = parse_remap(args.remap or [])
-    reest: bool | EstimatorParams | None = None
-    if args.reestimate:
-        reest = True
-        if explicit_changes(args):
-            try:
-                reest = params_from_args(args)
-            except ValueError as exc:
-                raise CliError(str(exc)) from None
+    for old in remap:
+        if old not in in_file:
+            print(
+                f"warning: --remap {old}={remap[old]}: {old} names no device of {rec.name} "
+                f"(its devices: {', '.join(in_file) or 'none'}); nothing is remapped by it",
+                file=sys.stderr,
+            )
+    reest: bool | EstimatorParams | None = True if args.reestimate else None
+    explicit = explicit_changes(args)
+    if explicit:  # checked with or without --reestimate, so a wrong value is never ignored
+        try:
+            params = params_from_args(args)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        if not args.reestimate:
+            flags = ", ".join("--" + name.replace("_", "-") for name in explicit)
+            raise CliError(
+                f"{flags}: estimator parameters apply to re-estimation only; "
+                "add --reestimate to re-estimate the samples with them"
+            )
+        reest = params
     stop = threading.Event()
     from vdamp_dash.service import stop_on_signals
 
