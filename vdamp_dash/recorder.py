@@ -567,7 +567,27 @@ def _human_bytes(n: float) -> str:
     return f"{n:.1f} GB"
 
 
+#: (flag, dest, default) of the flags that only recording uses: refused with --repair
+_RECORDING_ONLY = (
+    ("--folder", "folder", None),
+    ("--duration", "duration", None),
+    ("--device", "device", None),
+    ("--state-timeout", "state_timeout", STATE_TIMEOUT_S),
+    ("--mode", "mode", None),
+    ("--connect", "connect", []),
+    ("--listen", "listen", []),
+    ("--zenoh-config", "zenoh_config", None),
+    ("--no-multicast", "no_multicast", False),
+)
+
+
 def _repair(args: argparse.Namespace) -> int:
+    given = [flag for flag, dest, default in _RECORDING_ONLY if getattr(args, dest) != default]
+    if given:
+        raise CliError(
+            f"{', '.join(given)}: not used by --repair, which only writes a fixed copy of "
+            f"{args.repair} (it takes -o OUT and --quiet)"
+        )
     try:
         out, rec = mcap_io.repair(args.repair, args.output, progress=not args.quiet)
     except mcap_io.RecordingError as exc:
