@@ -1,6 +1,10 @@
-"""``vdamp record``'s command line: flags that ``--repair`` does not use."""
+"""``vdamp record``'s command line: flags that ``--repair`` does not use, and the progress line
+on a terminal and in a log file."""
 
 from __future__ import annotations
+
+import io
+import sys
 
 import pytest
 
@@ -26,3 +30,33 @@ def test_repair_refuses_flags_it_does_not_use(tmp_path, capsys, flags, named):
     assert err.startswith("vdamp: error: ") and named in err, err
     assert "it takes -o OUT and --quiet" in err and not out.exists()
     assert cli.main(["record", "--repair", str(path), "-o", str(out), "--quiet"]) == 0
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def _record(tmp_path, name: str) -> list[str]:
+    argv = ["record", "-o", str(tmp_path / name), "--duration", "2.2", "--state-timeout", "0.05"]
+    argv += ["--no-multicast", "--listen", "tcp/127.0.0.1:0"]
+    assert cli.main(argv) == 0
+    return sys.stderr.getvalue().split("\n")
+
+
+def test_progress_is_one_line_per_update_in_a_log_file(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    lines = _record(tmp_path, "a.mcap")
+    assert "\r" not in "\n".join(lines)
+    progress = [x for x in lines if x.startswith("a.mcap: ")]
+    assert len(progress) >= 2 and all(x.endswith(" s") for x in progress), lines
+    assert lines[0].startswith("recording to ") and lines[-2].startswith("wrote "), lines
+
+
+def test_progress_is_rewritten_in_place_on_a_terminal(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "stderr", _Terminal())
+    lines = _record(tmp_path, "b.mcap")
+    assert lines[0].startswith("recording to ") and lines[-2].startswith("wrote "), lines
+    updates = lines[1].split("\r")
+    assert len(lines) == 4 and updates[0] == "" and len(updates) >= 3, lines
+    assert all(x.startswith("b.mcap: ") for x in updates[1:]), lines

@@ -673,6 +673,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"recording to {path} (estimator state: {got})", file=sys.stderr, flush=True)
             started = time.monotonic()
             status_device = _status_device()
+            # one line rewritten in place on a terminal; one line per update in a log file
+            tty = sys.stderr.isatty()
+            lead, tail = ("\r", "") if tty else ("", "\n")
             last = [started, 0.0]
             try:
                 while not stop.is_set():
@@ -684,15 +687,16 @@ def run(args: argparse.Namespace) -> int:
                     if not args.quiet:
                         s = rec.stats
                         print(
-                            f"\r{os.path.basename(path)}: {s.messages:,} messages, "
-                            f"{_human_bytes(s.bytes)}, {s.dropped:,} dropped, {s.duration_s:.0f} s",
-                            end="",
+                            f"{lead}{os.path.basename(path)}: "
+                            f"{s.messages:,} messages, {_human_bytes(s.bytes)}, "
+                            f"{s.dropped:,} dropped, {s.duration_s:.0f} s",
+                            end=tail,
                             file=sys.stderr,
                             flush=True,
                         )
             finally:
                 final = rec.stop()
-                if not args.quiet:
+                if not args.quiet and tty:
                     print(file=sys.stderr)
     finally:
         for s, handler in old.items():
