@@ -519,10 +519,15 @@ def run(args: argparse.Namespace) -> int:
         rec = mcap_io.open_recording(args.file)
     except mcap_io.RecordingError as exc:
         raise CliError(str(exc)) from None
+    if os.path.exists(args.output) and not os.path.isdir(args.output):
+        raise CliError(
+            f"-o {args.output}: is a file; -o names the folder the figures, summary.csv and "
+            "summary.md (and --csv exports) are written to"
+        )
     try:
         os.makedirs(args.output, exist_ok=True)
     except OSError as exc:
-        raise CliError(f"{args.output}: {exc.strerror}") from None
+        raise CliError(f"-o {args.output}: {exc.strerror}") from None
     with rec:
         if rec.problem:
             print(
@@ -548,7 +553,7 @@ def run(args: argparse.Namespace) -> int:
                 path = os.path.join(args.output, name)
                 n, skipped = export_csv(rec, topic, path)
                 exported += n
-                print(f"wrote {path}: {n} rows", file=sys.stderr)
+                print(f"wrote {path}: {n:,} row{'' if n == 1 else 's'}", file=sys.stderr)
                 if skipped:
                     print(
                         f"warning: {shown(topic)}: {skipped:,} of its "

@@ -1,0 +1,26 @@
+"""``vdamp report``'s output flag: ``-o`` names a folder."""
+
+from __future__ import annotations
+
+from tests.test_record_fixtures import session_messages, write_session
+from vdamp_dash import cli
+
+
+def test_output_that_is_a_file_is_refused_saying_o_names_a_folder(tmp_path, capsys):
+    path = tmp_path / "s.mcap"
+    write_session(path, session_messages(duration=1.5, record_from=0.5))
+    out = tmp_path / "log.csv"
+    out.write_text("t,velocity,torque\n")
+    assert cli.main(["report", str(path), "-o", str(out), "--no-progress", "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"vdamp: error: -o {out}: is a file; -o names the folder"), err
+    assert out.read_text() == "t,velocity,torque\n"
+
+
+def test_csv_export_counts_rows_in_words(tmp_path, capsys):
+    path = tmp_path / "s.mcap"
+    write_session(path, session_messages(duration=1.5, record_from=0.5))
+    argv = ["report", str(path), "-o", str(tmp_path / "r"), "--no-figures", "--no-progress"]
+    assert cli.main([*argv, "--csv", "reference"]) == 0
+    err = capsys.readouterr().err
+    assert "vdamp_rig1_reference.csv: 1 row\n" in err, err
