@@ -141,8 +141,10 @@ class Excitation:
             raise ValueError(f"hold_duration: must be >= 0, got {self.hold_duration}")
         if self.hold_duration > 0 and self.hold_every <= self.hold_duration + 2 * self.blend:
             raise ValueError(
-                f"hold_every: must exceed hold_duration + 2 * blend "
-                f"({self.hold_duration + 2 * self.blend} s), got {self.hold_every}"
+                f"hold_every: must exceed hold_duration + 2 * blend (the hold and a "
+                f"transition before and after it: {self.hold_duration:g} + 2 * "
+                f"{self.blend:g} = {self.hold_duration + 2 * self.blend:g} s), "
+                f"got {self.hold_every:g}"
             )
 
     def to_dict(self) -> dict[str, Any]:

@@ -531,6 +531,10 @@ def excitation_from_args(args: argparse.Namespace) -> sim.Excitation:
     except ValueError as exc:
         key, _, reason = str(exc).partition(":")
         flag = _EXCITATION_FLAG_RENAMES.get(key, "--" + key.replace("_", "-"))
+        for name in ("hold_duration", "hold_every", "blend"):  # the flags, not the fields
+            reason = reason.replace(
+                name, _EXCITATION_FLAG_RENAMES.get(name, "--" + name.replace("_", "-"))
+            )
         raise CliError(f"{flag}: {reason.strip()}") from None
 
 
