@@ -159,11 +159,12 @@ def play(
         session, device, 1, service="play-csv", status_fields=status_fields
     ) as pub:
         log.info(
-            "%s: %d rows, %.1f s at about %.0f Hz (x%g) as device %s%s",
+            "%s: %s%s (x%g) as device %s%s",
             path,
-            info.rows,
-            info.t1 - info.t0,
-            1 / info.interval,
+            _count(info.rows, "row"),
+            f", {info.t1 - info.t0:.1f} s at about {1 / info.interval:.0f} Hz"
+            if info.rows > 1
+            else "",
             speed,
             device,
             ", looping" if loop else "",
@@ -215,6 +216,11 @@ def play(
         return {**pub.counts, **counts}
 
 
+def _count(n: int, word: str) -> str:
+    """``1 row``, ``2 rows``."""
+    return f"{n:,} {word}{'' if n == 1 else 's'}"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", help="CSV with a header including t,velocity,torque")
     parser.add_argument("--device", required=True, help="device name D to publish as")
@@ -260,8 +266,8 @@ def run(args: argparse.Namespace) -> int:
         except (CsvError, OSError) as exc:  # the file changed or vanished while playing
             raise CliError(str(exc)) from None
     log.info(
-        "published %d samples (%d rejected, %d late, %d dropped)",
-        counts["published"],
+        "published %s (%d rejected, %d late, %d dropped)",
+        _count(counts["published"], "sample"),
         counts["rejected"],
         counts["late"],
         counts["dropped"],
