@@ -31,3 +31,20 @@ def test_bench_help_lists_every_bench(capsys):
     assert re.findall(r"\w+", summary.split(":", 1)[1]) == list(BENCHES), summary
     for name in BENCHES:
         assert re.search(rf"^\s+{name}\s", out, re.M), (name, out)
+
+
+def _takes_zenoh_flags(capsys, name: str) -> bool:
+    return "--zenoh-config" in _help(capsys, name)
+
+
+def test_readme_names_the_commands_that_take_the_zenoh_flags(capsys):
+    """The README's sentence on the Zenoh flags names exactly the commands that take them."""
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    sentence = text[text.index("The commands that join the Zenoh network") :]
+    sentence = sentence[: sentence.index("take the Zenoh flags")]
+    named = re.findall(r"`([a-z-]+)`", sentence)
+    assert named, sentence
+    with_flags = [name for name in COMMANDS if _takes_zenoh_flags(capsys, name)]
+    assert named == with_flags
