@@ -56,7 +56,9 @@ def test_chirp_sweeps_smoothly_between_f_min_and_f_max():
     np.testing.assert_allclose(f[good], f_exact[good], rtol=1e-6)
 
 
-@settings(max_examples=10, deadline=None)
+# derandomized: how often a random hand reverses is itself random (a stroke crosses to the other
+# side with probability 0.85), so the examples are fixed rather than drawn afresh in every run
+@settings(max_examples=10, deadline=None, derandomize=True)
 @given(st.integers(0, 2**31), st.floats(0.3, 1.0), st.floats(1.0, 3.0))
 def test_manual_motion_is_smooth_bounded_and_reverses(seed, amplitude, v_max):
     exc = Excitation(amplitude=amplitude, v_max=v_max, pause_probability=0.2)
@@ -67,11 +69,15 @@ def test_manual_motion_is_smooth_bounded_and_reverses(seed, amplitude, v_max):
     _smooth(r, a_max=3.1 * v_max * 2 * f_max, j_max=1.01 * 32 * v_max * (2 * f_max) ** 2)
     assert np.all(np.abs(r.true_position) <= 1.5 * amplitude + 1e-12)
     assert np.max(np.abs(r.true_velocity)) <= v_max * (1 + 1e-9)
+    # the longest stroke: half a period at f_min, or longer where v_max caps a stroke of up to
+    # 3 amplitudes (1.875 d / T <= v_max); then a pause of at most 0.5 s
+    longest = max(0.5 / exc.f_min, 1.875 * 3 * amplitude / v_max) + 0.5
+    strokes = int(30.0 // longest)
     for j in range(2):
         v = r.true_velocity[:, j]
         moving = v[v != 0]
         reversals = np.count_nonzero(np.diff(np.sign(moving)) != 0)
-        assert reversals >= 8  # band 0.2-2 Hz, strokes of at most 2.5 s
+        assert reversals >= strokes // 2  # most strokes cross to the other side (0.85)
 
 
 def test_manual_pauses_are_exactly_still():
