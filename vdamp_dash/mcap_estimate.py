@@ -464,8 +464,9 @@ class Reestimator:
         Until the drain at the end, a device's samples only queue up (``queue``), and in a
         reproduction its estimates and configs too (``revs``, ``configs``): so they are gathered
         per device and kind and taken in batches, which leaves the same state as taking them one
-        by one in message order, at a fraction of the calls. The one exception is a config of a
-        device without recorded estimates: it runs the samples queued before it, so that
+        by one in message order, at a fraction of the calls (only the order of :attr:`warnings`
+        within a chunk may differ: they come device by device). The one exception is a config
+        of a device without recorded estimates: it runs the samples queued before it, so that
         device's samples gathered so far are taken first.
         """
         blocks: list[Reestimates] = []
