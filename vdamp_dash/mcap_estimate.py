@@ -534,9 +534,9 @@ class Reestimator:
         for i, m in zip(index, msgs, strict=True):
             self._on_sample(device, i, m[1], m[3])
 
-    def _continues(self, st: _Device, decoded: list[_LeanSample]) -> bool:
-        """Whether lean-decoded samples are each the next of the sequence, with the device's
-        joint count and boot id, and valid; if so they are taken (what :meth:`_on_sample` does
+    def _continues(self, st: _Device, decoded: list[Any]) -> bool:
+        """Whether decoded samples (lean or in full) are each the next of the sequence, with the
+        device's joint count and boot id; if so they are taken (what :meth:`_on_sample` does
         with each such sample, done for all at once)."""
         tr, joints, n = st.tracker, st.joints, len(decoded)
         last = tr.last
@@ -716,7 +716,7 @@ class Reestimator:
                 if st.rev is None:
                     # the configs recorded before this estimate were applied before it (not
                     # those after it in the same chunk)
-                    st.rev = max(0, rev - sum(1 for k, _ in st.configs if k < at))
+                    st.rev = max(0, rev - sum(1 for idx, _ in st.configs if idx < at))
                 need = rev - st.rev
                 if need > 0:
                     if len(st.configs) < need and not force:
@@ -794,8 +794,6 @@ class Reestimator:
         while start < n:
             joints = lengths[start]
             stop = start + 1
-            if start == 0 and lengths.count(joints) == n and not any(restarts[1:]):
-                stop = n  # the common case: one block
             while stop < n and lengths[stop] == joints and not restarts[stop]:
                 stop += 1
             part = items[start:stop]
