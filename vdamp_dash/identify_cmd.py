@@ -17,7 +17,7 @@ import numpy as np
 
 from estimator import identify_friction
 from vdamp_dash import mcap_io
-from vdamp_dash.errors import CliError
+from vdamp_dash.errors import CliError, recording_error
 from vdamp_dash.mcap_estimate import load_samples, pick_device
 
 HELP = "identify the friction parameters (Tables I, II) from a recording with constant forces"
@@ -99,11 +99,7 @@ def _open(path: str) -> mcap_io.Recording:
     try:
         return mcap_io.open_recording(path)
     except mcap_io.RecordingError as exc:
-        msg = str(exc)
-        head, sep, _ = msg.partition("; use vdamp estimate on a CSV directly")
-        if sep:  # vdamp estimate reads a CSV, but does not identify friction
-            msg = f"{head}); {CSV_HINT}"
-        raise CliError(msg) from None
+        raise recording_error(exc, CSV_HINT) from None
 
 
 def _check_flags(args: argparse.Namespace) -> None:

@@ -52,7 +52,7 @@ import numpy.typing as npt
 from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
 from estimator import Estimate as BlockEstimate
 from vdamp_dash import mcap_io, wire
-from vdamp_dash.errors import CliError
+from vdamp_dash.errors import CliError, recording_error
 from vdamp_dash.estimator_flags import explicit_changes
 from vdamp_dash.service import Seq, SeqTracker
 
@@ -1241,7 +1241,9 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
     try:
         rec = mcap_io.open_recording(args.input)
     except mcap_io.RecordingError as exc:
-        raise CliError(str(exc)) from None
+        raise recording_error(
+            exc, "vdamp estimate reads a file as a CSV log when its name does not end in .mcap"
+        ) from None
     with rec:
         if rec.problem:
             print(

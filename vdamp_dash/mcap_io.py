@@ -86,7 +86,15 @@ _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, uncompres
 
 
 class RecordingError(ValueError):
-    """A file that cannot be read as a recording: the message says what is wrong and what is left."""
+    """A file that cannot be read as a recording: the message says what is wrong and what is left.
+
+    ``looks_like_csv``: the file is CSV text, for which each command has its own advice
+    (:func:`looks_like_csv`).
+    """
+
+    def __init__(self, message: str, *, looks_like_csv: bool = False) -> None:
+        super().__init__(message)
+        self.looks_like_csv = looks_like_csv
 
 
 class RecordedMessage(NamedTuple):
@@ -435,6 +443,11 @@ def _fmt_s(ns: int) -> str:
     return f"{ns / 1e9:.1f}"
 
 
+def looks_like_csv(head: bytes) -> bool:
+    """Whether a file's first bytes are CSV text (what :func:`_looks_like` calls so)."""
+    return _looks_like(head).startswith("it looks like CSV text")
+
+
 def _looks_like(head: bytes) -> str:
     """A word on what a non-MCAP file looks like, from its first bytes."""
     if not head:
@@ -461,7 +474,7 @@ def _looks_like(head: bytes) -> str:
     if text.lstrip().startswith(("{", "[")):
         return f"it looks like JSON text ({first!r})"
     if "," in first:
-        return f"it looks like CSV text ({first!r}); use vdamp estimate on a CSV directly"
+        return f"it looks like CSV text ({first!r})"
     return f"it looks like text ({first!r})"
 
 
@@ -805,7 +818,8 @@ def open_recording(path: str | os.PathLike[str], *, verify: bool = True) -> Reco
                     "nothing can be recovered"
                 )
             raise RecordingError(
-                f"{rec.name}: not an MCAP file (no MCAP magic at the start: {_looks_like(head)})"
+                f"{rec.name}: not an MCAP file (no MCAP magic at the start: {_looks_like(head)})",
+                looks_like_csv=looks_like_csv(head),
             )
         rec._fh = fh
         rec._mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)

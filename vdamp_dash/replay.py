@@ -39,7 +39,7 @@ from typing import Any
 
 from estimator import EstimatorParams
 from vdamp_dash import mcap_io, wire
-from vdamp_dash.errors import CliError
+from vdamp_dash.errors import CliError, recording_error
 from vdamp_dash.mcap_estimate import Reestimator, gc_paused, recorded_params
 from vdamp_dash.recorder import recordings_folder
 
@@ -262,9 +262,12 @@ def validate_upload(
     if len(data) > max_bytes:
         raise ValueError(f"{shown}: {len(data):,} bytes, more than the limit of {max_bytes:,}")
     if not data.startswith(mcap_io.MAGIC):
+        hint = ""
+        if mcap_io.looks_like_csv(data[:64]):
+            hint = "; stream a CSV log with vdamp play-csv FILE --device D, and Record records it"
         raise ValueError(
             f"{shown}: not an MCAP file (no MCAP magic at the start: "
-            f"{mcap_io._looks_like(data[:64])})"
+            f"{mcap_io._looks_like(data[:64])}){hint}"
         )
     folder = recordings_folder(folder)
     os.makedirs(folder, exist_ok=True)
@@ -958,7 +961,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         rec = mcap_io.open_recording(args.file)
     except mcap_io.RecordingError as exc:
-        raise CliError(str(exc)) from None
+        raise recording_error(
+            exc,
+            "vdamp replay plays MCAP recordings; vdamp play-csv FILE --device D streams a CSV "
+            "log as a device",
+        ) from None
     rec.close()
     if rec.problem:
         print(

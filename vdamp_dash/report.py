@@ -47,7 +47,7 @@ import numpy as np
 
 from estimator import EstimatorParams, damping_error_stats, nrmse
 from vdamp_dash import mcap_io, wire
-from vdamp_dash.errors import CliError
+from vdamp_dash.errors import CliError, recording_error
 from vdamp_dash.estimator_flags import explicit_changes
 from vdamp_dash.mcap_estimate import (
     EstimateArrays,
@@ -518,7 +518,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         rec = mcap_io.open_recording(args.file)
     except mcap_io.RecordingError as exc:
-        raise CliError(str(exc)) from None
+        raise recording_error(
+            exc,
+            "vdamp report reads MCAP recordings; vdamp estimate FILE.csv estimates a CSV log, "
+            "and vdamp record records one while vdamp play-csv FILE --device D streams it",
+        ) from None
     if os.path.exists(args.output) and not os.path.isdir(args.output):
         raise CliError(
             f"-o {args.output}: is a file; -o names the folder the figures, summary.csv and "
