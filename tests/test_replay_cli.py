@@ -3,6 +3,11 @@ estimator flags, ``--device`` and ``--remap`` naming devices the file does not h
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+import time
+
 import pytest
 
 from tests.test_record_fixtures import session_messages, write_session
@@ -46,3 +51,40 @@ def test_remap_of_a_device_not_in_the_file_warns(rec, capsys):
     err = capsys.readouterr().err
     assert "warning: --remap x=y: x names no device of s.mcap (its devices: rig1)" in err, err
     assert "--remap rig1=r2" not in err
+
+
+def _replay_process(rec: str, *flags: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "vdamp_dash.cli", "replay", rec, "--no-multicast"]
+    cmd += ["--listen", "tcp/127.0.0.1:0", *flags]
+    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+
+
+def test_a_loop_counts_its_passes_and_estimates_no_end(rec):
+    proc = _replay_process(rec, "--loop", "--speed", "4")
+    seen = ""
+    try:
+        deadline = time.monotonic() + 120
+        while "pass 3" not in seen and time.monotonic() < deadline:
+            seen += proc.stderr.read(1)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        rest = proc.communicate(timeout=30)[1]
+    bars = [b for b in (seen + rest).replace("\r", "\n").splitlines() if " s, pass " in b]
+    assert "pass 3" in seen, seen + rest
+    assert proc.returncode == 0, rest
+    # 1.0 s of recording (from 0.5 s to 1.5 s), its bar starting again at each pass
+    assert [int(b.split("pass ")[1].split()[0]) for b in bars] == sorted(
+        int(b.split("pass ")[1].split()[0]) for b in bars
+    )
+    assert all("<" not in b.split("pass ")[1] for b in bars), bars  # no time remaining
+
+
+def test_ctrl_c_while_the_command_loads_stops_without_a_traceback(rec, monkeypatch, capsys):
+    # Ctrl-C arriving while `vdamp replay` imports its modules (viser, Zenoh: seconds on a busy
+    # machine), the first thing main() does
+    def interrupted(name):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli.importlib, "import_module", interrupted)
+    assert cli.main(["replay", rec, *NO_NET]) == 130
+    assert capsys.readouterr().err == ""

@@ -1020,16 +1020,25 @@ def run(args: argparse.Namespace) -> int:
             end = min(args.end, ctl.duration_s) if args.end is not None else ctl.duration_s
             began = time.monotonic()
             ctl.play()
+            # a loop has no end to estimate: its bar counts the passes instead
+            timing = "{postfix} [{elapsed}]" if args.loop else " [{elapsed}<{remaining}]"
+            passes, last = 1, 0.0
             with tqdm(
                 total=round(end, 1),
                 unit="s",
-                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]",
+                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s" + timing,  # postfix: ", pass 1"
+                postfix="pass 1" if args.loop else None,
                 disable=args.no_progress,
                 file=sys.stderr,
             ) as bar:
                 while not stop.is_set():
                     done = ctl.wait(0.2)
-                    bar.n = round(min(ctl.position_s, end), 1)
+                    pos = min(ctl.position_s, end)
+                    if args.loop and pos < last:
+                        passes += 1
+                        bar.set_postfix_str(f"pass {passes}", refresh=False)
+                    last = pos
+                    bar.n = round(pos, 1)
                     bar.refresh()
                     if done:
                         break
