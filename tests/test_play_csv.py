@@ -56,7 +56,12 @@ def test_cli_errors(tmp_path, capsys):
     assert main(["play-csv", good, "--device", "bad/name"]) == 2
     assert "--device 'bad/name'" in capsys.readouterr().err
     assert main(["play-csv", good, "--device", "c1", "--speed", "0"]) == 2
-    assert "--speed 0.0: must be in (0, 1000]" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--speed 0.0: must be in (0, 1000]; a CSV streams as a device does" in err, err
+    assert "vdamp estimate FILE estimates it as fast as possible" in err, err
+    assert main(["play-csv", good, "--device", "c1", "--speed", "2000"]) == 2
+    err = capsys.readouterr().err
+    assert "--speed 2000.0: must be in (0, 1000]" in err and "as fast" not in err, err
 
 
 def test_rows_become_samples_on_their_recorded_schedule(tmp_path):

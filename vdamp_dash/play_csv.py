@@ -226,7 +226,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", required=True, help="device name D to publish as")
     parser.add_argument("--loop", action="store_true", help="start over after the last row")
     parser.add_argument(
-        "--speed", type=float, default=1.0, help="playback speed (2: twice as fast; default 1)"
+        "--speed",
+        type=float,
+        default=1.0,
+        help="playback speed, in (0, 1000] (2: twice as fast; default 1). The CSV streams as a "
+        "device does, with its timing: vdamp estimate FILE estimates a log as fast as possible",
     )
     parser.add_argument(
         "--log-level", default="info", choices=("debug", "info", "warning", "error")
@@ -241,7 +245,13 @@ def run(args: argparse.Namespace) -> int:
     except wire.WireError as exc:
         raise CliError(f"--device {args.device!r}: {str(exc).partition(':')[2].strip()}") from None
     if not (math.isfinite(args.speed) and 0 < args.speed <= 1000):
-        raise CliError(f"--speed {args.speed}: must be in (0, 1000]")
+        hint = ""
+        if args.speed == 0:  # vdamp replay's "as fast as possible"
+            hint = (
+                "; a CSV streams as a device does, with its timing (vdamp estimate FILE "
+                "estimates it as fast as possible)"
+            )
+        raise CliError(f"--speed {args.speed}: must be in (0, 1000]{hint}")
     try:
         info = check_csv(args.file)
     except FileNotFoundError:
