@@ -18,6 +18,9 @@ from vdamp_dash.zenoh_conf import test_config
 def test_the_demo_prints_its_url_and_serves_the_page(demo: Demo):
     assert demo.url == f"http://127.0.0.1:{demo.port}"
     assert "device rig1" in demo.text() and "1000 Hz" in demo.text()
+    # where Record writes, on the line after the URL
+    wait_until(lambda: "recordings:" in demo.text(), what="the recordings line")
+    assert f"  recordings: {demo.recordings} (not made yet" in demo.text()
     with urllib.request.urlopen(demo.url, timeout=30) as resp:
         assert resp.status == 200 and b"<html" in resp.read(2000).lower()
 
@@ -73,6 +76,7 @@ def test_a_port_in_use_is_a_clear_error(demo: Demo):
         (["--rate", "0"], "--rate 0"),
         (["--window", "100"], "--window 100"),
         (["--port", "70000"], "--port 70000"),
+        (["--recordings", __file__], f"--recordings {__file__}: is a file, not a folder"),
     ],
 )
 def test_bad_flags_are_named(flags, message):

@@ -93,7 +93,7 @@ def name_os_threads() -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdamp_dash.dashboard.app import check_port_free, dashboard_from_args
+    from vdamp_dash.dashboard.app import check_port_free, dashboard_from_args, recordings_note
     from vdamp_dash.estimator_service import EstimatorService
     from vdamp_dash.service import stop_on_signals
     from vdamp_dash.sim_service import SimService
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
                 joints = f"{args.joints} joint{'s' if args.joints > 1 else ''}"
                 print(
                     f"vdamp demo: dashboard at {dash.url}  (device {args.device}, {joints} at "
-                    f"{args.rate:g} Hz; Ctrl-C to stop)",
+                    f"{args.rate:g} Hz; Ctrl-C to stop)\n  {recordings_note(args)}",
                     flush=True,
                 )
                 while not stop.wait(0.5):

@@ -21,6 +21,7 @@ import errno
 import json
 import logging
 import math
+import os
 import socket
 import threading
 import time
@@ -982,7 +983,26 @@ def add_web_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def recordings_note(args: argparse.Namespace) -> str:
+    """Where the Record button and uploads write and the session browser looks, for the start
+    message: ``"recordings: ./recordings (not made yet: the first recording or upload makes
+    it)"``."""
+    from vdamp_dash.recorder import recordings_folder
+
+    folder = recordings_folder(args.recordings)
+    note = f"recordings: {folder}"
+    if not os.path.exists(folder):
+        note += " (not made yet: the first recording or upload makes it)"
+    return note
+
+
 def check_web_arguments(args: argparse.Namespace) -> None:
+    from vdamp_dash.recorder import FOLDER_ENV, recordings_folder
+
+    folder = recordings_folder(args.recordings)
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        flag = "--recordings" if args.recordings is not None else f"${FOLDER_ENV}"
+        raise CliError(f"{flag} {folder}: is a file, not a folder of recordings")
     if not 0 <= args.port <= 65535:
         raise CliError(f"--port {args.port}: must be in 0..65535")
     if not (math.isfinite(args.refresh) and 1.0 <= args.refresh <= 60.0):
@@ -1022,7 +1042,9 @@ def run(args: argparse.Namespace) -> int:
     with open_session(args) as session, stop_on_signals(stop):
         with dashboard_from_args(session, args) as dash:
             print(
-                f"vdamp dash: open {dash.url}  (listening to vdamp/**; Ctrl-C to stop)", flush=True
+                f"vdamp dash: open {dash.url}  (listening to vdamp/**; Ctrl-C to stop)\n"
+                f"  {recordings_note(args)}",
+                flush=True,
             )
             while not stop.wait(0.5):
                 pass
