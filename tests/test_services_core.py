@@ -392,6 +392,27 @@ def test_device_estimator_duplicates_gaps_out_of_order_and_restart():
     assert dev2.counts["restarts"] == 1
 
 
+def test_two_publishers_on_one_device_name_are_named_as_the_likely_cause(caplog):
+    dev = DeviceEstimator("rig1", EstimatorParams())
+    dev.on_sample(_payload(0, 1.0, 3.0, boot="a"))
+    dev.on_sample(_payload(0, 1.0, 3.0, boot="b"))  # once: a restart like any other
+    assert dev.counts["restarts"] == 1 and dev.last_error is None
+    for k in range(1, 4):  # then the two alternate
+        dev.on_sample(_payload(k, 1.0, 3.0, boot="a"))
+        dev.on_sample(_payload(k, 1.0, 3.0, boot="b"))
+    assert dev.counts["restarts"] == 7
+    assert dev.last_error == (
+        "two publishers on one device name?: boot id 'b' came back after 'a': each of their "
+        "samples resets the estimator; give each publisher its own --device"
+    )
+    assert "rig1: two publishers on one device name?" in caplog.text
+    # a device that restarts again and again, each time with a new boot id, is not taken for two
+    one = DeviceEstimator("rig2", EstimatorParams())
+    for k in range(10):
+        one.on_sample(_payload(0, 1.0, 3.0, boot=f"run{k}"))
+    assert one.counts["restarts"] == 9 and one.last_error is None
+
+
 def test_device_estimator_joint_count_change_gives_a_fresh_estimator():
     dev = DeviceEstimator("rig1", EstimatorParams())
     dev.on_sample(_payload(0, 1.0, 3.0, joints=2))

@@ -20,7 +20,9 @@ Bad input never stops the service: a malformed sample is ``rejected`` (the wire 
 field), a repeated ``seq`` is a ``duplicate``, a late one ``out_of_order``, a gap counts the
 ``missing`` samples, a device restart (a new ``boot`` id, or ``seq`` back by more than
 :data:`~vdamp_dash.service.RESTART_GAP`) resets the device's estimator and carries on
-(``restarts``); each kind of problem is logged once and then summarised every 10 s.
+(``restarts``; a boot id that comes back after another's is named as two publishers on one
+device name, in the log and the status's ``last_error``); each kind of problem is logged once
+and then summarised every 10 s.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import json
 import logging
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -121,6 +124,8 @@ class DeviceEstimator:
         self.latency = LatencyStats()
         self.rate = RateMeter()
         self._problems = problems or RateLimitedLog(log)
+        #: the boot ids of the device's earlier runs (the last few)
+        self._boots_before: deque[str] = deque(maxlen=4)
 
     @property
     def joints(self) -> int | None:
@@ -156,6 +161,7 @@ class DeviceEstimator:
                 )
             est = self.estimator = DampingEstimator(self.params, sample.joints)
             self.tracker.reset()
+        boot_before = self.tracker.boot
         verdict, missing = self.tracker.check(sample.seq, sample.boot)
         if verdict is Seq.NEXT:
             pass
@@ -172,11 +178,21 @@ class DeviceEstimator:
         elif verdict is Seq.RESTART:
             counts["restarts"] += 1
             est.reset()
-            # (rate-limited: two publishers on one device name restart it at every sample)
-            self._problems.warning(
-                f"{self.device}: device restarted",
-                f"seq {sample.seq} after {self.last_seq}: estimator reset",
-            )
+            if sample.boot is not None and sample.boot in self._boots_before:
+                # a device does not boot back into an earlier run: two publishers share the
+                # name, and each of their samples restarts the other's (rate-limited)
+                self._problem(
+                    "two publishers on one device name?",
+                    f"boot id {sample.boot!r} came back after {boot_before!r}: each of their "
+                    "samples resets the estimator; give each publisher its own --device",
+                )
+            else:
+                self._problems.warning(
+                    f"{self.device}: device restarted",
+                    f"seq {sample.seq} after {self.last_seq}: estimator reset",
+                )
+            if boot_before is not None and boot_before not in self._boots_before:
+                self._boots_before.append(boot_before)
         out = est.update(sample.velocity, sample.torque)
         payload = encode_estimate(sample.seq, sample.stamp_ns, out, self.config_rev, est.last_peak)
         if payload is None or not est.state_is_finite():
