@@ -180,6 +180,30 @@ def test_made_up_devices_in_configs_do_not_lock_real_ones_out():
         assert est.error is None
 
 
+def test_junk_samples_on_made_up_devices_do_not_lock_real_ones_out(caplog):
+    from vdamp_dash.estimator_service import MAX_DEVICES
+
+    with hub() as (h, ep), peer(ep) as s:
+        est = EstimatorService(s, status_period=0.2)
+        estimates = Watch(h, "vdamp/realdev/estimate")
+        with caplog.at_level("WARNING", logger="vdamp.estimator"), est:
+            time.sleep(0.5)
+            h.put(wire.sample_key("good"), _sample(0))  # estimated: never forgotten
+            for i in range(MAX_DEVICES + 20):  # every name a device, its samples all rejected
+                h.put(wire.sample_key(f"junk{i}"), b"junk")
+            deadline = time.monotonic() + TIMEOUT
+            while len(est.devices) < MAX_DEVICES and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(0.3)
+            assert len(est.devices) == MAX_DEVICES and "good" in est.devices
+            for k in range(5):
+                h.put(wire.sample_key("realdev"), _sample(k))
+            estimates.wait_for(lambda m: m.seq == 4, what="the real device's estimate")
+            assert {"realdev", "good"} <= set(est.devices) and len(est.devices) == MAX_DEVICES
+        assert est.error is None
+        assert "forgot device" in caplog.text and "1 sample, none estimated" in caplog.text
+
+
 def test_extreme_seq_jumps_and_flapping_boots_neither_stop_statuses_nor_flood_the_log(caplog):
     with hub() as (h, ep), peer(ep) as s:
         est = EstimatorService(s, status_period=0.2)

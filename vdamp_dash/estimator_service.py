@@ -478,15 +478,21 @@ class EstimatorService(BackgroundService):
         return dev
 
     def _evict_idle(self) -> bool:
-        """Make room for a device that publishes samples: forget the oldest device known only
-        from configs (names anyone can make up); False if every device has sent samples."""
+        """Make room for a device that publishes samples: forget the oldest device that has
+        never had a sample estimated, known only from configs or from samples that were all
+        rejected (names anyone can make up, junk on them too); False if every device has had
+        samples estimated."""
         for name, dev in self.devices.items():
-            if dev.counts["received"] == 0:
+            if dev.last_seq is None:
                 del self.devices[name]
                 for p in self._publishers.pop(name, ()):
                     p.undeclare()
+                n = dev.counts["received"]
+                what = (
+                    f"{n} sample{'s' * (n != 1)}, none estimated" if n else "configs but no sample"
+                )
                 self._problems.warning(
-                    "forgot device", f"{name}: configs but no sample, {MAX_DEVICES} devices known"
+                    "forgot device", f"{name}: {what}, {MAX_DEVICES} devices known"
                 )
                 return True
         return False
