@@ -234,3 +234,24 @@ def test_extreme_seq_jumps_and_flapping_boots_neither_stop_statuses_nor_flood_th
         assert sum("twins" in line for line in lines) <= 3, lines[:10]
         assert sum("shifty" in line for line in lines) <= 3, lines[:10]
         assert not any("status not published" in line for line in lines)
+
+
+def test_a_flood_of_excitation_changes_ends_on_the_last_one():
+    with hub() as (h, ep), peer(ep) as s:
+        statuses = Watch(h, "vdamp/flood1/status")
+        sim = SimService(s, "flood1", rate=1000.0, status_period=0.2)
+        with sim:
+            statuses.wait_for(status_of("sim"), what="the sim's status")
+            n = 300
+            for k in range(n):  # faster than the sim applies them: some wait, some go
+                h.put(excitation_key("flood1"), b'{"kind": "sine", "amplitude": %.3f}' % (k / n))
+            done = statuses.wait_for(
+                lambda m: m.extra.get("excitation", {}).get("amplitude") == 0.997,  # (n - 1) / n
+                what="the last excitation applied",
+            )
+            time.sleep(0.5)
+            last = statuses.wait_for(lambda m: m.stamp_ns > done.stamp_ns, what="a later status")
+        c = last.counts
+        # every change is applied or counted as dropped; none vanishes
+        assert c["excitations"] + c["excitations_dropped"] == n, c
+        assert c["excitations_rejected"] == 0 and last.extra["excitation"]["amplitude"] == 0.997

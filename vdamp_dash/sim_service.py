@@ -31,6 +31,7 @@ import math
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import fields
 from typing import Any
@@ -44,6 +45,7 @@ from vdamp_dash.publisher import DevicePublisher, json_compact
 from vdamp_dash.service import (
     STATUS_PERIOD,
     BackgroundService,
+    RateLimitedLog,
     new_boot_id,
     settle,
     setup_logging,
@@ -65,6 +67,8 @@ LATE_FRACTION = 0.5
 _MAX_SLEEP = 0.05
 #: samples computed and encoded at a time, ahead of their deadlines
 LOOKAHEAD = 50
+#: excitation changes waiting to be applied at most (a flood drops the oldest)
+MAX_PENDING_EXCITATIONS = 64
 
 
 def _sleep_until(deadline_ns: int, stop: threading.Event) -> bool:
@@ -156,8 +160,17 @@ class SimService(BackgroundService):
         self.truth = truth
         self.status_period = status_period
         self.boot = new_boot_id()
-        self.counts = {"late": 0, "dropped": 0, "excitations": 0, "excitations_rejected": 0}
+        self.counts = {
+            "late": 0,
+            "dropped": 0,
+            "excitations": 0,
+            "excitations_rejected": 0,
+            "excitations_dropped": 0,
+        }
         self._pending: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        #: excitation payloads not applied yet; in a flood the oldest go (the last one wins)
+        self._excitations: deque[bytes] = deque(maxlen=MAX_PENDING_EXCITATIONS)
+        self._flood_log = RateLimitedLog(log)
         self._snapshot()
         self._pub: DevicePublisher | None = None
         self._thread: threading.Thread | None = None
@@ -174,12 +187,23 @@ class SimService(BackgroundService):
         self._pending.put(("reference", profile))
 
     def _on_excitation(self, sample: zenoh.Sample) -> None:
-        if self._pending.qsize() < 64:
-            self._pending.put(("excitation", sample.payload.to_bytes()))
+        if len(self._excitations) == MAX_PENDING_EXCITATIONS:
+            self.counts["excitations_dropped"] += 1  # the oldest, by the append
+            self._flood_log.warning(
+                "excitation dropped",
+                f"more than {MAX_PENDING_EXCITATIONS} changes waiting: the oldest dropped",
+            )
+        self._excitations.append(sample.payload.to_bytes())
+
+    def _has_pending(self) -> bool:
+        return bool(self._excitations) or not self._pending.empty()
 
     def _apply_pending(self, pub: DevicePublisher) -> None:
-        while self._pending.qsize():
-            kind, item = self._pending.get_nowait()
+        while self._has_pending():
+            if self._pending.empty():
+                kind, item = "excitation", self._excitations.popleft()
+            else:
+                kind, item = self._pending.get_nowait()
             try:
                 if kind == "reference":
                     self.rig.set_reference(item)
@@ -213,6 +237,7 @@ class SimService(BackgroundService):
         self._excitation = self.rig.excitation.to_dict()
 
     def _status_fields(self) -> dict[str, Any]:
+        self._flood_log.flush()  # (about once a second: the summaries of repeated warnings)
         return {
             "counts": dict(self.counts),
             "params": self.rig.params.to_dict(),
@@ -275,7 +300,7 @@ class SimService(BackgroundService):
         ahead: list[bytes] = []  # payloads of samples next, ..., computed but not published
         next_i = 0
         while not stop.is_set():
-            if self._pending.qsize():
+            if self._has_pending():
                 if next_i < len(ahead):
                     rig.rewind(pub.seq)  # the samples computed ahead are computed again
                 ahead, next_i = [], 0
@@ -294,7 +319,7 @@ class SimService(BackgroundService):
             if now < deadline:
                 if not _sleep_until(deadline, stop):
                     return
-                if self._pending.qsize():
+                if self._has_pending():
                     continue  # apply it to this sample
                 now = time.monotonic_ns()
             elif now - deadline > behind_ns:
