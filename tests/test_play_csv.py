@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import math
+import re
 import threading
 
 import numpy as np
@@ -57,11 +59,13 @@ def test_cli_errors(tmp_path, capsys):
     assert "--device 'bad/name'" in capsys.readouterr().err
     assert main(["play-csv", good, "--device", "c1", "--speed", "0"]) == 2
     err = capsys.readouterr().err
-    assert "--speed 0.0: must be in (0, 1000]; a CSV streams as a device does" in err, err
+    assert "--speed 0.0: must be in [0.001, 1000]; a CSV streams as a device does" in err, err
     assert "vdamp estimate FILE estimates it as fast as possible" in err, err
     assert main(["play-csv", good, "--device", "c1", "--speed", "2000"]) == 2
     err = capsys.readouterr().err
-    assert "--speed 2000.0: must be in (0, 1000]" in err and "as fast" not in err, err
+    assert "--speed 2000.0: must be in [0.001, 1000]" in err and "as fast" not in err, err
+    assert main(["play-csv", good, "--device", "c1", "--speed", "1e-300"]) == 2
+    assert "--speed 1e-300: must be in [0.001, 1000]" in capsys.readouterr().err
 
 
 def test_rows_become_samples_on_their_recorded_schedule(tmp_path):
@@ -112,6 +116,54 @@ def test_one_absurd_velocity_is_rejected_alone(tmp_path):
     assert counts["published"] == 199 and counts["rejected"] == 1
     got = {m.seq: m for m in samples.messages}
     assert max(abs(m.position[0]) for m in got.values()) < 1.0
+
+
+def test_a_rejected_row_is_named_by_its_line(tmp_path):
+    t, v, tau = _log(20)
+    rows = [(f"{a:.3f}", b, c, 3.0) for a, b, c in zip(t, v, tau, strict=True)]
+    rows[5] = (rows[5][0], "nan", rows[5][2], 3.0)  # line 7: the header is line 1
+    path = _write(tmp_path / "log.csv", rows)
+    with hub() as (h, ep), peer(ep) as s:
+        statuses = Watch(h, "vdamp/c5/status")
+        wait_subscribed(s, "vdamp/c5/status")
+        counts = play(s, path, "c5", speed=4.0)
+        st = statuses.wait_for(status_of("play-csv", rejected=1), what="the final status")
+    assert counts["rejected"] == 1 and counts["published"] == 19
+    assert st.last_error == f"sample 5 ({path} line 7): velocity[0]: must be finite, got nan"
+
+
+def test_an_integrated_position_stays_within_the_wire_bounds(tmp_path):
+    """A fast joint spun for long (no position column): the integral is taken back by whole
+    turns instead of leaving the wire's bounds and getting every later row rejected."""
+    rows = [(k * 1.0, 9e5, 1.0) for k in range(5)] + [(5.0, 1.0, 1.0)]
+    path = _write(tmp_path / "spin.csv", rows, header="t,velocity,torque")
+    with hub() as (h, ep), peer(ep) as s:
+        samples = Watch(h, "vdamp/c6/sample")
+        wait_subscribed(s, "vdamp/c6/sample")
+        counts = play(s, path, "c6", speed=1000.0)
+        samples.wait_for(lambda m: m.seq == 5, what="the last row")
+    assert counts["published"] == 6 and counts["rejected"] == 0
+    pos = [m.position[0] for m in sorted(samples.messages, key=lambda m: m.seq)]
+    assert all(abs(p) <= wire.LIMIT_MOTION for p in pos), pos
+    assert pos[1] == 9e5  # within bounds: the integral itself
+    for k in range(2, 6):  # beyond: the same angle
+        true = 9e5 * min(k, 4) + (0.5 * (9e5 + 1.0) if k == 5 else 0.0)
+        assert abs(math.remainder(pos[k] - true, 2 * math.pi)) < 1e-6, (k, pos[k], true)
+
+
+@pytest.mark.parametrize(
+    ("rows", "expected"),
+    [
+        ([(-1e308, 1, 1), (1e308, 1, 1)], "line 3, column 't': 1e+308 is more than 1e+09 s after"),
+        ([(0, 1, 1), (1e300, 1, 1)], "line 3, column 't': 1e+300 is more than 1e+09 s after"),
+    ],
+)
+def test_times_spanning_more_than_int64_nanoseconds_are_refused(tmp_path, capsys, rows, expected):
+    path = _write(tmp_path / "far.csv", rows, header="t,velocity,torque")
+    with pytest.raises(CsvError, match=re.escape(expected)):
+        check_csv(path)
+    assert main(["play-csv", path, "--device", "c1", "--no-multicast"]) == 2
+    assert expected in capsys.readouterr().err
 
 
 def test_a_long_pause_in_the_file_is_announced(tmp_path):

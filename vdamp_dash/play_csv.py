@@ -6,10 +6,12 @@ sample on ``vdamp/D/sample``, published when its ``t`` comes (relative to the fi
 by ``--speed``), so the estimator and the dashboard see the device as it was recorded. Without a
 ``position`` column the position is the integral of the velocity (trapezoids, from 0, over the
 rows whose velocity the wire accepts: one bad cell must not carry the position out of bounds
-for every row after it).
+for every row after it), taken back by whole turns when it would leave the wire's bounds
+(``wire.LIMIT_MOTION`` rad).
 
 The file is checked before anything is published (errors name the line and the column: see
-:mod:`vdamp_dash.csvlog`; ``t`` must not go back). With ``--loop`` it starts over after the last
+:mod:`vdamp_dash.csvlog`; ``t`` must not go back, and the rows may span at most
+:data:`MAX_SPAN_S`). With ``--loop`` it starts over after the last
 row, one typical row interval later, with ``seq`` continuing. Rows whose values break the wire
 contract (NaN, out of range) are not published but counted as ``rejected`` (their ``seq`` is
 skipped, so the estimator sees a gap). Timing follows ``vdamp sim``: absolute deadlines,
@@ -46,6 +48,10 @@ log = logging.getLogger("vdamp.play-csv")
 #: optional columns published as the sample fields of the same name
 OPTIONAL_COLUMNS = ("position", "normal_force", "damping_ref")
 _MAX_SLEEP = 0.05
+#: the longest span of a file's times (s): about 30 years, so that stamps stay int64 ns
+MAX_SPAN_S = 1e9
+#: ``--speed`` bounds: the slowest keeps a pass of MAX_SPAN_S within int64 ns too
+SPEED_RANGE = (1e-3, 1000.0)
 
 
 @dataclass(frozen=True)
@@ -94,6 +100,15 @@ def check_csv(path: str) -> CsvInfo:
             )
         if rows == 0:
             t0 = float(t[0])
+        with np.errstate(over="ignore"):
+            span = t - t0
+        far = ~(span <= MAX_SPAN_S)  # (also an overflow to inf)
+        if far.any():
+            i = int(np.argmax(far))
+            raise CsvError(
+                f"{path}: line {block.lines[i]}, column 't': {float(t[i])!r} is more than "
+                f"{MAX_SPAN_S:g} s after the first row's {t0!r}"
+            )
         gap = np.diff(np.concatenate(([last], t)) if rows else t)
         if gap.size and float(gap.max()) > longest[0]:
             k = int(np.argmax(gap))
@@ -109,24 +124,33 @@ def check_csv(path: str) -> CsvInfo:
     return CsvInfo(rows, t0, t1, interval, columns, longest)
 
 
-def _rows(path: str) -> Iterator[tuple[float, float, float, dict[str, float]]]:
-    """``(t, velocity, torque, optional columns)`` per row, position integrated if missing."""
+def _rows(path: str) -> Iterator[tuple[int, float, float, float, dict[str, float]]]:
+    """``(line, t, velocity, torque, optional columns)`` per row, position integrated if
+    missing."""
     position = 0.0
     t_prev = v_prev = None
     for header, block in read_blocks(path, numeric=OPTIONAL_COLUMNS):
         have = [c for c in OPTIONAL_COLUMNS if c in header]
         extra_cols = [block.extra[c].tolist() for c in have]
-        for i, (t, v, tau) in enumerate(
-            zip(block.t.tolist(), block.velocity.tolist(), block.torque.tolist(), strict=True)
+        for i, (line, t, v, tau) in enumerate(
+            zip(
+                block.lines,
+                block.t.tolist(),
+                block.velocity.tolist(),
+                block.torque.tolist(),
+                strict=True,
+            )
         ):
             extra = {c: col[i] for c, col in zip(have, extra_cols, strict=True)}
             if "position" not in extra:
                 if abs(v) <= wire.LIMIT_MOTION:  # (False for NaN): else the row is rejected
                     if t_prev is not None:
                         position += 0.5 * (v + v_prev) * (t - t_prev)
+                        if abs(position) > wire.LIMIT_MOTION:  # the same angle, in bounds
+                            position = math.remainder(position, 2 * math.pi)
                     t_prev, v_prev = t, v
                 extra["position"] = position
-            yield t, v, tau, extra
+            yield line, t, v, tau, extra
 
 
 def play(
@@ -180,7 +204,7 @@ def play(
         p = 0
         while not stop.is_set():
             base = p * info.period
-            for t, v, tau, extra in _rows(path):
+            for line, t, v, tau, extra in _rows(path):
                 offset = round((t - info.t0 + base) / speed * 1e9)
                 deadline = start + offset
                 now = time.monotonic_ns()
@@ -200,6 +224,7 @@ def play(
                     continue
                 if now - deadline > late_ns:
                     counts["late"] += 1
+                pub.source = f"{path} line {line}"  # named if the wire rejects the row
                 pub.publish(
                     extra["position"],
                     v,
@@ -229,7 +254,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--speed",
         type=float,
         default=1.0,
-        help="playback speed, in (0, 1000] (2: twice as fast; default 1). The CSV streams as a "
+        help="playback speed, 0.001 to 1000 (2: twice as fast; default 1). The CSV streams as a "
         "device does, with its timing: vdamp estimate FILE estimates a log as fast as possible",
     )
     parser.add_argument(
@@ -244,14 +269,15 @@ def run(args: argparse.Namespace) -> int:
         wire.check_device(args.device)
     except wire.WireError as exc:
         raise CliError(f"--device {args.device!r}: {str(exc).partition(':')[2].strip()}") from None
-    if not (math.isfinite(args.speed) and 0 < args.speed <= 1000):
+    lo, hi = SPEED_RANGE
+    if not (math.isfinite(args.speed) and lo <= args.speed <= hi):
         hint = ""
         if args.speed == 0:  # vdamp replay's "as fast as possible"
             hint = (
                 "; a CSV streams as a device does, with its timing (vdamp estimate FILE "
                 "estimates it as fast as possible)"
             )
-        raise CliError(f"--speed {args.speed}: must be in (0, 1000]{hint}")
+        raise CliError(f"--speed {args.speed}: must be in [{lo:g}, {hi:g}]{hint}")
     try:
         info = check_csv(args.file)
     except FileNotFoundError:

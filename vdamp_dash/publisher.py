@@ -178,6 +178,12 @@ class DevicePublisher:
         breaks the contract; if False (default) it counts and logs it and returns None, so a
         sensor glitch never stops a control loop.
 
+    Attributes
+    ----------
+    source : str or None
+        Where the next sample comes from, named in the message of its rejection (``vdamp
+        play-csv`` sets ``"log.csv line 12"`` before each row); None names none.
+
     Notes
     -----
     :meth:`publish` is meant to be called from one thread (the driver's loop). Reference
@@ -219,6 +225,7 @@ class DevicePublisher:
             "references_rejected": 0,
         }
         self.last_error: str | None = None
+        self.source: str | None = None
         self.reference: dict[str, Any] | None = None
         self._rate = RateMeter()
         self._log = RateLimitedLog(log)
@@ -292,8 +299,9 @@ class DevicePublisher:
             )
         except wire.WireError as exc:
             self.counts["rejected"] += 1
-            self.last_error = f"sample {seq}: {exc}"
-            self._log.warning("rejected sample", str(exc))
+            where = f" ({self.source})" if self.source else ""
+            self.last_error = f"sample {seq}{where}: {exc}"
+            self._log.warning("rejected sample", f"{self.source}: {exc}" if where else str(exc))
             if self.strict:
                 raise
             return None
