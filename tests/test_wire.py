@@ -453,6 +453,11 @@ MALFORMED: list[tuple[str, bytes, str, bool]] = [
     ("sample", mutate("sample", boot="b" * 65), "boot", True),
     ("sample", mutate("sample", boot=1.5), "boot", True),
     ("sample", mutate("sample", boot=True), "boot", True),
+    ("sample", mutate("sample", boot=10**30), "boot", True),  # integers fit in 64 bits
+    ("sample", mutate("sample", boot=-(2**63) - 1), "boot", True),
+    # JSON Schema counts 12.0 as an integer; the decoders want it written as one (docs/wire.md)
+    ("sample", raw("sample", "seq", "12.0"), "seq", False),
+    ("config", raw("config", "order", "2.0"), "order", False),
     ("sample", mutate("sample", boot=["b"]), "boot", True),
     ("sample", mutate("sample", v=2), "v", True),
     ("sample", mutate("sample", v="1"), "v", True),

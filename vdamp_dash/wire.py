@@ -614,10 +614,14 @@ class Sample:
         put(self, "extra", _extra(_SAMPLE_FIELDS, self.extra))
         if "boot" in self.extra:
             boot = self.extra["boot"]
-            if not (type(boot) is int or (isinstance(boot, str) and len(boot) <= 64)):
+            if not (
+                (type(boot) is int and -INT64_MAX - 1 <= boot <= INT64_MAX)
+                or (isinstance(boot, str) and len(boot) <= 64)
+            ):
                 _fail(
                     "boot",
-                    f"must be a string of at most 64 characters or an integer, got {_show(boot)}",
+                    "must be a string of at most 64 characters or a 64-bit integer, got "
+                    + _show(boot),
                 )
 
     @property
