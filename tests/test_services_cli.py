@@ -87,6 +87,30 @@ def test_excitation_flags():
             ],
             "--sine-amplitude: the damping reaches -2",
         ),  # fmt: skip
+        # within the wire's bounds too: the status shows it, and no receiver would refuse it
+        (
+            [
+                "sim",
+                "--profile",
+                "sine",
+                "--mean",
+                "3",
+                "--sine-amplitude",
+                "1",
+                "--sine-frequency",
+                "600",
+            ],
+            "--sine-frequency: must be in [0, 500], got 600.0",
+        ),  # fmt: skip
+        (["sim", "--profile", "eq31", "--f1", "1e4"], "--f1: must be in [0, 500], got 10000.0"),
+        (
+            ["sim", "--profile", "steps", "--values", "2,4", "--period", "2e6"],
+            "--period: must be in (0, 1e+06], got 2000000.0",
+        ),
+        (
+            ["sim", "--profile", "ramp", "--start", "1", "--end", "5", "--ramp-duration", "1e9"],
+            "--ramp-duration: must be in (0, 1e+06], got 1000000000.0",
+        ),
         (["sim", "--amplitude", "-1"], "--amplitude: must be >= 0"),
         (["sim", "--hold", "5", "--hold-every", "4"], "--hold-every: must exceed"),
         (["sim", "--joints", "0"], "--joints 0: must be in [1, 256]"),

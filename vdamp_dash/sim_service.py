@@ -537,7 +537,8 @@ def reference_from_args(args: argparse.Namespace) -> dict[str, Any]:
         d["joint"] = args.joint
     try:
         sim.profile_from_dict(d)
-    except ValueError as exc:
+        wire.Reference.from_dict(d)  # and within the wire's bounds, like one from the wire
+    except ValueError as exc:  # WireError included
         key, _, reason = str(exc).partition(":")
         key = key.split("[")[0]
         flag = _profile_flag(profile, key) if key in sim.PROFILES[profile].keys else "--profile"
