@@ -910,3 +910,30 @@ def test_property_decoder_never_accepts_what_the_schema_rejects(data):
         assert re.match(r"^[\w.\[\], ]+(\[.+\])?: ", str(exc)), str(exc)
         return
     assert schema_errors(kind, obj) == []
+
+
+@pytest.mark.parametrize(
+    ("kind", "payload", "message"),
+    [
+        (
+            "sample",
+            raw("sample", "velocity", "[true]"),
+            "velocity[0]: must be a number, got boolean true",
+        ),
+        ("sample", raw("sample", "seq", "false"), "seq: must be an integer, got boolean false"),
+        ("config", b'{"reset": null}', "reset: must be a boolean, got null"),
+        (
+            "sample",
+            raw("sample", "seq", "1" * 5000),
+            "payload: an integer of more than 4300 digits",
+        ),
+    ],
+)
+def test_messages_spell_values_as_json_does(kind, payload, message):
+    """The reasons go to the authors of devices in C: JSON's true/false/null, not Python's, and
+    no advice about Python's own limits."""
+    with pytest.raises(WireError) as info:
+        wire.decode(kind, payload)
+    assert str(info.value) == message or str(info.value).startswith(message), str(info.value)
+    assert "True" not in str(info.value) and "None" not in str(info.value)
+    assert "sys.set_int_max_str_digits" not in str(info.value)

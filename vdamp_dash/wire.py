@@ -248,8 +248,17 @@ def _typename(x: object) -> str:
 
 
 def _show(x: object) -> str:
+    """A value as a message shows it: JSON's spelling of true, false and null (it came from
+    JSON), Python's repr of the rest, at most 40 characters."""
+    if x is None or isinstance(x, bool | np.bool_):
+        return "null" if x is None else "true" if x else "false"
     text = repr(x)
     return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _got(x: object) -> str:
+    """``"boolean true"``, ``"string 'x'"``, ``"null"``: the type and value a message names."""
+    return "null" if x is None else f"{_typename(x)} {_show(x)}"
 
 
 def _is_number(x: object) -> bool:
@@ -271,7 +280,7 @@ def _integer(name: str, x: Any, lo: int = 0, hi: int = INT64_MAX) -> int:
         if isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_):
             x = int(x)
         else:
-            _fail(name, f"must be an integer, got {_typename(x)} {_show(x)}")
+            _fail(name, f"must be an integer, got {_got(x)}")
     if not lo <= x <= hi:
         _fail(name, f"must be in [{lo}, {hi}], got {x}")
     return x
@@ -281,7 +290,7 @@ def _number(name: str, x: Any, lo: float, hi: float, lo_open: bool = False) -> f
     """A finite float in ``[lo, hi]`` (or ``(lo, hi]``); ints are accepted, bools are not."""
     t = type(x)
     if t is not float and t is not int and not _is_number(x):
-        _fail(name, f"must be a number, got {_typename(x)} {_show(x)}")
+        _fail(name, f"must be a number, got {_got(x)}")
     try:
         value = float(x)
     except OverflowError:
@@ -300,7 +309,7 @@ def _check_numbers(name: str, values: list[Any], lo: float, hi: float) -> None:
                 continue
             _fail(f"{name}[{i}]", _range_reason(x, lo, hi))
         if not _is_number(x):
-            _fail(f"{name}[{i}]", f"must be a number, got {_typename(x)} {_show(x)}")
+            _fail(f"{name}[{i}]", f"must be a number, got {_got(x)}")
         if not lo <= float(x) <= hi:
             _fail(f"{name}[{i}]", _range_reason(float(x), lo, hi))
 
@@ -314,7 +323,7 @@ def _as_list(name: str, value: Any, what: str, ndim: int = 1) -> list[Any]:
         return value.tolist()
     if isinstance(value, list | tuple):
         return list(value)
-    _fail(name, f"must be {what}, got {_typename(value)} {_show(value)}")
+    _fail(name, f"must be {what}, got {_got(value)}")
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
@@ -338,7 +347,7 @@ def _bools(name: str, value: Any) -> BoolArray:
         _fail(name, f"must have 1 to {MAX_JOINTS} entries (one per joint), got {len(values)}")
     for i, x in enumerate(values):
         if x is not True and x is not False and not isinstance(x, np.bool_):
-            _fail(f"{name}[{i}]", f"must be a boolean, got {_typename(x)} {_show(x)}")
+            _fail(f"{name}[{i}]", f"must be a boolean, got {_got(x)}")
     return _frozen(np.array(values, dtype=np.bool_))
 
 
@@ -528,7 +537,10 @@ def parse_payload(payload: Any) -> Any:
     except RecursionError:
         _fail("payload", f"nested deeper than {MAX_DEPTH} levels")
     except ValueError as exc:  # JSONDecodeError, and integers of more than 4300 digits
-        _fail("payload", f"not JSON ({exc})")
+        if isinstance(exc, json.JSONDecodeError):
+            _fail("payload", f"not JSON ({exc})")
+        # (Python's own limit: its advice to raise it means nothing to a device's author)
+        _fail("payload", "an integer of more than 4300 digits (no field can hold one)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -988,7 +1000,7 @@ class Config:
             out[name] = _config_value(name, value)
         object.__setattr__(self, "params", MappingProxyType(out))
         if self.reset is not True and self.reset is not False:
-            _fail("reset", f"must be a boolean, got {_typename(self.reset)} {_show(self.reset)}")
+            _fail("reset", f"must be a boolean, got {_got(self.reset)}")
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of this config (with ``"v": 1``; ``reset`` only when true)."""
