@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 import pytest
 
@@ -43,6 +44,50 @@ def test_refused_before_anything_is_published(rec, capsys, flags, message):
     err = capsys.readouterr().err
     assert err.startswith("vdamp: error: ") and message in err, err
     assert "replayed" not in err
+
+
+@pytest.fixture(scope="module")
+def two(tmp_path_factory):
+    path = tmp_path_factory.mktemp("replay_cli2") / "two.mcap"
+    a = session_messages(duration=1.0, joints=1, seed=1, device="rig1", record_from=0.5)
+    b = session_messages(duration=1.0, joints=2, seed=2, device="rig2", record_from=0.5)
+    both = types.SimpleNamespace(messages=sorted(a.messages + b.messages, key=lambda m: m[2]))
+    both.snapshot = None
+    write_session(path, both)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--remap", "rig1=x", "--remap", "rig2=x"], "rig1 is remapped to x already; two devices"),
+        (["--remap", "rig1=rig2"], "--remap rig1=rig2: rig2 is a device of two.mcap too"),
+    ],
+)
+def test_a_remap_that_would_mix_two_devices_is_refused(two, capsys, flags, message):
+    assert cli.main(["replay", two, *NO_NET, *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vdamp: error: ") and message in err, err
+
+
+@pytest.mark.parametrize(
+    "flags",
+    [
+        ["--remap", "rig1=rig2", "--remap", "rig2=rig1"],  # a swap
+        ["--remap", "rig1=rig2", "--device", "rig1"],  # rig2 not replayed
+    ],
+)
+def test_remaps_that_keep_devices_apart_are_taken(two, capsys, flags):
+    assert cli.main(["replay", two, *NO_NET, *flags, "--kind", "status"]) == 0, capsys.readouterr()
+
+
+@pytest.mark.parametrize("end", ["0", "1e-10"])
+def test_an_end_at_the_start_is_refused_without_a_traceback(rec, capsys, end):
+    assert cli.main(["replay", rec, *NO_NET, "--end", end]) == 2
+    err = capsys.readouterr().err
+    assert err == f"vdamp: error: --end {float(end)}: must be after the start of the recording\n"
+    assert cli.main(["replay", rec, *NO_NET, "--start", "0.5", "--end", "0.5000000001"]) == 2
+    assert "--end 0.5000000001: must be after --start 0.5" in capsys.readouterr().err
 
 
 def test_remap_of_a_device_not_in_the_file_warns(rec, capsys):

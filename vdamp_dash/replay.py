@@ -941,6 +941,12 @@ def parse_remap(items: Iterable[str]) -> dict[str, str]:
                 raise CliError(f"--remap {item!r}: {exc}") from None
         if old in out and out[old] != new:
             raise CliError(f"--remap {item!r}: {old} is already remapped to {out[old]}")
+        twin = next((o for o, n in out.items() if n == new and o != old), None)
+        if twin is not None:
+            raise CliError(
+                f"--remap {item!r}: {twin} is remapped to {new} already; two devices on one "
+                "name would mix their messages"
+            )
         out[old] = new
     return out
 
@@ -956,8 +962,11 @@ def run(args: argparse.Namespace) -> int:
     for flag, value in (("--start", args.start), ("--end", args.end)):
         if value is not None and not value >= 0:
             raise CliError(f"{flag} {value}: must be >= 0 seconds")
-    if args.start is not None and args.end is not None and args.end <= args.start:
-        raise CliError(f"--end {args.end}: must be after --start {args.start}")
+    # (in whole ns, as the range is played: --end 1e-10 is the start too)
+    start_ns = round((args.start or 0.0) * 1e9)
+    if args.end is not None and round(args.end * 1e9) <= start_ns:
+        after = f"--start {args.start}" if args.start is not None else "the start of the recording"
+        raise CliError(f"--end {args.end}: must be after {after}")
     try:
         rec = mcap_io.open_recording(args.file)
     except mcap_io.RecordingError as exc:
@@ -982,6 +991,14 @@ def run(args: argparse.Namespace) -> int:
                 f"(devices with messages: {', '.join(in_file) or 'none'})"
             )
     remap = parse_remap(args.remap or [])
+    played = set(args.device or in_file)
+    for old, new in remap.items():
+        if old in played and new in played and new not in remap:
+            raise CliError(
+                f"--remap {old}={new}: {new} is a device of {rec.name} too, replayed under its "
+                f"own name; the two would mix their messages (remap {new} as well, or pick "
+                "another name)"
+            )
     for old in remap:
         if old not in in_file:
             print(
