@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
 from vdamp_dash.csvlog import CsvError, count_lines, read_blocks, read_header
-from vdamp_dash.errors import CliError
+from vdamp_dash.errors import NOT_A_FILE, CliError, special_file
 from vdamp_dash.estimator_flags import add_estimator_arguments, params_from_args
 from vdamp_dash.output_file import replacing
 
@@ -177,6 +177,15 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{args.input}: no such file")
     if os.path.isdir(args.input):
         raise CliError(f"{args.input}: is a folder, not a file")
+    if special_file(args.input):
+        raise CliError(f"{args.input}: {NOT_A_FILE}")
+    if not args.output:
+        raise CliError("-o: empty; name the CSV file to write")
+    if os.path.exists(args.output) and os.path.samefile(args.input, args.output):
+        raise CliError(
+            f"-o {args.output}: is the input file; name another output (the estimates would "
+            "replace what they are estimated from)"
+        )
     if args.input.lower().endswith(".mcap"):
         from vdamp_dash import mcap_estimate  # issue 5: MCAP recordings as input
 

@@ -51,6 +51,7 @@ import zstandard
 from mcap.writer import CompressionType, IndexType, Writer
 
 from vdamp_dash import wire
+from vdamp_dash.errors import NOT_A_FILE, special_file
 
 MAGIC = b"\x89MCAP0\r\n"
 #: name of the metadata record written when a recording starts
@@ -801,6 +802,8 @@ def open_recording(path: str | os.PathLike[str], *, verify: bool = True) -> Reco
         raise RecordingError(f"{path}: no such file")
     if os.path.isdir(path):
         raise RecordingError(f"{path}: is a folder, not an MCAP file")
+    if special_file(path):
+        raise RecordingError(f"{path}: {NOT_A_FILE}")
     try:
         fh = open(path, "rb")
     except OSError as exc:

@@ -35,7 +35,7 @@ import zenoh
 
 from vdamp_dash import wire
 from vdamp_dash.csvlog import CsvError, read_blocks
-from vdamp_dash.errors import CliError
+from vdamp_dash.errors import NOT_A_FILE, CliError, special_file
 from vdamp_dash.publisher import DevicePublisher
 from vdamp_dash.service import settle, setup_logging, stop_on_signals
 from vdamp_dash.sim_service import LATE_FRACTION, MAX_BEHIND
@@ -278,6 +278,8 @@ def run(args: argparse.Namespace) -> int:
                 "estimates it as fast as possible)"
             )
         raise CliError(f"--speed {args.speed}: must be in [{lo:g}, {hi:g}]{hint}")
+    if special_file(args.file):  # (it is read twice: checked, then played)
+        raise CliError(f"{args.file}: {NOT_A_FILE}")
     try:
         info = check_csv(args.file)
     except FileNotFoundError:
