@@ -1261,12 +1261,20 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
         r = Reestimator.for_recording(rec, params, reproduce=not explicit, devices=[device])
         joint = getattr(args, "joint", None)
         try:
-            rows = _write_csv(rec, r, device, joint, args.output, progress)
+            rows, left_out = _write_csv(rec, r, device, joint, args.output, progress)
         except OSError as exc:
             raise CliError(f"{exc.filename or args.output}: {exc.strerror}") from None
         why = f": {load_samples(rec, device).why.reasons()}" if r.rejected else ""
     for w in r.warnings[:5]:
         print(f"warning: {w}", file=sys.stderr)
+    for J, n in sorted(left_out.items()):
+        which = "the columns' joint count" if joint is None else f"joint {joint}"
+        print(
+            f"warning: {n:,} samples of {device} with {J} joint{'s' * (J != 1)} (it restarted "
+            f"with another joint count) are left out: not {which}"
+            + ("; --joint J writes one joint of every sample that has it" if joint is None else ""),
+            file=sys.stderr,
+        )
     from vdamp_dash.estimate_cmd import describe_reproduction
 
     how = (
@@ -1289,14 +1297,18 @@ def _write_csv(
     joint: int | None,
     output: str,
     progress: bool,
-) -> int:
+) -> tuple[int, dict[int, int]]:
+    """Write the CSV; returns the rows written and, per other joint count, the samples left
+    out because they have another joint count than the columns (a device that restarted with
+    more or fewer joints: one CSV has one set of columns)."""
     from vdamp_dash.estimate_cmd import estimate_columns
     from vdamp_dash.output_file import replacing
 
     topics = [wire.key(kind, device) for kind in ("sample", "estimate", "config")]
     rows = 0
+    left_out: dict[int, int] = {}
     header: list[str] | None = None
-    columns: tuple[list[str], list[int]] | None = None
+    columns: tuple[list[str], list[int], int] | None = None
     with (
         replacing(output) as fh,
         _progress(sum(rec.counts.get(t, 0) for t in topics), "estimating", progress) as bar,
@@ -1315,13 +1327,15 @@ def _write_csv(
                     per = ["position", "velocity", "torque", *opt, *estimate_columns(n)]
                     suffix = (lambda c, j: c) if len(js) == 1 else (lambda c, j: f"{c}_{j}")
                     header = ["t", "seq", "stamp_ns"] + [suffix(c, j) for j in js for c in per]
-                    columns = (opt, js)
+                    columns = (opt, js, J)
                     writer.writerow(header)
-                opt, js = columns
+                opt, js, J0 = columns
+                # all joints: the joint count of the columns; one joint: any that has it
+                if J != J0 if joint is None else joint >= J:
+                    left_out[J] = left_out.get(J, 0) + len(b)
+                    continue
                 o = b.out
                 for k, s in enumerate(b.samples):
-                    if len(s.velocity) != J or max(js) >= J:
-                        continue
                     row = [_fmt((b.log_time[k] - rec.start_ns) / 1e9), s.seq, s.stamp_ns]
                     for j in js:
                         row += [_fmt(s.position[j]), _fmt(s.velocity[j]), _fmt(s.torque[j])]
@@ -1354,4 +1368,4 @@ def _write_csv(
             if why.count >= why.total:  # the reason is that no sample could be read
                 raise CliError(f"{rec.name}: {why.describe(device)}")
             raise CliError(f"{rec.name}: no valid sample of {device} to estimate")
-    return rows
+    return rows, left_out
