@@ -4,6 +4,7 @@ reproduced from the recorded state and configs, seeking, the recordings folder a
 from __future__ import annotations
 
 import json
+import re
 import os
 import queue
 import tempfile
@@ -625,6 +626,21 @@ def test_replay_command_with_start_and_end(peers, configs_session, capsys):
     seqs = [json.loads(d)["seq"] for _, d in got]
     assert abs(len(seqs) - 500) <= 2 and 1199 <= seqs[0] <= 1201
     assert "re-estimates" in capsys.readouterr().err
+
+
+def test_a_fast_replay_delivers_every_message_before_it_exits(peers, configs_session, capsys):
+    a, b, ep = peers
+    path, _ = configs_session
+    sub, got = capture(a, "vdamp/**")
+    time.sleep(0.3)
+    argv = ["replay", str(path), "--speed", "0", "--connect", ep, "--listen", "tcp/127.0.0.1:0",
+            "--no-multicast", "--no-progress"]  # fmt: skip
+    assert cli.main(argv) == 0
+    err = capsys.readouterr().err
+    replayed = int(re.search(r"replayed ([\d,]+) messages", err).group(1).replace(",", ""))
+    time.sleep(0.5)  # (what arrived arrived before the session closed)
+    sub.undeclare()
+    assert len(got) == replayed, (len(got), replayed)
 
 
 @pytest.mark.parametrize(

@@ -871,6 +871,10 @@ class ReplayController:
 # --------------------------------------------------------------------------------------------
 
 
+#: how long ``vdamp replay`` keeps its session open after the last message (s)
+LINGER_S = 1.0
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from vdamp_dash.estimator_flags import add_estimator_arguments
     from vdamp_dash.zenoh_conf import add_zenoh_arguments
@@ -1060,6 +1064,10 @@ def run(args: argparse.Namespace) -> int:
                     if done:
                         break
             elapsed = time.monotonic() - began
+            if not stop.is_set():
+                # Zenoh sends what its queue still holds while the session is open; closing
+                # it at once lost the last few hundred messages of a fast replay
+                stop.wait(LINGER_S)
             if ctl.error:
                 print(f"vdamp: error: {ctl.error}", file=sys.stderr)
                 return 1
