@@ -4,9 +4,9 @@ reproduced from the recorded state and configs, seeking, the recordings folder a
 from __future__ import annotations
 
 import json
-import re
 import os
 import queue
+import re
 import tempfile
 import threading
 import time
