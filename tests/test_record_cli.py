@@ -60,3 +60,22 @@ def test_progress_is_rewritten_in_place_on_a_terminal(tmp_path, monkeypatch):
     updates = lines[1].split("\r")
     assert len(lines) == 4 and updates[0] == "" and len(updates) >= 3, lines
     assert all(x.startswith("b.mcap: ") for x in updates[1:]), lines
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--state-timeout", "-1"], "--state-timeout -1.0: must be in [0, 60] seconds"),
+        (["--state-timeout", "nan"], "--state-timeout nan: must be in [0, 60] seconds"),
+        (["-o", ""], "-o: empty; name the MCAP file to write"),
+        (["--folder", "{file}"], "--folder {file}: is a file, not a folder of recordings"),
+    ],
+)
+def test_bad_recording_flags_are_refused_before_anything_starts(tmp_path, capsys, flags, message):
+    file = tmp_path / "notes.txt"
+    file.write_text("a file")
+    argv = ["record", "--no-multicast", "--duration", "1", *(f.format(file=file) for f in flags)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vdamp: error: ") and message.format(file=file) in err, err
+    assert "recording to" not in err

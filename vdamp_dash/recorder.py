@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import math
 import os
 import queue
 import signal
@@ -642,8 +643,19 @@ def run(args: argparse.Namespace) -> int:
                 wire.check_device(d)
             except wire.WireError as exc:
                 raise CliError(f"--device {d!r}: {str(exc).split(': ', 1)[-1]}") from None
+    if not (math.isfinite(args.state_timeout) and 0 <= args.state_timeout <= 60):
+        raise CliError(
+            f"--state-timeout {args.state_timeout}: must be in [0, 60] seconds (0: do not ask)"
+        )
+    if args.output is not None and not args.output:
+        raise CliError("-o: empty; name the MCAP file to write (or leave -o out)")
     if args.output and os.path.exists(args.output):
         raise CliError(f"{args.output}: already exists; choose another file")
+    if not args.output:
+        folder = recordings_folder(args.folder)
+        if os.path.exists(folder) and not os.path.isdir(folder):
+            flag = "--folder" if args.folder is not None else f"${FOLDER_ENV}"
+            raise CliError(f"{flag} {folder}: is a file, not a folder of recordings")
 
     from vdamp_dash.zenoh_conf import open_session
 
