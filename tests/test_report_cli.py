@@ -24,3 +24,13 @@ def test_csv_export_counts_rows_in_words(tmp_path, capsys):
     assert cli.main([*argv, "--csv", "reference"]) == 0
     err = capsys.readouterr().err
     assert "vdamp_rig1_reference.csv: 1 row\n" in err, err
+
+
+def test_a_bad_estimator_flag_is_named_as_a_flag_like_everywhere(tmp_path, capsys):
+    path = tmp_path / "s.mcap"
+    write_session(path, session_messages(duration=1.5, record_from=0.5))
+    for cmd, out in (("report", tmp_path / "r"), ("estimate", tmp_path / "e.csv")):
+        argv = [cmd, str(path), "-o", str(out), "--no-progress", "--lambda-min", "1.5"]
+        assert cli.main(argv + (["--no-figures"] if cmd == "report" else [])) == 2
+        err = capsys.readouterr().err
+        assert err == "vdamp: error: --lambda-min: must be in (0.0, 1.0], got 1.5\n", (cmd, err)

@@ -53,7 +53,7 @@ from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
 from estimator import Estimate as BlockEstimate
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.errors import CliError, recording_error
-from vdamp_dash.estimator_flags import explicit_changes
+from vdamp_dash.estimator_flags import explicit_changes, params_from_args
 from vdamp_dash.service import Seq, SeqTracker
 
 FloatArray = npt.NDArray[np.float64]
@@ -1255,9 +1255,9 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
         if explicit:
             base = recorded_params(rec).get(device, EstimatorParams())
             try:
-                params = base.replace(**explicit)
+                params = params_from_args(args, base)
             except ValueError as exc:
-                raise CliError(f"--{str(exc).split(':', 1)[0].replace('_', '-')}: {exc}") from None
+                raise CliError(str(exc)) from None
         r = Reestimator.for_recording(rec, params, reproduce=not explicit, devices=[device])
         joint = getattr(args, "joint", None)
         try:

@@ -48,7 +48,7 @@ import numpy as np
 from estimator import EstimatorParams, damping_error_stats, nrmse
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.errors import CliError, recording_error
-from vdamp_dash.estimator_flags import explicit_changes
+from vdamp_dash.estimator_flags import explicit_changes, params_from_args
 from vdamp_dash.mcap_estimate import (
     EstimateArrays,
     SampleArrays,
@@ -583,8 +583,8 @@ def run(args: argparse.Namespace) -> int:
             if explicit:
                 base = next(iter(recorded_params(rec).values()), EstimatorParams())
                 try:
-                    params = base.replace(**explicit)
-                except ValueError as exc:
+                    params = params_from_args(args, base)
+                except ValueError as exc:  # naming the flag, as every command does
                     raise CliError(str(exc)) from None
             re_est, r = reestimate(
                 rec, params, reproduce=not explicit, devices=need, progress=progress
