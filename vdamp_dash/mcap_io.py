@@ -853,6 +853,7 @@ class _Scanner:
         self.summary_start: int | None = None
         self.data_end_seen = False
         self.footer_ok = False
+        self.summary_damaged = False  # a summary there, but damaged (a note says how)
         self.tail: str | None = None  # what happened at the end of the data section
         self.lost_interval: tuple[int, int] | None = None
         self.corrupt_regions: list[tuple[int, int]] = []
@@ -883,11 +884,13 @@ class _Scanner:
             calc = zlib.crc32(mm[f : f + 1 + 8 + 8 + 8], calc)
             if calc != crc:
                 self.notes.append("its summary section is damaged (CRC mismatch); rebuilt it")
+                self.summary_damaged = True
                 return
         try:
             self.parse_summary(summary_start, f)
         except (ValueError, UnicodeDecodeError, struct.error):
             self.notes.append("its summary section is damaged; rebuilt it")
+            self.summary_damaged = True
             return
         self.footer_ok = True
         self.summary_start = summary_start
@@ -1304,10 +1307,13 @@ class _Scanner:
                     f"({self.size:,} bytes)"
                 )
             elif self.data_end_seen:
-                words.append(
-                    f"file was cut short in its summary section; all {rec.message_count:,} "
-                    "messages were read"
-                )
+                if self.summary_damaged:  # full length: the note that follows says what
+                    what = "file is complete"
+                elif self.size >= 8 and self.mm[self.size - 8 : self.size] == MAGIC:
+                    what = "file is complete but its footer is damaged"
+                else:
+                    what = "file was cut short in its summary section"
+                words.append(f"{what}; all {rec.message_count:,} messages were read")
             else:
                 lost = ""
                 if self.lost_interval is not None and rec.message_count:
