@@ -14,6 +14,7 @@ import signal
 import struct
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -783,3 +784,29 @@ def test_files_of_other_writers_read_the_same(tmp_path, options):
         assert [m.data for m in rec.messages()] == want
         assert rec.counts == {wire.sample_key("d"): 300}
         assert rec.problem is None, rec.problem
+
+
+def test_the_byte_count_follows_the_file_while_messages_keep_coming(peers, tmp_path):
+    """The progress line's size: the chunks written so far (it waited for a moment with no
+    message pending, rare at 1 kHz, and stayed at the header's few hundred bytes)."""
+    pub_s, rec_s = peers
+    stop = threading.Event()
+
+    def publish() -> None:
+        k = 0
+        while not stop.is_set():
+            pub_s.put(wire.sample_key("rig1"), sample(k).to_json())
+            k += 1
+            time.sleep(0.0005)
+
+    with Recorder(rec_s, tmp_path, state_timeout_s=0) as rec:
+        t = threading.Thread(target=publish, daemon=True)
+        t.start()
+        try:
+            # two chunks of 0.5 s at least: tens of kB, with messages pending all along
+            assert wait_until(lambda: rec.stats.bytes > 20_000, timeout=30)
+            size = os.path.getsize(rec.path)
+            assert rec.stats.bytes <= size  # never ahead of the file
+        finally:
+            stop.set()
+            t.join()

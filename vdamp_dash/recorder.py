@@ -336,8 +336,8 @@ class Recorder:
                         except queue.Empty:
                             break
                 w.tick()
-                if w.pending == 0:
-                    self._bytes = self._tell()
+                # what the file holds so far (chunks written; the one being filled is not yet)
+                self._bytes = self._tell()
                 if self._stopping.is_set() and q.empty():
                     break
             w.finish(self._end_metadata())
