@@ -34,3 +34,24 @@ def test_a_bad_estimator_flag_is_named_as_a_flag_like_everywhere(tmp_path, capsy
         assert cli.main(argv + (["--no-figures"] if cmd == "report" else [])) == 2
         err = capsys.readouterr().err
         assert err == "vdamp: error: --lambda-min: must be in (0.0, 1.0], got 1.5\n", (cmd, err)
+
+
+def test_joint_applies_to_every_device_that_has_it(tmp_path, capsys):
+    import types
+
+    a = session_messages(duration=1.0, joints=1, seed=1, device="rig1", record_from=0.5)
+    b = session_messages(duration=1.0, joints=2, seed=2, device="rig2", record_from=0.5)
+    both = types.SimpleNamespace(
+        messages=sorted(a.messages + b.messages, key=lambda m: m[2]), snapshot=None
+    )
+    path = tmp_path / "two.mcap"
+    write_session(path, both)
+    argv = ["report", str(path), "-o", str(tmp_path / "r"), "--no-figures", "--no-progress"]
+    assert cli.main([*argv, "--joint", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| rig2 | 1 |" in out and "| rig1 |" not in out, out  # rig1 has no joint 1
+    assert cli.main([*argv, "--joint", "0", "--joint", "5"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: --joint 5: no device has it (rig1 joints 0 to 0, rig2 joints 0 to 1)" in err
+    assert cli.main([*argv, "--joint", "5"]) == 2
+    assert "vdamp: error: --joint 5: no device has it" in capsys.readouterr().err

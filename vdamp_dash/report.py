@@ -594,6 +594,7 @@ def run(args: argparse.Namespace) -> int:
         rows: list[JointSummary] = []
         written: list[str] = []
         unreadable: list[str] = []  # devices none of whose samples could be read, and why
+        joint_counts: dict[str, int] = {}
         for d in devices:
             samples = load_samples(rec, d, progress=progress)
             if samples.joints == 0:
@@ -605,16 +606,23 @@ def run(args: argparse.Namespace) -> int:
                 est, how = re_est.get(d), "re-estimated"
             else:
                 est, how = load_estimates(rec, d, progress=progress), "recorded"
-            joints = args.joint or list(range(samples.joints))
+            joint_counts[d] = samples.joints
+            # --joint J: of every device that has a joint J
+            joints = [j for j in args.joint or range(samples.joints) if 0 <= j < samples.joints]
             for j in joints:
-                if not 0 <= j < samples.joints:
-                    raise CliError(f"--joint {j}: {d} has joints 0 to {samples.joints - 1}")
                 summary = summarise(d, j, samples, est, how)
                 rows.append(summary)
                 if not args.no_figures:
                     written += figures(args.output, d, j, samples, est, summary)
         if unreadable and not rows:
             raise CliError(f"{rec.name}: " + "; ".join(unreadable))
+        for j in args.joint or ():
+            if not any(0 <= j < n for n in joint_counts.values()):
+                have = ", ".join(f"{d} joints 0 to {n - 1}" for d, n in joint_counts.items())
+                problem = f"--joint {j}: no device has it ({have})"
+                if not rows:
+                    raise CliError(problem)
+                print(f"warning: {problem}", file=sys.stderr)
         for text in unreadable:
             print(f"warning: {rec.name}: {text}; it is not in the report", file=sys.stderr)
         table = write_summary(rows, args.output)
