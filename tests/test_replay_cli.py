@@ -62,6 +62,8 @@ def two(tmp_path_factory):
     [
         (["--remap", "rig1=x", "--remap", "rig2=x"], "rig1 is remapped to x already; two devices"),
         (["--remap", "rig1=rig2"], "--remap rig1=rig2: rig2 is a device of two.mcap too"),
+        (["--start", "inf"], "--start inf: must be in [0, 1e+09] seconds"),
+        (["--end", "1e300"], "--end 1e+300: must be in [0, 1e+09] seconds"),
     ],
 )
 def test_a_remap_that_would_mix_two_devices_is_refused(two, capsys, flags, message):
@@ -75,6 +77,8 @@ def test_a_remap_that_would_mix_two_devices_is_refused(two, capsys, flags, messa
     [
         ["--remap", "rig1=rig2", "--remap", "rig2=rig1"],  # a swap
         ["--remap", "rig1=rig2", "--device", "rig1"],  # rig2 not replayed
+        ["--remap", "rig1=x", "--remap", "rig2=x", "--device", "rig1"],
+        ["--remap", "gone=x", "--remap", "rig1=x"],  # gone: not in the file (a warning)
     ],
 )
 def test_remaps_that_keep_devices_apart_are_taken(two, capsys, flags):

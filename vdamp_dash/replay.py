@@ -415,6 +415,7 @@ class ReplayController:
         self._playing = False
         self._speed = 1.0
         self._timing = 0  # bumped when the speed changes
+        self._passes = 1  # the pass of a loop being played (1 for the first)
         self._loop = False
         self._pos_ns = 0  # from the recording's first message; written by the replay thread
         self._start_at: int | None = None  # where the next generation starts (a seek)
@@ -493,6 +494,11 @@ class ReplayController:
         """Start again at the start of the range when the end is reached."""
         return self._loop
 
+    @property
+    def passes(self) -> int:
+        """The pass being played since the recording was loaded: 1, then 2 after a loop, ..."""
+        return self._passes
+
     @loop.setter
     def loop(self, value: bool) -> None:
         with self._cv:
@@ -541,6 +547,7 @@ class ReplayController:
             self._playing = False
             self._ended = False
             self._error = None
+            self._passes = 1
             self._pos_ns = 0
             self._start_at = 0
             self._start_ns = 0
@@ -852,6 +859,7 @@ class ReplayController:
             if self._loop and self._playing:
                 self._pos_ns = self._start_ns
                 self._timing += 1
+                self._passes += 1
                 return True
             total = self._rec.end_ns - self._rec.start_ns if self._rec else 0
             self._pos_ns = min(self._end_ns, total) if self._end_ns is not None else total
@@ -873,6 +881,8 @@ class ReplayController:
 
 #: how long ``vdamp replay`` keeps its session open after the last message (s)
 LINGER_S = 1.0
+#: the largest ``--start``/``--end`` (s): about 30 years, within int64 nanoseconds
+MAX_TIME_S = 1e9
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -945,12 +955,6 @@ def parse_remap(items: Iterable[str]) -> dict[str, str]:
                 raise CliError(f"--remap {item!r}: {exc}") from None
         if old in out and out[old] != new:
             raise CliError(f"--remap {item!r}: {old} is already remapped to {out[old]}")
-        twin = next((o for o, n in out.items() if n == new and o != old), None)
-        if twin is not None:
-            raise CliError(
-                f"--remap {item!r}: {twin} is remapped to {new} already; two devices on one "
-                "name would mix their messages"
-            )
         out[old] = new
     return out
 
@@ -964,8 +968,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.speed >= 0 or args.speed == float("inf"):
         raise CliError(f"--speed {args.speed}: must be a finite number >= 0")
     for flag, value in (("--start", args.start), ("--end", args.end)):
-        if value is not None and not value >= 0:
-            raise CliError(f"{flag} {value}: must be >= 0 seconds")
+        if value is not None and not 0 <= value <= MAX_TIME_S:
+            raise CliError(f"{flag} {value}: must be in [0, {MAX_TIME_S:g}] seconds")
     # (in whole ns, as the range is played: --end 1e-10 is the start too)
     start_ns = round((args.start or 0.0) * 1e9)
     if args.end is not None and round(args.end * 1e9) <= start_ns:
@@ -996,8 +1000,17 @@ def run(args: argparse.Namespace) -> int:
             )
     remap = parse_remap(args.remap or [])
     played = set(args.device or in_file)
+    targets: dict[str, str] = {}
     for old, new in remap.items():
-        if old in played and new in played and new not in remap:
+        if old not in played:
+            continue
+        twin = targets.setdefault(new, old)
+        if twin != old:
+            raise CliError(
+                f"--remap {old}={new}: {twin} is remapped to {new} already; two devices on one "
+                "name would mix their messages"
+            )
+        if new in played and new not in remap:
             raise CliError(
                 f"--remap {old}={new}: {new} is a device of {rec.name} too, replayed under its "
                 f"own name; the two would mix their messages (remap {new} as well, or pick "
@@ -1043,7 +1056,6 @@ def run(args: argparse.Namespace) -> int:
             ctl.play()
             # a loop has no end to estimate: its bar counts the passes instead
             timing = "{postfix} [{elapsed}]" if args.loop else " [{elapsed}<{remaining}]"
-            passes, last = 1, 0.0
             with tqdm(
                 total=round(end, 1),
                 unit="s",
@@ -1055,10 +1067,8 @@ def run(args: argparse.Namespace) -> int:
                 while not stop.is_set():
                     done = ctl.wait(0.2)
                     pos = min(ctl.position_s, end)
-                    if args.loop and pos < last:
-                        passes += 1
-                        bar.set_postfix_str(f"pass {passes}", refresh=False)
-                    last = pos
+                    if args.loop:
+                        bar.set_postfix_str(f"pass {ctl.passes}", refresh=False)
                     bar.n = round(pos, 1)
                     bar.refresh()
                     if done:
