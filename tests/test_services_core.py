@@ -406,6 +406,12 @@ def test_two_publishers_on_one_device_name_are_named_as_the_likely_cause(caplog)
         "samples resets the estimator; give each publisher its own --device"
     )
     assert "rig1: two publishers on one device name?" in caplog.text
+    # a loop of a replay: one boot id, seq back to 0 at each pass (a restart by seq)
+    looped = DeviceEstimator("rig3", EstimatorParams(), restart_gap=100)
+    for _ in range(3):
+        for k in range(300):
+            looped.on_sample(_payload(k, 1.0, 3.0, boot="B"))
+    assert looped.counts["restarts"] == 2 and looped.last_error is None
     # a device that restarts again and again, each time with a new boot id, is not taken for two
     one = DeviceEstimator("rig2", EstimatorParams())
     for k in range(10):

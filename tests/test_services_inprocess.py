@@ -189,8 +189,11 @@ def test_junk_samples_on_made_up_devices_do_not_lock_real_ones_out(caplog):
         with caplog.at_level("WARNING", logger="vdamp.estimator"), est:
             time.sleep(0.5)
             h.put(wire.sample_key("good"), _sample(0))  # estimated: never forgotten
+            h.put(wire.sample_key("debug"), b"wrong format")  # its samples rejected so far
             for i in range(MAX_DEVICES + 20):  # every name a device, its samples all rejected
                 h.put(wire.sample_key(f"junk{i}"), b"junk")
+                if i % 50 == 0:  # the device being debugged keeps sending
+                    h.put(wire.sample_key("debug"), b"wrong format")
             deadline = time.monotonic() + TIMEOUT
             while len(est.devices) < MAX_DEVICES and time.monotonic() < deadline:
                 time.sleep(0.05)
@@ -200,6 +203,8 @@ def test_junk_samples_on_made_up_devices_do_not_lock_real_ones_out(caplog):
                 h.put(wire.sample_key("realdev"), _sample(k))
             estimates.wait_for(lambda m: m.seq == 4, what="the real device's estimate")
             assert {"realdev", "good"} <= set(est.devices) and len(est.devices) == MAX_DEVICES
+            # the junk whose last sample is the oldest went first, not the device still sending
+            assert "debug" in est.devices and est.devices["debug"].counts["rejected"] == 7
         assert est.error is None
         assert "forgot device" in caplog.text and "1 sample, none estimated" in caplog.text
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -119,6 +120,7 @@ class DeviceEstimator:
             "diverged": 0,
         }
         self.last_error: str | None = None
+        self.last_received = -math.inf  # time.monotonic() of the last sample
         self.last_seq: int | None = None
         self.last_stamp_ns: int | None = None
         self.latency = LatencyStats()
@@ -145,6 +147,7 @@ class DeviceEstimator:
         """
         counts = self.counts
         counts["received"] += 1
+        self.last_received = time.monotonic()
         try:
             sample = wire.read_sample(payload)
         except wire.WireError as exc:
@@ -178,7 +181,11 @@ class DeviceEstimator:
         elif verdict is Seq.RESTART:
             counts["restarts"] += 1
             est.reset()
-            if sample.boot is not None and sample.boot in self._boots_before:
+            if (
+                sample.boot is not None
+                and sample.boot != boot_before
+                and sample.boot in self._boots_before
+            ):
                 # a device does not boot back into an earlier run: two publishers share the
                 # name, and each of their samples restarts the other's (rate-limited)
                 self._problem(
@@ -191,7 +198,11 @@ class DeviceEstimator:
                     f"{self.device}: device restarted",
                     f"seq {sample.seq} after {self.last_seq}: estimator reset",
                 )
-            if boot_before is not None and boot_before not in self._boots_before:
+            if (
+                boot_before is not None
+                and boot_before != sample.boot
+                and boot_before not in self._boots_before
+            ):
                 self._boots_before.append(boot_before)
         out = est.update(sample.velocity, sample.torque)
         payload = encode_estimate(sample.seq, sample.stamp_ns, out, self.config_rev, est.last_peak)
@@ -457,7 +468,8 @@ class EstimatorService(BackgroundService):
         except wire.WireError as exc:
             self._problems.warning("ignored key", f"{key}: {exc}")
             return None
-        if len(self.devices) >= MAX_DEVICES and not (suffix == "/sample" and self._evict_idle()):
+        full = len(self.devices) >= MAX_DEVICES
+        if full and not (suffix == "/sample" and self._evict_idle()):
             self._problems.warning("ignored device", f"{name}: more than {MAX_DEVICES} devices")
             return None
         dev = DeviceEstimator(name, self.params, self.restart_gap, self._problems)
@@ -474,28 +486,27 @@ class EstimatorService(BackgroundService):
             ),
         )
         self._publishers[name] = pubs
-        log.info("new device %s", name)
+        # (in place of a forgotten one: its "forgot device" warning, rate-limited, says so)
+        log.log(logging.DEBUG if full else logging.INFO, "new device %s", name)
         return dev
 
     def _evict_idle(self) -> bool:
-        """Make room for a device that publishes samples: forget the oldest device that has
-        never had a sample estimated, known only from configs or from samples that were all
-        rejected (names anyone can make up, junk on them too); False if every device has had
-        samples estimated."""
-        for name, dev in self.devices.items():
-            if dev.last_seq is None:
-                del self.devices[name]
-                for p in self._publishers.pop(name, ()):
-                    p.undeclare()
-                n = dev.counts["received"]
-                what = (
-                    f"{n} sample{'s' * (n != 1)}, none estimated" if n else "configs but no sample"
-                )
-                self._problems.warning(
-                    "forgot device", f"{name}: {what}, {MAX_DEVICES} devices known"
-                )
-                return True
-        return False
+        """Make room for a device that publishes samples: forget a device that has never had a
+        sample estimated (names anyone can make up, junk on them too): one known from configs
+        only first, else the one whose last sample is the oldest (a device being debugged,
+        whose samples are all rejected so far, keeps sending and stays). False if every device
+        has had samples estimated."""
+        idle = [(name, dev) for name, dev in self.devices.items() if dev.last_seq is None]
+        if not idle:
+            return False
+        name, dev = min(idle, key=lambda nd: (nd[1].counts["received"] > 0, nd[1].last_received))
+        del self.devices[name]
+        for p in self._publishers.pop(name, ()):
+            p.undeclare()
+        n = dev.counts["received"]
+        what = f"{n} sample{'s' * (n != 1)}, none estimated" if n else "configs but no sample"
+        self._problems.warning("forgot device", f"{name}: {what}, {MAX_DEVICES} devices known")
+        return True
 
     def _handle_sample(self, key: str, payload: bytes, received_ns: int) -> None:
         dev = self._device(key, "/sample")
