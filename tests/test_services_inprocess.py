@@ -257,6 +257,38 @@ def test_a_flood_of_excitation_changes_ends_on_the_last_one():
             time.sleep(0.5)
             last = statuses.wait_for(lambda m: m.stamp_ns > done.stamp_ns, what="a later status")
         c = last.counts
-        # every change is applied or counted as dropped; none vanishes
-        assert c["excitations"] + c["excitations_dropped"] == n, c
-        assert c["excitations_rejected"] == 0 and last.extra["excitation"]["amplitude"] == 0.997
+        # every change is applied, or merged into the one after it: none vanishes
+        assert c["excitations"] + c["excitations_merged"] == n, c
+        assert c["excitations_rejected"] == c["excitations_dropped"] == 0, c
+        assert last.extra["excitation"]["amplitude"] == 0.997
+
+
+def test_a_flood_merges_the_oldest_waiting_changes_keeping_every_field():
+    """With nothing applying them (the rig's thread stalled), 200 partial changes: at most 64
+    wait, and applying those gives what applying all 200 in order gives."""
+    import types
+    from functools import reduce
+
+    from vdamp_dash.sim_service import MAX_PENDING_EXCITATIONS
+
+    with hub() as (h, ep), peer(ep) as s:
+        sim = SimService(s, "flood2")  # not started: nothing applies the changes
+        sent = []
+        for k in range(200):
+            # (fields set only by the oldest changes: what dropping them would lose)
+            field = f"early{k}" if k < 10 else ("amplitude", "frequency", "offset")[k % 3]
+            sent.append({field: round(0.001 * k, 3)})
+            if k == 20:
+                sent.append("not an object")
+            for change in sent[len(sent) - (2 if k == 20 else 1) :]:
+                data = json.dumps(change).encode()
+                sim._on_excitation(
+                    types.SimpleNamespace(payload=types.SimpleNamespace(to_bytes=lambda d=data: d))
+                )
+        waiting = [json.loads(d) for d in sim._excitations]
+        assert len(waiting) == MAX_PENDING_EXCITATIONS
+        objects = [c for c in sent if isinstance(c, dict)]
+        assert reduce(lambda a, b: {**a, **b}, waiting) == reduce(lambda a, b: {**a, **b}, objects)
+        assert waiting[-1] == sent[-1]  # the newest is never touched
+        assert sim.counts["excitations_dropped"] == 1  # the one that is not an object
+        assert sim.counts["excitations_merged"] == len(sent) - 1 - MAX_PENDING_EXCITATIONS

@@ -26,6 +26,7 @@ than publishing a burst. ``stamp_ns`` is the wall-clock time of the sample's dea
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import queue
@@ -67,7 +68,7 @@ LATE_FRACTION = 0.5
 _MAX_SLEEP = 0.05
 #: samples computed and encoded at a time, ahead of their deadlines
 LOOKAHEAD = 50
-#: excitation changes waiting to be applied at most (a flood drops the oldest)
+#: excitation changes waiting to be applied at most (a flood merges the oldest)
 MAX_PENDING_EXCITATIONS = 64
 
 
@@ -165,11 +166,14 @@ class SimService(BackgroundService):
             "dropped": 0,
             "excitations": 0,
             "excitations_rejected": 0,
+            "excitations_merged": 0,
             "excitations_dropped": 0,
         }
         self._pending: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
-        #: excitation payloads not applied yet; in a flood the oldest go (the last one wins)
-        self._excitations: deque[bytes] = deque(maxlen=MAX_PENDING_EXCITATIONS)
+        #: excitation payloads not applied yet (at most MAX_PENDING_EXCITATIONS: a flood merges
+        #: the oldest, :meth:`_merge_oldest`), and the lock of it and of its counts
+        self._excitations: deque[bytes] = deque()
+        self._exc_lock = threading.Lock()
         self._flood_log = RateLimitedLog(log)
         self._snapshot()
         self._pub: DevicePublisher | None = None
@@ -187,13 +191,36 @@ class SimService(BackgroundService):
         self._pending.put(("reference", profile))
 
     def _on_excitation(self, sample: zenoh.Sample) -> None:
-        if len(self._excitations) == MAX_PENDING_EXCITATIONS:
-            self.counts["excitations_dropped"] += 1  # the oldest, by the append
-            self._flood_log.warning(
-                "excitation dropped",
-                f"more than {MAX_PENDING_EXCITATIONS} changes waiting: the oldest dropped",
-            )
-        self._excitations.append(sample.payload.to_bytes())
+        data = sample.payload.to_bytes()
+        with self._exc_lock:
+            if len(self._excitations) >= MAX_PENDING_EXCITATIONS:
+                self._merge_oldest()
+            self._excitations.append(data)
+
+    def _merge_oldest(self) -> None:
+        """Make the two oldest waiting excitation changes one (the newer one's fields win), so
+        a flood loses none of its fields: the state after the merged change is the state after
+        the two. One that is not a JSON object (it would be refused) is dropped instead."""
+        q = self._excitations
+        older, newer = q.popleft(), q.popleft()
+        objs = []
+        for data in (older, newer):
+            try:
+                obj = wire.parse_payload(data)
+            except wire.WireError:
+                obj = None
+            objs.append(obj if isinstance(obj, Mapping) else None)
+        if objs[0] is None or objs[1] is None:
+            q.appendleft(newer if objs[0] is None else older)
+            self.counts["excitations_dropped"] += 1
+            why = "not a JSON object"
+        else:
+            q.appendleft(json.dumps({**objs[0], **objs[1]}).encode())
+            self.counts["excitations_merged"] += 1
+            why = "the two oldest merged into one"
+        self._flood_log.warning(
+            "excitation flood", f"more than {MAX_PENDING_EXCITATIONS} changes waiting: {why}"
+        )
 
     def _has_pending(self) -> bool:
         return bool(self._excitations) or not self._pending.empty()
@@ -201,7 +228,10 @@ class SimService(BackgroundService):
     def _apply_pending(self, pub: DevicePublisher) -> None:
         while self._has_pending():
             if self._pending.empty():
-                kind, item = "excitation", self._excitations.popleft()
+                with self._exc_lock:
+                    if not self._excitations:
+                        continue
+                    kind, item = "excitation", self._excitations.popleft()
             else:
                 kind, item = self._pending.get_nowait()
             try:
