@@ -24,7 +24,7 @@ def test_the_environment_variable_is_the_default(tmp_path, monkeypatch):
     assert recordings_note(argparse.Namespace(recordings=None)) == f"recordings: {tmp_path}"
 
 
-@pytest.mark.parametrize("how", ["flag", "env"])
+@pytest.mark.parametrize("how", ["flag", "env", "default"])
 def test_a_file_is_refused_naming_where_it_came_from(tmp_path, monkeypatch, capsys, how):
     path = tmp_path / "notes.txt"
     path.write_text("not a folder")
@@ -32,9 +32,14 @@ def test_a_file_is_refused_naming_where_it_came_from(tmp_path, monkeypatch, caps
     if how == "flag":
         argv += ["--recordings", str(path)]
         name = "--recordings"
-    else:
+    elif how == "env":
         monkeypatch.setenv("VDAMP_RECORDINGS", str(path))
         name = "$VDAMP_RECORDINGS"
+    else:  # ./recordings, a file
+        monkeypatch.delenv("VDAMP_RECORDINGS", raising=False)
+        monkeypatch.chdir(tmp_path)
+        path.rename(tmp_path / "recordings")
+        path, name = "recordings", "the default folder"
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert f"vdamp: error: {name} {path}: is a file, not a folder of recordings" in err, err

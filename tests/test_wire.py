@@ -922,6 +922,7 @@ def test_property_decoder_never_accepts_what_the_schema_rejects(data):
         ),
         ("sample", raw("sample", "seq", "false"), "seq: must be an integer, got boolean false"),
         ("config", b'{"reset": null}', "reset: must be a boolean, got null"),
+        ("config", b'{"reset": [null, true]}', "reset: must be a boolean, got array [null, true]"),
         (
             "sample",
             raw("sample", "seq", "1" * 5000),

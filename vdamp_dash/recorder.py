@@ -654,7 +654,13 @@ def run(args: argparse.Namespace) -> int:
     if not args.output:
         folder = recordings_folder(args.folder)
         if os.path.exists(folder) and not os.path.isdir(folder):
-            flag = "--folder" if args.folder is not None else f"${FOLDER_ENV}"
+            flag = (
+                "--folder"
+                if args.folder is not None
+                else f"${FOLDER_ENV}"
+                if os.environ.get(FOLDER_ENV)
+                else "the default folder"
+            )
             raise CliError(f"{flag} {folder}: is a file, not a folder of recordings")
 
     from vdamp_dash.zenoh_conf import open_session

@@ -252,7 +252,13 @@ def _show(x: object) -> str:
     JSON), Python's repr of the rest, at most 40 characters."""
     if x is None or isinstance(x, bool | np.bool_):
         return "null" if x is None else "true" if x else "false"
-    text = repr(x)
+    if isinstance(x, list | tuple | Mapping):  # (nested values too)
+        try:
+            text = json.dumps(x, default=repr, ensure_ascii=False)
+        except (TypeError, ValueError):  # keys that are not strings, a cycle
+            text = repr(x)
+    else:
+        text = repr(x)
     return text if len(text) <= 40 else text[:37] + "..."
 
 

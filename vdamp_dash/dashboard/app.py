@@ -1001,7 +1001,13 @@ def check_web_arguments(args: argparse.Namespace) -> None:
 
     folder = recordings_folder(args.recordings)
     if os.path.exists(folder) and not os.path.isdir(folder):
-        flag = "--recordings" if args.recordings is not None else f"${FOLDER_ENV}"
+        flag = (
+            "--recordings"
+            if args.recordings is not None
+            else f"${FOLDER_ENV}"
+            if os.environ.get(FOLDER_ENV)
+            else "the default folder"
+        )
         raise CliError(f"{flag} {folder}: is a file, not a folder of recordings")
     if not 0 <= args.port <= 65535:
         raise CliError(f"--port {args.port}: must be in 0..65535")
