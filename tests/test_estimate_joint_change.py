@@ -66,3 +66,14 @@ def test_one_joint_is_written_from_every_sample_that_has_it(restarted, tmp_path,
     assert len(rows) == 1 + 500 and "damping" in rows[0]
     seqs = [int(r[1]) for r in rows[1:]]
     assert seqs == list(range(300)) + list(range(200))  # the restart: seq from 0 again
+
+
+def test_a_joint_only_later_samples_have_is_written_from_them(restarted, tmp_path, capsys):
+    out = tmp_path / "j2.csv"
+    assert cli.main(["estimate", restarted, "-o", str(out), "--joint", "2", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: 300 samples of arm with 2 joints" in err and "not joint 2" in err, err
+    rows = _rows(out)
+    assert len(rows) == 1 + 200 and [int(r[1]) for r in rows[1:]] == list(range(200))
+    assert cli.main(["estimate", restarted, "-o", str(tmp_path / "j3.csv"), "--joint", "3"]) == 2
+    assert "--joint 3: arm has joints 0 to 2" in capsys.readouterr().err

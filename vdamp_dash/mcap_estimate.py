@@ -1321,7 +1321,9 @@ def _write_csv(
                 J, n = b.out.damping.shape[1], b.out.weights.shape[-1]
                 if columns is None:
                     if joint is not None and not 0 <= joint < J:
-                        raise CliError(f"--joint {joint}: {device} has joints 0 to {J - 1}")
+                        # (samples of a later joint count may have it: see at the end)
+                        left_out[J] = left_out.get(J, 0) + len(b)
+                        continue
                     js = [joint] if joint is not None else list(range(J))
                     opt = [c for c in _OPTIONAL_COLUMNS if getattr(b.samples[0], c) is not None]
                     per = ["position", "velocity", "torque", *opt, *estimate_columns(n)]
@@ -1363,6 +1365,9 @@ def _write_csv(
                 emit(r.feed(msgs))
             bar.update(len(msgs))
         emit(r.finish())
+        if columns is None and joint is not None and left_out:
+            top = max(left_out)
+            raise CliError(f"--joint {joint}: {device} has joints 0 to {top - 1}")
         if rows == 0:  # (raised inside: the output is left as it was)
             why = load_samples(rec, device).why
             if why.count >= why.total:  # the reason is that no sample could be read
