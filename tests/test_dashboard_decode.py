@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from vdamp_dash import wire
@@ -82,8 +82,12 @@ def _payload(obj: dict) -> bytes:
     return json.dumps(obj, allow_nan=True).encode()
 
 
+_BASE = {"v": 1, "seq": 1, "stamp_ns": 1, "position": [0.0], "velocity": [1.0], "torque": [2.0]}
+
+
 @settings(max_examples=500, deadline=None)
 @given(objs=st.lists(sample_objects(), min_size=1, max_size=4))
+@example(objs=[{**_BASE, "boot": 10**30}, {**_BASE, "boot": -(2**63)}])  # 64-bit boot ids only
 def test_sample_batches_decode_exactly_as_the_wire_module(objs):
     payloads = [_payload(o) for o in objs]
     expected, errors = [], []

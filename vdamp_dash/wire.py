@@ -247,6 +247,14 @@ def _typename(x: object) -> str:
     return type(x).__name__
 
 
+def valid_boot(x: object) -> bool:
+    """Whether ``x`` is a valid ``boot`` field: a string of at most 64 characters, or a
+    64-bit integer."""
+    if type(x) is int:
+        return -INT64_MAX - 1 <= x <= INT64_MAX
+    return isinstance(x, str) and len(x) <= 64
+
+
 def _show(x: object) -> str:
     """A value as a message shows it: JSON's spelling of true, false and null (it came from
     JSON), Python's repr of the rest, at most 40 characters."""
@@ -632,10 +640,7 @@ class Sample:
         put(self, "extra", _extra(_SAMPLE_FIELDS, self.extra))
         if "boot" in self.extra:
             boot = self.extra["boot"]
-            if not (
-                (type(boot) is int and -INT64_MAX - 1 <= boot <= INT64_MAX)
-                or (isinstance(boot, str) and len(boot) <= 64)
-            ):
+            if not valid_boot(boot):
                 _fail(
                     "boot",
                     "must be a string of at most 64 characters or a 64-bit integer, got "

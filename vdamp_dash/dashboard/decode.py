@@ -151,7 +151,7 @@ def _plain_sample(obj: Any) -> tuple[tuple[str, ...], list[list[Any]]] | None:
         elif k == "saturated":
             if type(val) is not list or len(val) != joints or set(map(type, val)) != {bool}:
                 return None
-        elif k == "boot" and not (type(val) is int or (type(val) is str and len(val) <= 64)):
+        elif k == "boot" and not wire.valid_boot(val):
             return None
         elif k not in _S_HEAD and not _extra_ok(k, val):
             return None
