@@ -70,6 +70,21 @@ def recordings_folder(folder: str | os.PathLike[str] | None = None) -> str:
     return os.environ.get(FOLDER_ENV) or DEFAULT_FOLDER
 
 
+def check_folder(folder: str | None, flag: str) -> None:
+    """CliError if the recordings folder (``folder`` given by ``flag``, else
+    ``$VDAMP_RECORDINGS``, else the default) is a file; a folder not made yet is fine."""
+    path = recordings_folder(folder)
+    if os.path.exists(path) and not os.path.isdir(path):
+        where = (
+            flag
+            if folder is not None
+            else f"${FOLDER_ENV}"
+            if os.environ.get(FOLDER_ENV)
+            else "the default folder"
+        )
+        raise CliError(f"{where} {path}: is a file, not a folder of recordings")
+
+
 def file_name(start_ns: int, devices: Sequence[str] = ()) -> str:
     """``20261214T031500Z_rig1.mcap``: the UTC start time and the devices (``all`` if none)."""
     stamp = dt.datetime.fromtimestamp(start_ns / 1e9, tz=dt.UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -652,16 +667,7 @@ def run(args: argparse.Namespace) -> int:
     if args.output and os.path.exists(args.output):
         raise CliError(f"{args.output}: already exists; choose another file")
     if not args.output:
-        folder = recordings_folder(args.folder)
-        if os.path.exists(folder) and not os.path.isdir(folder):
-            flag = (
-                "--folder"
-                if args.folder is not None
-                else f"${FOLDER_ENV}"
-                if os.environ.get(FOLDER_ENV)
-                else "the default folder"
-            )
-            raise CliError(f"{flag} {folder}: is a file, not a folder of recordings")
+        check_folder(args.folder, "--folder")
 
     from vdamp_dash.zenoh_conf import open_session
 

@@ -997,18 +997,9 @@ def recordings_note(args: argparse.Namespace) -> str:
 
 
 def check_web_arguments(args: argparse.Namespace) -> None:
-    from vdamp_dash.recorder import FOLDER_ENV, recordings_folder
+    from vdamp_dash.recorder import check_folder
 
-    folder = recordings_folder(args.recordings)
-    if os.path.exists(folder) and not os.path.isdir(folder):
-        flag = (
-            "--recordings"
-            if args.recordings is not None
-            else f"${FOLDER_ENV}"
-            if os.environ.get(FOLDER_ENV)
-            else "the default folder"
-        )
-        raise CliError(f"{flag} {folder}: is a file, not a folder of recordings")
+    check_folder(args.recordings, "--recordings")
     if not 0 <= args.port <= 65535:
         raise CliError(f"--port {args.port}: must be in 0..65535")
     if not (math.isfinite(args.refresh) and 1.0 <= args.refresh <= 60.0):
