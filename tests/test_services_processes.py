@@ -11,6 +11,7 @@ import signal
 
 import numpy as np
 import pytest
+import zenoh
 
 from tests.test_services_util import Vdamp, Watch, hub, status_of, wait_subscribed
 from vdamp_dash import wire
@@ -81,13 +82,16 @@ def test_malformed_payloads_are_counted_and_the_next_good_sample_is_estimated(ne
     estimates = Watch(h, "vdamp/bad1/estimate")
     statuses = Watch(h, "vdamp/bad1/status")
     key = wire.sample_key("bad1")
+    # BLOCK, as the publishers put: with Zenoh's default (DROP) a 1.2 MB payload can fill the
+    # queue and the messages after it be dropped before they reach the estimator (seen in CI)
+    pub = h.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
     for seq in (0, 1, 2):
-        h.put(key, _sample(seq))
+        pub.put(_sample(seq))
     for payload in MALFORMED:
-        h.put(key, payload)
-    h.put(key, _sample(2))  # duplicate
-    h.put(key, _sample(1))  # late
-    h.put(key, _sample(10))  # 3..9 missing
+        pub.put(payload)
+    pub.put(_sample(2))  # duplicate
+    pub.put(_sample(1))  # late
+    pub.put(_sample(10))  # 3..9 missing
     e = estimates.wait_for(lambda m: m.seq == 10, what="the estimate of the next good sample")
     assert np.all(np.isfinite(e.damping)) and e.updated.all()
     st = statuses.wait_for(status_of("estimator", published=4), what="a status with the counts")
