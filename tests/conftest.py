@@ -35,6 +35,23 @@ CHROMIUM_ARGS = [
 DEMO_START_S = 90.0
 
 
+@pytest.fixture(autouse=True)
+def _restore_vdamp_logging() -> Iterator[None]:
+    """Undo what a command run in-process (``cli.main([...])``) did to the ``vdamp`` logger.
+
+    ``service.setup_logging`` gives that logger a stderr handler and stops it propagating, as a
+    command should; left in place, a later test's ``caplog`` (on the root logger) sees nothing
+    from ``vdamp.*`` and the handler writes to a capture stream pytest has closed.
+    """
+    import logging
+
+    logger = logging.getLogger("vdamp")
+    saved = (list(logger.handlers), logger.propagate, logger.level)
+    yield
+    logger.handlers[:] = saved[0]
+    logger.propagate, logger.level = saved[1], saved[2]
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port free right now on ``host``."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
