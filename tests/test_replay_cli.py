@@ -12,7 +12,7 @@ import types
 import pytest
 
 from tests.test_record_fixtures import session_messages, write_session
-from vdamp_dash import cli
+from vdamp_dash import cli, replay
 
 NO_NET = ["--speed", "0", "--no-multicast", "--no-progress", "--listen", "tcp/127.0.0.1:0"]
 
@@ -137,3 +137,16 @@ def test_ctrl_c_while_the_command_loads_stops_without_a_traceback(rec, monkeypat
     monkeypatch.setattr(cli.importlib, "import_module", interrupted)
     assert cli.main(["replay", rec, *NO_NET]) == 130
     assert capsys.readouterr().err == ""
+
+
+def test_a_replay_from_a_start_reckons_its_time_remaining_from_what_it_played(capsys):
+    # --start 30 --end 40: 5 s after the start the replay is at 35 s, so 5 s remain; counted from
+    # 0 s, as the bar did, the first 30 s looked played in no time and it said 1 s remained
+    bar = replay.progress_bar(30.0, 40.0, loop=False)
+    bar.start_t = bar._time() - 5.0
+    bar.n = 35.0
+    assert "35.0/40.0 s [00:05<00:05]" in str(bar), str(bar)
+    bar.close()
+    loop = replay.progress_bar(30.0, 40.0, loop=True)
+    assert "30.0/40.0 s, pass 1 [00:00]" in str(loop), str(loop)
+    loop.close()

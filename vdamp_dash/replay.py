@@ -885,6 +885,24 @@ LINGER_S = 1.0
 MAX_TIME_S = 1e9
 
 
+def progress_bar(start: float, end: float, loop: bool, disable: bool = False) -> Any:
+    """The replay's progress bar: session time from ``start`` to ``end`` (s), its time remaining
+    reckoned from what this replay has played (tqdm's ``initial``: a replay from 30 s does not
+    count the first 30 s as played in no time); a loop has no end, so its bar counts passes."""
+    from tqdm import tqdm
+
+    timing = "{postfix} [{elapsed}]" if loop else " [{elapsed}<{remaining}]"
+    return tqdm(
+        total=round(end, 1),
+        initial=round(start, 1),
+        unit="s",
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s" + timing,  # postfix: ", pass 1"
+        postfix="pass 1" if loop else None,
+        disable=disable,
+        file=sys.stderr,
+    )
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from vdamp_dash.estimator_flags import add_estimator_arguments
     from vdamp_dash.zenoh_conf import add_zenoh_arguments
@@ -960,7 +978,6 @@ def parse_remap(items: Iterable[str]) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
 
     from vdamp_dash.estimator_flags import explicit_changes, params_from_args
     from vdamp_dash.zenoh_conf import open_session
@@ -1052,18 +1069,10 @@ def run(args: argparse.Namespace) -> int:
             if args.start is not None or args.end is not None:
                 ctl.set_range(args.start, args.end)
             end = min(args.end, ctl.duration_s) if args.end is not None else ctl.duration_s
+            start = min(args.start or 0.0, end)
             began = time.monotonic()
             ctl.play()
-            # a loop has no end to estimate: its bar counts the passes instead
-            timing = "{postfix} [{elapsed}]" if args.loop else " [{elapsed}<{remaining}]"
-            with tqdm(
-                total=round(end, 1),
-                unit="s",
-                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s" + timing,  # postfix: ", pass 1"
-                postfix="pass 1" if args.loop else None,
-                disable=args.no_progress,
-                file=sys.stderr,
-            ) as bar:
+            with progress_bar(start, end, args.loop, args.no_progress) as bar:
                 while not stop.is_set():
                     done = ctl.wait(0.2)
                     pos = min(ctl.position_s, end)
