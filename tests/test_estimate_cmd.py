@@ -63,8 +63,19 @@ def test_estimate_writes_estimator_output_with_columns_carried_through(tmp_path)
     ]
     assert len(rows) == len(v) and rows[10][4] == "ok"
     expected = DampingEstimator(EstimatorParams()).run(v, tau)
-    got = np.array([float(r[5]) for r in rows])
-    np.testing.assert_allclose(got, expected.damping, rtol=1e-9)
+    # every number exactly as computed (they were written to 10 significant digits)
+    got = np.array([[float(x) for x in r[5:12]] for r in rows])
+    want = np.column_stack(
+        [
+            expected.damping,
+            expected.torque_est,
+            expected.forgetting,
+            expected.weights,
+            expected.damping_std,
+            expected.error,
+        ]
+    )
+    np.testing.assert_array_equal(got, want)
 
 
 def test_every_param_is_a_flag(tmp_path):
@@ -337,6 +348,32 @@ def test_estimate_of_a_recording_says_what_it_started_from(tmp_path, capsys, sta
     assert said in err, err
     if isinstance(state, dict) and state.get("seq") == "x":
         assert "its seq 'x' is not a sample number; it has no weights" in err
+
+
+def test_estimate_of_a_recording_writes_the_re_estimates_exactly(tmp_path):
+    from vdamp_dash import mcap_io, wire
+    from vdamp_dash.mcap_estimate import reestimate
+
+    def rec_messages(p, topic):
+        with mcap_io.open_recording(p) as rec:
+            return [m for m in rec.messages([topic])]
+
+    path = tmp_path / "rec.mcap"
+    _recording(path, _KEEP)
+    assert estimate(path, tmp_path / "out.csv") == 0
+    header, rows = read_out(tmp_path / "out.csv")
+    with mcap_io.open_recording(path) as rec:
+        ((device, out),) = reestimate(rec)[0].items()
+    cols = [header.index(c) for c in ("velocity", "torque", "damping", "forgetting", "error")]
+    got = np.array([[float(r[c]) for c in cols] for r in rows])
+    assert got.shape[0] == out.seq.size > 100
+    np.testing.assert_array_equal(got[:, 2], out.damping[:, 0])
+    np.testing.assert_array_equal(got[:, 3], out.forgetting[:, 0])
+    np.testing.assert_array_equal(got[:, 4], out.error[:, 0])
+    # the samples' own numbers too, as recorded
+    samples = [wire.read_sample(m.data) for m in rec_messages(path, "vdamp/rig1/sample")]
+    np.testing.assert_array_equal(got[:, 0], [s.velocity[0] for s in samples])
+    np.testing.assert_array_equal(got[:, 1], [s.torque[0] for s in samples])
 
 
 def test_estimate_of_a_recording_keeps_a_symlink_writes_a_fifo_and_gives_the_usual_mode(

@@ -18,6 +18,13 @@ import numpy as np
 REQUIRED = ("t", "velocity", "torque")
 
 
+def number(x: float) -> str:
+    """A number for a CSV cell: the shortest text that reads back as the same float
+    (``repr``), so nothing the estimator computed is rounded away (a forgetting factor of
+    0.99999999997 is not written as 1)."""
+    return repr(float(x))
+
+
 class CsvError(ValueError):
     """A malformed CSV file: the message names the file, line and column."""
 

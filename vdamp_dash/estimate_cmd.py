@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 from tqdm import tqdm
 
 from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
-from vdamp_dash.csvlog import CsvError, count_lines, read_blocks, read_header
+from vdamp_dash.csvlog import CsvError, count_lines, number, read_blocks, read_header
 from vdamp_dash.errors import NOT_A_FILE, CliError, special_file
 from vdamp_dash.estimator_flags import add_estimator_arguments, params_from_args
 from vdamp_dash.output_file import replacing
@@ -63,10 +63,6 @@ def estimate_columns(order: int) -> list[str]:
     ]
 
 
-def _fmt(x: float) -> str:
-    return f"{x:.10g}"
-
-
 def estimate_csv(
     path: str, output: str, params: EstimatorParams, progress: bool = True
 ) -> dict[str, float]:
@@ -100,12 +96,12 @@ def estimate_csv(
             for k, row in enumerate(block.rows):
                 row.extend(
                     (
-                        _fmt(out.damping[k]),
-                        _fmt(out.torque_est[k]),
-                        _fmt(out.forgetting[k]),
-                        *map(_fmt, out.weights[k]),
-                        _fmt(out.damping_std[k]),
-                        _fmt(out.error[k]),
+                        number(out.damping[k]),
+                        number(out.torque_est[k]),
+                        number(out.forgetting[k]),
+                        *map(number, out.weights[k]),
+                        number(out.damping_std[k]),
+                        number(out.error[k]),
                         "1" if out.updated[k] else "0",
                     )
                 )

@@ -52,6 +52,7 @@ import numpy.typing as npt
 from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
 from estimator import Estimate as BlockEstimate
 from vdamp_dash import mcap_io, wire
+from vdamp_dash.csvlog import number
 from vdamp_dash.errors import CliError, recording_error
 from vdamp_dash.estimator_flags import explicit_changes, params_from_args
 from vdamp_dash.service import Seq, SeqTracker
@@ -1226,10 +1227,6 @@ def pick_device(rec: mcap_io.Recording, device: str | None) -> str:
     return with_samples[0]
 
 
-def _fmt(x: float) -> str:
-    return f"{x:.10g}"
-
-
 def run(args: argparse.Namespace, params: EstimatorParams) -> int:
     """``vdamp estimate REC.mcap -o OUT.csv``: re-estimate a recording into a CSV file.
 
@@ -1338,22 +1335,22 @@ def _write_csv(
                     continue
                 o = b.out
                 for k, s in enumerate(b.samples):
-                    row = [_fmt((b.log_time[k] - rec.start_ns) / 1e9), s.seq, s.stamp_ns]
+                    row = [number((b.log_time[k] - rec.start_ns) / 1e9), s.seq, s.stamp_ns]
                     for j in js:
-                        row += [_fmt(s.position[j]), _fmt(s.velocity[j]), _fmt(s.torque[j])]
+                        row += [number(s.position[j]), number(s.velocity[j]), number(s.torque[j])]
                         for c in opt:
                             v = getattr(s, c)
-                            row.append("" if v is None else _fmt(v[j]))
+                            row.append("" if v is None else number(v[j]))
                         row += [
-                            _fmt(o.damping[k, j]),
-                            _fmt(o.torque_est[k, j]),
-                            _fmt(o.forgetting[k, j]),
+                            number(o.damping[k, j]),
+                            number(o.torque_est[k, j]),
+                            number(o.forgetting[k, j]),
                         ]
-                        row += [_fmt(x) for x in o.weights[k, j]]
+                        row += [number(x) for x in o.weights[k, j]]
                         row += ["" for _ in range(n - o.weights.shape[-1])]
                         row += [
-                            _fmt(o.damping_std[k, j]),
-                            _fmt(o.error[k, j]),
+                            number(o.damping_std[k, j]),
+                            number(o.error[k, j]),
                             "1" if o.updated[k, j] else "0",
                         ]
                     writer.writerow(row)
