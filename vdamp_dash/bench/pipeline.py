@@ -38,7 +38,8 @@ import numpy as np
 import zenoh
 
 from vdamp_dash import wire
-from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
+from vdamp_dash.errors import CliError
+from vdamp_dash.zenoh_conf import free_tcp_endpoint, make_config
 
 _TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
@@ -66,6 +67,12 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
         "estimator (default 60; 0: none)",
     )
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    parser.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="a zenoh configuration file for every process of the bench (the services, the "
+        "router and watcher), e.g. to measure zenoh's low-latency transport",
+    )
 
 
 @dataclass
@@ -150,12 +157,15 @@ def run_case(
     warmup: float,
     truth: bool = True,
     case: str = "estimator",
+    zenoh_config: str | None = None,
 ) -> CaseResult:
     """One case: ``vdamp sim`` and ``vdamp estimator`` (or, for ``case="relay"``, the bare
     relay of :mod:`vdamp_dash.bench.relay`) watched from this process."""
     device = f"bench{joints}"
     endpoint = free_tcp_endpoint()
     net = ["--connect", endpoint, "--no-multicast", "--log-level", "warning"]
+    if zenoh_config is not None:
+        net += ["--zenoh-config", zenoh_config]
     samples, estimates = _Arrivals(), _Arrivals()
     statuses: dict[str, dict[str, Any]] = {}
 
@@ -166,7 +176,10 @@ def run_case(
             return
         statuses[st.service] = st.to_dict()
 
-    with zenoh.open(test_config(listen=endpoint, mode="router")) as hub:
+    hub_conf = make_config(
+        mode="router", listen=[endpoint], config_file=zenoh_config, multicast=False
+    )
+    with zenoh.open(hub_conf) as hub:
         subs = [
             hub.declare_subscriber(
                 wire.sample_key(device), zenoh.handlers.Callback(samples, indirect=False)
@@ -372,15 +385,25 @@ def run_pipeline(args: argparse.Namespace) -> int:
     if args.baseline < 0:
         print("vdamp: error: --baseline must be >= 0", file=sys.stderr)
         return 2
+    conf = args.zenoh_config
+    if conf is not None:
+        try:
+            make_config(config_file=conf)
+        except CliError as exc:
+            print(f"vdamp: error: {exc}", file=sys.stderr)
+            return 2
+        conf = os.path.abspath(conf)
     jitter = sleep_jitter(1.0 / args.rate)
     results = []
     for j in joints:
         print(f"  J={j} ...", file=sys.stderr, flush=True)
-        results.append(run_case(j, args.duration, args.rate, args.warmup, not args.no_truth))
+        results.append(
+            run_case(j, args.duration, args.rate, args.warmup, not args.no_truth, "estimator", conf)
+        )
         if args.baseline > 0:
             print(f"  J={j}, baseline relay ...", file=sys.stderr, flush=True)
             results.append(
-                run_case(j, args.baseline, args.rate, args.warmup, not args.no_truth, "relay")
+                run_case(j, args.baseline, args.rate, args.warmup, not args.no_truth, "relay", conf)
             )
     print(format_table(results))
     print(

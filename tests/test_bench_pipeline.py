@@ -1,0 +1,28 @@
+"""`vdamp bench pipeline` runs its processes with the config it is given (a short real run)."""
+
+from __future__ import annotations
+
+import json
+
+from vdamp_dash.cli import main
+
+
+def test_a_missing_zenoh_config_is_named(tmp_path, capsys):
+    missing = tmp_path / "nope.json5"
+    assert main(["bench", "pipeline", "--zenoh-config", str(missing), "--duration", "1"]) == 2
+    assert f"--zenoh-config {missing}: no such file" in capsys.readouterr().err
+
+
+def test_the_pipeline_runs_on_zenohs_low_latency_transport(tmp_path):
+    # with a namespace too: had the config reached the services but not the bench's watcher
+    # (or the other way round), their keys would differ and no sample or estimate arrive
+    conf = tmp_path / "lowlatency.json5"
+    conf.write_text(
+        '{namespace: "bench-ns", transport: {unicast: {lowlatency: true, qos: {enabled: false}}}}'
+    )
+    out = tmp_path / "r.json"
+    argv = ["bench", "pipeline", "--joints", "1", "--duration", "2", "--warmup", "1"]
+    main([*argv, "--baseline", "0", "--zenoh-config", str(conf), "--json", str(out)])
+    (case,) = json.loads(out.read_text())["cases"]
+    assert case["case"] == "estimator" and case["joints"] == 1
+    assert case["samples"] > 500 and case["estimates"] > 500, case
