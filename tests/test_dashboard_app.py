@@ -245,6 +245,42 @@ def test_a_refused_change_goes_back_to_what_the_device_reported(setup):
     assert (sine["mean"].value, sine["amplitude"].value) == (6.0, 5.0)
 
 
+def test_the_reference_controls_show_the_selected_joints_reference(setup):
+    """With joints that follow different references, the simulator reports ``reference: null``
+    and one profile per joint in ``references``: the controls show the selected joint's."""
+    dash, _, pub = setup
+    pub.thread.start()
+    wait_until(lambda: "arm" in dash.gui.device.options, 20, what="the two-joint device")
+    g = dash.gui
+    g.device.value = "arm"
+    wait_until(lambda: g.joint.options == ("0", "1"), 10, what="arm's two joints")
+    sine = {"profile": "sine", "mean": 6.0, "amplitude": 2.5, "frequency": 0.2}
+    report(pub, "arm", reference=None, references=[{"profile": "constant", "value": 5.5}, sine])
+    constant = g.profile_params["constant"]["value"]
+    wait_until(
+        lambda: g.profile.value == "constant" and constant.value == 5.5,
+        10,
+        what="joint 0's reference on the controls",
+    )
+    g.joint.value = "1"
+    shown = g.profile_params["sine"]
+    wait_until(
+        lambda: (
+            g.profile.value == "sine"
+            and (shown["mean"].value, shown["amplitude"].value, shown["frequency"].value)
+            == (6.0, 2.5, 0.2)
+        ),
+        10,
+        what="joint 1's reference on the controls",
+    )
+    g.joint.value = "0"
+    wait_until(lambda: g.profile.value == "constant", 10, what="joint 0's reference again")
+    assert constant.value == 5.5
+    # a status without references (another simulator): the common reference is shown
+    report(pub, "arm", reference={"profile": "constant", "value": 1.5})
+    wait_until(lambda: constant.value == 1.5, 10, what="the common reference")
+
+
 def test_a_report_does_not_undo_a_change_in_flight(setup):
     """Also a report that is news (after the hold) leaves a control alone whose new value a
     tab has set and whose callback has not sent yet."""

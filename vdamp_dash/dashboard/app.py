@@ -747,11 +747,12 @@ class Dashboard:
 
     def _sync_controls(self, statuses: dict, now: float) -> None:
         """Show on the controls what the services say they use (unless a user just changed it)."""
-        device = self.selection().device
+        sel = self.selection()
+        device = sel.device
         sim_status = statuses.get("sim")
         if sim_status is not None:
             extra = sim_status.status.extra
-            ref = extra.get("reference")
+            ref = reported_reference(extra, sel.joint)
             if isinstance(ref, dict) and self._status_news("reference", device, ref, now):
                 self._set_reference_controls(ref)
             exc = extra.get("excitation")
@@ -845,6 +846,17 @@ class Dashboard:
                     exp = math.log10(value)
                     show(handle, _clip_to(handle, exp), abs(handle.value - exp) > 1e-6)
             self._update_estimator_note()
+
+
+def reported_reference(extra: Any, joint: int) -> dict | None:
+    """The reference of ``joint`` in a simulator's status ``extra``: ``references[joint]`` (one
+    profile per joint), else ``reference`` (the profile every joint follows; ``null`` when
+    they differ). None when the status says neither."""
+    refs = extra.get("references")
+    if isinstance(refs, list) and 0 <= joint < len(refs) and isinstance(refs[joint], dict):
+        return refs[joint]
+    ref = extra.get("reference")
+    return ref if isinstance(ref, dict) else None
 
 
 def _recorder_available() -> bool:
