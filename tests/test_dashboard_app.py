@@ -354,6 +354,49 @@ def test_replay_seek_and_settings(tmp_path):
             dash.close()
 
 
+def test_back_to_live_shows_the_live_device_joint_and_estimator_again(setup, tmp_path):
+    """A replay with re-estimation: the Estimator controls steer the re-estimation. Back to
+    live, they show the live estimator's parameters again, and the device and joint selected
+    before the replay are selected again (not the first device in the list)."""
+    dash, got, pub = setup
+    write_session(tmp_path / "a.mcap", session_messages(duration=3.0, record_from=0.5))
+    rec, g = dash.recording, dash.gui
+    rec.folder = str(tmp_path)
+    rec.refresh(force=True)
+    pub.thread.start()
+    wait_until(lambda: set(g.device.options) == {"arm", "rig"}, 20, what="two devices")
+    live = EstimatorParams(order=4, variant="paper", lambda_min=0.97).to_dict()
+    status = wire.Status("estimator", "rig", time.time_ns(), 1, 200.0, {}, 1.0, params=live)
+    pub.session.put(wire.status_key("rig"), status.to_json())
+
+    def back_to_live() -> None:
+        for callback in rec.live._impl.update_cb:
+            callback(from_tab(rec.live))
+
+    g.device.value = "rig"  # not the first in the list
+    wait_until(lambda: g.estimator["order"].value == 4, 10, what="the live estimator's order")
+    rec.reestimate.value = True
+    assert rec.start_replay()
+    wait_until(lambda: dash.selection().device == "rig1", 10, what="the replay's device")
+    order = g.estimator["order"]
+    order._impl.value = 6  # a tab moves the order: it goes to the re-estimation
+    assert dash.send_config(from_tab(order), "order")
+    assert rec.controller.reestimate.order == 6
+    back_to_live()
+    assert dash.selection().device == "rig" and g.device.value == "rig"
+    assert (order.value, g.variant.value, g.estimator["lambda_min"].value) == (4, "paper", 0.97)
+    assert wire.config_key("rig") not in got  # the live estimator was never sent the 6
+    # the joint too: arm's joint 1, through a replay of a one-joint device
+    g.device.value = "arm"
+    wait_until(lambda: g.joint.options == ("0", "1"), 10, what="arm's two joints")
+    g.joint.value = "1"
+    assert rec.start_replay()
+    wait_until(lambda: g.joint.options == ("0",), 10, what="the replay's one joint")
+    back_to_live()
+    assert (g.device.value, g.joint.value) == ("arm", "1")
+    assert (dash.selection().device, dash.selection().joint) == ("arm", 1)
+
+
 class NotedTab(Tab):
     """A tab that keeps its notifications' title, body and color."""
 

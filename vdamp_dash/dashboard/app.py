@@ -166,6 +166,9 @@ class Dashboard:
         self._sel = Selection(window_s=clamp_window(window_s))
         self.gui.window.value = self._sel.window_s
         self._sel_lock = threading.RLock()
+        #: the live (device, joint) and Estimator controls' values when a replay was shown
+        self._live_view: tuple[str | None, int] = (None, 0)
+        self._live_config: list[tuple[viser.GuiInputHandle, Any]] = []
         self._touched: dict[str, float] = {}  # kind -> when a user last sent a change of it
         self._shown: dict[str, tuple[str | None, Any]] = {}  # kind -> (device, report) shown
         # id(control) -> the value it last showed from a service or sent: where a refused change
@@ -239,14 +242,40 @@ class Dashboard:
             self._replay_feed.model = model
 
     def set_source(self, source: str) -> None:
-        """Show the live devices (``"live"``) or the replay (``"replay"``)."""
+        """Show the live devices (``"live"``) or the replay (``"replay"``).
+
+        Back to live, the device and joint selected before the replay are selected again (if
+        the device is still listed), and the Estimator controls, which may have steered a
+        re-estimation of the replay, show the live estimator's parameters again: its status's,
+        or, until one comes, the values they had before the replay.
+        """
+        g = self.gui
         with self._sel_lock:
             if self._sel.source == source:
                 return
+            if source == "replay":
+                self._live_view = (self._sel.device, self._sel.joint)
+                self._live_config = [(h, h.value) for h in self._config_controls()]
             self._sel.source = source
-            self._sel.device = None
+            device, joint = self._live_view if source == "live" else (None, 0)
+            if device not in self.model.device_names():
+                device = None
+            self._sel.device = device
         self._force_refresh = True
+        if source == "live":
+            with self.server.atomic():
+                for handle, value in self._live_config:
+                    handle.value = value  # (from the program: nothing is sent)
+            self._settle(*self._config_controls())
+            self._update_estimator_note()
+            self._shown.pop("config", None)  # the live estimator's next status is shown
         self._sync_devices()
+        if device is not None:
+            if g.device.value != device:
+                g.device.value = device  # fires the callback, which lists its joints
+            if str(joint) in g.joint.options and g.joint.value != str(joint):
+                g.joint.value = str(joint)
+            self._sync_controls(self.live_model.status_of(device), time.monotonic())
 
     def __enter__(self) -> Dashboard:
         return self.start()
@@ -431,6 +460,10 @@ class Dashboard:
             *g.estimator.values(),
             *g.estimator_log.values(),
         ]
+
+    def _config_controls(self) -> tuple[viser.GuiInputHandle, ...]:
+        g = self.gui
+        return (g.variant, *g.estimator.values(), *g.estimator_log.values())
 
     def _excitation_controls(self) -> tuple[viser.GuiInputHandle, ...]:
         g = self.gui
