@@ -6,12 +6,14 @@ from the program (as a tab would) and what reaches the wire is checked by a subs
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import os
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -21,7 +23,7 @@ from viser import UploadedFile
 from estimator import EstimatorParams
 from tests.conftest import free_port, wait_until
 from tests.test_record_fixtures import session_messages, write_session
-from vdamp_dash import wire
+from vdamp_dash import replay, wire
 from vdamp_dash.dashboard.app import TOUCH_HOLD_S, Dashboard, check_port_free
 from vdamp_dash.errors import CliError
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
@@ -449,6 +451,98 @@ def test_an_upload_cut_short_is_saved_with_a_warning_of_what_was_lost(tmp_path):
             rec.folder = str(folder_file)  # the recordings folder cannot be written: said
             title, body, color = upload("more.mcap", data)
             assert (title, color) == ("Upload failed", "red") and str(folder_file) in body
+        finally:
+            dash.close()
+
+
+def test_the_upload_limit_is_spelled_the_same_on_the_page_in_the_refusal_and_the_docs(tmp_path):
+    limit = replay.binary_size(replay.MAX_UPLOAD_BYTES)
+    assert limit == "256 MiB"
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    assert f"at most {limit}" in (docs / "dashboard.md").read_text()
+    assert f"`MAX_UPLOAD_BYTES`, {limit}" in (docs / "recording.md").read_text()
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(tmp_path))  # not started: driven here
+        try:
+            rec = dash.recording
+            assert rec.upload.hint == f"at most {limit}"
+            big = UploadedFile("big.mcap", bytes(replay.MAX_UPLOAD_BYTES + 1))
+            rec.upload._impl.value = big  # what viser stores once a tab has sent it all
+            tab = NotedTab()
+            for callback in rec.upload._impl.update_cb:
+                callback(from_tab(rec.upload, tab))
+            del big
+            [(title, body, color)] = tab.shown
+            assert (title, color) == ("Upload refused", "red")
+            assert body == (
+                f"big.mcap: 256.0 MiB ({replay.MAX_UPLOAD_BYTES + 1:,} bytes), "
+                f"more than the limit of {limit}"
+            )
+            assert rec.upload.value.content == b""  # the button holds no refused data
+        finally:
+            dash.close()
+
+
+def test_an_upload_is_not_kept_by_the_button_once_handled(tmp_path):
+    """viser keeps the last upload as the button's value: the dashboard takes it out."""
+    source = tmp_path / "source.mcap"
+    write_session(source, session_messages(duration=2.0, record_from=0.5))
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(tmp_path / "recordings"))
+        try:
+            rec = dash.recording
+            for name, content in (("good.mcap", source.read_bytes()), ("bad.mcap", b"hello")):
+                rec.upload._impl.value = UploadedFile(name, content)
+                tab = NotedTab()
+                for callback in rec.upload._impl.update_cb:
+                    callback(from_tab(rec.upload, tab))
+                assert len(tab.shown) == 1
+                assert rec.upload.value.content == b""
+            assert os.listdir(tmp_path / "recordings") == ["good.mcap"]
+        finally:
+            dash.close()
+
+
+def test_an_upload_over_the_limit_is_refused_when_announced_and_its_parts_dropped(tmp_path):
+    """The messages of viser's upload button, through the server's own dispatch: the size in
+    the first message is over the limit (or 0), so no part is kept and on_upload never runs;
+    an upload within the limit goes through as before."""
+    from viser._messages import FileTransferPart, FileTransferStartUpload
+
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(tmp_path))
+        try:
+            rec, server = dash.recording, dash.server
+            rec.max_upload_bytes = 1000
+            handled: list[str] = []
+            rec.upload.on_upload(lambda event: handled.append(event.target.value.name))
+            states = server.gui._current_file_upload_states
+            button = rec.upload._impl.uuid
+
+            def send(message) -> None:
+                asyncio.run_coroutine_threadsafe(
+                    server._websock_server._handle_incoming_message(7, message),
+                    server.gui._event_loop,
+                ).result(10)
+
+            send(FileTransferStartUpload(button, "t1", "big.mcap", "", 4, 4000))
+            for i in range(3):  # the tab sends its parts anyway: they are dropped as they come
+                send(FileTransferPart(button, "t1", i, b"x" * 1000))
+                assert states == {}
+            send(FileTransferPart(button, "t1", 3, b"x" * 1000))
+            send(FileTransferStartUpload(button, "t0", "empty.mcap", "", 0, 0))
+            time.sleep(0.5)  # (on_upload would run in viser's thread pool)
+            assert handled == []  # neither reached on_upload
+            assert states == {}
+            assert [name for name, _ in rec.upload_guard.refused] == ["big.mcap", "empty.mcap"]
+            assert "more than the limit of 1000 B" in rec.upload_guard.refused[0][1]
+            assert "the file is empty" in rec.upload_guard.refused[1][1]
+            send(FileTransferStartUpload(button, "t2", "small.mcap", "", 2, 800))
+            assert set(states) == {"t2"}  # within the limit: viser takes it
+            send(FileTransferPart(button, "t2", 0, b"y" * 400))
+            assert states["t2"]["transferred_bytes"] == 400
+            send(FileTransferPart(button, "t2", 1, b"y" * 400))
+            assert states == {} and rec.upload.value.name == "small.mcap"  # viser joined it
         finally:
             dash.close()
 

@@ -49,8 +49,8 @@ HELP = "replay an MCAP recording on Zenoh with its recorded timing (and re-estim
 REESTIMATE_SUFFIX = "reestimate"
 #: a checkpoint of the re-estimation every this many chunks (0.5 s each): seeks replay <= 10 s
 CHECKPOINT_EVERY = 20
-#: largest upload :func:`validate_upload` accepts by default (bytes)
-MAX_UPLOAD_BYTES = 1 << 30
+#: largest upload :func:`validate_upload` (and the dashboard's upload button) accepts (bytes)
+MAX_UPLOAD_BYTES = 256 << 20
 #: runs of characters an upload's name does not keep (\w is Unicode: letters, digits, "_")
 _SAFE_NAME = re.compile(r"[^\w.-]+")
 
@@ -224,6 +224,30 @@ def safe_name(name: str) -> str:
     return stem + ".mcap"
 
 
+def binary_size(n: int) -> str:
+    """A size in binary units, as the upload limit is spelled everywhere: ``256 MiB``, ``1 GiB``,
+    ``300.5 MiB``, ``2.0 KiB``, ``512 B`` (a whole number of the unit has no decimals)."""
+    for unit, shift in (("GiB", 30), ("MiB", 20), ("KiB", 10)):
+        if n >= 1 << shift:
+            whole = n % (1 << shift) == 0
+            return f"{n / (1 << shift):.{0 if whole else 1}f} {unit}"
+    return f"{n} B"
+
+
+def check_upload_size(name: str, size: int, max_bytes: int = MAX_UPLOAD_BYTES) -> None:
+    """Raise ValueError if an upload of ``size`` bytes is empty or over ``max_bytes``: the
+    check the dashboard makes as soon as a tab announces an upload, before its data arrive,
+    and :func:`validate_upload` again on the data."""
+    shown = safe_name(name)
+    if size <= 0:
+        raise ValueError(f"{shown}: the file is empty")
+    if size > max_bytes:
+        raise ValueError(
+            f"{shown}: {binary_size(size)} ({size:,} bytes), more than the limit of "
+            f"{binary_size(max_bytes)}"
+        )
+
+
 def validate_upload(
     name: str,
     data: bytes,
@@ -257,10 +281,7 @@ def validate_upload(
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ValueError(f"{shown}: the upload must be bytes, got {type(data).__name__}")
     data = bytes(data)
-    if not data:
-        raise ValueError(f"{shown}: the file is empty")
-    if len(data) > max_bytes:
-        raise ValueError(f"{shown}: {len(data):,} bytes, more than the limit of {max_bytes:,}")
+    check_upload_size(name, len(data), max_bytes)
     if not data.startswith(mcap_io.MAGIC):
         hint = ""
         if mcap_io.looks_like_csv(data[:64]):

@@ -4,8 +4,10 @@
   into the recordings folder; the page shows the file's name, duration and size while it runs.
 - The **session browser** lists that folder only (:func:`vdamp_dash.replay.list_recordings`);
   a name chosen in a browser is resolved with :func:`vdamp_dash.replay.resolve_recording`, which
-  reaches no other file. **Upload** takes an ``.mcap`` file of at most :data:`MAX_UPLOAD_BYTES`,
-  checked and saved by :func:`vdamp_dash.replay.validate_upload`.
+  reaches no other file. **Upload** takes an ``.mcap`` file of at most
+  :data:`vdamp_dash.replay.MAX_UPLOAD_BYTES` (256 MiB), refused as soon as a tab announces a
+  larger (or empty) one (:class:`vdamp_dash.dashboard.uploads.UploadGuard`), checked and saved
+  by :func:`vdamp_dash.replay.validate_upload`.
 - **Replay** plays the chosen recording with a :class:`vdamp_dash.replay.ReplayController` on a
   Zenoh session of its own, with no network (no listen, no connect, no scouting): the replayed
   messages reach the dashboard's replay view and nothing else, so they never mix with the live
@@ -30,16 +32,23 @@ import viser
 import zenoh
 
 from estimator import EstimatorParams
+from vdamp_dash.dashboard.uploads import UploadGuard, take_upload
 from vdamp_dash.recorder import Recorder, RecorderError, recordings_folder
-from vdamp_dash.replay import ReplayController, list_recordings, resolve_recording, validate_upload
+from vdamp_dash.replay import (
+    MAX_UPLOAD_BYTES,
+    ReplayController,
+    binary_size,
+    check_upload_size,
+    list_recordings,
+    resolve_recording,
+    validate_upload,
+)
 
 if TYPE_CHECKING:
     from vdamp_dash.dashboard.app import Dashboard
 
 log = logging.getLogger("vdamp.dash")
 
-#: the largest recording the page accepts as an upload (bytes)
-MAX_UPLOAD_BYTES = 256 << 20
 #: how often the session browser looks at the folder again (s)
 LIST_EVERY_S = 2.0
 SPEEDS = {"0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "5×": 5.0, "10×": 10.0, "max": 0.0}
@@ -97,7 +106,7 @@ class RecordingControls:
             self.session_info = gui.add_markdown("")
             self.upload = gui.add_upload_button(
                 "Upload .mcap", icon=viser.Icon.UPLOAD, mime_type=".mcap",
-                hint=f"at most {human_bytes(MAX_UPLOAD_BYTES)}",
+                hint=f"at most {binary_size(MAX_UPLOAD_BYTES)}",
             )  # fmt: skip
             self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
             self.pause = gui.add_button("Pause replay", icon=viser.Icon.PLAYER_PAUSE)
@@ -110,6 +119,14 @@ class RecordingControls:
                 "Estimator controls' parameters",
             )  # fmt: skip
             self.live = gui.add_button("Back to live", icon=viser.Icon.ANTENNA)
+        #: the largest upload accepted (bytes)
+        self.max_upload_bytes = MAX_UPLOAD_BYTES
+        # refused as soon as a tab announces it, before its data come
+        self.upload_guard = UploadGuard(
+            dash.server,
+            self.upload,
+            lambda name, size: check_upload_size(name, size, self.max_upload_bytes),
+        )
         self._connect()
         self.refresh(force=True)
 
@@ -129,34 +146,11 @@ class RecordingControls:
 
         @self.upload.on_upload
         def _(event: viser.GuiEvent) -> None:
-            up = self.upload.value
+            up = take_upload(self.upload)  # (the button keeps no upload, refused or not)
             try:
-                path, problem = validate_upload(up.name, up.content, MAX_UPLOAD_BYTES, self.folder)
-            except ValueError as exc:
-                self.dash._notify(event, "Upload refused", str(exc))
-                return
-            except OSError as exc:  # the folder cannot be written (missing, read-only, full)
-                log.warning("upload %r not saved: %s", up.name, exc)
-                self.dash._notify(
-                    event, "Upload failed", f"could not save it in {self.folder}: {exc}"
-                )
-                return
-            name = os.path.basename(path)
-            self.refresh(force=True)
-            if name in self.sessions.options:
-                self.sessions.value = name
-            if problem is not None:  # saved, but only part of it can be read
-                log.warning("upload %s is damaged: %s", name, problem)
-                if event.client is not None:
-                    event.client.add_notification(
-                        "Recording uploaded, damaged", f"{name} is in {self.folder}: {problem}",
-                        color="orange", auto_close_seconds=15.0,
-                    )  # fmt: skip
-            elif event.client is not None:
-                event.client.add_notification(
-                    "Recording uploaded", f"{name} is in {self.folder}", color="green",
-                    auto_close_seconds=5.0,
-                )  # fmt: skip
+                self._save_upload(event, up.name, up.content)
+            finally:
+                self.upload_guard.done(event, up.name)  # our notification replaces the tab's
 
         @self.sessions.on_update
         def _(event: viser.GuiEvent) -> None:
@@ -191,6 +185,34 @@ class RecordingControls:
             if self.controller is not None:
                 self.controller.pause()
             self.dash.set_source("live")
+
+    def _save_upload(self, event: viser.GuiEvent, name: str, content: bytes) -> None:
+        """Check an uploaded file and save it in the folder; tell the tab how it went."""
+        try:
+            path, problem = validate_upload(name, content, self.max_upload_bytes, self.folder)
+        except ValueError as exc:
+            self.dash._notify(event, "Upload refused", str(exc))
+            return
+        except OSError as exc:  # the folder cannot be written (missing, read-only, full)
+            log.warning("upload %r not saved: %s", name, exc)
+            self.dash._notify(event, "Upload failed", f"could not save it in {self.folder}: {exc}")
+            return
+        name = os.path.basename(path)
+        self.refresh(force=True)
+        if name in self.sessions.options:
+            self.sessions.value = name
+        if problem is not None:  # saved, but only part of it can be read
+            log.warning("upload %s is damaged: %s", name, problem)
+            if event.client is not None:
+                event.client.add_notification(
+                    "Recording uploaded, damaged", f"{name} is in {self.folder}: {problem}",
+                    color="orange", auto_close_seconds=15.0,
+                )  # fmt: skip
+        elif event.client is not None:
+            event.client.add_notification(
+                "Recording uploaded", f"{name} is in {self.folder}", color="green",
+                auto_close_seconds=5.0,
+            )  # fmt: skip
 
     def _start_recording(self, event: viser.GuiEvent | None) -> None:
         rec = Recorder(self.dash.session, self.folder, on_error=self._on_record_error)
