@@ -149,9 +149,12 @@ def browser():
             b.close()
 
 
-def open_page(browser, url: str, width: int = 1280, height: int = 900):
-    """A new tab on ``url`` with every request off 127.0.0.1 refused (no network in tests)."""
+def open_page(browser, url: str, width: int = 1280, height: int = 900, on_websocket=None):
+    """A new tab on ``url`` with every request off 127.0.0.1 refused (no network in tests);
+    ``on_websocket(ws)`` is called with the page's websocket (Playwright's) as it opens."""
     page = browser.new_page(viewport={"width": width, "height": height})
+    if on_websocket is not None:
+        page.on("websocket", on_websocket)
     page.route(re.compile(r"^(?!https?://(127\.0\.0\.1|localhost)[:/]).*"), lambda r: r.abort())
     page.set_default_timeout(60_000)
     page.goto(url)

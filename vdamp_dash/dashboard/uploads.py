@@ -15,8 +15,10 @@ message: :class:`UploadGuard` takes viser's handler of that message, and an uplo
 or over the limit is not handed on. viser then keeps none of its parts (a part of a transfer it
 does not know is dropped as it arrives), and ``on_upload`` never runs. The tab is answered in
 one batch: the acknowledgement of the whole size (its upload ends, the button is enabled again),
-the removal of its "Uploading" notification (so its "File uploaded successfully." is never
-shown: the tab's later update of a removed notification does nothing) and the refusal.
+the removal of its "Uploading" notification (so its "File uploaded successfully." is not
+shown: the tab's later update of a removed notification does nothing) and the refusal. An empty
+file is the exception: the tab takes 0 of 0 bytes as done as soon as it starts, and says "File
+uploaded successfully." before it has sent anything; the refusal removes it.
 
 An upload that passes is handed to viser as before; :func:`take_upload` takes the file out of
 the button (viser would keep it referenced until the next upload) and, once the dashboard has
