@@ -388,15 +388,20 @@ def test_back_to_live_shows_the_live_device_joint_and_estimator_again(setup, tmp
     assert dash.selection().device == "rig" and g.device.value == "rig"
     assert (order.value, g.variant.value, g.estimator["lambda_min"].value) == (4, "paper", 0.97)
     assert wire.config_key("rig") not in got  # the live estimator was never sent the 6
-    # the joint too: arm's joint 1, through a replay of a one-joint device
+    # the joint too: arm's joint 1, through a replay of a one-joint device; arm has no
+    # estimator, so the controls go back to what they showed before the replay
     g.device.value = "arm"
     wait_until(lambda: g.joint.options == ("0", "1"), 10, what="arm's two joints")
     g.joint.value = "1"
     assert rec.start_replay()
     wait_until(lambda: g.joint.options == ("0",), 10, what="the replay's one joint")
+    order._impl.value = 7
+    assert dash.send_config(from_tab(order), "order")
     back_to_live()
     assert (g.device.value, g.joint.value) == ("arm", "1")
     assert (dash.selection().device, dash.selection().joint) == ("arm", 1)
+    assert order.value == 4
+    assert wire.config_key("arm") not in got
 
 
 class NotedTab(Tab):

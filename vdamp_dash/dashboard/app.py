@@ -169,6 +169,8 @@ class Dashboard:
         #: the live (device, joint) and Estimator controls' values when a replay was shown
         self._live_view: tuple[str | None, int] = (None, 0)
         self._live_config: list[tuple[viser.GuiInputHandle, Any]] = []
+        #: a re-estimation of the replay has been steered with the Estimator controls
+        self._reestimated = False
         self._touched: dict[str, float] = {}  # kind -> when a user last sent a change of it
         self._shown: dict[str, tuple[str | None, Any]] = {}  # kind -> (device, report) shown
         # id(control) -> the value it last showed from a service or sent: where a refused change
@@ -245,9 +247,9 @@ class Dashboard:
         """Show the live devices (``"live"``) or the replay (``"replay"``).
 
         Back to live, the device and joint selected before the replay are selected again (if
-        the device is still listed), and the Estimator controls, which may have steered a
-        re-estimation of the replay, show the live estimator's parameters again: its status's,
-        or, until one comes, the values they had before the replay.
+        the device is still listed), and the Estimator controls, if they steered a
+        re-estimation of the replay, show the live estimator's parameters again: those of its
+        status, or without one the values the controls had before the replay.
         """
         g = self.gui
         with self._sel_lock:
@@ -256,25 +258,32 @@ class Dashboard:
             if source == "replay":
                 self._live_view = (self._sel.device, self._sel.joint)
                 self._live_config = [(h, h.value) for h in self._config_controls()]
+                self._reestimated = False
             self._sel.source = source
             device, joint = self._live_view if source == "live" else (None, 0)
             if device not in self.model.device_names():
                 device = None
             self._sel.device = device
         self._force_refresh = True
-        if source == "live":
-            with self.server.atomic():
-                for handle, value in self._live_config:
-                    handle.value = value  # (from the program: nothing is sent)
-            self._settle(*self._config_controls())
-            self._update_estimator_note()
-            self._shown.pop("config", None)  # the live estimator's next status is shown
         self._sync_devices()
+        if source != "live":
+            return
         if device is not None:
             if g.device.value != device:
                 g.device.value = device  # fires the callback, which lists its joints
             if str(joint) in g.joint.options and g.joint.value != str(joint):
                 g.joint.value = str(joint)
+        if self._reestimated:
+            self._reestimated = False
+            est = self.live_model.status_of(device).get("estimator") if device else None
+            if est is None or est.status.params is None:  # nothing better to show
+                with self.server.atomic():
+                    for handle, value in self._live_config:
+                        handle.value = value  # (from the program: nothing is sent)
+            self._settle(*self._config_controls())  # (what the re-estimation took)
+            self._update_estimator_note()
+            self._shown.pop("config", None)  # the live estimator's status is news again
+        if device is not None:
             self._sync_controls(self.live_model.status_of(device), time.monotonic())
 
     def __enter__(self) -> Dashboard:
@@ -539,6 +548,7 @@ class Dashboard:
         rec = self.recording
         if self.selection().source == "replay" and rec is not None and rec.reestimating:
             rec.update_reestimation(event)  # the controls re-estimate the replay
+            self._reestimated = True
             self._update_estimator_note()
             return True
         ok = self._send(
