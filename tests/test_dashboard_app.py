@@ -6,12 +6,14 @@ from the program (as a tab would) and what reaches the wire is checked by a subs
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import os
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -21,7 +23,7 @@ from viser import UploadedFile
 from estimator import EstimatorParams
 from tests.conftest import free_port, wait_until
 from tests.test_record_fixtures import session_messages, write_session
-from vdamp_dash import wire
+from vdamp_dash import replay, wire
 from vdamp_dash.dashboard.app import TOUCH_HOLD_S, Dashboard, check_port_free
 from vdamp_dash.errors import CliError
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
@@ -245,6 +247,42 @@ def test_a_refused_change_goes_back_to_what_the_device_reported(setup):
     assert (sine["mean"].value, sine["amplitude"].value) == (6.0, 5.0)
 
 
+def test_the_reference_controls_show_the_selected_joints_reference(setup):
+    """With joints that follow different references, the simulator reports ``reference: null``
+    and one profile per joint in ``references``: the controls show the selected joint's."""
+    dash, _, pub = setup
+    pub.thread.start()
+    wait_until(lambda: "arm" in dash.gui.device.options, 20, what="the two-joint device")
+    g = dash.gui
+    g.device.value = "arm"
+    wait_until(lambda: g.joint.options == ("0", "1"), 10, what="arm's two joints")
+    sine = {"profile": "sine", "mean": 6.0, "amplitude": 2.5, "frequency": 0.2}
+    report(pub, "arm", reference=None, references=[{"profile": "constant", "value": 5.5}, sine])
+    constant = g.profile_params["constant"]["value"]
+    wait_until(
+        lambda: g.profile.value == "constant" and constant.value == 5.5,
+        10,
+        what="joint 0's reference on the controls",
+    )
+    g.joint.value = "1"
+    shown = g.profile_params["sine"]
+    wait_until(
+        lambda: (
+            g.profile.value == "sine"
+            and (shown["mean"].value, shown["amplitude"].value, shown["frequency"].value)
+            == (6.0, 2.5, 0.2)
+        ),
+        10,
+        what="joint 1's reference on the controls",
+    )
+    g.joint.value = "0"
+    wait_until(lambda: g.profile.value == "constant", 10, what="joint 0's reference again")
+    assert constant.value == 5.5
+    # a status without references (another simulator): the common reference is shown
+    report(pub, "arm", reference={"profile": "constant", "value": 1.5})
+    wait_until(lambda: constant.value == 1.5, 10, what="the common reference")
+
+
 def test_a_report_does_not_undo_a_change_in_flight(setup):
     """Also a report that is news (after the hold) leaves a control alone whose new value a
     tab has set and whose callback has not sent yet."""
@@ -318,6 +356,54 @@ def test_replay_seek_and_settings(tmp_path):
             dash.close()
 
 
+def test_back_to_live_shows_the_live_device_joint_and_estimator_again(setup, tmp_path):
+    """A replay with re-estimation: the Estimator controls steer the re-estimation. Back to
+    live, they show the live estimator's parameters again, and the device and joint selected
+    before the replay are selected again (not the first device in the list)."""
+    dash, got, pub = setup
+    write_session(tmp_path / "a.mcap", session_messages(duration=3.0, record_from=0.5))
+    rec, g = dash.recording, dash.gui
+    rec.folder = str(tmp_path)
+    rec.refresh(force=True)
+    pub.thread.start()
+    wait_until(lambda: set(g.device.options) == {"arm", "rig"}, 20, what="two devices")
+    live = EstimatorParams(order=4, variant="paper", lambda_min=0.97).to_dict()
+    status = wire.Status("estimator", "rig", time.time_ns(), 1, 200.0, {}, 1.0, params=live)
+    pub.session.put(wire.status_key("rig"), status.to_json())
+
+    def back_to_live() -> None:
+        for callback in rec.live._impl.update_cb:
+            callback(from_tab(rec.live))
+
+    g.device.value = "rig"  # not the first in the list
+    wait_until(lambda: g.estimator["order"].value == 4, 10, what="the live estimator's order")
+    rec.reestimate.value = True
+    assert rec.start_replay()
+    wait_until(lambda: dash.selection().device == "rig1", 10, what="the replay's device")
+    order = g.estimator["order"]
+    order._impl.value = 6  # a tab moves the order: it goes to the re-estimation
+    assert dash.send_config(from_tab(order), "order")
+    assert rec.controller.reestimate.order == 6
+    back_to_live()
+    assert dash.selection().device == "rig" and g.device.value == "rig"
+    assert (order.value, g.variant.value, g.estimator["lambda_min"].value) == (4, "paper", 0.97)
+    assert wire.config_key("rig") not in got  # the live estimator was never sent the 6
+    # the joint too: arm's joint 1, through a replay of a one-joint device; arm has no
+    # estimator, so the controls go back to what they showed before the replay
+    g.device.value = "arm"
+    wait_until(lambda: g.joint.options == ("0", "1"), 10, what="arm's two joints")
+    g.joint.value = "1"
+    assert rec.start_replay()
+    wait_until(lambda: g.joint.options == ("0",), 10, what="the replay's one joint")
+    order._impl.value = 7
+    assert dash.send_config(from_tab(order), "order")
+    back_to_live()
+    assert (g.device.value, g.joint.value) == ("arm", "1")
+    assert (dash.selection().device, dash.selection().joint) == ("arm", 1)
+    assert order.value == 4
+    assert wire.config_key("arm") not in got
+
+
 class NotedTab(Tab):
     """A tab that keeps its notifications' title, body and color."""
 
@@ -370,6 +456,98 @@ def test_an_upload_cut_short_is_saved_with_a_warning_of_what_was_lost(tmp_path):
             rec.folder = str(folder_file)  # the recordings folder cannot be written: said
             title, body, color = upload("more.mcap", data)
             assert (title, color) == ("Upload failed", "red") and str(folder_file) in body
+        finally:
+            dash.close()
+
+
+def test_the_upload_limit_is_spelled_the_same_on_the_page_in_the_refusal_and_the_docs(tmp_path):
+    limit = replay.binary_size(replay.MAX_UPLOAD_BYTES)
+    assert limit == "256 MiB"
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    assert f"at most {limit}" in (docs / "dashboard.md").read_text()
+    assert f"`MAX_UPLOAD_BYTES`, {limit}" in (docs / "recording.md").read_text()
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(tmp_path))  # not started: driven here
+        try:
+            rec = dash.recording
+            assert rec.upload.hint == f"at most {limit}"
+            big = UploadedFile("big.mcap", bytes(replay.MAX_UPLOAD_BYTES + 1))
+            rec.upload._impl.value = big  # what viser stores once a tab has sent it all
+            tab = NotedTab()
+            for callback in rec.upload._impl.update_cb:
+                callback(from_tab(rec.upload, tab))
+            del big
+            [(title, body, color)] = tab.shown
+            assert (title, color) == ("Upload refused", "red")
+            assert body == (
+                f"big.mcap: 256.0 MiB ({replay.MAX_UPLOAD_BYTES + 1:,} bytes), "
+                f"more than the limit of {limit}"
+            )
+            assert rec.upload.value.content == b""  # the button holds no refused data
+        finally:
+            dash.close()
+
+
+def test_an_upload_is_not_kept_by_the_button_once_handled(tmp_path):
+    """viser keeps the last upload as the button's value: the dashboard takes it out."""
+    source = tmp_path / "source.mcap"
+    write_session(source, session_messages(duration=2.0, record_from=0.5))
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(tmp_path / "recordings"))
+        try:
+            rec = dash.recording
+            for name, content in (("good.mcap", source.read_bytes()), ("bad.mcap", b"hello")):
+                rec.upload._impl.value = UploadedFile(name, content)
+                tab = NotedTab()
+                for callback in rec.upload._impl.update_cb:
+                    callback(from_tab(rec.upload, tab))
+                assert len(tab.shown) == 1
+                assert rec.upload.value.content == b""
+            assert os.listdir(tmp_path / "recordings") == ["good.mcap"]
+        finally:
+            dash.close()
+
+
+def test_an_upload_over_the_limit_is_refused_when_announced_and_its_parts_dropped(tmp_path):
+    """The messages of viser's upload button, through the server's own dispatch: the size in
+    the first message is over the limit (or 0), so no part is kept and on_upload never runs;
+    an upload within the limit goes through as before."""
+    from viser._messages import FileTransferPart, FileTransferStartUpload
+
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(tmp_path))
+        try:
+            rec, server = dash.recording, dash.server
+            rec.max_upload_bytes = 1000
+            handled: list[str] = []
+            rec.upload.on_upload(lambda event: handled.append(event.target.value.name))
+            states = server.gui._current_file_upload_states
+            button = rec.upload._impl.uuid
+
+            def send(message) -> None:
+                asyncio.run_coroutine_threadsafe(
+                    server._websock_server._handle_incoming_message(7, message),
+                    server.gui._event_loop,
+                ).result(10)
+
+            send(FileTransferStartUpload(button, "t1", "big.mcap", "", 4, 4000))
+            for i in range(3):  # the tab sends its parts anyway: they are dropped as they come
+                send(FileTransferPart(button, "t1", i, b"x" * 1000))
+                assert states == {}
+            send(FileTransferPart(button, "t1", 3, b"x" * 1000))
+            send(FileTransferStartUpload(button, "t0", "empty.mcap", "", 0, 0))
+            time.sleep(0.5)  # (on_upload would run in viser's thread pool)
+            assert handled == []  # neither reached on_upload
+            assert states == {}
+            assert [name for name, _ in rec.upload_guard.refused] == ["big.mcap", "empty.mcap"]
+            assert "more than the limit of 1000 B" in rec.upload_guard.refused[0][1]
+            assert "the file is empty" in rec.upload_guard.refused[1][1]
+            send(FileTransferStartUpload(button, "t2", "small.mcap", "", 2, 800))
+            assert set(states) == {"t2"}  # within the limit: viser takes it
+            send(FileTransferPart(button, "t2", 0, b"y" * 400))
+            assert states["t2"]["transferred_bytes"] == 400
+            send(FileTransferPart(button, "t2", 1, b"y" * 400))
+            assert states == {} and rec.upload.value.name == "small.mcap"  # viser joined it
         finally:
             dash.close()
 

@@ -166,6 +166,11 @@ class Dashboard:
         self._sel = Selection(window_s=clamp_window(window_s))
         self.gui.window.value = self._sel.window_s
         self._sel_lock = threading.RLock()
+        #: the live (device, joint) and Estimator controls' values when a replay was shown
+        self._live_view: tuple[str | None, int] = (None, 0)
+        self._live_config: list[tuple[viser.GuiInputHandle, Any]] = []
+        #: a re-estimation of the replay has been steered with the Estimator controls
+        self._reestimated = False
         self._touched: dict[str, float] = {}  # kind -> when a user last sent a change of it
         self._shown: dict[str, tuple[str | None, Any]] = {}  # kind -> (device, report) shown
         # id(control) -> the value it last showed from a service or sent: where a refused change
@@ -239,14 +244,47 @@ class Dashboard:
             self._replay_feed.model = model
 
     def set_source(self, source: str) -> None:
-        """Show the live devices (``"live"``) or the replay (``"replay"``)."""
+        """Show the live devices (``"live"``) or the replay (``"replay"``).
+
+        Back to live, the device and joint selected before the replay are selected again (if
+        the device is still listed), and the Estimator controls, if they steered a
+        re-estimation of the replay, show the live estimator's parameters again: those of its
+        status, or without one the values the controls had before the replay.
+        """
+        g = self.gui
         with self._sel_lock:
             if self._sel.source == source:
                 return
+            if source == "replay":
+                self._live_view = (self._sel.device, self._sel.joint)
+                self._live_config = [(h, h.value) for h in self._config_controls()]
+                self._reestimated = False
             self._sel.source = source
-            self._sel.device = None
+            device, joint = self._live_view if source == "live" else (None, 0)
+            if device not in self.model.device_names():
+                device = None
+            self._sel.device = device
         self._force_refresh = True
         self._sync_devices()
+        if source != "live":
+            return
+        if device is not None:
+            if g.device.value != device:
+                g.device.value = device  # fires the callback, which lists its joints
+            if str(joint) in g.joint.options and g.joint.value != str(joint):
+                g.joint.value = str(joint)
+        if self._reestimated:
+            self._reestimated = False
+            est = self.live_model.status_of(device).get("estimator") if device else None
+            if est is None or est.status.params is None:  # nothing better to show
+                with self.server.atomic():
+                    for handle, value in self._live_config:
+                        handle.value = value  # (from the program: nothing is sent)
+            self._settle(*self._config_controls())  # (what the re-estimation took)
+            self._update_estimator_note()
+            self._shown.pop("config", None)  # the live estimator's status is news again
+        if device is not None:
+            self._sync_controls(self.live_model.status_of(device), time.monotonic())
 
     def __enter__(self) -> Dashboard:
         return self.start()
@@ -432,6 +470,10 @@ class Dashboard:
             *g.estimator_log.values(),
         ]
 
+    def _config_controls(self) -> tuple[viser.GuiInputHandle, ...]:
+        g = self.gui
+        return (g.variant, *g.estimator.values(), *g.estimator_log.values())
+
     def _excitation_controls(self) -> tuple[viser.GuiInputHandle, ...]:
         g = self.gui
         return (g.hold, g.excitation_kind, g.amplitude, g.frequency)
@@ -506,6 +548,7 @@ class Dashboard:
         rec = self.recording
         if self.selection().source == "replay" and rec is not None and rec.reestimating:
             rec.update_reestimation(event)  # the controls re-estimate the replay
+            self._reestimated = True
             self._update_estimator_note()
             return True
         ok = self._send(
@@ -747,11 +790,12 @@ class Dashboard:
 
     def _sync_controls(self, statuses: dict, now: float) -> None:
         """Show on the controls what the services say they use (unless a user just changed it)."""
-        device = self.selection().device
+        sel = self.selection()
+        device = sel.device
         sim_status = statuses.get("sim")
         if sim_status is not None:
             extra = sim_status.status.extra
-            ref = extra.get("reference")
+            ref = reported_reference(extra, sel.joint)
             if isinstance(ref, dict) and self._status_news("reference", device, ref, now):
                 self._set_reference_controls(ref)
             exc = extra.get("excitation")
@@ -845,6 +889,17 @@ class Dashboard:
                     exp = math.log10(value)
                     show(handle, _clip_to(handle, exp), abs(handle.value - exp) > 1e-6)
             self._update_estimator_note()
+
+
+def reported_reference(extra: Any, joint: int) -> dict | None:
+    """The reference of ``joint`` in a simulator's status ``extra``: ``references[joint]`` (one
+    profile per joint), else ``reference`` (the profile every joint follows; ``null`` when
+    they differ). None when the status says neither."""
+    refs = extra.get("references")
+    if isinstance(refs, list) and 0 <= joint < len(refs) and isinstance(refs[joint], dict):
+        return refs[joint]
+    ref = extra.get("reference")
+    return ref if isinstance(ref, dict) else None
 
 
 def _recorder_available() -> bool:
