@@ -404,6 +404,35 @@ def test_back_to_live_shows_the_live_device_joint_and_estimator_again(setup, tmp
     assert wire.config_key("arm") not in got
 
 
+def test_a_change_made_while_a_replay_is_shown_goes_nowhere(setup, tmp_path):
+    """A replay without re-estimation: a reference, an excitation or an estimator parameter set
+    on the page is not sent to the live device that has the replayed device's name (rig1),
+    the tab is told why, and the control goes back to what it showed."""
+    dash, got, pub = setup
+    write_session(tmp_path / "a.mcap", session_messages(duration=3.0, record_from=0.5))
+    rec, g = dash.recording, dash.gui
+    rec.folder = str(tmp_path)
+    rec.refresh(force=True)
+    put = dash.outbox.put
+    asked: list[str] = []  # every message the dashboard asks to publish
+    dash.outbox.put = lambda key, *a: (asked.append(key), put(key, *a))[1]
+    assert rec.start_replay()
+    wait_until(lambda: dash.selection().device == "rig1", 10, what="the replay's device")
+    order = g.estimator["order"]
+    before = order.value
+    tab = NotedTab()
+    order._impl.value = before + 1
+    assert not dash.send_config(from_tab(order, tab), "order")
+    assert order.value == before
+    g.amplitude._impl.value = 0.25
+    assert not dash.send_excitation(from_tab(g.amplitude, tab))
+    assert not dash.send_reference(from_tab(g.profile, tab))
+    titles = [t for t, _, _ in tab.shown]
+    assert titles == ["order not sent", "Excitation not sent", "Reference not sent"]
+    assert "shows a replay of rig1" in tab.shown[0][1] and "re-estimate" in tab.shown[0][1]
+    assert asked == [] and not got
+
+
 class NotedTab(Tab):
     """A tab that keeps its notifications' title, body and color."""
 

@@ -414,6 +414,18 @@ class Dashboard:
         device = self._device_for(event, what.split(" not")[0])
         if device is None:
             return False
+        if self.selection().source == "replay":
+            # the replay's device is a name in a file: a live device of that name (if there is
+            # one) is not the one shown, so nothing goes on the wire
+            also = ", or tick re-estimate to re-estimate the replay" if kind == "config" else ""
+            self._notify(
+                event,
+                what,
+                f"The page shows a replay of {device}: changes go to live devices only. "
+                f"Press Back to live first{also}.",
+            )
+            self._shown.pop(kind, None)  # show the replay's settings again
+            return False
         try:
             message = make()
             if kind == "excitation":
