@@ -17,7 +17,8 @@ and the torque sensor's noise reach the estimator.
 
 Timing within a sample ``k`` (``t = k / rate``): the controller reads ``v_m[k]`` and commands
 ``F_nd[k]``; the piezo force follows ``F_n[k] = F_n[k-1] + a (F_nd[k] - F_n[k-1])`` with
-``a = 1 - exp(-dt / force_lag)`` (``F_n[k] = F_nd[k]`` without lag); the sensors then read the
+``a = 1 - exp(-dt / force_lag)`` (``F_n[k] = F_nd[k]`` without lag; a force below
+:data:`FORCE_FLOOR` is 0); the sensors then read the
 torque produced by ``F_n[k]`` at ``phidot[k]``.
 
 Tick and batch APIs share one engine that computes blocks of :data:`BLOCK` samples ahead; a live
@@ -52,6 +53,13 @@ BoolArray = npt.NDArray[np.bool_]
 BLOCK = 200
 #: samples per block of sensor noise drawn from each joint's noise stream
 NOISE_BLOCK = 1000
+#: the smallest normal force (N) the piezo lag holds; below it the force is exactly 0. A
+#: nanonewton, far below what a 250 N stack or its sensor resolves; without it, a force released
+#: to 0 decays through the subnormal floats (5e-324) instead of reaching 0.
+FORCE_FLOOR = 1e-9
+#: the smallest bristle deflection ``z`` (normalised, |z| <= 1) kept; below it ``z`` is 0: at rest
+#: it relaxes to exactly 0 (after about 25 min of hold) rather than into the subnormal floats
+Z_FLOOR = 1e-12
 #: below this true speed (rad/s) ``true_damping`` reports the damping reference instead of tau/phidot
 TRUE_DAMPING_V_MIN = 1e-2
 
@@ -650,6 +658,7 @@ class Rig:
             a, f = self._lag, state.force
             for i in range(n):
                 f = f + a * (cmd[i] - f)
+                f[np.abs(f) < FORCE_FLOOR] = 0.0
                 force[i] = f
         # friction state: normalised bristle deflection z
         if p.presliding > 0:
@@ -660,6 +669,7 @@ class Rig:
             zi = state.z
             for i in range(n):
                 zi = a_z[i] * zi + b_z[i]
+                zi[np.abs(zi) < Z_FLOOR] = 0.0
                 z[i] = zi
         else:
             z = friction.stribeck_ratio(vel, p.stiction, p.v_stribeck) * np.sign(vel)

@@ -20,6 +20,12 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
+#: the smallest speed (rad/s) the differentiator reports; below it, it reports exactly 0. One
+#: encoder count (1.5 mrad) in 18 days: nothing the rig resolves. Without it, the filter's output
+#: at rest decays geometrically through the subnormal floats (5e-324) instead of reaching 0,
+#: which a real DSP's fixed-point or flush-to-zero arithmetic never shows, and plots choke on.
+VELOCITY_FLOOR = 1e-9
+
 
 def encoder_step(bits: int) -> float:
     """Quantisation step of a ``bits``-bit absolute encoder over one turn, ``2 pi / 2^bits`` rad."""
@@ -59,7 +65,8 @@ class Differentiator:
     ``a1 = 2 beta / alpha``, ``a2 = (beta / alpha)^2``. Properties kept from the continuous filter:
     zero DC gain, and the exact slope on a ramp after settling (``H(z) / (z - 1) -> 1 / dt`` at
     ``z = 1``); the double pole is ``(tau c - 1) / (tau c + 1)`` (vs ``exp(-dt / tau)``). The output
-    lags the true velocity by about ``2 tau``.
+    lags the true velocity by about ``2 tau``. An output below ``floor`` in magnitude is 0 (it
+    and the state it leaves): at rest the filter reaches exactly 0 instead of decaying forever.
 
     Sans-IO: :meth:`run` maps an input block and a state to an output block and the next state.
 
@@ -69,13 +76,18 @@ class Differentiator:
         Time constant, s (> 0). The paper's DSP uses 0.01 s.
     dt : float
         Sample period, s (> 0).
+    floor : float
+        Smallest output magnitude, rad/s (>= 0; default :data:`VELOCITY_FLOOR`).
     """
 
-    def __init__(self, tau: float, dt: float) -> None:
+    def __init__(self, tau: float, dt: float, floor: float = VELOCITY_FLOOR) -> None:
         if not (tau > 0 and math.isfinite(tau)):
             raise ValueError(f"tau: must be a finite number > 0, got {tau}")
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: must be a finite number > 0, got {dt}")
+        if not (floor >= 0 and math.isfinite(floor)):
+            raise ValueError(f"floor: must be a finite number >= 0, got {floor}")
+        self.floor = float(floor)
         self.tau = float(tau)
         self.dt = float(dt)
         c = 2.0 / dt
@@ -101,10 +113,11 @@ class Differentiator:
         # the FIR part b0 (u[k] - u[k-2]) for the whole block, then the recursion row by row
         prev = np.concatenate([state.u2[None], state.u1[None], u])
         w = self.b0 * (prev[2:] - prev[:-2])
-        a1, a2 = self.a1, self.a2
+        a1, a2, floor = self.a1, self.a2, self.floor
         y1, y2 = state.y1, state.y2
         for k in range(n):
             yk = w[k] - a1 * y1 - a2 * y2
+            yk[np.abs(yk) < floor] = 0.0
             y[k] = yk
             y2, y1 = y1, yk
         return y, DiffState(prev[-1].copy(), prev[-2].copy(), y[-1].copy(), y2.copy())

@@ -143,6 +143,35 @@ def test_default_rig_tracks_a_constant_damping_like_the_paper():
     assert 0.5 < nrmse < 6.0
 
 
+def _subnormals(r: SimResult) -> dict[str, int]:
+    """Per float signal of ``r``, how many of its values are subnormal (0 < |x| < 2.2e-308)."""
+    out = {}
+    for f in dataclasses.fields(r):
+        a = getattr(r, f.name)
+        if isinstance(a, np.ndarray) and a.dtype.kind == "f":
+            out[f.name] = int(((a != 0) & (np.abs(a) < np.finfo(np.float64).tiny)).sum())
+    return out
+
+
+@pytest.mark.parametrize(
+    "params",
+    [RigParams(), RigParams().replace(relax_time=0.01), IDEAL.replace(velocity_tau=0.01)],
+    ids=["default", "fast-relaxing bristles", "ideal with filter"],
+)
+def test_holding_still_settles_to_exact_zeros_not_subnormals(params):
+    """Held still after moving, the filtered velocity, the released piezo force and the bristle
+    state decay to 0; they reach exactly 0 (below the floors) instead of sinking through the
+    subnormal floats (5e-324), which blanked the dashboard's charts."""
+    rig = Rig(params, 2, 0, 1000.0, Excitation(kind="sine", amplitude=0.5, frequency=1.0))
+    rig.run(2000)
+    rig.set_excitation(Excitation(kind="hold"))
+    r = rig.run(30_000)
+    assert _subnormals(r) == dict.fromkeys(_subnormals(r), 0)
+    assert np.all(r.velocity[-1000:] == 0.0) and np.all(r.normal_force[-1000:] == 0.0)
+    if params.presliding > 0 and params.relax_time < 1.0:  # the bristles relaxed too
+        assert np.all(r.true_torque[-1000:] == 0.0)
+
+
 # ---------------------------------------------------------------- determinism, tick == batch
 
 

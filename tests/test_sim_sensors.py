@@ -107,8 +107,20 @@ def test_differentiator_validates():
         Differentiator(0.0, DT)
     with pytest.raises(ValueError, match="^dt"):
         Differentiator(TAU, float("nan"))
+    with pytest.raises(ValueError, match="^floor"):
+        Differentiator(TAU, DT, floor=-1.0)
 
 
 def test_lag_coefficient():
     assert lag_coefficient(0.0, DT) == 1.0
     assert lag_coefficient(0.003, DT) == pytest.approx(1 - math.exp(-1 / 3), rel=1e-15)
+
+
+def test_differentiator_reaches_exact_zero_after_a_move():
+    """After a step the output decays to exactly 0 (below ``floor``), never to subnormals."""
+    u = np.concatenate([np.zeros(10), np.full(20_000, 0.3)])
+    y = _run(u)
+    assert np.all(y[-1000:] == 0.0)
+    tiny = np.finfo(np.float64).tiny
+    assert not np.any((y != 0) & (np.abs(y) < tiny))
+    assert np.all((y == 0) | (np.abs(y) >= Differentiator(TAU, DT).floor))
