@@ -1,6 +1,9 @@
-"""Chart data reaches viser as the setter would send it (charts.set_data), on a real server."""
+"""Chart data reaches viser as the setter would send it (charts.set_data), on a real server;
+chart data that uPlot can range whatever the floats (subnormals, near-overflow, inf)."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -8,6 +11,7 @@ import viser
 
 from tests.conftest import free_port
 from vdamp_dash.dashboard import charts
+from vdamp_dash.dashboard.model import Readouts, Window
 
 
 @pytest.fixture
@@ -59,3 +63,86 @@ def test_set_data_on_a_removed_chart_fails_as_the_setter_does(server):
     handle.remove()
     with pytest.raises(RuntimeError, match="removed"):
         charts.set_data(handle, (np.zeros(3), np.ones(3)))
+
+
+# ---------------------------------------------------------------- values uPlot can range
+
+SUBNORMAL = 5e-324
+
+
+def _window(velocity: np.ndarray, force: np.ndarray) -> Window:
+    n = velocity.shape[0]
+    t = np.linspace(0.0, 1.0, n)
+    s_y = np.column_stack((np.zeros(n), velocity, force))
+    e = np.zeros(0)
+    return Window(t, s_y, e, np.zeros((0, 8)), e, np.zeros((0, 1)), Readouts(), 1.0)
+
+
+def _rangeable(a: np.ndarray) -> bool:
+    """Every finite value 0 or of a magnitude uPlot ranges (measured in Chromium: a series of
+    subnormals gets a NaN y range, one near 1e308 an infinite one); no inf."""
+    finite = a[np.isfinite(a)]
+    m = np.abs(finite)
+    return not np.isinf(a).any() and bool(
+        np.all((m == 0) | ((m >= charts.TINY) & (m <= charts.HUGE)))
+    )
+
+
+@pytest.mark.parametrize(
+    "velocity",
+    [
+        np.full(50, 6.4e-323),  # the simulator holding still, before its fix
+        np.tile([1e-323, 6.4e-323], 25),
+        np.tile([0.0, SUBNORMAL], 25),
+        np.tile([1.7e308, -1.7e308], 25),
+        np.tile([1.0, np.inf, -np.inf, 2.0], 12),
+    ],
+    ids=["constant subnormal", "two subnormals", "0 and subnormal", "near max", "inf"],
+)
+def test_chart_data_is_rangeable_for_any_float(velocity):
+    data = charts.chart_data(_window(velocity, np.full(velocity.shape[0], SUBNORMAL)))
+    for name in ("velocity", "force"):
+        x, y = data[name]
+        assert x.shape == y.shape == velocity.shape
+        assert _rangeable(y), (name, y[:4])
+
+
+def test_plottable_keeps_ordinary_values_and_flushes_only_the_unrangeable():
+    y = np.array([SUBNORMAL, -1e-310, 1e-300, -1e-20, 0.0, 3.0, np.nan, 2e300, -np.inf])
+    out = charts.plottable(y)
+    expected = [0.0, 0.0, 1e-300, -1e-20, 0.0, 3.0, np.nan, 1e300, np.nan]
+    np.testing.assert_array_equal(out, expected)
+    assert y[0] == SUBNORMAL  # the caller's array is not changed
+    ordinary = np.array([1.0, -2.5, np.nan])
+    assert charts.plottable(ordinary) is ordinary  # nothing to do: no copy
+
+
+@pytest.mark.browser
+def test_subnormal_data_keep_the_charts_y_range_finite_in_the_page(server, browser):
+    """The fake device of the walkthrough: velocity 6.4e-323 and normal force 5e-324 through
+    chart_data and set_data, into the page's uPlot; its y scale must be finite and not empty."""
+    from tests.conftest import open_page
+
+    handles = {k: charts.add_chart(server.gui, charts.SPEC_OF[k]) for k in ("velocity", "force")}
+    data = charts.chart_data(_window(np.full(50, 6.4e-323), np.full(50, SUBNORMAL)))
+    page = open_page(browser, f"http://127.0.0.1:{server.get_port()}")
+    try:
+        page.wait_for_function(
+            "Object.keys(window.__viserTestpoints?.uplots ?? {}).length >= 2", timeout=60_000
+        )
+        for key, handle in handles.items():
+            charts.set_data(handle, data[key])
+        scales = page.wait_for_function(
+            """() => {
+                const charts = Object.values(window.__viserTestpoints.uplots).map(u => u.chart);
+                const ok = charts.every(c => c.data[0].length === 50);
+                return ok && charts.map(c => [c.scales.y.min, c.scales.y.max]);
+            }""",
+            timeout=30_000,
+        ).json_value()
+    finally:
+        page.close()
+    assert len(scales) == 2
+    for lo, hi in scales:
+        assert lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi)
+        assert lo < hi

@@ -137,12 +137,35 @@ def add_charts(gui: viser.GuiApi) -> dict[str, viser.GuiUplotHandle]:
 SPEC_OF = {spec.key: spec for spec in SPECS}
 
 
+#: magnitudes uPlot can range: a chart whose values are all below about 1e-307 (subnormal floats
+#: such as 5e-324) gets a NaN y range and draws nothing (its padding step, a power of ten below
+#: the data, underflows to 0); one with values above about 1e307 gets an infinite one
+TINY, HUGE = 1e-300, 1e300
+
+
+def plottable(y: np.ndarray) -> np.ndarray:
+    """``y`` as uPlot can draw it: ``|v| < TINY`` as 0, beyond ``±HUGE`` as ``±HUGE``, ``±inf``
+    as NaN (a gap), and a series with no finite value as zeros (:func:`finite_or_zero`).
+
+    A copy when anything changes, else ``y`` itself.
+    """
+    a = np.abs(y)
+    tiny = (a < TINY) & (y != 0)  # (NaN compares false)
+    huge = a > HUGE
+    if tiny.any() or huge.any():
+        y = y.copy()
+        y[tiny] = 0.0
+        y[np.isinf(y)] = np.nan
+        np.clip(y, -HUGE, HUGE, out=y)
+    return finite_or_zero(y)
+
+
 def _columns(t: np.ndarray, y: np.ndarray, cols: list[int] | slice) -> tuple[np.ndarray, ...]:
     picked = y[:, cols]
     if t.shape[0] < 2:  # uPlot needs two points: show a flat nothing
         return (np.zeros(2),) + tuple(np.zeros(2) for _ in range(picked.shape[1]))
     return (t,) + tuple(
-        finite_or_zero(np.ascontiguousarray(picked[:, i])) for i in range(picked.shape[1])
+        plottable(np.ascontiguousarray(picked[:, i])) for i in range(picked.shape[1])
     )
 
 
