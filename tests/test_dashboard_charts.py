@@ -10,8 +10,9 @@ import pytest
 import viser
 
 from tests.conftest import free_port
+from tests.test_dashboard_model import _fill
 from vdamp_dash.dashboard import charts
-from vdamp_dash.dashboard.model import Readouts, Window
+from vdamp_dash.dashboard.model import DeviceData, Readouts, Window
 
 
 @pytest.fixture
@@ -73,7 +74,7 @@ SUBNORMAL = 5e-324
 def _window(velocity: np.ndarray, force: np.ndarray) -> Window:
     n = velocity.shape[0]
     t = np.linspace(0.0, 1.0, n)
-    s_y = np.column_stack((np.zeros(n), velocity, force))
+    s_y = np.column_stack((np.zeros(n), velocity, force, np.zeros(n), np.full(n, 3.0)))
     e = np.zeros(0)
     return Window(t, s_y, e, np.zeros((0, 8)), e, np.zeros((0, 1)), Readouts(), 1.0)
 
@@ -146,3 +147,71 @@ def test_subnormal_data_keep_the_charts_y_range_finite_in_the_page(server, brows
     for lo, hi in scales:
         assert lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi)
         assert lo < hi
+
+
+# ---------------------------------------------------------------- sample-borne series
+
+
+def test_merge_on_one_x_holds_each_series_between_its_points_and_ends_it_with_its_data():
+    x, y = charts.merge_on_one_x(
+        [
+            (np.array([0.0, 1.0, 2.0, 3.0]), np.array([[10.0], [11.0], [12.0], [13.0]])),
+            (np.array([0.5, 1.0, 1.5]), np.array([[1.0, -1.0], [2.0, -2.0], [3.0, -3.0]])),
+        ]
+    )
+    nan = np.nan
+    np.testing.assert_array_equal(x, [0.0, 0.5, 1.0, 1.0, 1.5, 2.0, 3.0])
+    np.testing.assert_array_equal(y[:, 0], [10, 10, 11, 11, 11, 12, 13])
+    np.testing.assert_array_equal(y[:, 1], [nan, 1, 1, 2, 3, nan, nan])
+    np.testing.assert_array_equal(y[:, 2], [nan, -1, -1, -2, -3, nan, nan])
+    x, y = charts.merge_on_one_x(
+        [(np.array([0.0, 1.0]), np.ones((2, 1))), (np.zeros(0), np.zeros((0, 2)))]
+    )
+    assert x.tolist() == [0.0, 1.0] and np.isnan(y[:, 1:]).all() and y[:, 0].tolist() == [1, 1]
+
+
+def _device(seconds_with_estimates: float, seconds: float) -> DeviceData:
+    dev = DeviceData("rig1", 1)
+    n_est = round(seconds_with_estimates * 1000)
+    _fill(dev, n_est)
+    _fill(dev, round(seconds * 1000) - n_est, start=n_est, estimates=False)
+    return dev
+
+
+def _finite(a: np.ndarray) -> np.ndarray:
+    return a[np.isfinite(a)]
+
+
+def test_without_an_estimator_torque_and_damping_charts_draw_the_samples():
+    dev = _device(0.0, 30.0)  # samples only, 30 s at 1 kHz
+    win = dev.window(0, 10.0, 1000)
+    data = charts.chart_data(win)
+    x, measured, estimated = data["torque"]
+    assert x[0] == pytest.approx(20.0, abs=0.01) and x[-1] == pytest.approx(29.999)
+    tau = 3.0 * np.sin(np.arange(20_000, 30_000) / 200)  # the samples' torque (_sample)
+    assert measured.max() == pytest.approx(tau.max()) and measured.min() == pytest.approx(tau.min())
+    assert np.isfinite(measured).all()
+    # the estimate is absent: one point (no line) so that uPlot keeps the y scale
+    assert _finite(estimated).shape[0] == 1
+    x, reference, *estimate = data["damping"]
+    assert x[-1] == pytest.approx(29.999) and np.all(reference == 3.0)
+    assert all(_finite(s).shape[0] == 1 for s in estimate)
+    for name in ("forgetting", "weights"):  # estimates only: no line, but the window's x
+        x, *series = data[name]
+        assert x[0] == pytest.approx(20.0, abs=0.01) and x[-1] == pytest.approx(29.999)
+        assert all(_finite(s).shape[0] == 1 for s in series)
+
+
+def test_when_the_estimator_stops_the_charts_follow_the_samples():
+    dev = _device(25.0, 30.0)  # estimates for the first 25 s only
+    data = charts.chart_data(dev.window(0, 10.0, 1000))
+    for name in ("torque", "damping", "forgetting", "weights"):
+        assert data[name][0][-1] == pytest.approx(29.999), name  # not 24.999
+    x, measured, estimated = data["torque"]
+    assert np.isfinite(measured).all()
+    assert x[np.isfinite(estimated)].max() <= 25.0  # the estimate ends where it stopped
+    assert x[np.isfinite(estimated)].min() == pytest.approx(20.0, abs=0.01)
+    tau_est = 2.9 * np.sin(np.arange(20_000, 25_000) / 200)
+    assert _finite(estimated).max() == pytest.approx(tau_est.max())
+    x, reference, estimate, lo, hi = data["damping"]
+    assert np.all(reference == 3.0) and x[np.isfinite(estimate)].max() <= 25.0

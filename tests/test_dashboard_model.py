@@ -251,7 +251,7 @@ def test_device_window_selects_the_last_seconds_and_decimates():
     for t in (win.s_t, win.e_t, win.w_t):
         assert t[0] >= win.t_end - 10.0 - 1e-9 and t[-1] == pytest.approx(win.t_end)
         assert t.shape[0] <= 2000
-    assert win.s_y.shape == (win.s_t.shape[0], 3) and win.e_y.shape == (win.e_t.shape[0], 8)
+    assert win.s_y.shape == (win.s_t.shape[0], 5) and win.e_y.shape == (win.e_t.shape[0], 8)
     assert win.w_y.shape[1] == 2
     # velocity min/max over the window survive decimation
     v = np.sin(np.arange(20_000, 30_000) / 200)

@@ -13,7 +13,7 @@ import numpy as np
 import viser
 import viser.uplot as up
 
-from vdamp_dash.dashboard.model import Window, finite_or_zero
+from vdamp_dash.dashboard.model import Window
 
 SYNC_KEY = "vdamp"
 #: chart height, px
@@ -144,11 +144,8 @@ TINY, HUGE = 1e-300, 1e300
 
 
 def plottable(y: np.ndarray) -> np.ndarray:
-    """``y`` as uPlot can draw it: ``|v| < TINY`` as 0, beyond ``±HUGE`` as ``±HUGE``, ``±inf``
-    as NaN (a gap), and a series with no finite value as zeros (:func:`finite_or_zero`).
-
-    A copy when anything changes, else ``y`` itself.
-    """
+    """``y`` as uPlot can range it: ``|v| < TINY`` as 0, beyond ``±HUGE`` as ``±HUGE`` and
+    ``±inf`` as NaN (a gap). A copy when anything changes, else ``y`` itself."""
     a = np.abs(y)
     tiny = (a < TINY) & (y != 0)  # (NaN compares false)
     huge = a > HUGE
@@ -157,16 +154,73 @@ def plottable(y: np.ndarray) -> np.ndarray:
         y[tiny] = 0.0
         y[np.isinf(y)] = np.nan
         np.clip(y, -HUGE, HUGE, out=y)
-    return finite_or_zero(y)
+    return y
 
 
-def _columns(t: np.ndarray, y: np.ndarray, cols: list[int] | slice) -> tuple[np.ndarray, ...]:
-    picked = y[:, cols]
-    if t.shape[0] < 2:  # uPlot needs two points: show a flat nothing
-        return (np.zeros(2),) + tuple(np.zeros(2) for _ in range(picked.shape[1]))
-    return (t,) + tuple(
-        plottable(np.ascontiguousarray(picked[:, i])) for i in range(picked.shape[1])
-    )
+def _keep_scale(ys: list[np.ndarray]) -> list[np.ndarray]:
+    """The series of one chart, each given a finite value if it has none.
+
+    uPlot loses a chart's whole y scale (NaN) when one of its series has no finite value
+    (measured in Chromium), as the estimate's series have without an estimator. Such a series
+    gets one finite point, the value another series has at the same index (0 if none has any):
+    one point draws no line (points are hidden), so the series stays absent from the picture.
+    """
+    finite = [np.isfinite(y) for y in ys]
+    donor = next((i for i, f in enumerate(finite) if f.any()), None)
+    k = int(np.argmax(finite[donor])) if donor is not None else 0
+    value = ys[donor][k] if donor is not None else 0.0
+    out = []
+    for y, f in zip(ys, finite, strict=True):
+        if not f.any():
+            y = np.full(y.shape, np.nan)
+            y[k] = value
+        out.append(y)
+    return out
+
+
+def _data(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(x, *columns of y)`` for uPlot (at least two points)."""
+    if x.shape[0] < 2:  # uPlot needs two points: show a flat nothing
+        return (np.zeros(2),) + tuple(np.zeros(2) for _ in range(y.shape[1]))
+    ys = [plottable(np.ascontiguousarray(y[:, i])) for i in range(y.shape[1])]
+    return (x, *_keep_scale(ys))
+
+
+def merge_on_one_x(groups: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Series of groups with abscissae of their own, on one x (uPlot's data share one x).
+
+    Parameters
+    ----------
+    groups : list of (t, y)
+        ``t`` of shape ``(n,)``, non-decreasing; ``y`` of shape ``(n, k)``.
+
+    Returns
+    -------
+    x : ndarray
+        Every group's abscissae, in time order (an earlier group's first at equal times).
+    y : ndarray, shape (len(x), sum of k)
+        The groups' columns side by side. At its own points a series has its own values; at
+        another group's points the value of its last point before (sample and hold: drawn, it
+        is the same line); NaN before its first point and after its last, so a series that
+        stopped (an estimator that stopped) ends where its data end, on a chart that goes on.
+    """
+    x = np.concatenate([t for t, _ in groups])
+    order = np.argsort(x, kind="stable")
+    x = x[order]
+    cols = []
+    start = 0
+    for t, y in groups:
+        n = t.shape[0]
+        mine = (order >= start) & (order < start + n)
+        start += n
+        if n == 0:
+            cols.append(np.full((x.shape[0], y.shape[1]), np.nan))
+            continue
+        last = np.cumsum(mine) - 1  # the group's own row at or before each point
+        held = y[np.maximum(last, 0)]
+        held[(last < 0) | (x > t[-1])] = np.nan
+        cols.append(held)
+    return x, np.concatenate(cols, axis=1)
 
 
 def set_data(handle: viser.GuiUplotHandle, arrays: tuple[np.ndarray, ...]) -> None:
@@ -193,12 +247,26 @@ def set_data(handle: viser.GuiUplotHandle, arrays: tuple[np.ndarray, ...]) -> No
 
 
 def chart_data(win: Window, reestimate: bool = False) -> dict[str, tuple[np.ndarray, ...]]:
-    """The data tuple of every chart for ``win`` (x first); ``reestimate``: with the re-estimate."""
+    """The data tuple of every chart for ``win`` (x first); ``reestimate``: with the re-estimate.
+
+    The torque and damping charts draw the sample's own series (the measured torque, the
+    reference) and the estimate's on one x (:func:`merge_on_one_x`), so without an estimator,
+    or after it stopped, they still show the samples. Every chart's x spans the samples' window
+    (the forgetting factor and the coefficients, estimates only, get the window's first and
+    last sample times as points with no value), so the charts' x ranges stay the same.
+    """
+    s_t, s_y, e_t, e_y = win.s_t, win.s_y, win.e_t, win.e_y
+    ends = s_t[[0, -1]] if s_t.shape[0] else s_t
+
+    def estimates_only(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+        return _data(*merge_on_one_x([(t, y), (ends, np.zeros((ends.shape[0], 0)))]))
+
+    damping = [3, 4, 5, 7] if reestimate else [3, 4, 5]
     return {
-        "torque": _columns(win.e_t, win.e_y, [0, 1]),
-        "damping": _columns(win.e_t, win.e_y, [2, 3, 4, 5, 7] if reestimate else [2, 3, 4, 5]),
-        "velocity": _columns(win.s_t, win.s_y, [1]),
-        "force": _columns(win.s_t, win.s_y, [2]),
-        "forgetting": _columns(win.e_t, win.e_y, [6]),
-        "weights": _columns(win.w_t, win.w_y, slice(None)),
+        "torque": _data(*merge_on_one_x([(s_t, s_y[:, [3]]), (e_t, e_y[:, [1]])])),
+        "damping": _data(*merge_on_one_x([(s_t, s_y[:, [4]]), (e_t, e_y[:, damping])])),
+        "velocity": _data(s_t, s_y[:, [1]]),
+        "force": _data(s_t, s_y[:, [2]]),
+        "forgetting": estimates_only(e_t, e_y[:, [6]]),
+        "weights": estimates_only(win.w_t, win.w_y),
     }

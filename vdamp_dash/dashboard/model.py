@@ -407,7 +407,7 @@ class Readouts:
 class Window:
     """What the charts of one joint show: decimated arrays, ready for uPlot."""
 
-    #: sample-based series: x and columns position, velocity, normal_force
+    #: sample-based series: x and columns position, velocity, normal_force, torque, damping_ref
     s_t: FloatArray
     s_y: FloatArray
     #: estimate-based series: x and columns torque, torque_est, damping_ref, damping,
@@ -640,13 +640,15 @@ class DeviceData:
     ) -> tuple[RingBuffer, Callable[[FloatArray], tuple[FloatArray, FloatArray]], int]:
         """The buffer, ``rows -> (x, y)`` and the width of chart group ``kind`` of ``joint``.
 
-        Groups: ``"s"`` samples (position, velocity, normal force); ``"e"`` estimates (torque,
+        Groups: ``"s"`` samples (position, velocity, normal force, torque, damping reference: what
+        the charts draw with or without an estimator); ``"e"`` estimates (torque,
         estimated torque, reference, damping, damping -+ std, forgetting); ``"w"`` estimates'
         coefficients (all :data:`wire.MAX_ORDER` columns).
         """
         if kind == "s":
-            cols = [self.s_col(n, joint) for n in ("position", "velocity", "normal_force")]
-            return self.samples, lambda rows: (rows[:, 0], rows[:, cols]), 3
+            names = ("position", "velocity", "normal_force", "torque", "damping_ref")
+            cols = [self.s_col(n, joint) for n in names]
+            return self.samples, lambda rows: (rows[:, 0], rows[:, cols]), len(cols)
         if kind == "w":
             w0 = self.w_col(joint, 0)
             return (
@@ -710,14 +712,14 @@ class DeviceData:
         r = Readouts()
         if math.isnan(t_end):
             e = np.zeros(0)
-            return Window(e, np.zeros((0, 3)), e, np.zeros((0, 8)), e, np.zeros((0, 1)), r, t_end)
+            return Window(e, np.zeros((0, 5)), e, np.zeros((0, 8)), e, np.zeros((0, 1)), r, t_end)
         t0 = t_end - seconds
         s_t, s_y = self._decimated("s", joint, t0, max_points)
         e_t, e_y = self._decimated("e", joint, t0, max_points)
         w_t, w_y = self._decimated("w", joint, max(t0, self.order_since), max_points)
         w_y = w_y[:, : max(1, self.order)]
         if s_t.shape[0]:
-            r.position, r.velocity, r.normal_force = (float(v) for v in s_y[-1])
+            r.position, r.velocity, r.normal_force = (float(v) for v in s_y[-1, :3])
         if e_t.shape[0]:
             r.damping, r.damping_std = float(e_y[-1, 3]), float(e_y[-1, 5] - e_y[-1, 3])
         return Window(s_t, s_y, e_t, e_y, w_t, w_y, r, t_end)
