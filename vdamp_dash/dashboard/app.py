@@ -42,7 +42,7 @@ from vdamp_dash.dashboard.gui import (
     banner_html,
     build_gui,
 )
-from vdamp_dash.dashboard.model import DashboardModel, clamp_window
+from vdamp_dash.dashboard.model import RATE_WINDOW_S, DashboardModel, clamp_window
 from vdamp_dash.dashboard.scene import VpdaScene, build_scene
 from vdamp_dash.errors import CliError
 
@@ -638,7 +638,7 @@ class Dashboard:
                 readouts = dev.readouts(min(sel.joint, dev.joints - 1), sel.window_s)
                 info = {
                     "joints": dev.joints,
-                    "rate": dev.rate_hz(),
+                    "rate": dev.rate_hz(now),
                     "latency": dev.latency_ms if sel.source == "live" else math.nan,
                     "counts": dict(dev.counts),
                     "sample_age": None if dev.last_sample_at is None else now - dev.last_sample_at,
@@ -655,7 +655,7 @@ class Dashboard:
                 g.readouts.content = _readouts_md(readouts, sel, info)
                 # the 3D label goes with the 3D view's batch (see _refresh_loop)
                 self._label = (readouts.normal_force, readouts.damping)
-            g.status.content = _status_md(info, statuses, rejected, last_error)
+            g.status.content = _status_md(info, statuses, rejected, last_error, now)
         if sel.source == "live":  # (a replay's recorded settings are not the live devices')
             self._sync_controls(statuses, now)
         if self.recording is not None:
@@ -884,29 +884,41 @@ def _readouts_md(r, sel: Selection, info: dict | None) -> str:
     )
 
 
-def _status_md(info: dict | None, statuses: dict, rejected: int, last_error: str | None) -> str:
+def _silent(age: float) -> str:
+    return f"*silent {age:.0f} s*"
+
+
+def _status_md(
+    info: dict | None, statuses: dict, rejected: int, last_error: str | None, now: float
+) -> str:
+    """The status table at ``now`` (``time.monotonic()``): a source that has gone silent says
+    so (the dashboard's sample rate after :data:`RATE_WINDOW_S`, a service's status after
+    :data:`STATUS_STALE_S`) instead of showing its last rate and latency as live."""
     if info is None and not statuses:
         return "*no device yet*"
     rows = ["| from | Hz | latency ms | drops | rejected |", "|---|--:|--:|--:|--:|"]
     if info is not None:
         c = info["counts"]
-        rows.append(
-            f"| dashboard | {_fmt(info['rate'], '.0f')} | {_fmt(info['latency'], '.1f')} | "
-            f"{c['gaps']} | {rejected} |"
-        )
+        age = info["sample_age"]
+        if age is not None and age > RATE_WINDOW_S:
+            rate, latency = f"0 · {_silent(age)}", "–"
+        else:
+            rate, latency = _fmt(info["rate"], ".0f"), _fmt(info["latency"], ".1f")
+        rows.append(f"| dashboard | {rate} | {latency} | {c['gaps']} | {rejected} |")
     for name in sorted(statuses):
-        st = statuses[name].status
+        entry = statuses[name]
+        st = entry.status
         lat = st.latency_ms or {}
         latency = (
             f"{_fmt(lat.get('p50', math.nan), '.2f')}/{_fmt(lat.get('p99', math.nan), '.1f')}"
             if lat
             else "–"
         )
+        rate = _fmt(st.rate_hz, ".0f")
+        if entry.stale(now):  # its last figures are not live
+            rate, latency = _silent(entry.age(now)), "–"
         drops = sum(st.counts.get(k, 0) for k in ("dropped", "missing"))
-        rows.append(
-            f"| {name} | {_fmt(st.rate_hz, '.0f')} | {latency} | {drops} | "
-            f"{st.counts.get('rejected', 0)} |"
-        )
+        rows.append(f"| {name} | {rate} | {latency} | {drops} | {st.counts.get('rejected', 0)} |")
     notes = []
     for name in sorted(statuses):
         err = statuses[name].status.last_error
@@ -919,7 +931,8 @@ def _status_md(info: dict | None, statuses: dict, rejected: int, last_error: str
         text += "\n\n" + "  \n".join(f"⚠ {n[:160]}" for n in notes[-3:])
     text += (
         "\n\n*latency: a service's p50/p99; the dashboard's is now − sample stamp. "
-        "drops: samples lost (seq gaps, queue overflows).*"
+        "drops: samples lost (seq gaps, queue overflows). silent: nothing (no sample, no "
+        "status) for that long.*"
     )
     return text
 

@@ -49,6 +49,10 @@ MAX_FLOATS_PER_DEVICE = 12_000_000
 WINDOW_MIN_S, WINDOW_MAX_S = 2.0, 60.0
 #: a time step back larger than this (s) starts a new session
 RESTART_BACK_S = 0.5
+#: the received sample rate is measured over this long (s); a device silent for longer has 0 Hz
+RATE_WINDOW_S = 2.0
+#: a service's status (published about once a second) older than this (s) is stale
+STATUS_STALE_S = 3.0
 
 # Columns of the sample buffer: time, seq, then one block of J columns per field.
 SAMPLE_FIELDS = SAMPLE_COLUMNS
@@ -429,6 +433,15 @@ class ServiceStatus:
     status: wire.Status
     received: float  # time.monotonic()
 
+    def age(self, now: float) -> float:
+        """Seconds since it arrived, at ``now`` (``time.monotonic()``)."""
+        return now - self.received
+
+    def stale(self, now: float) -> bool:
+        """Whether the service has been silent for more than :data:`STATUS_STALE_S` at ``now``
+        (its figures are then not live: a stopped service's last status stays)."""
+        return self.age(now) > STATUS_STALE_S
+
 
 @dataclass
 class DeviceData:
@@ -550,7 +563,7 @@ class DeviceData:
         self.last_sample_at = now
         self.latency_ms = (wall_ns - int(stamp[-1])) * 1e-6
         self._rate_marks.append((now, self.counts["samples"]))
-        while len(self._rate_marks) > 2 and now - self._rate_marks[1][0] > 2.0:
+        while len(self._rate_marks) > 2 and now - self._rate_marks[1][0] > RATE_WINDOW_S:
             del self._rate_marks[0]
 
     def add_estimates(self, block: EstimateBlock, now: float) -> None:
@@ -627,8 +640,16 @@ class DeviceData:
     def add_status(self, status: wire.Status, now: float) -> None:
         self.status[status.service] = ServiceStatus(status, now)
 
-    def rate_hz(self) -> float:
-        """Samples per second received over the last ~2 s."""
+    def rate_hz(self, now: float) -> float:
+        """Samples per second received over the last :data:`RATE_WINDOW_S` before ``now``
+        (``time.monotonic()``, the clock of the arrival times).
+
+        Measured between the arrivals of the last ~2 s (NaN with fewer than two); 0 once the
+        device has sent nothing for longer than the window, so a device that stopped does not
+        keep showing its last rate.
+        """
+        if self.last_sample_at is not None and now - self.last_sample_at > RATE_WINDOW_S:
+            return 0.0
         if len(self._rate_marks) < 2:
             return math.nan
         (t0, n0), (t1, n1) = self._rate_marks[0], self._rate_marks[-1]
