@@ -281,12 +281,46 @@ def test_a_typed_value_beyond_a_slider_goes_to_its_end_as_a_slider_move(setup):
     typed(value, 50.0)  # the slider goes to 10
     typed(rho, 400.0)  # log10: 10 ** 400 overflows a float; the slider goes to 6
     typed(g.window, 1000.0)
-    assert (value.value, rho.value, g.window.value) == (10.0, 6.0, 60.0)
+    # when the typed change is sent, once the box is still (coalesce.py)
+    wait_until(
+        lambda: (value.value, rho.value, g.window.value) == (10.0, 6.0, 60.0),
+        10,
+        what="the typed values brought into their sliders' ranges",
+    )
     rkey, ckey = wire.reference_key(device), wire.config_key(device)
     wait_until(lambda: rkey in got and ckey in got, 10, what="the reference and the config")
     time.sleep(0.3)
     assert [wire.decode_reference(p).params["value"] for p in got[rkey]] == [10.0]
     assert [wire.decode_config(p).params["rho"] for p in got[ckey]] == [1e6]
+
+
+def test_a_number_typed_key_by_key_is_sent_once_finished(setup):
+    """viser reports a slider's number box at every keystroke: typing 50 into the 0-10 damping
+    slider reports 5, then 50 (made 10); typing 0.95 into λ_c reports 0 (made its minimum),
+    0.9, 0.95. Only the finished values go on the wire, once each."""
+    dash, got, pub = setup
+    pub.thread.start()
+    wait_until(lambda: dash.selection().device is not None, 20, what="a device selected")
+    device, g = dash.selection().device, dash.gui
+    g.profile.value = "constant"
+    value, lam = g.profile_params["constant"]["value"], g.estimator["lambda_c"]
+
+    def keystroke(handle, x: float) -> None:  # what viser does with each report of the box
+        handle._impl.value = x
+        for callback in handle._impl.update_cb:
+            callback(from_tab(handle))
+
+    for x in (5.0, 50.0):
+        keystroke(value, x)
+    for x in (0.0, 0.9, 0.95):
+        keystroke(lam, x)
+        assert lam.value == x  # a partial value is left as typed (not made the slider's 0.5)
+    rkey, ckey = wire.reference_key(device), wire.config_key(device)
+    wait_until(lambda: rkey in got and ckey in got, 10, what="the reference and the config")
+    dash.outbox.flush()
+    time.sleep(1.5)  # longer than the coalescing's longest wait: anything else would be here
+    assert [wire.decode_reference(p).params["value"] for p in got[rkey]] == [10.0]
+    assert [wire.decode_config(p).params["lambda_c"] for p in got[ckey]] == [0.95]
 
 
 def test_replay_seek_and_settings(tmp_path):

@@ -35,6 +35,7 @@ import zenoh
 import sim
 from vdamp_dash import wire
 from vdamp_dash.dashboard import charts
+from vdamp_dash.dashboard.coalesce import Coalescer
 from vdamp_dash.dashboard.feed import Feed, Outbox
 from vdamp_dash.dashboard.gui import (
     PROFILE_HELP,
@@ -173,6 +174,14 @@ class Dashboard:
         self._settled: dict[int, Any] = {}
         self._settle(*self._synced_controls())
         self._stop = threading.Event()
+        # typed and dragged changes of the controls, sent once they settle (see coalesce.py)
+        self._coalescer = Coalescer()
+        # key -> (what to call when it is due, the typed controls it waits for, by id)
+        self._later_sends: dict[object, tuple[Any, dict[int, Any]]] = {}
+        self._later_cond = threading.Condition()
+        self._later_thread = threading.Thread(
+            target=self._later_loop, name="vdamp-dash-controls", daemon=True
+        )
         self.outbox = Outbox(session).start()
         self.feed = Feed(session, self.live_model)
         self._connect()
@@ -200,10 +209,15 @@ class Dashboard:
     def start(self) -> Dashboard:
         self.feed.start()
         self._refresh.start()
+        self._later_thread.start()
         return self
 
     def close(self) -> None:
         self._stop.set()
+        with self._later_cond:
+            self._later_cond.notify()
+        if self._later_thread.is_alive():
+            self._later_thread.join(timeout=3.0)
         if self._refresh.is_alive():
             self._refresh.join(timeout=3.0)
         if self.recording is not None:
@@ -294,8 +308,8 @@ class Dashboard:
         @g.profile.on_update
         def _(event: viser.GuiEvent) -> None:
             self._show_profile(g.profile.value)
-            if event.client is not None:
-                self.send_reference(event)
+            if event.client is not None:  # (sent now, replacing a typed change not sent yet)
+                self._send_settled(event, "reference", lambda: self.send_reference(event))
 
         for params in g.profile_params.values():
             for handle in params.values():
@@ -329,7 +343,9 @@ class Dashboard:
     def _into_range(handle: Any) -> None:
         """A value typed into a slider's number box beyond the slider's range goes to its end,
         as a slider move would (Mantine clamps the box only when it loses focus, after the value
-        was sent: the out-of-range value and then the clamped one would both go out)."""
+        was sent: the out-of-range value and then the clamped one would both go out). Done when
+        the change is sent (:meth:`_send_settled`), not at each keystroke: a partial value put
+        back into the box would spoil what is being typed (0 of 0.95 made 0.5)."""
         if isinstance(handle, viser.GuiSliderHandle):
             value = handle.value
             if not handle.min <= value <= handle.max:  # (NaN too)
@@ -338,23 +354,65 @@ class Dashboard:
     def _on_reference_control(self, event: viser.GuiEvent) -> None:
         if event.client is None:  # set by the program (a status), not by a user
             return
-        self._into_range(event.target)
         owner = next(
             (p for p, params in self.gui.profile_params.items() if event.target in params.values()),
             None,
         )
         if owner is None or owner == self.gui.profile.value:
-            self.send_reference(event)
+            self._send_settled(event, "reference", lambda: self.send_reference(event))
 
     def _on_excitation_control(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
-            self._into_range(event.target)
-            self.send_excitation(event)
+            self._send_settled(event, "excitation", lambda: self.send_excitation(event))
 
     def _on_config_control(self, event: viser.GuiEvent, name: str) -> None:
         if event.client is not None:
-            self._into_range(event.target)
-            self.send_config(event, name)
+            self._send_settled(event, ("config", name), lambda: self.send_config(event, name))
+
+    @staticmethod
+    def _typed(handle: Any) -> bool:
+        """Whether a control reports partial values (a slider's number box at each keystroke, a
+        drag at each position, a text box at each keystroke)."""
+        return isinstance(handle, viser.GuiSliderHandle | viser.GuiTextHandle)
+
+    def _send_settled(self, event: viser.GuiEvent, key: object, send) -> None:
+        """``send()`` now for a control that reports only finished values (a dropdown, a
+        checkbox); for a typed or dragged one, once it has settled (:mod:`.coalesce`), with the
+        control's value then, brought into its slider's range first (:meth:`_into_range`). A
+        send now replaces a pending one of the same ``key`` (it sends every control's current
+        value)."""
+        target = event.target
+        with self._later_cond:
+            _, typed = self._later_sends.pop(key, (None, {}))
+            if self._typed(target):
+                typed[id(target)] = target
+                self._coalescer.change(key, time.monotonic())
+                self._later_sends[key] = (send, typed)
+                self._later_cond.notify()
+                return
+            self._coalescer.cancel(key)
+        self._send_now(send, [*typed.values(), target])
+
+    def _send_now(self, send, controls: list) -> None:
+        try:
+            for handle in controls:
+                self._into_range(handle)
+            send()
+        except Exception:  # never let one bad send stop the controls
+            log.exception("sending a control's change failed")
+
+    def _later_loop(self) -> None:
+        """Send the coalesced changes when they are due."""
+        while not self._stop.is_set():
+            with self._later_cond:
+                due = self._coalescer.next_due()
+                now = time.monotonic()
+                if due is None or due > now:
+                    self._later_cond.wait(None if due is None else due - now)
+                    continue
+                sends = [self._later_sends.pop(k) for k in self._coalescer.due(now)]
+            for send, typed in sends:
+                self._send_now(send, list(typed.values()))
 
     # ---------------------------------------------------------------- what the controls send
     def _device_for(self, event: viser.GuiEvent | None, what: str) -> str | None:
