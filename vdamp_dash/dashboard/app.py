@@ -35,6 +35,7 @@ import zenoh
 import sim
 from vdamp_dash import wire
 from vdamp_dash.dashboard import charts
+from vdamp_dash.dashboard.coalesce import Coalescer
 from vdamp_dash.dashboard.feed import Feed, Outbox
 from vdamp_dash.dashboard.gui import (
     PROFILE_HELP,
@@ -42,7 +43,7 @@ from vdamp_dash.dashboard.gui import (
     banner_html,
     build_gui,
 )
-from vdamp_dash.dashboard.model import DashboardModel, clamp_window
+from vdamp_dash.dashboard.model import RATE_WINDOW_S, DashboardModel, clamp_window
 from vdamp_dash.dashboard.scene import VpdaScene, build_scene
 from vdamp_dash.errors import CliError
 
@@ -178,6 +179,14 @@ class Dashboard:
         self._settled: dict[int, Any] = {}
         self._settle(*self._synced_controls())
         self._stop = threading.Event()
+        # typed and dragged changes of the controls, sent once they settle (see coalesce.py)
+        self._coalescer = Coalescer()
+        # key -> (what to call when it is due, the typed controls it waits for, by id)
+        self._later_sends: dict[object, tuple[Any, dict[int, Any]]] = {}
+        self._later_cond = threading.Condition()
+        self._later_thread = threading.Thread(
+            target=self._later_loop, name="vdamp-dash-controls", daemon=True
+        )
         self.outbox = Outbox(session).start()
         self.feed = Feed(session, self.live_model)
         self._connect()
@@ -205,10 +214,15 @@ class Dashboard:
     def start(self) -> Dashboard:
         self.feed.start()
         self._refresh.start()
+        self._later_thread.start()
         return self
 
     def close(self) -> None:
         self._stop.set()
+        with self._later_cond:
+            self._later_cond.notify()
+        if self._later_thread.is_alive():
+            self._later_thread.join(timeout=3.0)
         if self._refresh.is_alive():
             self._refresh.join(timeout=3.0)
         if self.recording is not None:
@@ -332,8 +346,8 @@ class Dashboard:
         @g.profile.on_update
         def _(event: viser.GuiEvent) -> None:
             self._show_profile(g.profile.value)
-            if event.client is not None:
-                self.send_reference(event)
+            if event.client is not None:  # (sent now, replacing a typed change not sent yet)
+                self._send_settled(event, "reference", lambda: self.send_reference(event))
 
         for params in g.profile_params.values():
             for handle in params.values():
@@ -367,7 +381,9 @@ class Dashboard:
     def _into_range(handle: Any) -> None:
         """A value typed into a slider's number box beyond the slider's range goes to its end,
         as a slider move would (Mantine clamps the box only when it loses focus, after the value
-        was sent: the out-of-range value and then the clamped one would both go out)."""
+        was sent: the out-of-range value and then the clamped one would both go out). Done when
+        the change is sent (:meth:`_send_settled`), not at each keystroke: a partial value put
+        back into the box would spoil what is being typed (0 of 0.95 made 0.5)."""
         if isinstance(handle, viser.GuiSliderHandle):
             value = handle.value
             if not handle.min <= value <= handle.max:  # (NaN too)
@@ -376,23 +392,65 @@ class Dashboard:
     def _on_reference_control(self, event: viser.GuiEvent) -> None:
         if event.client is None:  # set by the program (a status), not by a user
             return
-        self._into_range(event.target)
         owner = next(
             (p for p, params in self.gui.profile_params.items() if event.target in params.values()),
             None,
         )
         if owner is None or owner == self.gui.profile.value:
-            self.send_reference(event)
+            self._send_settled(event, "reference", lambda: self.send_reference(event))
 
     def _on_excitation_control(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
-            self._into_range(event.target)
-            self.send_excitation(event)
+            self._send_settled(event, "excitation", lambda: self.send_excitation(event))
 
     def _on_config_control(self, event: viser.GuiEvent, name: str) -> None:
         if event.client is not None:
-            self._into_range(event.target)
-            self.send_config(event, name)
+            self._send_settled(event, ("config", name), lambda: self.send_config(event, name))
+
+    @staticmethod
+    def _typed(handle: Any) -> bool:
+        """Whether a control reports partial values (a slider's number box at each keystroke, a
+        drag at each position, a text box at each keystroke)."""
+        return isinstance(handle, viser.GuiSliderHandle | viser.GuiTextHandle)
+
+    def _send_settled(self, event: viser.GuiEvent, key: object, send) -> None:
+        """``send()`` now for a control that reports only finished values (a dropdown, a
+        checkbox); for a typed or dragged one, once it has settled (:mod:`.coalesce`), with the
+        control's value then, brought into its slider's range first (:meth:`_into_range`). A
+        send now replaces a pending one of the same ``key`` (it sends every control's current
+        value)."""
+        target = event.target
+        with self._later_cond:
+            _, typed = self._later_sends.pop(key, (None, {}))
+            if self._typed(target):
+                typed[id(target)] = target
+                self._coalescer.change(key, time.monotonic())
+                self._later_sends[key] = (send, typed)
+                self._later_cond.notify()
+                return
+            self._coalescer.cancel(key)
+        self._send_now(send, [*typed.values(), target])
+
+    def _send_now(self, send, controls: list) -> None:
+        try:
+            for handle in controls:
+                self._into_range(handle)
+            send()
+        except Exception:  # never let one bad send stop the controls
+            log.exception("sending a control's change failed")
+
+    def _later_loop(self) -> None:
+        """Send the coalesced changes when they are due."""
+        while not self._stop.is_set():
+            with self._later_cond:
+                due = self._coalescer.next_due()
+                now = time.monotonic()
+                if due is None or due > now:
+                    self._later_cond.wait(None if due is None else due - now)
+                    continue
+                sends = [self._later_sends.pop(k) for k in self._coalescer.due(now)]
+            for send, typed in sends:
+                self._send_now(send, list(typed.values()))
 
     # ---------------------------------------------------------------- what the controls send
     def _device_for(self, event: viser.GuiEvent | None, what: str) -> str | None:
@@ -693,7 +751,7 @@ class Dashboard:
                 readouts = dev.readouts(min(sel.joint, dev.joints - 1), sel.window_s)
                 info = {
                     "joints": dev.joints,
-                    "rate": dev.rate_hz(),
+                    "rate": dev.rate_hz(now),
                     "latency": dev.latency_ms if sel.source == "live" else math.nan,
                     "counts": dict(dev.counts),
                     "sample_age": None if dev.last_sample_at is None else now - dev.last_sample_at,
@@ -710,7 +768,7 @@ class Dashboard:
                 g.readouts.content = _readouts_md(readouts, sel, info)
                 # the 3D label goes with the 3D view's batch (see _refresh_loop)
                 self._label = (readouts.normal_force, readouts.damping)
-            g.status.content = _status_md(info, statuses, rejected, last_error)
+            g.status.content = _status_md(info, statuses, rejected, last_error, now)
         if sel.source == "live":  # (a replay's recorded settings are not the live devices')
             self._sync_controls(statuses, now)
         if self.recording is not None:
@@ -951,29 +1009,41 @@ def _readouts_md(r, sel: Selection, info: dict | None) -> str:
     )
 
 
-def _status_md(info: dict | None, statuses: dict, rejected: int, last_error: str | None) -> str:
+def _silent(age: float) -> str:
+    return f"*silent {age:.0f} s*"
+
+
+def _status_md(
+    info: dict | None, statuses: dict, rejected: int, last_error: str | None, now: float
+) -> str:
+    """The status table at ``now`` (``time.monotonic()``): a source that has gone silent says
+    so (the dashboard's sample rate after :data:`RATE_WINDOW_S`, a service's status after
+    :data:`STATUS_STALE_S`) instead of showing its last rate and latency as live."""
     if info is None and not statuses:
         return "*no device yet*"
     rows = ["| from | Hz | latency ms | drops | rejected |", "|---|--:|--:|--:|--:|"]
     if info is not None:
         c = info["counts"]
-        rows.append(
-            f"| dashboard | {_fmt(info['rate'], '.0f')} | {_fmt(info['latency'], '.1f')} | "
-            f"{c['gaps']} | {rejected} |"
-        )
+        age = info["sample_age"]
+        if age is not None and age > RATE_WINDOW_S:
+            rate, latency = f"0 · {_silent(age)}", "–"
+        else:
+            rate, latency = _fmt(info["rate"], ".0f"), _fmt(info["latency"], ".1f")
+        rows.append(f"| dashboard | {rate} | {latency} | {c['gaps']} | {rejected} |")
     for name in sorted(statuses):
-        st = statuses[name].status
+        entry = statuses[name]
+        st = entry.status
         lat = st.latency_ms or {}
         latency = (
             f"{_fmt(lat.get('p50', math.nan), '.2f')}/{_fmt(lat.get('p99', math.nan), '.1f')}"
             if lat
             else "–"
         )
+        rate = _fmt(st.rate_hz, ".0f")
+        if entry.stale(now):  # its last figures are not live
+            rate, latency = _silent(entry.age(now)), "–"
         drops = sum(st.counts.get(k, 0) for k in ("dropped", "missing"))
-        rows.append(
-            f"| {name} | {_fmt(st.rate_hz, '.0f')} | {latency} | {drops} | "
-            f"{st.counts.get('rejected', 0)} |"
-        )
+        rows.append(f"| {name} | {rate} | {latency} | {drops} | {st.counts.get('rejected', 0)} |")
     notes = []
     for name in sorted(statuses):
         err = statuses[name].status.last_error
@@ -986,7 +1056,8 @@ def _status_md(info: dict | None, statuses: dict, rejected: int, last_error: str
         text += "\n\n" + "  \n".join(f"⚠ {n[:160]}" for n in notes[-3:])
     text += (
         "\n\n*latency: a service's p50/p99; the dashboard's is now − sample stamp. "
-        "drops: samples lost (seq gaps, queue overflows).*"
+        "drops: samples lost (seq gaps, queue overflows). silent: nothing (no sample, no "
+        "status) for that long.*"
     )
     return text
 

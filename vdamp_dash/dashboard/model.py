@@ -49,6 +49,10 @@ MAX_FLOATS_PER_DEVICE = 12_000_000
 WINDOW_MIN_S, WINDOW_MAX_S = 2.0, 60.0
 #: a time step back larger than this (s) starts a new session
 RESTART_BACK_S = 0.5
+#: the received sample rate is measured over this long (s); a device silent for longer has 0 Hz
+RATE_WINDOW_S = 2.0
+#: a service's status (published about once a second) older than this (s) is stale
+STATUS_STALE_S = 3.0
 
 # Columns of the sample buffer: time, seq, then one block of J columns per field.
 SAMPLE_FIELDS = SAMPLE_COLUMNS
@@ -407,7 +411,7 @@ class Readouts:
 class Window:
     """What the charts of one joint show: decimated arrays, ready for uPlot."""
 
-    #: sample-based series: x and columns position, velocity, normal_force
+    #: sample-based series: x and columns position, velocity, normal_force, torque, damping_ref
     s_t: FloatArray
     s_y: FloatArray
     #: estimate-based series: x and columns torque, torque_est, damping_ref, damping,
@@ -428,6 +432,15 @@ class ServiceStatus:
 
     status: wire.Status
     received: float  # time.monotonic()
+
+    def age(self, now: float) -> float:
+        """Seconds since it arrived, at ``now`` (``time.monotonic()``)."""
+        return now - self.received
+
+    def stale(self, now: float) -> bool:
+        """Whether the service has been silent for more than :data:`STATUS_STALE_S` at ``now``
+        (its figures are then not live: a stopped service's last status stays)."""
+        return self.age(now) > STATUS_STALE_S
 
 
 @dataclass
@@ -550,7 +563,7 @@ class DeviceData:
         self.last_sample_at = now
         self.latency_ms = (wall_ns - int(stamp[-1])) * 1e-6
         self._rate_marks.append((now, self.counts["samples"]))
-        while len(self._rate_marks) > 2 and now - self._rate_marks[1][0] > 2.0:
+        while len(self._rate_marks) > 2 and now - self._rate_marks[1][0] > RATE_WINDOW_S:
             del self._rate_marks[0]
 
     def add_estimates(self, block: EstimateBlock, now: float) -> None:
@@ -627,8 +640,16 @@ class DeviceData:
     def add_status(self, status: wire.Status, now: float) -> None:
         self.status[status.service] = ServiceStatus(status, now)
 
-    def rate_hz(self) -> float:
-        """Samples per second received over the last ~2 s."""
+    def rate_hz(self, now: float) -> float:
+        """Samples per second received over the last :data:`RATE_WINDOW_S` before ``now``
+        (``time.monotonic()``, the clock of the arrival times).
+
+        Measured between the arrivals of the last ~2 s (NaN with fewer than two); 0 once the
+        device has sent nothing for longer than the window, so a device that stopped does not
+        keep showing its last rate.
+        """
+        if self.last_sample_at is not None and now - self.last_sample_at > RATE_WINDOW_S:
+            return 0.0
         if len(self._rate_marks) < 2:
             return math.nan
         (t0, n0), (t1, n1) = self._rate_marks[0], self._rate_marks[-1]
@@ -640,13 +661,15 @@ class DeviceData:
     ) -> tuple[RingBuffer, Callable[[FloatArray], tuple[FloatArray, FloatArray]], int]:
         """The buffer, ``rows -> (x, y)`` and the width of chart group ``kind`` of ``joint``.
 
-        Groups: ``"s"`` samples (position, velocity, normal force); ``"e"`` estimates (torque,
+        Groups: ``"s"`` samples (position, velocity, normal force, torque, damping reference: what
+        the charts draw with or without an estimator); ``"e"`` estimates (torque,
         estimated torque, reference, damping, damping -+ std, forgetting); ``"w"`` estimates'
         coefficients (all :data:`wire.MAX_ORDER` columns).
         """
         if kind == "s":
-            cols = [self.s_col(n, joint) for n in ("position", "velocity", "normal_force")]
-            return self.samples, lambda rows: (rows[:, 0], rows[:, cols]), 3
+            names = ("position", "velocity", "normal_force", "torque", "damping_ref")
+            cols = [self.s_col(n, joint) for n in names]
+            return self.samples, lambda rows: (rows[:, 0], rows[:, cols]), len(cols)
         if kind == "w":
             w0 = self.w_col(joint, 0)
             return (
@@ -710,14 +733,14 @@ class DeviceData:
         r = Readouts()
         if math.isnan(t_end):
             e = np.zeros(0)
-            return Window(e, np.zeros((0, 3)), e, np.zeros((0, 8)), e, np.zeros((0, 1)), r, t_end)
+            return Window(e, np.zeros((0, 5)), e, np.zeros((0, 8)), e, np.zeros((0, 1)), r, t_end)
         t0 = t_end - seconds
         s_t, s_y = self._decimated("s", joint, t0, max_points)
         e_t, e_y = self._decimated("e", joint, t0, max_points)
         w_t, w_y = self._decimated("w", joint, max(t0, self.order_since), max_points)
         w_y = w_y[:, : max(1, self.order)]
         if s_t.shape[0]:
-            r.position, r.velocity, r.normal_force = (float(v) for v in s_y[-1])
+            r.position, r.velocity, r.normal_force = (float(v) for v in s_y[-1, :3])
         if e_t.shape[0]:
             r.damping, r.damping_std = float(e_y[-1, 3]), float(e_y[-1, 5] - e_y[-1, 3])
         return Window(s_t, s_y, e_t, e_y, w_t, w_y, r, t_end)
