@@ -658,8 +658,8 @@ class Rig:
             a, f = self._lag, state.force
             for i in range(n):
                 f = f + a * (cmd[i] - f)
-                f[np.abs(f) < FORCE_FLOOR] = 0.0
                 force[i] = f
+            force[np.abs(force) < FORCE_FLOOR] = 0.0  # once a block (the next starts from it)
         # friction state: normalised bristle deflection z
         if p.presliding > 0:
             a_z, b_z = friction.presliding_step(
@@ -669,8 +669,8 @@ class Rig:
             zi = state.z
             for i in range(n):
                 zi = a_z[i] * zi + b_z[i]
-                zi[np.abs(zi) < Z_FLOOR] = 0.0
                 z[i] = zi
+            z[np.abs(z) < Z_FLOOR] = 0.0
         else:
             z = friction.stribeck_ratio(vel, p.stiction, p.v_stribeck) * np.sign(vel)
         # the damper's torque and the sensors
