@@ -162,8 +162,9 @@ def test_merge_on_one_x_holds_each_series_between_its_points_and_ends_it_with_it
     nan = np.nan
     np.testing.assert_array_equal(x, [0.0, 0.5, 1.0, 1.0, 1.5, 2.0, 3.0])
     np.testing.assert_array_equal(y[:, 0], [10, 10, 11, 11, 11, 12, 13])
-    np.testing.assert_array_equal(y[:, 1], [nan, 1, 1, 2, 3, nan, nan])
-    np.testing.assert_array_equal(y[:, 2], [nan, -1, -1, -2, -3, nan, nan])
+    # (at 1.0, both 1.0 points have the second group's value at 1.0)
+    np.testing.assert_array_equal(y[:, 1], [nan, 1, 2, 2, 3, nan, nan])
+    np.testing.assert_array_equal(y[:, 2], [nan, -1, -2, -2, -3, nan, nan])
     x, y = charts.merge_on_one_x(
         [(np.array([0.0, 1.0]), np.ones((2, 1))), (np.zeros(0), np.zeros((0, 2)))]
     )

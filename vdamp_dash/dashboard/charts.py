@@ -199,25 +199,21 @@ def merge_on_one_x(groups: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndar
     x : ndarray
         Every group's abscissae, in time order (an earlier group's first at equal times).
     y : ndarray, shape (len(x), sum of k)
-        The groups' columns side by side. At its own points a series has its own values; at
-        another group's points the value of its last point before (sample and hold: drawn, it
-        is the same line); NaN before its first point and after its last, so a series that
-        stopped (an estimator that stopped) ends where its data end, on a chart that goes on.
+        The groups' columns side by side. At every point a series has the value of its last
+        point at or before it (its own values at its own points; sample and hold between them:
+        drawn, it is the same line); NaN before its first point and after its last, so a series
+        that stopped (an estimator that stopped) ends where its data end, on a chart that goes
+        on.
     """
     x = np.concatenate([t for t, _ in groups])
-    order = np.argsort(x, kind="stable")
-    x = x[order]
+    x = x[np.argsort(x, kind="stable")]
     cols = []
-    start = 0
     for t, y in groups:
-        n = t.shape[0]
-        mine = (order >= start) & (order < start + n)
-        start += n
-        if n == 0:
+        if t.shape[0] == 0:
             cols.append(np.full((x.shape[0], y.shape[1]), np.nan))
             continue
-        last = np.cumsum(mine) - 1  # the group's own row at or before each point
-        held = y[np.maximum(last, 0)]
+        last = np.searchsorted(t, x, side="right") - 1  # its last row at or before each point
+        held = y[last]
         held[(last < 0) | (x > t[-1])] = np.nan
         cols.append(held)
     return x, np.concatenate(cols, axis=1)
