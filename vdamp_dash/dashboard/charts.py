@@ -157,33 +157,34 @@ def plottable(y: np.ndarray) -> np.ndarray:
     return y
 
 
-def _keep_scale(ys: list[np.ndarray]) -> list[np.ndarray]:
-    """The series of one chart, each given a finite value if it has none.
+def _keep_scale(y: np.ndarray) -> np.ndarray:
+    """The columns (series) of one chart's ``y``, each given a finite value if it has none.
 
     uPlot loses a chart's whole y scale (NaN) when one of its series has no finite value
     (measured in Chromium), as the estimate's series have without an estimator. Such a series
     gets one finite point, the value another series has at the same index (0 if none has any):
     one point draws no line (points are hidden), so the series stays absent from the picture.
+    A copy when anything changes, else ``y`` itself.
     """
-    finite = [np.isfinite(y) for y in ys]
-    donor = next((i for i, f in enumerate(finite) if f.any()), None)
-    k = int(np.argmax(finite[donor])) if donor is not None else 0
-    value = ys[donor][k] if donor is not None else 0.0
-    out = []
-    for y, f in zip(ys, finite, strict=True):
-        if not f.any():
-            y = np.full(y.shape, np.nan)
-            y[k] = value
-        out.append(y)
-    return out
+    finite = np.isfinite(y)
+    has = finite.any(axis=0)
+    if has.all():
+        return y
+    y = y.copy()
+    donor = int(np.argmax(has))
+    k = int(np.argmax(finite[:, donor])) if has[donor] else 0
+    value = y[k, donor] if has[donor] else 0.0
+    y[:, ~has] = np.nan
+    y[k, ~has] = value
+    return y
 
 
 def _data(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
     """``(x, *columns of y)`` for uPlot (at least two points)."""
     if x.shape[0] < 2:  # uPlot needs two points: show a flat nothing
         return (np.zeros(2),) + tuple(np.zeros(2) for _ in range(y.shape[1]))
-    ys = [plottable(np.ascontiguousarray(y[:, i])) for i in range(y.shape[1])]
-    return (x, *_keep_scale(ys))
+    y = _keep_scale(plottable(y))  # (whole chart at once: a few numpy calls, not per series)
+    return (x, *(np.ascontiguousarray(y[:, i]) for i in range(y.shape[1])))
 
 
 def merge_on_one_x(groups: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
@@ -255,7 +256,14 @@ def chart_data(win: Window, reestimate: bool = False) -> dict[str, tuple[np.ndar
     ends = s_t[[0, -1]] if s_t.shape[0] else s_t
 
     def estimates_only(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
-        return _data(*merge_on_one_x([(t, y), (ends, np.zeros((ends.shape[0], 0)))]))
+        # merge_on_one_x with the two ends, cheaply: a point with no value before and after
+        if not ends.shape[0]:
+            return _data(t, y)
+        before = int(not t.shape[0] or ends[0] < t[0])
+        after = int(ends[-1] > (t[-1] if t.shape[0] else ends[0]))
+        gap = np.full((1, y.shape[1]), np.nan)
+        x = np.concatenate([ends[:1]] * before + [t] + [ends[1:]] * after)
+        return _data(x, np.concatenate([gap] * before + [y] + [gap] * after))
 
     damping = [3, 4, 5, 7] if reestimate else [3, 4, 5]
     return {
