@@ -225,7 +225,7 @@ def test_cli_streams_the_file_and_exits(tmp_path):
         with Vdamp(ep, "play-csv", path, "--device", "c3", "--speed", "2") as proc:
             assert proc.proc.wait(60) == 0, proc.stderr()
             assert "published 300 samples" in proc.stderr()
-        # the first samples may go out before the hub's subscription reaches the player
-        assert samples.messages and samples.messages[-1].seq == 299
-        assert len({m.seq for m in samples.messages}) >= 250
+        # every one: the player waits for the hub's subscription before its first row (it lost
+        # the first ones on a loaded machine)
+        assert [m.seq for m in samples.messages] == list(range(300))
         assert all(isinstance(m, wire.Sample) for m in samples.messages)

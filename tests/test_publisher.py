@@ -195,3 +195,19 @@ def test_encode_block_gives_the_payloads_publish_would_give():
                 b.publish(**{f: v[k] for f, v in fields.items()}, stamp_ns=stamps[k])
             assert a._pub.put_payloads == b._pub.put_payloads
             assert wire.read_sample(a._pub.put_payloads[0]).boot == 'run%d-ü"'
+
+
+def test_wait_for_subscriber_returns_once_one_subscribes_and_gives_up_after_the_timeout():
+    with hub() as (h, ep), peer(ep) as s:
+        with DevicePublisher(s, "wait1", joints=1, status_period=None) as pub:
+            assert pub.wait_for_subscriber(0.3) is False  # nobody: it gives up
+            stop = threading.Event()
+            stop.set()
+            assert pub.wait_for_subscriber(60.0, stop) is False  # a stop ends the wait
+            samples = Watch(h, "vdamp/wait1/sample")
+            assert pub.wait_for_subscriber(TIMEOUT) is True
+            seq = pub.publish([0.0], [0.5], [1.5])
+            deadline = time.monotonic() + TIMEOUT
+            while not samples.messages and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert [m.seq for m in samples.messages] == [seq]  # its first sample arrives

@@ -52,6 +52,10 @@ _MAX_SLEEP = 0.05
 MAX_SPAN_S = 1e9
 #: ``--speed`` bounds: the slowest keeps a pass of MAX_SPAN_S within int64 ns too
 SPEED_RANGE = (1e-3, 1000.0)
+#: how long the stream waits for a subscriber (an estimator, dashboard or recorder already
+#: running) before its first row, s: without it, the first rows could go out before Zenoh has
+#: set up the routes to them, and be lost (nobody subscribed: it starts after this wait)
+SUBSCRIBER_WAIT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -199,6 +203,8 @@ def play(
                 "%s: line %d comes %.4g s after the row before it: nothing is published "
                 "for %.4g s there", path, line, gap, gap / speed,
             )  # fmt: skip
+        if not pub.wait_for_subscriber(SUBSCRIBER_WAIT_S, stop):
+            log.info("no subscriber after %g s: streaming anyway", SUBSCRIBER_WAIT_S)
         start = time.monotonic_ns()
         wall0 = time.time_ns()
         p = 0

@@ -251,6 +251,19 @@ class DevicePublisher:
 
     # -- the driver's side ---------------------------------------------------------------------
 
+    def wait_for_subscriber(self, timeout: float, stop: threading.Event | None = None) -> bool:
+        """Wait up to ``timeout`` s until something subscribes to the samples (an estimator, a
+        dashboard, a recorder: Zenoh's matching status); True if one does. For a source that
+        starts at once (``vdamp play-csv``), whose first samples would otherwise go out
+        before the routes to the subscribers already there are set up."""
+        deadline = time.monotonic() + timeout
+        while not self._pub.matching_status.matching:
+            left = deadline - time.monotonic()
+            if left <= 0 or (stop is not None and stop.is_set()):
+                return False
+            time.sleep(min(0.01, left))
+        return True
+
     @property
     def seq(self) -> int:
         """The ``seq`` the next sample gets."""
