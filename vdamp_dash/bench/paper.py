@@ -143,7 +143,9 @@ def print_table(exps: list[dict], fr: dict, file=None) -> None:
                 f"D = {e['trend_slope']:.3f} Nms/rad, NRMSE {e['trend_nrmse']:.2f}% "
                 "(paper: 3.02, 2.74%)"
             )
-        p(f"{'':<10} samples where the rig can produce D_ref: {100 * e['producible_fraction']:.0f}%")
+        p(
+            f"{'':<10} samples where the rig can produce D_ref: {100 * e['producible_fraction']:.0f}%"
+        )
         p("")
     fit = fr["fit"]
     p("Table I analogue (batch LS of eq. 23 on constant-force runs)")
