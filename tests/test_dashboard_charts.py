@@ -216,3 +216,77 @@ def test_when_the_estimator_stops_the_charts_follow_the_samples():
     assert _finite(estimated).max() == pytest.approx(tau_est.max())
     x, reference, estimate, lo, hi = data["damping"]
     assert np.all(reference == 3.0) and x[np.isfinite(estimate)].max() <= 25.0
+
+
+# ---------------------------------------------------------------- first points (uPlot's y range)
+
+
+def _started_late() -> DeviceData:
+    """30 s of samples; the estimator answers from 25 s on (started mid-window)."""
+    dev = DeviceData("rig1", 1)
+    _fill(dev, 25_000, estimates=False)
+    _fill(dev, 5_000, start=25_000)
+    return dev
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        _started_late,
+        lambda: _device(25.0, 30.0),
+        lambda: _device(30.0, 30.0),
+        lambda: _device(0.0, 30.0),
+    ],
+    ids=["estimator started late", "estimator stopped", "both", "no estimator"],
+)
+def test_every_series_of_every_chart_has_a_value_at_its_first_point(make):
+    # a series without a finite first value takes the whole y range of its chart in uPlot (NaN:
+    # the torque and damping charts were blank for whole sessions, found by a walkthrough)
+    for window_s in (10.0, 3.0, 60.0):
+        data = charts.chart_data(make().window(0, window_s, 1000), reestimate=True)
+        for name, (x, *ys) in data.items():
+            assert x.shape[0] >= 2
+            for i, y in enumerate(ys):
+                assert np.isfinite(y[0]), (name, i, window_s)
+
+
+def test_a_late_series_starts_flat_at_its_first_value_and_keeps_its_own_points():
+    win = _started_late().window(0, 10.0, 1000)
+    x, measured, estimated = charts.chart_data(win)["torque"]
+    own = np.isfinite(estimated[1:])
+    first = 1 + int(np.argmax(own))
+    assert estimated[0] == estimated[first]  # its first value, at the window's first point
+    assert x[first] == pytest.approx(25.0, abs=0.02)  # where the estimates really start
+    assert not np.isfinite(estimated[1:first]).any()  # nothing made up in between
+    assert np.isfinite(measured).all()
+
+
+@pytest.mark.browser
+def test_a_late_estimate_keeps_the_charts_y_range_in_the_page(server, browser):
+    from tests.conftest import open_page
+
+    handles = {k: charts.add_chart(server.gui, charts.SPEC_OF[k]) for k in ("torque", "damping")}
+    data = charts.chart_data(_started_late().window(0, 10.0, 1000))
+    page = open_page(browser, f"http://127.0.0.1:{server.get_port()}")
+    try:
+        page.wait_for_function(
+            "Object.keys(window.__viserTestpoints?.uplots ?? {}).length >= 2", timeout=60_000
+        )
+        for key, handle in handles.items():
+            charts.set_data(handle, data[key])
+        n = {len(data[k][0]) for k in handles}
+        scales = page.wait_for_function(
+            """(n) => {
+                const charts = Object.values(window.__viserTestpoints.uplots).map(u => u.chart);
+                const ok = charts.every(c => n.includes(c.data[0].length));
+                return ok && charts.map(c => [c.scales.y.min, c.scales.y.max]);
+            }""",
+            arg=sorted(n),
+            timeout=30_000,
+        ).json_value()
+    finally:
+        page.close()
+    assert len(scales) == 2
+    for lo, hi in scales:
+        assert lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi)
+        assert lo < hi

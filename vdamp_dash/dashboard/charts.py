@@ -158,24 +158,30 @@ def plottable(y: np.ndarray) -> np.ndarray:
 
 
 def _keep_scale(y: np.ndarray) -> np.ndarray:
-    """The columns (series) of one chart's ``y``, each given a finite value if it has none.
+    """The columns (series) of one chart's ``y``, each given a finite value at its first point.
 
-    uPlot loses a chart's whole y scale (NaN) when one of its series has no finite value
-    (measured in Chromium), as the estimate's series have without an estimator. Such a series
-    gets one finite point, the value another series has at the same index (0 if none has any):
-    one point draws no line (points are hidden), so the series stays absent from the picture.
-    A copy when anything changes, else ``y`` itself.
+    uPlot loses a chart's whole y scale (NaN: nothing drawn) when a series' first point has no
+    finite value (measured in Chromium; one in the middle or at the end does no harm). On one
+    x with the samples (:func:`merge_on_one_x`), a series that starts after the window's first
+    point has none there: the estimate when the estimator started later (or its window
+    starts a few points after the samples'), the measured torque when the estimates start
+    first, and every point of the estimate without an estimator. Such a series takes its own
+    first value there, so it is drawn from the window's start at that value (a short flat
+    start), and a series with no value at all the value another series has there (one point
+    draws no line: it stays absent from the picture). A copy when anything changes, else
+    ``y`` itself.
     """
-    finite = np.isfinite(y)
-    has = finite.any(axis=0)
-    if has.all():
+    head = np.isfinite(y[0])
+    if head.all():
         return y
     y = y.copy()
-    donor = int(np.argmax(has))
-    k = int(np.argmax(finite[:, donor])) if has[donor] else 0
-    value = y[k, donor] if has[donor] else 0.0
-    y[:, ~has] = np.nan
-    y[k, ~has] = value
+    finite = np.isfinite(y)
+    has = finite.any(axis=0)
+    late = np.flatnonzero(~head & has)
+    y[0, late] = y[finite[:, late].argmax(axis=0), late]
+    if not has.all():
+        given = y[0, has]
+        y[0, ~has] = given[0] if given.size else 0.0
     return y
 
 
