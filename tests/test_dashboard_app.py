@@ -361,6 +361,35 @@ def test_a_number_typed_key_by_key_is_sent_once_finished(setup):
     assert [wire.decode_config(p).params["lambda_c"] for p in got[ckey]] == [0.95]
 
 
+def test_an_unfinished_number_beyond_the_slider_waits_for_more_keystrokes(setup, monkeypatch):
+    """On a slow page keystrokes come more than the coalescing's 0.4 s apart: the 0 of 0.97
+    typed into λ_c (0.5 to 1) was brought to 0.5, sent, and written back into the box under
+    the cursor. A value beyond the range now waits (OUT_OF_RANGE_WAIT_S, made long here so
+    that the test does not depend on the machine's speed)."""
+    from vdamp_dash.dashboard import app as app_module
+
+    monkeypatch.setattr(app_module, "OUT_OF_RANGE_WAIT_S", 60.0)
+    dash, got, pub = setup
+    pub.thread.start()
+    wait_until(lambda: dash.selection().device is not None, 20, what="a device selected")
+    device, lam = dash.selection().device, dash.gui.estimator["lambda_c"]
+
+    def keystroke(x: float) -> None:
+        lam._impl.value = x
+        for callback in lam._impl.update_cb:
+            callback(from_tab(lam))
+
+    keystroke(0.0)
+    time.sleep(1.0)  # a slow page: more than the 0.4 s after which an in-range value is sent
+    assert lam.value == 0.0 and wire.config_key(device) not in got
+    keystroke(0.97)
+    ckey = wire.config_key(device)
+    wait_until(lambda: ckey in got, 10, what="the config")
+    dash.outbox.flush()
+    time.sleep(1.5)
+    assert [wire.decode_config(p).params["lambda_c"] for p in got[ckey]] == [0.97]
+
+
 def test_replay_seek_and_settings(tmp_path):
     """A seek from a tab is not undone by the refresh moving the slider with the replay, and a
     replay's recorded settings are not put on the controls of the live devices."""
@@ -460,9 +489,14 @@ def test_a_change_made_while_a_replay_is_shown_goes_nowhere(setup, tmp_path):
     assert order.value == before
     g.amplitude._impl.value = 0.25
     assert not dash.send_excitation(from_tab(g.amplitude, tab))
+    profile = g.profile.value
+    other = next(p for p in g.profile.options if p != profile)
+    g.profile._impl.value = other
     assert not dash.send_reference(from_tab(g.profile, tab))
-    titles = [t for t, _, _ in tab.shown]
-    assert titles == ["order not sent", "Excitation not sent", "Reference not sent"]
+    assert g.profile.value == profile  # put back: it was not sent (it stayed, and then kept
+    # the live reference from showing after Back to live)
+    # told once: a key held down on a slider repeats, and the refusals piled up
+    assert [t for t, _, _ in tab.shown] == ["order not sent"]
     assert "shows a replay of rig1" in tab.shown[0][1] and "re-estimate" in tab.shown[0][1]
     assert asked == [] and not got
 

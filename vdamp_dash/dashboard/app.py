@@ -63,6 +63,11 @@ SLOW_HZ = 3.0
 STALE_S = 1.0
 #: after a control changed, statuses do not overwrite it for this long (s)
 TOUCH_HOLD_S = 3.0
+#: a value typed beyond a slider's range waits this long (s) without a keystroke before it is
+#: brought into range and sent (an unfinished number, such as the 0 of 0.95)
+OUT_OF_RANGE_WAIT_S = 2.0
+#: a tab is told at most this often (s) that the page shows a replay, so nothing was sent
+REPLAY_NOTE_EVERY_S = 3.0
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
 
@@ -181,6 +186,8 @@ class Dashboard:
         self._stop = threading.Event()
         # typed and dragged changes of the controls, sent once they settle (see coalesce.py)
         self._coalescer = Coalescer()
+        self._changed_at: dict[object, float] = {}  # key -> when a control of it last changed
+        self._replay_noted: dict[object, float] = {}  # client id -> its last replay refusal
         # key -> (what to call when it is due, the typed controls it waits for, by id)
         self._later_sends: dict[object, tuple[Any, dict[int, Any]]] = {}
         self._later_cond = threading.Condition()
@@ -389,6 +396,12 @@ class Dashboard:
             if not handle.min <= value <= handle.max:  # (NaN too)
                 handle.value = _clip_to(handle, value) if value == value else handle.min
 
+    @staticmethod
+    def _out_of_range(handle: Any) -> bool:
+        return isinstance(handle, viser.GuiSliderHandle) and not (
+            handle.min <= handle.value <= handle.max
+        )
+
     def _on_reference_control(self, event: viser.GuiEvent) -> None:
         if event.client is None:  # set by the program (a status), not by a user
             return
@@ -424,7 +437,8 @@ class Dashboard:
             _, typed = self._later_sends.pop(key, (None, {}))
             if self._typed(target):
                 typed[id(target)] = target
-                self._coalescer.change(key, time.monotonic())
+                self._changed_at[key] = time.monotonic()
+                self._coalescer.change(key, self._changed_at[key])
                 self._later_sends[key] = (send, typed)
                 self._later_cond.notify()
                 return
@@ -448,7 +462,20 @@ class Dashboard:
                 if due is None or due > now:
                     self._later_cond.wait(None if due is None else due - now)
                     continue
-                sends = [self._later_sends.pop(k) for k in self._coalescer.due(now)]
+                sends = []
+                for k in self._coalescer.due(now):
+                    send, typed = self._later_sends.pop(k)
+                    if (
+                        any(self._out_of_range(h) for h in typed.values())
+                        and now - self._changed_at.get(k, 0.0) < OUT_OF_RANGE_WAIT_S
+                    ):
+                        # a typed value beyond the slider's range is likely unfinished (the 0
+                        # of 0.95, on a page slow to pass keystrokes on): brought into range
+                        # and sent only once nothing more is typed for OUT_OF_RANGE_WAIT_S
+                        self._later_sends[k] = (send, typed)
+                        self._coalescer.change(k, now)
+                        continue
+                    sends.append((send, typed))
             for send, typed in sends:
                 self._send_now(send, list(typed.values()))
 
@@ -476,12 +503,18 @@ class Dashboard:
             # the replay's device is a name in a file: a live device of that name (if there is
             # one) is not the one shown, so nothing goes on the wire
             also = ", or tick re-estimate to re-estimate the replay" if kind == "config" else ""
-            self._notify(
-                event,
-                what,
+            body = (
                 f"The page shows a replay of {device}: changes go to live devices only. "
-                f"Press Back to live first{also}.",
+                f"Press Back to live first{also}."
             )
+            client_id = getattr(event, "client_id", None)
+            now = time.monotonic()
+            if now - self._replay_noted.get(client_id, -math.inf) >= REPLAY_NOTE_EVERY_S:
+                self._replay_noted[client_id] = now
+                self._notify(event, what, body)  # (once in a while: arrow keys repeat)
+            target = getattr(event, "target", None)
+            if target is not None:
+                self._revert(target)  # (the profile too: nothing was sent)
             self._shown.pop(kind, None)  # show the replay's settings again
             return False
         try:
