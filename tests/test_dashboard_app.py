@@ -219,6 +219,14 @@ def from_tab(handle, tab: Tab | None = None) -> SimpleNamespace:
     return SimpleNamespace(client=tab or Tab(), client_id=1, target=handle)
 
 
+def keystroke(handle, x: float) -> None:
+    """A tab's report of a control's number box: viser stores the value, then calls the
+    control's callbacks (a report at every keystroke)."""
+    handle._impl.value = x
+    for callback in handle._impl.update_cb:
+        callback(from_tab(handle))
+
+
 def report(pub: Publisher, device: str, **extra) -> None:
     """The simulator's status, as it reports its reference and excitation."""
     status = wire.Status("sim", device, time.time_ns(), 1, 1000.0, {}, 1.0, extra=extra)
@@ -311,14 +319,9 @@ def test_a_typed_value_beyond_a_slider_goes_to_its_end_as_a_slider_move(setup):
     g.profile.value = "constant"
     value, rho = g.profile_params["constant"]["value"], g.estimator_log["rho"]
 
-    def typed(handle, x: float) -> None:  # viser stores what the box sent, then the callbacks
-        handle._impl.value = x
-        for callback in handle._impl.update_cb:
-            callback(from_tab(handle))
-
-    typed(value, 50.0)  # the slider goes to 10
-    typed(rho, 400.0)  # log10: 10 ** 400 overflows a float; the slider goes to 6
-    typed(g.window, 1000.0)
+    keystroke(value, 50.0)  # the slider goes to 10
+    keystroke(rho, 400.0)  # log10: 10 ** 400 overflows a float; the slider goes to 6
+    keystroke(g.window, 1000.0)
     # when the typed change is sent, once the box is still (coalesce.py)
     wait_until(
         lambda: (value.value, rho.value, g.window.value) == (10.0, 6.0, 60.0),
@@ -342,11 +345,6 @@ def test_a_number_typed_key_by_key_is_sent_once_finished(setup):
     device, g = dash.selection().device, dash.gui
     g.profile.value = "constant"
     value, lam = g.profile_params["constant"]["value"], g.estimator["lambda_c"]
-
-    def keystroke(handle, x: float) -> None:  # what viser does with each report of the box
-        handle._impl.value = x
-        for callback in handle._impl.update_cb:
-            callback(from_tab(handle))
 
     for x in (5.0, 50.0):
         keystroke(value, x)
@@ -374,15 +372,10 @@ def test_an_unfinished_number_beyond_the_slider_waits_for_more_keystrokes(setup,
     wait_until(lambda: dash.selection().device is not None, 20, what="a device selected")
     device, lam = dash.selection().device, dash.gui.estimator["lambda_c"]
 
-    def keystroke(x: float) -> None:
-        lam._impl.value = x
-        for callback in lam._impl.update_cb:
-            callback(from_tab(lam))
-
-    keystroke(0.0)
+    keystroke(lam, 0.0)
     time.sleep(1.0)  # a slow page: more than the 0.4 s after which an in-range value is sent
     assert lam.value == 0.0 and wire.config_key(device) not in got
-    keystroke(0.97)
+    keystroke(lam, 0.97)
     ckey = wire.config_key(device)
     wait_until(lambda: ckey in got, 10, what="the config")
     dash.outbox.flush()

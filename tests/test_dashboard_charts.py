@@ -122,28 +122,36 @@ def test_plottable_keeps_ordinary_values_and_flushes_only_the_unrangeable():
 def test_subnormal_data_keep_the_charts_y_range_finite_in_the_page(server, browser):
     """The fake device of the walkthrough: velocity 6.4e-323 and normal force 5e-324 through
     chart_data and set_data, into the page's uPlot; its y scale must be finite and not empty."""
+    data = charts.chart_data(_window(np.full(50, 6.4e-323), np.full(50, SUBNORMAL)))
+    _assert_y_ranges_in_the_page(server, browser, data, ("velocity", "force"))
+
+
+def _assert_y_ranges_in_the_page(server, browser, data, keys) -> None:
+    """Put ``data[key]`` into a chart of each of ``keys`` on a page: every chart's uPlot y
+    scale must be finite and not empty once the page has the data."""
     from tests.conftest import open_page
 
-    handles = {k: charts.add_chart(server.gui, charts.SPEC_OF[k]) for k in ("velocity", "force")}
-    data = charts.chart_data(_window(np.full(50, 6.4e-323), np.full(50, SUBNORMAL)))
+    handles = {k: charts.add_chart(server.gui, charts.SPEC_OF[k]) for k in keys}
     page = open_page(browser, f"http://127.0.0.1:{server.get_port()}")
     try:
         page.wait_for_function(
-            "Object.keys(window.__viserTestpoints?.uplots ?? {}).length >= 2", timeout=60_000
+            f"Object.keys(window.__viserTestpoints?.uplots ?? {{}}).length >= {len(keys)}",
+            timeout=60_000,
         )
         for key, handle in handles.items():
             charts.set_data(handle, data[key])
         scales = page.wait_for_function(
-            """() => {
+            """(n) => {
                 const charts = Object.values(window.__viserTestpoints.uplots).map(u => u.chart);
-                const ok = charts.every(c => c.data[0].length === 50);
+                const ok = charts.every(c => n.includes(c.data[0].length));
                 return ok && charts.map(c => [c.scales.y.min, c.scales.y.max]);
             }""",
+            arg=sorted({len(data[k][0]) for k in keys}),
             timeout=30_000,
         ).json_value()
     finally:
         page.close()
-    assert len(scales) == 2
+    assert len(scales) == len(keys)
     for lo, hi in scales:
         assert lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi)
         assert lo < hi
@@ -263,30 +271,5 @@ def test_a_late_series_starts_flat_at_its_first_value_and_keeps_its_own_points()
 
 @pytest.mark.browser
 def test_a_late_estimate_keeps_the_charts_y_range_in_the_page(server, browser):
-    from tests.conftest import open_page
-
-    handles = {k: charts.add_chart(server.gui, charts.SPEC_OF[k]) for k in ("torque", "damping")}
     data = charts.chart_data(_started_late().window(0, 10.0, 1000))
-    page = open_page(browser, f"http://127.0.0.1:{server.get_port()}")
-    try:
-        page.wait_for_function(
-            "Object.keys(window.__viserTestpoints?.uplots ?? {}).length >= 2", timeout=60_000
-        )
-        for key, handle in handles.items():
-            charts.set_data(handle, data[key])
-        n = {len(data[k][0]) for k in handles}
-        scales = page.wait_for_function(
-            """(n) => {
-                const charts = Object.values(window.__viserTestpoints.uplots).map(u => u.chart);
-                const ok = charts.every(c => n.includes(c.data[0].length));
-                return ok && charts.map(c => [c.scales.y.min, c.scales.y.max]);
-            }""",
-            arg=sorted(n),
-            timeout=30_000,
-        ).json_value()
-    finally:
-        page.close()
-    assert len(scales) == 2
-    for lo, hi in scales:
-        assert lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi)
-        assert lo < hi
+    _assert_y_ranges_in_the_page(server, browser, data, ("torque", "damping"))
