@@ -78,11 +78,19 @@ def add_dash_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--window", type=float, default=10.0, help="chart window, s (10)")
     parser.add_argument("--refresh", type=float, default=None, help="dashboard refresh, Hz")
     parser.add_argument("--max-points", type=int, default=None, help="points per series")
+    parser.add_argument("--scene-hz", type=float, default=None, help="3D view updates per second")
     parser.add_argument("--viewport", default="1600x1000", help="browser size WxH (1600x1000)")
     parser.add_argument(
         "--hide-3d", action="store_true", help="hide the 3D view in the page (a diagnosis)"
     )
     parser.add_argument("--no-browser", action="store_true", help="no tab: the demo's CPU alone")
+    parser.add_argument(
+        "--browser-arg",
+        action="append",
+        default=[],
+        metavar="ARG",
+        help="one more Chromium command-line flag (repeatable), e.g. --browser-arg=--use-angle=swiftshader",
+    )
 
 
 def _free_port() -> int:
@@ -174,6 +182,8 @@ def _start_demo(args: argparse.Namespace, folder: str) -> tuple[subprocess.Popen
         cmd += ["--refresh", str(args.refresh)]
     if args.max_points is not None:
         cmd += ["--max-points", str(args.max_points)]
+    if args.scene_hz is not None:
+        cmd += ["--scene-hz", str(args.scene_hz)]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
@@ -231,7 +241,9 @@ def _with_browser(args: argparse.Namespace, proc: subprocess.Popen, url: str) ->
         ws.on("framereceived", on_frame)
 
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
+        browser = pw.chromium.launch(
+            executable_path=CHROMIUM, args=[*CHROMIUM_ARGS, *args.browser_arg]
+        )
         try:
             page = browser.new_page(viewport={"width": width, "height": height})
             page.add_init_script(_COUNT_REDRAWS)
@@ -294,6 +306,10 @@ def _report(args: argparse.Namespace, r: Result) -> int:
 
     tab = "no tab" if args.no_browser else f"one tab {args.viewport}"
     hide = ", 3D hidden" if args.hide_3d else ""
+    if args.scene_hz is not None:
+        hide += f", 3D view {args.scene_hz:g} Hz"
+    if args.browser_arg and not args.no_browser:
+        hide += f", Chromium also {' '.join(args.browser_arg)}"
     print(
         f"\nvdamp bench dash: demo at {args.rate:g} Hz, {args.joints} joint(s), window "
         f"{args.window:g} s, {tab}{hide}; {args.duration:g} s measured after {args.warmup:g} s"
