@@ -15,6 +15,7 @@ import pytest
 
 from estimator import DampingEstimator, EstimatorParams
 from vdamp_dash import mcap_io, wire
+from vdamp_dash.estimator_service import encode_estimate
 from vdamp_dash.mcap_estimate import Reestimator
 
 
@@ -189,3 +190,30 @@ def test_a_checkpoint_keeps_the_joint_count_and_the_counts():
     straight = run(False)
     assert straight[0] == 20
     assert run(True) == straight
+
+
+@pytest.mark.parametrize("size", [1, 2, 1000])
+@pytest.mark.parametrize("lean", [True, False], ids=["lean", "full"])
+def test_estimates_recorded_before_their_samples_reproduce_from_the_first_sample(size, lean):
+    """With the estimator as the Zenoh router, the recorder gets each estimate before its
+    sample (the router runs its own subscriber first). The first estimate, recorded before the
+    device's first sample, is that sample's: sample 0 is re-estimated and the re-estimates are
+    those of the live estimator (sample 0 was left out, and every re-estimate after it
+    differed)."""
+    live = DampingEstimator(EstimatorParams(), 1)
+    topic = "vdamp/rig/sample"
+    m = []
+    for q in range(200):
+        s = _plain_sample(q)
+        e = live.update(np.array([0.3 + 0.01 * (q % 7)]), np.array([-1.0 + 0.02 * (q % 5)]))
+        m += [("vdamp/rig/estimate", encode_estimate(q, q * 1_000_000, e, 0)), (topic, s)]
+    msgs = [mcap_io.RecordedMessage(t, k, k, d, k) for k, (t, d) in enumerate(m)]
+    r = Reestimator(EstimatorParams(), estimate_devices=["rig"])
+    r.lean = lean
+    blocks = []
+    for k in range(0, len(msgs), size):
+        blocks += r.feed(msgs[k : k + size])
+    blocks += r.finish()
+    got = [p for b in blocks for p in b.payloads()]
+    assert got == [d for t, d in m if t.endswith("/estimate")]
+    assert r.skipped == 0 and r.warnings == []

@@ -494,9 +494,12 @@ class Reestimator:
                 if follow:
                     e = estimates.get(device)
                     if e is None:
-                        st = devs.get(device)
-                        if st is None or not st.follow_revs:
-                            continue  # before the device's first sample: not one of its own
+                        # An estimate can be recorded before its sample (an estimator that is
+                        # the router runs its own subscriber before forwarding the sample), so
+                        # the device may start at its first estimate.
+                        st = devs.get(device) or self._device(device)
+                        if not st.follow_revs:
+                            continue
                         e = estimates[device] = ([], [])
                     e[0].append(i)
                     e[1].append(m[3])
@@ -568,8 +571,12 @@ class Reestimator:
         except (msgspec.ValidationError, msgspec.DecodeError):
             for i, d in zip(index, datas, strict=True):
                 self._on_estimate(st, i, d)
-            return
-        st.revs.extend(zip([e.seq for e in es], [e.config_rev for e in es], index, strict=True))
+        else:
+            revs = zip([e.seq for e in es], [e.config_rev for e in es], index, strict=True)
+            st.revs.extend(revs)
+        if not st.started:  # before the device's first sample only the last few can be its own
+            while len(st.revs) > PENDING_LIMIT:
+                st.revs.popleft()
 
     def finish(self) -> list[Reestimates]:
         """Estimate the samples still held back (the end of the recording)."""
