@@ -37,6 +37,11 @@ def rec(tmp_path_factory):
         (["--order", "3", "--lambda-min", "0.9"], "--order, --lambda-min: estimator parameters"),
         (["--device", "nope"], "--device nope: no messages of it in s.mcap (devices with "),
         (["--device", "rig1", "--device", "nope"], "(devices with messages: rig1)"),
+        (
+            ["--reestimate", "--kind", "sample", "--kind", "estimate"],
+            "--reestimate: --kind sample --kind estimate publishes no re-estimates; add --kind "
+            "reestimate",
+        ),
     ],
 )
 def test_refused_before_anything_is_published(rec, capsys, flags, message):

@@ -973,7 +973,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         choices=[*wire.KINDS, "reestimate"],
         default=None,
-        help="publish only this kind of message (repeatable; default all)",
+        help="publish only this kind of message (repeatable; default all; the re-estimates "
+        "of --reestimate are the kind reestimate)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_zenoh_arguments(parser)
@@ -1075,6 +1076,11 @@ def run(args: argparse.Namespace) -> int:
                 "add --reestimate to re-estimate the samples with them"
             )
         reest = params
+    if args.reestimate and args.kind and REESTIMATE_SUFFIX not in args.kind:
+        kinds = " ".join(f"--kind {k}" for k in args.kind)
+        raise CliError(
+            f"--reestimate: {kinds} publishes no re-estimates; add --kind {REESTIMATE_SUFFIX}"
+        )
     stop = threading.Event()
     from vdamp_dash.service import stop_on_signals
 
