@@ -620,6 +620,29 @@ class FullDisk:
         self.f.close()
 
 
+def test_a_status_nested_too_deep_is_recorded_and_the_recording_goes_on(peers, tmp_path):
+    """The recorder reads estimators' statuses for their parameters: one nested deeper than a
+    JSON parser goes (anyone can publish it) is recorded like any other message, and the
+    recording goes on (it stopped with 'RecursionError: maximum recursion depth exceeded')."""
+    pub_s, rec_s = peers
+    deep = b'{"service":"estimator","params":' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    with Recorder(rec_s, tmp_path, state_timeout_s=0) as rec:
+
+        def put_sample() -> bool:  # True once the recorder has it (the route is up)
+            n = rec.stats.messages
+            pub_s.put(wire.sample_key("rig1"), sample(n).to_json())
+            return wait_until(lambda: rec.stats.messages > n, timeout=0.5)
+
+        assert wait_until(put_sample)
+        pub_s.put(wire.status_key("rig1"), deep)
+        assert wait_until(put_sample)  # (after the status: the writer has taken it)
+        assert rec.error is None
+    assert rec.stats.error is None
+    with mcap_io.open_recording(rec.path) as r:
+        assert r.intact and r.counts[wire.status_key("rig1")] == 1
+        assert [m.data for m in r.messages([wire.status_key("rig1")])] == [deep]
+
+
 def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(peers, tmp_path):
     pub_s, rec_s = peers
     errors = []

@@ -372,11 +372,11 @@ class Recorder:
         if topic.endswith("/reference"):
             self._last_reference[topic.split("/")[1]] = data
         elif topic.endswith("/status") and b'"estimator"' in data:
-            try:
-                obj = json.loads(data)
+            try:  # (the wire's parser: a status nested too deep is not a recording error)
+                obj = wire.parse_payload(data)
                 if obj.get("service") == "estimator" and isinstance(obj.get("params"), dict):
                     self._last_status_params[topic.split("/")[1]] = obj["params"]
-            except (ValueError, AttributeError):
+            except (wire.WireError, AttributeError):
                 pass
 
     def _fail(self, exc: BaseException) -> None:
