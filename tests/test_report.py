@@ -394,6 +394,21 @@ def test_csv_names_of_odd_topics_are_safe_and_distinct(tmp_path, capsys):
     assert "Traceback" not in capsys.readouterr().err
 
 
+def test_csv_export_leaves_out_a_message_nested_too_deep_with_a_word(tmp_path, capsys):
+    """A message deeper than the JSON parser goes (a recorder records whatever is published)
+    is left out of the CSV and counted, like one that is not JSON (it was a RecursionError
+    traceback)."""
+    path = tmp_path / "deep.mcap"
+    deep = b'{"k":' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    foreign_recording(path, {"vdamp/x/status": ("json", [b'{"k":1}', deep, b'{"k":2}'])})
+    out = tmp_path / "out"
+    assert cli.main(["report", str(path), "-o", str(out), "--csv", "all"]) == 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert "vdamp/x/status: 1 of its 3 messages are not JSON (message encoding json)" in err
+    assert [r["k"] for r in read_csv(out / "vdamp_x_status.csv")] == ["1", "2"]
+
+
 @pytest.mark.parametrize(
     "encoding, payload, reason",
     [

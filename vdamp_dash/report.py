@@ -412,18 +412,26 @@ def shown(topic: str) -> str:
     return text if len(text) <= 120 else text[:100] + f"... ({len(topic)} characters)"
 
 
+def _flat_message(data: bytes) -> dict[str, Any] | None:
+    """A message's JSON :func:`flatten`-ed; None if it is not JSON, or nested deeper than the
+    parser (and :func:`flatten`) can go."""
+    try:
+        return flatten(json.loads(data))
+    except (ValueError, RecursionError):
+        return None
+
+
 def export_csv(rec: mcap_io.Recording, topic: str, path: str) -> tuple[int, int]:
     """Write every JSON message of ``topic`` as a CSV row; returns the rows written and the
     messages left out because they are not JSON. Raises CliError if the file cannot be written."""
     columns: dict[str, None] = {}
     skipped = 0
     for m in rec.messages([topic]):
-        try:
-            obj = json.loads(m.data)
-        except ValueError:
+        flat = _flat_message(m.data)
+        if flat is None:
             skipped += 1
             continue
-        for k in flatten(obj):
+        for k in flat:
             columns.setdefault(k)
     names = list(columns)
     rows = 0
@@ -431,9 +439,8 @@ def export_csv(rec: mcap_io.Recording, topic: str, path: str) -> tuple[int, int]
         w = csv.writer(fh)
         w.writerow(["log_time_ns", "t", *names])
         for m in rec.messages([topic]):
-            try:
-                flat = flatten(json.loads(m.data))
-            except ValueError:
+            flat = _flat_message(m.data)
+            if flat is None:
                 continue
             t = (m.log_time - rec.start_ns) / 1e9
             w.writerow([m.log_time, f"{t:.6f}", *(flat.get(c, "") for c in names)])
