@@ -10,6 +10,7 @@ import re
 import tempfile
 import threading
 import time
+import types
 import unicodedata
 
 import numpy as np
@@ -20,7 +21,7 @@ from hypothesis import strategies as st
 
 from estimator import DampingEstimator, EstimatorParams
 from tests.test_record import publish_kinds, sample, wait_until
-from tests.test_record_fixtures import estimator_state, session_messages, write_session
+from tests.test_record_fixtures import T0, estimator_state, session_messages, write_session
 from vdamp_dash import cli, mcap_io, wire
 from vdamp_dash.mcap_estimate import Reestimator, load_estimates, reestimate
 from vdamp_dash.recorder import Recorder
@@ -595,6 +596,26 @@ def test_remap_publishes_a_device_under_another_name(configs_session):
         else:
             assert d == d0
     assert statuses > 0 and ctl.reestimated > 2000
+
+
+def test_remap_publishes_a_status_nested_too_deep_as_recorded(tmp_path):
+    """A recorded status deeper than the JSON parser goes is not a status whose device could be
+    renamed: --remap publishes it as recorded, and the replay goes on (it stopped with 'replay
+    stopped: maximum recursion depth exceeded')."""
+    deep = b'{"device":"rig1","k":' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    msgs = [
+        (wire.status_key("rig1"), deep, T0),
+        (wire.sample_key("rig1"), sample(0).to_json(), T0 + 1_000_000),
+    ]
+    path = tmp_path / "deep.mcap"
+    write_session(path, types.SimpleNamespace(messages=msgs, snapshot=None))
+    fake = FakeSession()
+    with ReplayController(fake, remap={"rig1": "new"}) as ctl:
+        ctl.load(path)
+        ctl.speed = 0
+        ctl.play()
+        assert ctl.wait(10) and ctl.error is None
+    assert fake.put == [(wire.status_key("new"), deep), (wire.sample_key("new"), msgs[1][1])]
 
 
 def test_replay_command_with_start_and_end(peers, configs_session, capsys):

@@ -358,7 +358,7 @@ class _StatusRenamer:
     def put(self, data: bytes) -> None:
         try:
             obj = json.loads(data)
-        except ValueError:
+        except (ValueError, RecursionError):  # not a status: published as recorded
             obj = None
         if isinstance(obj, dict) and "device" in obj:
             obj["device"] = self._device
