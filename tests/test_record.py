@@ -643,6 +643,24 @@ def test_a_status_nested_too_deep_is_recorded_and_the_recording_goes_on(peers, t
         assert [m.data for m in r.messages([wire.status_key("rig1")])] == [deep]
 
 
+def test_the_profile_a_simulator_follows_is_the_sessions_reference(peers, tmp_path):
+    """A profile set by `vdamp sim --profile eq31` is never published as a reference, but the
+    simulator's status says it: vdamp.session.end has it as reference.<D> (it had no damping
+    profile at all)."""
+    from sim import profile_from_dict
+    from vdamp_dash.sim_service import SimService
+
+    pub_s, rec_s = peers
+    eq31 = {"profile": "eq31", "a0": 1.0, "a1": 1.4, "f1": 0.05, "a2": 1.7, "f2": 0.1}
+    with Recorder(rec_s, tmp_path, state_timeout_s=0) as rec:
+        sim = SimService(pub_s, "rig1", reference=profile_from_dict(eq31), status_period=0.1)
+        with sim:
+            assert wait_until(lambda: rec.stats.counts.get(wire.status_key("rig1"), 0) >= 2)
+    with mcap_io.open_recording(rec.path) as r:
+        assert r.counts.get(wire.reference_key("rig1")) is None
+        assert r.session["reference"]["rig1"] == {"v": 1, **eq31}
+
+
 def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(peers, tmp_path):
     pub_s, rec_s = peers
     errors = []

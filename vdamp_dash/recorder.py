@@ -371,13 +371,27 @@ class Recorder:
             self._counts[topic] = self._counts.get(topic, 0) + 1
         if topic.endswith("/reference"):
             self._last_reference[topic.split("/")[1]] = data
-        elif topic.endswith("/status") and b'"estimator"' in data:
-            try:  # (the wire's parser: a status nested too deep is not a recording error)
-                obj = wire.parse_payload(data)
-                if obj.get("service") == "estimator" and isinstance(obj.get("params"), dict):
-                    self._last_status_params[topic.split("/")[1]] = obj["params"]
-            except (wire.WireError, AttributeError):
-                pass
+        elif topic.endswith("/status"):
+            self._note_status(topic.split("/")[1], data)
+
+    def _note_status(self, device: str, data: bytes) -> None:
+        """From a status: an estimator's parameters, and the damping profile that a simulator
+        or device says it follows (its ``reference``: the session's profile also when it was
+        set by ``vdamp sim --profile`` and never published on ``vdamp/D/reference``)."""
+        if b'"estimator"' not in data and b'"reference"' not in data:
+            return
+        try:  # (the wire's parser: a status nested too deep is not a recording error)
+            obj = wire.parse_payload(data)
+        except wire.WireError:
+            return
+        if not isinstance(obj, dict):
+            return
+        if obj.get("service") == "estimator" and isinstance(obj.get("params"), dict):
+            self._last_status_params[device] = obj["params"]
+        ref = obj.get("reference")
+        if isinstance(ref, dict) and isinstance(ref.get("profile"), str):
+            ref = {"v": wire.WIRE_VERSION, **ref}
+            self._last_reference[device] = json.dumps(ref, separators=(",", ":")).encode()
 
     def _fail(self, exc: BaseException) -> None:
         if mcap_io.is_disk_full(exc):
