@@ -56,3 +56,19 @@ def test_a_csv_log_gets_advice_that_identifies_friction(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "looks like CSV text" in err and "vdamp estimate" not in err, err
     assert "vdamp play-csv" in err and "estimator.identify_friction" in err, err
+
+
+def test_levels_found_within_the_tolerance_of_each_other_are_one():
+    """A force that settles around 2.5 N rounds to the levels 0 and 5, whose samples within
+    --tolerance 5 N count for both: the level with more samples stands for them (Table II had
+    both, the samples of one counted twice)."""
+    import numpy as np
+
+    from vdamp_dash.identify_cmd import constant_levels
+
+    force = np.concatenate([np.full(600, 2.0), np.full(400, 3.0), np.full(1000, 100.0)])
+    assert constant_levels(force, 5.0, 0.05) == [0.0, 100.0]
+    assert constant_levels(np.array([0.0, 0.1, 7.0, 7.1, 20.0, 20.0]), 5.0, 0.0) == [
+        0.0,
+        20.0,
+    ]

@@ -29,13 +29,22 @@ UNITS = {"C_p": "N m s/rad", "C_a": "m s/rad", "mu_p": "N m", "mu_a": "m"}
 
 def constant_levels(force: np.ndarray, tolerance: float, min_share: float) -> list[float]:
     """The force levels held for at least ``min_share`` of the samples: the constant-force
-    segments (``force`` rounded to ``tolerance``)."""
+    segments (``force`` rounded to ``tolerance``). Of levels within ``tolerance`` of each
+    other (whose samples within ``tolerance`` would count for both), the one with the most
+    samples stands for them."""
     f = force[np.isfinite(force)]
     if f.size == 0:
         return []
     bins, counts = np.unique(np.round(f / tolerance) * tolerance, return_counts=True)
     keep = counts >= max(2, min_share * f.size)
-    return [float(b) for b in bins[keep]]
+    levels: list[tuple[float, int]] = []
+    for b, n in zip(bins[keep].tolist(), counts[keep].tolist(), strict=True):
+        if levels and b - levels[-1][0] <= tolerance * (1 + 1e-9):
+            if n > levels[-1][1]:
+                levels[-1] = (b, n)
+            continue
+        levels.append((b, n))
+    return [b for b, _ in levels]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
