@@ -305,6 +305,16 @@ def test_nrmse_and_damping_error_against_hand_computation():
     assert mean == pytest.approx(10.0) and worst == pytest.approx(10.0)
 
 
+def test_the_damping_error_leaves_out_a_reference_near_zero():
+    """eq. 31 with a0 = 0 (typed on the page) crosses D_d = 0: a relative error against a
+    D_d of 1e-20 read 1e25 %, swamping the window's mean; such samples are not counted."""
+    ref = np.array([3.0, 3.0, 1e-20, 0.01, 0.5])
+    est = np.array([3.3, 2.7, 1.0, 1.0, 0.55])
+    mean, worst = damping_error_percent(est, ref)
+    assert mean == pytest.approx(10.0) and worst == pytest.approx(10.0)
+    assert all(math.isnan(x) for x in damping_error_percent(np.ones(3), np.full(3, 1e-9)))
+
+
 def test_order_change_restarts_the_coefficient_chart():
     dev = DeviceData("rig1", 1)
     _fill(dev, 2000)

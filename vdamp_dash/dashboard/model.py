@@ -368,9 +368,16 @@ def nrmse_percent(measured: FloatArray, estimated: FloatArray) -> float:
     return 100.0 * math.sqrt(float(np.mean((m - e) ** 2))) / span
 
 
+#: the damping error counts only samples whose reference is at least this (N m s/rad): a
+#: relative error against a D_d near 0 means nothing (eq. 31 with a0 = 0 reaches 1e-20, and
+#: the readout said 1e25 %)
+DAMPING_ERROR_FLOOR = 0.1
+
+
 def damping_error_percent(estimate: FloatArray, reference: FloatArray) -> tuple[float, float]:
-    """Relative damping error ``|D - D_d| / D_d`` in percent: (mean, max) where ``D_d > 0``."""
-    ok = np.isfinite(estimate) & np.isfinite(reference) & (reference > 0)
+    """Relative damping error ``|D - D_d| / D_d`` in percent: (mean, max) where ``D_d`` is at
+    least :data:`DAMPING_ERROR_FLOOR`."""
+    ok = np.isfinite(estimate) & np.isfinite(reference) & (reference >= DAMPING_ERROR_FLOOR)
     if not ok.any():
         return math.nan, math.nan
     err = 100.0 * np.abs(estimate[ok] - reference[ok]) / reference[ok]
