@@ -550,6 +550,30 @@ def test_an_upload_cut_short_is_saved_with_a_warning_of_what_was_lost(tmp_path):
             dash.close()
 
 
+def test_the_recording_in_progress_is_not_listed_as_damaged(setup, tmp_path):
+    """While Record runs, the session browser lists the file being written; it said "file was
+    not closed properly (no summary)" of it, as of a recorder that was killed. It says that it
+    is being recorded, and once stopped the file is listed as a finished one."""
+    dash, got, pub = setup
+    pub.thread.start()
+    rec = dash.recording
+    rec.folder = str(tmp_path)
+    wait_until(lambda: dash.live_model.device_names(), 20, what="a device")
+    record = lambda: [cb(from_tab(rec.record)) for cb in rec.record._impl.update_cb]  # noqa: E731
+    record()
+    assert rec.recorder is not None and rec.recorder.recording
+    time.sleep(1.5)  # a chunk or two on disk
+    rec.refresh(force=True)
+    name = os.path.basename(rec.recorder.stats.path)
+    assert rec.sessions.value == name
+    assert "not closed properly" not in rec.session_info.content
+    assert "being recorded" in rec.session_info.content
+    record()  # Stop recording
+    assert rec.sessions.value == name
+    assert "being recorded" not in rec.session_info.content
+    assert "⚠" not in rec.session_info.content
+
+
 def test_the_upload_limit_is_spelled_the_same_on_the_page_in_the_refusal_and_the_docs(tmp_path):
     limit = replay.binary_size(replay.MAX_UPLOAD_BYTES)
     assert limit == "256 MiB"

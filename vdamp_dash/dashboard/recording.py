@@ -365,9 +365,19 @@ class RecordingControls:
             f"{start} · {info.duration_s:.1f} s · {human_bytes(info.size)} · "
             f"{info.messages:,} messages · {devices}"
         )
-        if info.problem:
+        if self._being_recorded(info.path):  # (no summary yet: it is not damaged)
+            text = f"● being recorded · {text}"
+        elif info.problem:
             text += f"  \n⚠ {info.problem}"
         self.session_info.content = text
+
+    def _being_recorded(self, path: str) -> bool:
+        """Whether Record is writing into ``path`` now (a file with no summary until it stops,
+        which the listing takes for one whose recorder was killed)."""
+        rec = self.recorder
+        if rec is None or not rec.recording or not rec.stats.path:
+            return False
+        return os.path.abspath(rec.stats.path) == os.path.abspath(path)
 
     def close(self) -> None:
         with self._lock:
