@@ -412,6 +412,54 @@ def test_replay_seek_and_settings(tmp_path):
             dash.close()
 
 
+def test_a_replay_seeked_back_keeps_the_recordings_time_on_the_charts(tmp_path):
+    """The charts' x during a replay is the recording's time, the position slider's: seeked
+    back from 6 s to 2 s, the charts started again at 0 s (a jump back in time starts a new
+    session, with a new origin), so the x axis said 1 s where the slider said 3 s; and the
+    recording's seq gaps were counted again at every seek (the drops grew with each pass)."""
+    path = tmp_path / "a.mcap"
+    session = session_messages(duration=8.0, record_from=0.5)
+    # a gap of 100 samples in the recording, at about 1.5 s
+    session.messages[:] = [
+        m for m in session.messages
+        if not (m[0].endswith("/sample") and 1500 <= json.loads(m[1])["seq"] < 1600)
+    ]  # fmt: skip
+    write_session(path, session)
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as zs:
+        dash = Dashboard(zs, port=0, recordings=str(tmp_path))  # not started: driven here
+        try:
+            rec = dash.recording
+            rec.refresh(force=True)
+            assert rec.start_replay()
+            rec.controller.speed = 4.0
+            wait_until(lambda: rec.controller.position_s > 6.0, 20, what="the replay at 6 s")
+            model = dash.replay_model
+
+            def device():
+                with model.lock:
+                    return model.devices.get("rig1")
+
+            def x_end() -> float:
+                with model.lock:
+                    return device().t_end()
+
+            assert x_end() == pytest.approx(rec.controller.position_s, abs=0.5)
+            gaps = device().counts["gaps"]
+            assert gaps == 100
+            rec.controller.pause()
+            rec.controller.seek(2.0)
+            rec.controller.speed = 1.0
+            rec.controller.play()
+            wait_until(
+                lambda: device().counts["sessions"] >= 1 and x_end() > 2.5, 20,
+                what="the replay again after 2 s",
+            )  # fmt: skip
+            assert x_end() == pytest.approx(rec.controller.position_s, abs=0.5)
+            assert device().counts["gaps"] == 0  # the gap at 1.5 s is before the seek
+        finally:
+            dash.close()
+
+
 def test_back_to_live_shows_the_live_device_joint_and_estimator_again(setup, tmp_path):
     """A replay with re-estimation: the Estimator controls steer the re-estimation. Back to
     live, they show the live estimator's parameters again, and the device and joint selected

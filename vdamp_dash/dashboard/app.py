@@ -257,9 +257,10 @@ class Dashboard:
             self._replay_feed = Feed(self._replay_session, self.replay_model).start()
         return self._replay_session
 
-    def reset_replay_view(self) -> None:
-        """Forget what the replay view holds (a new recording is loaded)."""
-        model = DashboardModel()
+    def reset_replay_view(self, origin_ns: int | None = None) -> None:
+        """Forget what the replay view holds (a new recording is loaded); ``origin_ns`` (the
+        recording's start) is then the charts' time 0, after a seek back too."""
+        model = DashboardModel(origin_ns=origin_ns)
         self.replay_model = model
         if self._replay_feed is not None:
             self._replay_feed.model = model

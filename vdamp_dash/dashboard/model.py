@@ -49,6 +49,10 @@ MAX_FLOATS_PER_DEVICE = 12_000_000
 WINDOW_MIN_S, WINDOW_MAX_S = 2.0, 60.0
 #: a time step back larger than this (s) starts a new session
 RESTART_BACK_S = 0.5
+#: a fixed session origin (a replay's start) is taken by a device whose first sample is
+#: stamped from this much before it to this much after it (ns)
+FIXED_ORIGIN_SLACK_NS = 60 * 1_000_000_000
+FIXED_ORIGIN_SPAN_NS = 7 * 86_400 * 1_000_000_000
 #: the received sample rate is measured over this long (s); a device silent for longer has 0 Hz
 RATE_WINDOW_S = 2.0
 #: a service's status (published about once a second) older than this (s) is stale
@@ -468,6 +472,9 @@ class DeviceData:
     joints: int
     capacity: int = DEFAULT_CAPACITY
     origin_ns: int | None = None
+    #: the origin every session takes (the replay view: the recording's start, so the charts'
+    #: x is the recording's time, a seek back included); None: each session's first sample
+    fixed_origin_ns: int | None = None
     #: monotonic arrival time of the last sample and estimate (None: never)
     last_sample_at: float | None = None
     last_estimate_at: float | None = None
@@ -510,11 +517,12 @@ class DeviceData:
 
     # ---------------------------------------------------------------- ingest
     def restart(self) -> None:
-        """Start a new session: forget the data (not the status)."""
+        """Start a new session: forget the data and its seq gaps (not the status)."""
         self.samples.clear()
         self.estimates.clear()
         self.reestimates.clear()
         self.origin_ns = None
+        self.counts["gaps"] = 0  # (a replay seeked back would count the same gaps again)
         self._last_seq = -1
         self._last_t = -math.inf
         self.order, self.order_since = 0, -math.inf
@@ -541,7 +549,7 @@ class DeviceData:
             return
         seq, stamp = block.seq, block.stamp_ns
         if self.origin_ns is None:
-            self.origin_ns = int(stamp[0]) - int(stamp[0]) % 1_000_000_000
+            self.origin_ns = self._origin_for(int(stamp[0]))
         t = self.session_time(stamp)
         # a jump back in time or seq (restarted publisher, replay seeking back): new session
         prev_t = np.empty_like(t)
@@ -572,6 +580,15 @@ class DeviceData:
         self._rate_marks.append((now, self.counts["samples"]))
         while len(self._rate_marks) > 2 and now - self._rate_marks[1][0] > RATE_WINDOW_S:
             del self._rate_marks[0]
+
+    def _origin_for(self, first_ns: int) -> int:
+        """The origin of a session whose first sample is stamped ``first_ns``: the fixed one if
+        the stamp is near it (a device whose clock was far from the recorder's gets its own),
+        else that stamp's whole second."""
+        fixed = self.fixed_origin_ns
+        if fixed is not None and -FIXED_ORIGIN_SLACK_NS <= first_ns - fixed <= FIXED_ORIGIN_SPAN_NS:
+            return fixed
+        return first_ns - first_ns % 1_000_000_000
 
     def add_estimates(self, block: EstimateBlock, now: float) -> None:
         """Append decoded estimates, each joined with the sample it answers (by ``seq``)."""
@@ -808,9 +825,11 @@ class DashboardModel:
     callbacks) hold :attr:`lock`; decoding, the costly part, runs outside it.
     """
 
-    def __init__(self, capacity: int = DEFAULT_CAPACITY) -> None:
+    def __init__(self, capacity: int = DEFAULT_CAPACITY, origin_ns: int | None = None) -> None:
         self.lock = threading.RLock()
         self.capacity = capacity
+        #: every device's session origin (see DeviceData.fixed_origin_ns); None: its own
+        self.origin_ns = origin_ns
         self.devices: dict[str, DeviceData] = {}
         #: status of devices that have not published a sample yet: device -> service -> status
         self.early_status: dict[str, dict[str, ServiceStatus]] = {}
@@ -900,7 +919,7 @@ class DashboardModel:
         dev = self.devices.get(name)
         if dev is None or dev.joints != joints:
             old = dev
-            dev = DeviceData(name, joints, self.capacity)
+            dev = DeviceData(name, joints, self.capacity, fixed_origin_ns=self.origin_ns)
             if old is not None:
                 dev.status = old.status
                 dev.counts["sessions"] = old.counts["sessions"] + 1

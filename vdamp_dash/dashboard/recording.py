@@ -283,9 +283,10 @@ class RecordingControls:
             if self.controller is None:
                 self.controller = ReplayController(self.dash.open_replay_session())
             if self.loaded != name:
-                self.controller.load(path)
+                recording = self.controller.load(path)
                 self.loaded = name
-                self.dash.reset_replay_view()
+                # the charts' x is the recording's time, the position slider's (after a seek too)
+                self.dash.reset_replay_view(recording.start_ns or None)
                 self.seek.max = max(0.1, round(self.controller.duration_s, 1))
                 self.seek.value = self._seek_shown = 0.0
                 self.update_reestimation(event)
