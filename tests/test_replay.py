@@ -27,6 +27,7 @@ from vdamp_dash.mcap_estimate import Reestimator, load_estimates, reestimate
 from vdamp_dash.recorder import Recorder
 from vdamp_dash.replay import (
     ReplayController,
+    check_upload_size,
     list_recordings,
     reestimate_key,
     resolve_recording,
@@ -742,6 +743,21 @@ def test_validate_upload_saves_a_safe_copy(configs_session, tmp_path):
     assert os.path.getsize(p3) == len(data) // 2
     assert sorted(os.listdir(tmp_path)) == ["cut.mcap", "evil_name-2.mcap", "evil_name.mcap"]
     assert safe_name("..") == "upload.mcap" and safe_name("a\\b\\c.MCAP") == "c.mcap"
+
+
+def test_an_upload_refusal_names_the_file_as_it_was_sent(tmp_path):
+    """A refusal names the file the user sent (``data.csv``), not the ``data.csv.mcap`` it
+    would have been saved as; characters that would garble the message show as ``?``."""
+    with pytest.raises(ValueError) as err:
+        validate_upload("C:\\logs\\data.csv", b"t,velocity,torque\n0,1,2\n", folder=tmp_path)
+    assert str(err.value).startswith("data.csv: not an MCAP file"), err.value
+    with pytest.raises(ValueError) as err:
+        validate_upload("run\u202egpj.mcap", b"", folder=tmp_path)
+    assert str(err.value) == "run?gpj.mcap: the file is empty"
+    with pytest.raises(ValueError) as err:
+        check_upload_size("x" * 300 + ".mcap", 1 << 40)
+    assert str(err.value).startswith("x" * 99 + "…: 1024 GiB"), err.value
+    assert os.listdir(tmp_path) == []
 
 
 def test_a_truncated_upload_says_what_was_lost(configs_session, tmp_path):

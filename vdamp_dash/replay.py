@@ -197,6 +197,11 @@ def _ignorable(c: str) -> bool:
     return any(lo <= o <= hi for lo, hi in _IGNORABLE)
 
 
+def _last_part(name: str) -> str:
+    """The last path part of an upload's name (``/`` or ``\\`` separated), NFC-normalised."""
+    return os.path.basename(unicodedata.normalize("NFC", str(name)).replace("\\", "/"))
+
+
 def safe_name(name: str) -> str:
     """The file name an upload named ``name`` is saved as: its last path part, ending in ``.mcap``.
 
@@ -208,7 +213,7 @@ def safe_name(name: str) -> str:
     hidden or dot names); its stem is cut to 100 characters and 200 bytes of UTF-8 (file systems
     allow 255); an empty stem is ``upload``.
     """
-    base = os.path.basename(unicodedata.normalize("NFC", str(name)).replace("\\", "/"))
+    base = _last_part(name)
     stem = base[:-5] if base[-5:].lower() == ".mcap" else base
     stem = "".join("\0" if _ignorable(c) else c for c in stem)  # (NUL: replaced below)
 
@@ -222,6 +227,18 @@ def safe_name(name: str) -> str:
     stem = _SAFE_NAME.sub(keep_marks, stem).lstrip("._-")[:100]
     stem = stem.encode()[:200].decode("utf-8", "ignore").rstrip("._-") or "upload"
     return stem + ".mcap"
+
+
+def shown_name(name: str) -> str:
+    """An upload's name as its errors show it: as the user sent it (``data.csv``, not the
+    ``data.csv.mcap`` it would be saved as), its last path part, with control and invisible
+    characters (a U+202E that turns the text around) as ``?`` and cut to 100 characters."""
+    base = _last_part(name)
+    base = "".join(
+        "?" if _ignorable(c) or unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp") else c
+        for c in base
+    )
+    return (base[:99] + "…" if len(base) > 100 else base) or "upload"
 
 
 def binary_size(n: int) -> str:
@@ -238,7 +255,7 @@ def check_upload_size(name: str, size: int, max_bytes: int = MAX_UPLOAD_BYTES) -
     """Raise ValueError if an upload of ``size`` bytes is empty or over ``max_bytes``: the
     check the dashboard makes as soon as a tab announces an upload, before its data arrive,
     and :func:`validate_upload` again on the data."""
-    shown = safe_name(name)
+    shown = shown_name(name)
     if size <= 0:
         raise ValueError(f"{shown}: the file is empty")
     if size > max_bytes:
@@ -274,10 +291,11 @@ def validate_upload(
     Raises
     ------
     ValueError
-        Naming what is wrong, e.g. ``"notes.mcap: not an MCAP file (no MCAP magic at the
+        Naming what is wrong, with the name as uploaded (:func:`shown_name`), e.g.
+        ``"notes.mcap: not an MCAP file (no MCAP magic at the
         start: it looks like text ('hello'))"``.
     """
-    shown = safe_name(name)
+    shown = shown_name(name)
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ValueError(f"{shown}: the upload must be bytes, got {type(data).__name__}")
     data = bytes(data)
@@ -305,10 +323,11 @@ def validate_upload(
                 problem = None if rec.intact else rec.problem or "damaged"
         except mcap_io.RecordingError as exc:
             raise ValueError(f"{shown}: {str(exc).split(': ', 1)[-1]}") from None
-        stem = shown[:-5]
+        saved = safe_name(name)
+        stem = saved[:-5]
         n = 1
         while True:
-            path = os.path.join(folder, shown if n == 1 else f"{stem}-{n}.mcap")
+            path = os.path.join(folder, saved if n == 1 else f"{stem}-{n}.mcap")
             try:
                 os.link(tmp, path)  # fails if the name is taken: never overwrites
                 break
