@@ -412,6 +412,34 @@ def test_replay_seek_and_settings(tmp_path):
             dash.close()
 
 
+def test_the_loop_checkbox_plays_the_recording_again(tmp_path):
+    """Loop, ticked in a tab, makes the replay start again at its end (issue 5's --loop, on the
+    page): the controller is told at once and at Play, and the position readout counts passes."""
+    path = tmp_path / "a.mcap"
+    write_session(path, session_messages(duration=2.0, record_from=0.2))
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(tmp_path))  # not started: refreshed here
+        try:
+            rec = dash.recording
+            rec.refresh(force=True)
+            rec.loop._impl.value = True  # a tab ticks loop before any replay
+            for callback in rec.loop._impl.update_cb:
+                callback(from_tab(rec.loop))
+            rec.speed.value = "max"
+            assert rec.start_replay()
+            assert rec.controller.loop
+            wait_until(lambda: rec.controller.passes >= 3, 30, what="three passes")
+            rec.refresh()
+            assert " · pass " in rec.position.content and rec.controller.playing
+            rec.loop._impl.value = False  # unticked: the pass being played is the last
+            for callback in rec.loop._impl.update_cb:
+                callback(from_tab(rec.loop))
+            wait_until(lambda: rec.controller.ended, 30, what="the end of the last pass")
+            assert not rec.controller.playing
+        finally:
+            dash.close()
+
+
 def test_a_replay_seeked_back_keeps_the_recordings_time_on_the_charts(tmp_path):
     """The charts' x during a replay is the recording's time, the position slider's: seeked
     back from 6 s to 2 s, the charts started again at 0 s (a jump back in time starts a new

@@ -111,6 +111,7 @@ class RecordingControls:
             self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
             self.pause = gui.add_button("Pause replay", icon=viser.Icon.PLAYER_PAUSE)
             self.speed = gui.add_dropdown("speed", tuple(SPEEDS), initial_value="1×")
+            self.loop = gui.add_checkbox("loop", False, hint="at the end, play it again")
             self.seek = gui.add_slider("position (s)", 0.0, 1.0, 0.1, 0.0)
             self._seek_shown = 0.0  # the position the refresh last put on the slider
             self.position = gui.add_markdown("")
@@ -169,6 +170,11 @@ class RecordingControls:
         def _(event: viser.GuiEvent) -> None:
             if self.controller is not None:
                 self.controller.speed = SPEEDS.get(self.speed.value, 1.0)
+
+        @self.loop.on_update
+        def _(event: viser.GuiEvent) -> None:
+            if self.controller is not None:
+                self.controller.loop = bool(self.loop.value)
 
         @self.seek.on_update
         def _(event: viser.GuiEvent) -> None:
@@ -291,6 +297,7 @@ class RecordingControls:
                 self.seek.value = self._seek_shown = 0.0
                 self.update_reestimation(event)
             self.controller.speed = SPEEDS.get(self.speed.value, 1.0)
+            self.controller.loop = bool(self.loop.value)
             self.controller.play()
         except ValueError as exc:  # RecordingError included
             self.dash._notify(event, "Replay not started", str(exc))
@@ -324,6 +331,8 @@ class RecordingControls:
         if c is not None and self.loaded:
             pos, dur = c.position_s, c.duration_s
             state = "playing" if c.playing else ("ended" if c.ended else "paused")
+            if c.loop and c.passes > 1:
+                state += f" · pass {c.passes}"
             err = f" · ⚠ {c.error}" if c.error else ""
             self.position.content = f"`{self.loaded}` · {pos:.1f} / {dur:.1f} s · {state}{err}"
             value = min(self.seek.max, round(pos, 1))
