@@ -103,6 +103,18 @@ def _run(messages, size: int, lean: bool, **kw) -> tuple[list, tuple, list]:
     return sorted(got), counts, sorted(r.warnings)
 
 
+def _feed_in_batches(m, size: int, lean: bool):
+    """A reproducing Reestimator of device "rig" fed ``m`` (topic, payload) ``size`` messages
+    at a time, and every block it returned, its finish() included."""
+    msgs = [mcap_io.RecordedMessage(t, k, k, d, k) for k, (t, d) in enumerate(m)]
+    r = Reestimator(EstimatorParams(), estimate_devices=["rig"])
+    r.lean = lean
+    blocks = []
+    for k in range(0, len(msgs), size):
+        blocks += r.feed(msgs[k : k + size])
+    return r, blocks + r.finish()
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3])
 @pytest.mark.parametrize("lean", [True, False], ids=["lean", "full"])
 @pytest.mark.parametrize(
@@ -149,13 +161,7 @@ def test_a_config_recorded_after_the_first_estimate_applies_after_it(size):
         (topics[0], _plain_sample(1)),
         (topics[1], _estimate(1, 4)),
     ]
-    msgs = [mcap_io.RecordedMessage(t, k, k, d, k) for k, (t, d) in enumerate(m)]
-    r = Reestimator(EstimatorParams(), estimate_devices=["rig"])
-    r.lean = True
-    blocks = []
-    for k in range(0, len(msgs), size):
-        blocks += r.feed(msgs[k : k + size])
-    blocks += r.finish()
+    r, blocks = _feed_in_batches(m, size, lean=True)
     got = [(s, b.config_rev, b.out.damping[k, 0]) for b in blocks for k, s in enumerate(b.seq)]
     assert [(s, rev) for s, rev, _ in got] == [(0, 3), (1, 4)]
     est = DampingEstimator(EstimatorParams(), 1)  # sample 0 with the parameters at the start
@@ -207,13 +213,7 @@ def test_estimates_recorded_before_their_samples_reproduce_from_the_first_sample
         s = _plain_sample(q)
         e = live.update(np.array([0.3 + 0.01 * (q % 7)]), np.array([-1.0 + 0.02 * (q % 5)]))
         m += [("vdamp/rig/estimate", encode_estimate(q, q * 1_000_000, e, 0)), (topic, s)]
-    msgs = [mcap_io.RecordedMessage(t, k, k, d, k) for k, (t, d) in enumerate(m)]
-    r = Reestimator(EstimatorParams(), estimate_devices=["rig"])
-    r.lean = lean
-    blocks = []
-    for k in range(0, len(msgs), size):
-        blocks += r.feed(msgs[k : k + size])
-    blocks += r.finish()
+    r, blocks = _feed_in_batches(m, size, lean)
     got = [p for b in blocks for p in b.payloads()]
     assert got == [d for t, d in m if t.endswith("/estimate")]
     assert r.skipped == 0 and r.warnings == []
