@@ -273,3 +273,11 @@ def test_a_late_series_starts_flat_at_its_first_value_and_keeps_its_own_points()
 def test_a_late_estimate_keeps_the_charts_y_range_in_the_page(server, browser):
     data = charts.chart_data(_started_late().window(0, 10.0, 1000))
     _assert_y_ranges_in_the_page(server, browser, data, ("torque", "damping"))
+
+
+def test_an_empty_chart_has_an_x_span():
+    """The data of a chart with nothing to draw span x = 0 to 1, not 0 to 0 (viser's uPlot
+    component keeps a chart's x range relative to its data's span, with a special case for a
+    span of 0; see charts._empty)."""
+    for x, *ys in (charts._empty(3), charts._data(np.array([5.0]), np.zeros((1, 2)))):
+        assert x[-1] - x[0] > 0 and all(y.shape == x.shape for y in ys)

@@ -114,9 +114,8 @@ def add_chart(
     new one at the same ``order`` (see ``Dashboard``).
     """
     series = spec.series if series is None else series
-    empty = tuple(np.zeros(2) for _ in range(len(series) + 1))
     return gui.add_uplot(
-        data=empty,
+        data=_empty(len(series)),
         series=(_X, *series),
         bands=spec.bands,
         scales=_SCALES,
@@ -185,10 +184,22 @@ def _keep_scale(y: np.ndarray) -> np.ndarray:
     return y
 
 
+def _empty(series: int) -> tuple[np.ndarray, ...]:
+    """A chart's data when there is nothing to draw: two points at x = 0 and 1, y = 0.
+
+    Not one x twice: viser's uPlot component keeps the x range *relative* to the data's span
+    and skips its bookkeeping for a span of 0. In one of seven fresh tabs of a demo started
+    with these at x = 0 and 0 (Chromium, machine loaded), every chart then kept the relative
+    range [-0.14, 0.06] of its window for good (a slice of the first second); in none of six
+    with 0 and 1. Too few tabs to be sure this was the cause; a span of 1 keeps the component
+    off its special case."""
+    return (np.array([0.0, 1.0]),) + tuple(np.zeros(2) for _ in range(series))
+
+
 def _data(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
     """``(x, *columns of y)`` for uPlot (at least two points)."""
     if x.shape[0] < 2:  # uPlot needs two points: show a flat nothing
-        return (np.zeros(2),) + tuple(np.zeros(2) for _ in range(y.shape[1]))
+        return _empty(y.shape[1])
     y = _keep_scale(plottable(y))  # (whole chart at once: a few numpy calls, not per series)
     return (x, *(np.ascontiguousarray(y[:, i]) for i in range(y.shape[1])))
 
