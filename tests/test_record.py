@@ -851,3 +851,24 @@ def test_the_byte_count_follows_the_file_while_messages_keep_coming(peers, tmp_p
         finally:
             stop.set()
             t.join()
+
+
+def test_a_metadata_value_nested_too_deep_is_kept_as_text(tmp_path, monkeypatch):
+    """A session metadata value nested deeper than the JSON parser goes (a crafted file, an
+    upload) is kept as its text, as one that is not JSON: the file opens and its messages are
+    read (it was refused as 'unreadable MCAP file (RecursionError ...)')."""
+    from tests.test_record_fixtures import session_messages, write_session
+
+    path = tmp_path / "deep.mcap"
+    s = session_messages(duration=0.5, record_from=0.1)
+    deep = "[" * 100_000 + "]" * 100_000
+    real = mcap_io.RecordingWriter.start
+
+    def start(self, meta=None):
+        return real(self, {**(meta or {}), "note": deep})
+
+    monkeypatch.setattr(mcap_io.RecordingWriter, "start", start)
+    write_session(path, s)
+    with mcap_io.open_recording(path) as rec:
+        assert rec.intact and rec.message_count == len(s.messages)
+        assert rec.session["note"] == deep and rec.session["format"] == mcap_io.SESSION_FORMAT

@@ -753,7 +753,7 @@ class Recording:
             for k, v in data.items():
                 try:
                     value: Any = json.loads(v)
-                except ValueError:
+                except (ValueError, RecursionError):  # not JSON, or nested too deep: the text
                     value = v
                 if "." in k:  # "estimator_state.rig1" -> session["estimator_state"]["rig1"]
                     group, _, device = k.partition(".")
