@@ -70,3 +70,27 @@ def test_estimate_never_writes_over_its_input(rec, tmp_path, capsys):
     assert open(rec, "rb").read() == before
     assert cli.main(["estimate", rec, "-o", ""]) == 2
     assert "-o: empty; name the CSV file to write" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["estimate", "{rec}", "-o", "{file}/x.csv", "--no-progress"],
+        ["estimate", "{csv}", "-o", "{file}/sub/x.csv", "--no-progress"],
+        ["report", "{rec}", "-o", "{file}/figures"],
+        ["record", "-o", "{file}/x.mcap", "--duration", "1", "--no-multicast"],
+    ],
+    ids=["estimate-mcap", "estimate-csv", "report", "record"],
+)
+def test_an_output_under_a_file_names_that_file(rec, tmp_path, capsys, argv):
+    """An output path through a file instead of a folder says which file is in the way
+    (it said 'Not a directory', and vdamp record 'File exists')."""
+    file = tmp_path / "notes"
+    file.write_text("not a folder")
+    csv = tmp_path / "log.csv"
+    csv.write_text("t,velocity,torque\n0,0.1,0.2\n0.001,0.2,0.3\n")
+    args = [a.format(rec=rec, file=file, csv=csv) for a in argv]
+    assert cli.main(args) != 0
+    err = capsys.readouterr().err
+    assert f"{file} is a file, not a folder" in err, err
+    assert file.read_text() == "not a folder"

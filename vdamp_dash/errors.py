@@ -20,6 +20,21 @@ def special_file(path: str) -> bool:
     return not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))
 
 
+def os_message(exc: OSError, path: str | os.PathLike[str]) -> str:
+    """``PATH: why`` for an OSError met while writing ``path``, in words for the cases the
+    system's own say badly: a part of the path that is a file (``Not a directory``, or ``File
+    exists`` when the folder was to be made) names that file."""
+    if isinstance(exc, NotADirectoryError | FileExistsError):
+        part = os.path.abspath(exc.filename or path)
+        while part != os.path.dirname(part) and not os.path.exists(part):
+            part = os.path.dirname(part)
+        if os.path.exists(part) and not os.path.isdir(part):
+            if part == os.path.abspath(path):
+                return f"{os.fspath(path)}: is a file, not a folder"
+            return f"{os.fspath(path)}: {part} is a file, not a folder"
+    return f"{os.fspath(exc.filename or path)}: {exc.strerror or exc}"
+
+
 class CliError(Exception):
     """An error the user can fix: printed as ``vdamp: error: ...`` with exit code 2, no traceback."""
 

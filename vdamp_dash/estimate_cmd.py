@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
 from vdamp_dash.csvlog import CsvError, count_lines, number, read_blocks, read_header
-from vdamp_dash.errors import NOT_A_FILE, CliError, special_file
+from vdamp_dash.errors import NOT_A_FILE, CliError, os_message, special_file
 from vdamp_dash.estimator_flags import add_estimator_arguments, params_from_args
 from vdamp_dash.output_file import replacing
 
@@ -188,13 +188,13 @@ def run(args: argparse.Namespace) -> int:
         try:  # (it writes through output_file.replacing as the CSV path does)
             rc = mcap_estimate.run(args, params)
         except OSError as exc:
-            raise CliError(f"{exc.filename or args.output}: {exc.strerror}") from None
+            raise CliError(os_message(exc, args.output)) from None
         return rc
     try:
         summary = estimate_csv(args.input, args.output, params, progress=not args.no_progress)
     except CsvError as exc:
         raise CliError(str(exc)) from None
     except OSError as exc:
-        raise CliError(f"{exc.filename or args.output}: {exc.strerror}") from None
+        raise CliError(os_message(exc, args.output)) from None
     print(f"wrote {args.output}: {summary['rows']} rows", file=sys.stderr)
     return 0

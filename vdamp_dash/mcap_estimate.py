@@ -53,7 +53,7 @@ from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
 from estimator import Estimate as BlockEstimate
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.csvlog import number
-from vdamp_dash.errors import CliError, recording_error
+from vdamp_dash.errors import CliError, os_message, recording_error
 from vdamp_dash.estimator_flags import explicit_changes, params_from_args
 from vdamp_dash.service import Seq, SeqTracker
 
@@ -1267,7 +1267,7 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
         try:
             rows, left_out = _write_csv(rec, r, device, joint, args.output, progress)
         except OSError as exc:
-            raise CliError(f"{exc.filename or args.output}: {exc.strerror}") from None
+            raise CliError(os_message(exc, args.output)) from None
         why = f": {load_samples(rec, device).why.reasons()}" if r.rejected else ""
     for w in r.warnings[:5]:
         print(f"warning: {w}", file=sys.stderr)

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from typing import IO, Any
 
 from vdamp_dash import mcap_io, wire
-from vdamp_dash.errors import CliError
+from vdamp_dash.errors import CliError, os_message
 
 HELP = "record vdamp/** (samples, estimates, references, configs, status) to an MCAP file"
 
@@ -273,7 +273,7 @@ class Recorder:
             if isinstance(exc, RecorderError):
                 raise
             if isinstance(exc, OSError):
-                raise RecorderError(_os_message(exc, self._path or self._folder)) from None
+                raise RecorderError(os_message(exc, self._path or self._path_arg or self._folder)) from None
             raise
         self._thread = threading.Thread(target=self._run, name="vdamp-recorder", daemon=True)
         self._thread.start()
@@ -400,7 +400,7 @@ class Recorder:
                 f"stopped; {self._path} stays readable up to the last chunk written"
             )
         elif isinstance(exc, OSError):
-            msg = f"{_os_message(exc, self._path or '')}: recording stopped"
+            msg = f"{os_message(exc, self._path or '')}: recording stopped"
         else:
             msg = f"recording stopped on an unexpected error ({type(exc).__name__}: {exc})"
         self._fail_msg(msg)
@@ -537,11 +537,6 @@ class Recorder:
         return meta
 
 
-def _os_message(exc: OSError, path: str) -> str:
-    where = exc.filename or path
-    return f"{where}: {exc.strerror or exc}"
-
-
 # --------------------------------------------------------------------------------------------
 # vdamp record
 # --------------------------------------------------------------------------------------------
@@ -623,7 +618,7 @@ def _repair(args: argparse.Namespace) -> int:
     except mcap_io.RecordingError as exc:
         raise CliError(str(exc)) from None
     except OSError as exc:
-        raise CliError(_os_message(exc, args.output or args.repair)) from None
+        raise CliError(os_message(exc, args.output or args.repair)) from None
     print(f"{rec.name}: {rec.problem or 'nothing was wrong'}", file=sys.stderr)
     written = rec.message_count if rec.written is None else rec.written
     print(f"wrote {out}: {written:,} messages, {rec.duration_s:.1f} s", file=sys.stderr)

@@ -47,7 +47,7 @@ import numpy as np
 
 from estimator import EstimatorParams, damping_error_stats, nrmse
 from vdamp_dash import mcap_io, wire
-from vdamp_dash.errors import CliError, recording_error
+from vdamp_dash.errors import CliError, os_message, recording_error
 from vdamp_dash.estimator_flags import explicit_changes, params_from_args
 from vdamp_dash.mcap_estimate import (
     EstimateArrays,
@@ -538,7 +538,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         os.makedirs(args.output, exist_ok=True)
     except OSError as exc:
-        raise CliError(f"-o {args.output}: {exc.strerror}") from None
+        raise CliError(f"-o {os_message(exc, args.output)}") from None
     with rec:
         if rec.problem:
             print(
