@@ -273,7 +273,9 @@ class Recorder:
             if isinstance(exc, RecorderError):
                 raise
             if isinstance(exc, OSError):
-                raise RecorderError(os_message(exc, self._path or self._path_arg or self._folder)) from None
+                raise RecorderError(
+                    os_message(exc, self._path or self._path_arg or self._folder)
+                ) from None
             raise
         self._thread = threading.Thread(target=self._run, name="vdamp-recorder", daemon=True)
         self._thread.start()
