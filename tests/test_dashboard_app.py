@@ -219,8 +219,8 @@ def from_tab(handle, tab: Tab | None = None) -> SimpleNamespace:
     return SimpleNamespace(client=tab or Tab(), client_id=1, target=handle)
 
 
-def keystroke(handle, x: float) -> None:
-    """A tab's report of a control's number box: viser stores the value, then calls the
+def keystroke(handle, x: float | bool) -> None:
+    """A tab's report of a control (a number box, a checkbox): viser stores the value, then calls the
     control's callbacks (a report at every keystroke)."""
     handle._impl.value = x
     for callback in handle._impl.update_cb:
@@ -422,18 +422,14 @@ def test_the_loop_checkbox_plays_the_recording_again(tmp_path):
         try:
             rec = dash.recording
             rec.refresh(force=True)
-            rec.loop._impl.value = True  # a tab ticks loop before any replay
-            for callback in rec.loop._impl.update_cb:
-                callback(from_tab(rec.loop))
+            keystroke(rec.loop, True)  # a tab ticks loop before any replay
             rec.speed.value = "max"
             assert rec.start_replay()
             assert rec.controller.loop
             wait_until(lambda: rec.controller.passes >= 3, 30, what="three passes")
             rec.refresh()
             assert " · pass " in rec.position.content and rec.controller.playing
-            rec.loop._impl.value = False  # unticked: the pass being played is the last
-            for callback in rec.loop._impl.update_cb:
-                callback(from_tab(rec.loop))
+            keystroke(rec.loop, False)  # unticked: the pass being played is the last
             wait_until(lambda: rec.controller.ended, 30, what="the end of the last pass")
             assert not rec.controller.playing
         finally:
