@@ -220,8 +220,8 @@ def from_tab(handle, tab: Tab | None = None) -> SimpleNamespace:
 
 
 def keystroke(handle, x: float | bool) -> None:
-    """A tab's report of a control (a number box, a checkbox): viser stores the value, then calls the
-    control's callbacks (a report at every keystroke)."""
+    """A tab's report of a control (a number box, a checkbox): viser stores the value, then
+    calls the control's callbacks (a number box reports at every keystroke)."""
     handle._impl.value = x
     for callback in handle._impl.update_cb:
         callback(from_tab(handle))
