@@ -8,11 +8,14 @@ opens its page. After a warm-up, over ``--duration`` s:
   core; the budget is 50 %. The demo's threads are listed by name from ``/proc/PID/task``
   (Python threads carry their ``threading`` names on Linux only from Python 3.14, so the
   Python threads show as one group);
-- **plot updates**: WebSocket frames received by the page that carry new uPlot data
-  (Playwright's ``framereceived``, each frame decoded: viser's zstd + msgpack wire format),
-  per second; the budget is 20 Hz;
-- **chart redraws** seen in the page: uPlot canvas clears per second and chart (an init script
-  counts ``clearRect`` on ``.uplot`` canvases), and the page's animation frames per second.
+- **chart refreshes shown**: the page's animation frames in which a chart had changed since
+  the frame before, per second: what a person looking at the page sees refresh; the budget is
+  20 Hz. An init script counts uPlot's redraws (``clearRect`` on ``.uplot`` canvases) and,
+  in a ``requestAnimationFrame`` loop, every frame and each frame that follows a redraw.
+  Several redraws between two frames show as one;
+- also: the animation frames, uPlot redraws per chart, and the WebSocket frames received by
+  the page that carry new uPlot data (Playwright's ``framereceived``, each frame decoded:
+  viser's zstd + msgpack wire format), all per second.
   Without a GPU, Chromium renders WebGL in software, and viser redraws the 3D view after every
   batch of messages; on a small machine that is what limits the page's frame rate
   (``--hide-3d`` hides the 3D canvas to show it).
@@ -61,13 +64,22 @@ CanvasRenderingContext2D.prototype.clearRect = function (...args) {
   if (c && c.closest && c.closest('.uplot')) window.__vdampRedraws++;
   return clear.apply(this, args);
 };
+// every animation frame, and those that show a chart changed since the frame before
+window.__vdampFrames = 0;
+window.__vdampChartFrames = 0;
+let __vdampSeen = 0;
+function __vdampFrame() {
+  window.__vdampFrames++;
+  if (window.__vdampRedraws !== __vdampSeen) {
+    __vdampSeen = window.__vdampRedraws;
+    window.__vdampChartFrames++;
+  }
+  requestAnimationFrame(__vdampFrame);
+}
+requestAnimationFrame(__vdampFrame);
 """
-_COUNT_FRAMES = """() => new Promise((resolve) => {
-  let n = 0; const t0 = performance.now();
-  function f() { n++; if (performance.now() - t0 < 3000) requestAnimationFrame(f);
-                 else resolve(n / ((performance.now() - t0) / 1000)); }
-  requestAnimationFrame(f);
-})"""
+_COUNTERS = "[window.__vdampRedraws, window.__vdampFrames, window.__vdampChartFrames]"
+
 
 
 def add_dash_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,6 +102,13 @@ def add_dash_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="ARG",
         help="one more Chromium command-line flag (repeatable), e.g. --browser-arg=--use-angle=swiftshader",
+    )
+    parser.add_argument(
+        "--url-query",
+        default="",
+        metavar="Q",
+        help="a query added to the page's address, e.g. fixedDpr=0.5 (viser's 3D view drawn "
+        "at half the resolution)",
     )
 
 
@@ -164,6 +183,7 @@ class Result:
     plot_hz: float = float("nan")
     redraws_hz: float = float("nan")
     raf_hz: float = float("nan")
+    shown_hz: float = float("nan")
     chromium_cpu: float = float("nan")
 
 
@@ -249,21 +269,20 @@ def _with_browser(args: argparse.Namespace, proc: subprocess.Popen, url: str) ->
             page.add_init_script(_COUNT_REDRAWS)
             page.route(re.compile(r"^(?!https?://127\.0\.0\.1[:/]).*"), lambda r: r.abort())
             page.on("websocket", on_ws)
-            page.goto(url)
+            page.goto(f"{url.rstrip('/')}/?{args.url_query}" if args.url_query else url)
             page.wait_for_function(
                 "document.querySelectorAll('.uplot').length >= 6", timeout=120_000
             )
             if args.hide_3d:
                 page.add_style_tag(content="canvas:not(.uplot canvas) { display: none !important }")
             page.wait_for_timeout(args.warmup * 1000)
-            r0, f0 = page.evaluate("window.__vdampRedraws"), dict(frames)
+            c0, f0 = page.evaluate(_COUNTERS), dict(frames)
             g0, t0 = _chromium_cpu(), time.monotonic()
             cpu, threads = _measure(proc, args.duration)
             dt = time.monotonic() - t0
             g1 = _chromium_cpu()
-            r1, f1 = page.evaluate("window.__vdampRedraws"), dict(frames)
+            c1, f1 = page.evaluate(_COUNTERS), dict(frames)
             charts = page.evaluate("document.querySelectorAll('.uplot').length") or 1
-            raf = page.evaluate(_COUNT_FRAMES)
         finally:
             browser.close()
     return Result(
@@ -272,8 +291,9 @@ def _with_browser(args: argparse.Namespace, proc: subprocess.Popen, url: str) ->
         load=os.getloadavg(),
         frames_hz=(f1["all"] - f0["all"]) / dt,
         plot_hz=(f1["plot"] - f0["plot"]) / dt,
-        redraws_hz=(r1 - r0) / dt / charts,
-        raf_hz=raf,
+        redraws_hz=(c1[0] - c0[0]) / dt / charts,
+        raf_hz=(c1[1] - c0[1]) / dt,
+        shown_hz=(c1[2] - c0[2]) / dt,
         chromium_cpu=100.0 * (g1 - g0) / dt,
     )
 
@@ -299,7 +319,7 @@ def run_dash(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace, r: Result) -> int:
     ok_cpu = r.cpu <= CPU_BUDGET
-    ok_refresh = args.no_browser or r.plot_hz >= REFRESH_BUDGET
+    ok_refresh = args.no_browser or r.shown_hz >= REFRESH_BUDGET
 
     def row(name: str, value: str, budget: str = "", verdict: str = "") -> None:
         print(f"| {name:<44} | {value:>14} | {budget:>8} | {verdict:<4} |")
@@ -310,6 +330,8 @@ def _report(args: argparse.Namespace, r: Result) -> int:
         hide += f", 3D view {args.scene_hz:g} Hz"
     if args.browser_arg and not args.no_browser:
         hide += f", Chromium also {' '.join(args.browser_arg)}"
+    if args.url_query and not args.no_browser:
+        hide += f", page ?{args.url_query}"
     print(
         f"\nvdamp bench dash: demo at {args.rate:g} Hz, {args.joints} joint(s), window "
         f"{args.window:g} s, {tab}{hide}; {args.duration:g} s measured after {args.warmup:g} s"
@@ -321,11 +343,12 @@ def _report(args: argparse.Namespace, r: Result) -> int:
         if value >= 0.5:
             row(f"  thread {name}", f"{value:.1f}")
     if not args.no_browser:
-        row("plot updates received by the page (Hz)", f"{r.plot_hz:.1f}",
+        row("chart refreshes shown by the page (Hz)", f"{r.shown_hz:.1f}",
             f">= {REFRESH_BUDGET:g}", "yes" if ok_refresh else "NO")  # fmt: skip
-        row("  WebSocket frames received (Hz)", f"{r.frames_hz:.1f}")
-        row("  uPlot redraws in the page (Hz, per chart)", f"{r.redraws_hz:.1f}")
         row("  page animation frames (Hz)", f"{r.raf_hz:.1f}")
+        row("  uPlot redraws in the page (Hz, per chart)", f"{r.redraws_hz:.1f}")
+        row("  plot updates received by the page (Hz)", f"{r.plot_hz:.1f}")
+        row("  WebSocket frames received (Hz)", f"{r.frames_hz:.1f}")
         row("  headless Chromium CPU (% of one core)", f"{r.chromium_cpu:.1f}")
     row("machine load average (1, 5, 15 min)", " ".join(f"{x:.1f}" for x in r.load))
     row("cores", str(os.cpu_count()))
