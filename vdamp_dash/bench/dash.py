@@ -81,7 +81,6 @@ requestAnimationFrame(__vdampFrame);
 _COUNTERS = "[window.__vdampRedraws, window.__vdampFrames, window.__vdampChartFrames]"
 
 
-
 def add_dash_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="measured seconds (20)")
     parser.add_argument("--warmup", type=float, default=8.0, help="seconds before measuring (8)")
