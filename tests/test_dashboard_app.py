@@ -110,6 +110,7 @@ def test_banners_devices_and_joints(setup):
     assert dash.gui.device.visible  # several devices: the selector is shown
     dash.gui.device.value = "arm"
     wait_until(lambda: dash.gui.joint.options == ("0", "1"), 10, what="arm's two joints")
+    wait_until(lambda: dash.panel_label == "vdamp · arm · live damping", 5, what="arm's title")
     # "selected joint only" is shown by the slow refresh, up to a period after the joint list
     wait_until(
         lambda: dash.gui.joint.visible and dash.gui.only_joint.visible, 5, what="joint selectors"
@@ -118,6 +119,7 @@ def test_banners_devices_and_joints(setup):
     dash.gui.device.value = "rig"
     wait_until(lambda: not dash.gui.joint.visible, 10, what="one joint: no joint selector")
     wait_until(lambda: banner(dash) == "", 10, what="no banner for a device with estimates")
+    assert dash.panel_label == "vdamp · rig · live damping"
     wait_until(lambda: "NRMSE" in dash.gui.readouts.content, 10, what="readouts")
     pub.stop.set()
     wait_until(lambda: "No sample from rig" in banner(dash), 10, what="the stale-device banner")
@@ -508,6 +510,7 @@ def test_back_to_live_shows_the_live_device_joint_and_estimator_again(setup, tmp
     rec.reestimate.value = True
     assert rec.start_replay()
     wait_until(lambda: dash.selection().device == "rig1", 10, what="the replay's device")
+    wait_until(lambda: dash.panel_label == "vdamp · rig1 · replay", 5, what="the replay's title")
     order = g.estimator["order"]
     order._impl.value = 6  # a tab moves the order: it goes to the re-estimation
     assert dash.send_config(from_tab(order), "order")
@@ -546,6 +549,7 @@ def test_a_change_made_while_a_replay_is_shown_goes_nowhere(setup, tmp_path):
     dash.outbox.put = lambda key, *a: (asked.append(key), put(key, *a))[1]
     assert rec.start_replay()
     wait_until(lambda: dash.selection().device == "rig1", 10, what="the replay's device")
+    wait_until(lambda: dash.panel_label == "vdamp · rig1 · replay", 5, what="the replay's title")
     order = g.estimator["order"]
     before = order.value
     tab = NotedTab()

@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     )
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):
-        dash = dashboard_from_args(session, args, title=f"vdamp demo · {args.device}")
+        dash = dashboard_from_args(session, args, title="vdamp demo")
         with dash:
             sim = SimService(
                 session,

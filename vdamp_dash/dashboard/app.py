@@ -42,6 +42,7 @@ from vdamp_dash.dashboard.gui import (
     Gui,
     banner_html,
     build_gui,
+    panel_label,
 )
 from vdamp_dash.dashboard.model import RATE_WINDOW_S, DashboardModel, clamp_window
 from vdamp_dash.dashboard.scene import VpdaScene, build_scene
@@ -169,6 +170,9 @@ class Dashboard:
         self.host = host
         self.scene: VpdaScene = build_scene(self.server)
         self.gui: Gui = build_gui(self.server, title)
+        self.title = title
+        #: the control panel's title as last set: it names the device shown, live or replay
+        self.panel_label = panel_label(title, None, "live")
         self._sel = Selection(window_s=clamp_window(window_s))
         self.gui.window.value = self._sel.window_s
         self._sel_lock = threading.RLock()
@@ -795,6 +799,10 @@ class Dashboard:
                 }
             rejected, last_error = self.model.rejected, self.model.last_error
         with self.server.atomic():
+            label = panel_label(self.title, sel.device, sel.source)
+            if label != self.panel_label:
+                self.panel_label = label
+                self.server.gui.set_panel_label(label)
             self._update_banner(sel, info, statuses)
             g.excitation_folder.visible = "sim" in statuses
             g.only_joint.visible = info is not None and info["joints"] > 1

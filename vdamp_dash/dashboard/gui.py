@@ -102,6 +102,12 @@ class Gui:
     extra: dict[str, object] = field(default_factory=dict)
 
 
+def panel_label(title: str, device: str | None, source: str) -> str:
+    """The control panel's title: the program, the device shown (if any), live or replay."""
+    shown = "replay" if source == "replay" else "live damping"
+    return " · ".join(x for x in (title, device, shown) if x)
+
+
 def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
     """Lay out the page on ``server.gui`` (shared by every tab)."""
     gui = server.gui
@@ -111,7 +117,7 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
         show_share_button=False,
         brand_color=(242, 142, 43),
     )
-    gui.set_panel_label(f"{title} · live damping")
+    gui.set_panel_label(panel_label(title, None, "live"))
     gui.main_panel.dock_right()
 
     panel = gui.add_panel()
