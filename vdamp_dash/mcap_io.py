@@ -1424,6 +1424,22 @@ def _repair_messages(rec: Recording, unread: list[str]) -> Iterator[RecordedMess
             yield m
 
 
+def repair_output(
+    path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None
+) -> str:
+    """The file :func:`repair` writes: ``output``, or ``<name>.repaired.mcap`` next to ``path``."""
+    if output is not None:
+        return os.fspath(output)
+    path = os.fspath(path)
+    stem = path[:-5] if path.lower().endswith(".mcap") else path
+    return stem + ".repaired.mcap"
+
+
+def repair_part(output: str) -> str:
+    """The temporary file :func:`repair` writes and renames to ``output`` when complete."""
+    return output + ".part"
+
+
 def repair(
     path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None, *, progress=False
 ) -> tuple[str, Recording]:
@@ -1446,14 +1462,11 @@ def repair(
         ``written`` is the number of messages in the copy.
     """
     path = os.fspath(path)
-    if output is None:
-        stem = path[:-5] if path.lower().endswith(".mcap") else path
-        output = stem + ".repaired.mcap"
-    output = os.fspath(output)
+    output = repair_output(path, output)
     if os.path.exists(output):
         raise RecordingError(f"{output}: already exists; choose another output")
     rec = open_recording(path)
-    tmp = output + ".part"
+    tmp = repair_part(output)
     try:
         from tqdm import tqdm
 

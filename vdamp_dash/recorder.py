@@ -615,12 +615,18 @@ def _repair(args: argparse.Namespace) -> int:
             f"{', '.join(given)}: not used by --repair, which only writes a fixed copy of "
             f"{args.repair} (it takes -o OUT and --quiet)"
         )
+    target = mcap_io.repair_output(args.repair, args.output)
     try:
         out, rec = mcap_io.repair(args.repair, args.output, progress=not args.quiet)
     except mcap_io.RecordingError as exc:
         raise CliError(str(exc)) from None
     except OSError as exc:
-        raise CliError(os_message(exc, args.output or args.repair)) from None
+        if exc.filename in (None, mcap_io.repair_part(target)):  # writing the copy failed
+            exc.filename = target
+            raise CliError(
+                f"{os_message(exc, target)}: no copy written ({args.repair} is unchanged)"
+            ) from None
+        raise CliError(os_message(exc, args.repair)) from None
     print(f"{rec.name}: {rec.problem or 'nothing was wrong'}", file=sys.stderr)
     written = rec.message_count if rec.written is None else rec.written
     print(f"wrote {out}: {written:,} messages, {rec.duration_s:.1f} s", file=sys.stderr)
