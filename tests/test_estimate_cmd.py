@@ -428,3 +428,20 @@ def test_a_recording_named_csv_is_named_for_what_it_is(tmp_path, capsys):
     wrong.write_bytes(path.read_bytes())
     assert estimate(wrong, tmp_path / "out.csv") == 2
     assert "an MCAP recording, not CSV: name it .mcap" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "named"),
+    [
+        (["--joint", "1"], "--joint: for MCAP input only"),
+        (["--device", "rig1"], "--device: for MCAP input only"),
+        (["--device", "rig1", "--joint", "0"], "--device, --joint: for MCAP input only"),
+    ],
+)
+def test_mcap_only_flags_with_a_csv_log_are_refused_not_ignored(tmp_path, capsys, flags, named):
+    write_log(tmp_path / "in.csv", T=10)
+    out = tmp_path / "out.csv"
+    assert main(["estimate", str(tmp_path / "in.csv"), "-o", str(out), *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"vdamp: error: {named}; {tmp_path / 'in.csv'} is read as a CSV"), err
+    assert not out.exists()

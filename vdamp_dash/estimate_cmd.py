@@ -190,6 +190,12 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise CliError(os_message(exc, args.output)) from None
         return rc
+    given = [flag for flag in ("--device", "--joint") if getattr(args, flag[2:]) is not None]
+    if given:
+        raise CliError(
+            f"{', '.join(given)}: for MCAP input only; {args.input} is read as a CSV log, "
+            "which is one joint of one device (its t,velocity,torque columns)"
+        )
     try:
         summary = estimate_csv(args.input, args.output, params, progress=not args.no_progress)
     except CsvError as exc:
