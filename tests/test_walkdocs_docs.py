@@ -1,12 +1,128 @@
-"""What a walk through the user documentation found: the claims corrected in the docs are what
-the code and the libraries do."""
+"""What a walk through the user documentation found: the claims corrected in docs/recording.md
+and docs/dashboard.md are what the code and the libraries do."""
 
 from __future__ import annotations
 
+import inspect
+import json
 import re
+import time
 from pathlib import Path
 
+import pytest
+import zenoh
+from mcap.exceptions import EndOfFile
+from mcap.reader import NonSeekingReader
+
+from tests.test_record import wait_until
+from tests.test_record_fixtures import session_messages, write_session
+from vdamp_dash import cli, mcap_io, wire
+from vdamp_dash.estimator_service import EstimatorService
+from vdamp_dash.recorder import Recorder
+from vdamp_dash.replay import ReplayController
+from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
+
 DOCS = Path(__file__).parents[1] / "docs"
+RECORDING = (DOCS / "recording.md").read_text()
+FLAT = " ".join(RECORDING.split())
+
+
+@pytest.fixture(scope="module")
+def killed(tmp_path_factory):
+    """A file whose recorder was killed: chunks on disk, no summary."""
+    path = tmp_path_factory.mktemp("walk") / "killed.mcap"
+    write_session(path, session_messages(duration=2.0, record_from=0.5), finish=False)
+    with mcap_io.open_recording(path) as r:
+        assert r.problem and r.problem.startswith("file was not closed properly")
+    return path
+
+
+def _read(path, **kw) -> tuple[int, str | None]:
+    n, ended = 0, None
+    with open(path, "rb") as fh:
+        try:
+            for _ in NonSeekingReader(fh).iter_messages(**kw):
+                n += 1
+        except EndOfFile:
+            ended = "EndOfFile"
+    return n, ended
+
+
+def test_what_mcaps_sequential_reader_gives_of_a_killed_recorders_file(killed):
+    with mcap_io.open_recording(killed) as r:
+        on_disk = r.message_count
+    assert on_disk > 0
+    assert _read(killed, log_time_order=False) == (on_disk, "EndOfFile")
+    assert _read(killed) == (0, "EndOfFile")  # the default log_time_order=True
+    assert "`NonSeekingReader` with `iter_messages(log_time_order=False)`" in FLAT
+    assert "raises `mcap.exceptions.EndOfFile` where the file ends" in FLAT
+    assert "it raises `EndOfFile` having yielded nothing" in FLAT
+
+
+def test_the_killed_recorder_message_names_the_file_to_repair(killed, tmp_path, capsys):
+    assert cli.main(["estimate", str(killed), "-o", str(tmp_path / "e.csv"), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert f"(vdamp record --repair {killed} writes a fixed copy)" in err, err
+    assert "(vdamp record --repair 20261214T031500Z_rig1.mcap writes a fixed copy)" in FLAT
+
+
+def test_the_replay_controllers_signature_is_the_one_documented():
+    m = re.search(r"`ReplayController\((session, \*, [^`]*)\)`", FLAT)
+    assert m, "no ReplayController(...) signature in docs/recording.md"
+    documented = [p.strip() for p in m.group(1).split(",")]
+    actual = [
+        p.name if p.default is inspect.Parameter.empty else f"{p.name}={p.default!r}"
+        for p in inspect.signature(ReplayController).parameters.values()
+    ]
+    actual.insert(1, "*")
+    assert documented == actual
+
+
+def test_the_session_metadata_documented_is_what_the_recorder_writes(tmp_path):
+    part = FLAT.split("**Metadata** `vdamp.session`, written at the start:", 1)[1]
+    part = part.split("and per device that answered", 1)[0]
+    documented = set(re.findall(r"`([a-z_]+)`", part))
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        rec = Recorder(session, tmp_path, state_timeout_s=0.05)
+        path = rec.start()
+        rec.stop()
+    with mcap_io.open_recording(path) as r:
+        written = dict(r.metadata)[mcap_io.SESSION_METADATA]
+    assert documented - {"false"} == set(written)
+    assert written["estimator_state_asked"] == "true"
+
+
+def test_a_live_estimator_also_estimates_replayed_samples(tmp_path):
+    """What the doc warns of: with a ``vdamp estimator`` on the network, a replay's samples get a
+    second estimate on the same key, even with ``--kind sample --kind estimate``."""
+    assert "two estimates per sample, whatever `--kind` says" in FLAT
+    path = tmp_path / "s.mcap"
+    write_session(path, session_messages(duration=1.5, record_from=0.2))
+    with mcap_io.open_recording(path) as r:
+        samples = r.counts[wire.sample_key("rig1")]
+        recorded = r.counts[wire.estimate_key("rig1")]
+    assert samples > 0 and recorded > 0
+    ep = free_tcp_endpoint()
+    got: list[bytes] = []
+    with (
+        zenoh.open(test_config(listen=ep)) as live,
+        zenoh.open(test_config(connect=ep)) as player,
+        EstimatorService(live),
+    ):
+        sub = live.declare_subscriber(
+            wire.estimate_key("rig1"), lambda s: got.append(s.payload.to_bytes())
+        )
+        time.sleep(0.5)
+        with ReplayController(player, kinds=["sample", "estimate"]) as ctl:
+            ctl.load(path)
+            ctl.speed = 0
+            ctl.play()
+            assert ctl.wait(30) and ctl.error is None
+        assert wait_until(lambda: len(got) >= recorded + samples - 5, timeout=20)
+        sub.undeclare()
+    seqs = [json.loads(p)["seq"] for p in got]
+    twice = sum(1 for s in set(seqs) if seqs.count(s) == 2)
+    assert twice >= min(samples, recorded) - 5, (len(got), samples, recorded)
 
 
 def test_the_dashboard_connects_to_a_router_as_a_client_like_every_other_process():
