@@ -130,3 +130,16 @@ def test_the_dashboard_connects_to_a_router_as_a_client_like_every_other_process
         for line in (DOCS / doc).read_text().splitlines():
             if re.match(r"\s*vdamp \w+ .*--connect tcp/192\.168\.1\.10:7447", line):
                 assert "--mode client" in line, f"{doc}: {line}"
+
+
+def test_the_readme_gives_the_dashboards_decimation_default():
+    from vdamp_dash.dashboard import app
+
+    readme = " ".join((DOCS.parent / "README.md").read_text().split())
+    m = re.search(r"min/max decimation to at most ([\d,]+) points per series by default", readme)
+    assert m, "README: no decimation figure"
+    assert int(m.group(1).replace(",", "")) == app.MAX_POINTS
+    assert "(Debian chromium, Node.js and the TypeScript MCAP libraries, test extras)" in readme
+    script = (DOCS.parent / "scripts" / "test.sh").read_text()
+    assert "apt-get install -y -qq chromium" in script and "nodejs npm" in script
+    assert "cd tests/js && npm install" in script and '".[test]"' in script
