@@ -229,3 +229,26 @@ def test_cli_streams_the_file_and_exits(tmp_path):
         # the first ones on a loaded machine)
         assert [m.seq for m in samples.messages] == list(range(300))
         assert all(isinstance(m, wire.Sample) for m in samples.messages)
+
+
+def test_loops_counts_whole_passes_only(tmp_path):
+    """A pass stopped part-way (Ctrl-C while looping) is not counted in ``loops``."""
+    rows = [(f"{0.02 * k:.2f}", 1.0, 3.0, 3.0) for k in range(3)]
+    path = _write(tmp_path / "three.csv", rows)
+    stop = threading.Event()
+    result: dict = {}
+    with hub() as (h, ep), peer(ep) as s:
+        samples = Watch(h, "vdamp/c9/sample")
+        wait_subscribed(s, "vdamp/c9/sample")
+
+        def run() -> None:
+            result.update(play(s, path, "c9", loop=True, stop=stop))
+
+        worker = threading.Thread(target=run)
+        worker.start()
+        samples.wait_for(lambda m: m.seq >= 4, what="the second pass under way")
+        stop.set()
+        worker.join(5)
+        assert not worker.is_alive()
+    assert result["rejected"] == 0 and result["published"] >= 5
+    assert result["loops"] == result["published"] // len(rows), result

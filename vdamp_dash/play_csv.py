@@ -169,7 +169,8 @@ def play(
 ) -> dict[str, Any]:
     """Stream ``path`` as ``device`` until its end (or for ever with ``loop``) or ``stop``.
 
-    Returns the publisher's final counts (``published``, ``rejected``, ``late``, ...).
+    Returns the publisher's final counts (``published``, ``rejected``, ``late``, ...);
+    ``loops`` counts the passes through the whole file (a pass stopped part-way is not one).
     """
     stop = stop or threading.Event()
     info = info or check_csv(path)
@@ -210,6 +211,7 @@ def play(
         p = 0
         while not stop.is_set():
             base = p * info.period
+            completed = True
             for line, t, v, tau, extra in _rows(path):
                 offset = round((t - info.t0 + base) / speed * 1e9)
                 deadline = start + offset
@@ -223,6 +225,7 @@ def play(
                         time.sleep(wait)
                     now = time.monotonic_ns()
                 if stop.is_set():
+                    completed = False
                     break
                 if now - deadline > behind_ns:
                     pub.skip(1)
@@ -239,6 +242,8 @@ def play(
                     extra.get("damping_ref"),
                     wall0 + offset,
                 )
+            if not completed:  # stopped during a pass: not a loop done
+                break
             p += 1
             counts["loops"] = p
             if not loop:
