@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import resource
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
 from tests.test_record_fixtures import session_messages, write_session
 from vdamp_dash import cli
 
@@ -55,3 +62,43 @@ def test_joint_applies_to_every_device_that_has_it(tmp_path, capsys):
     assert "warning: --joint 5: no device has it (rig1 joints 0 to 0, rig2 joints 0 to 1)" in err
     assert cli.main([*argv, "--joint", "5"]) == 2
     assert "vdamp: error: --joint 5: no device has it" in capsys.readouterr().err
+
+
+def _limited_report(argv: list[str], limit: int, cwd) -> subprocess.CompletedProcess:
+    """``vdamp report`` in a process whose files may grow to ``limit`` bytes only: a real write
+    error (EFBIG) part-way through a file, as on a full disk."""
+
+    def apply() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    return subprocess.run(
+        [sys.executable, "-m", "vdamp_dash.cli", "report", *argv],
+        preexec_fn=apply,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=300,
+    )
+
+
+def test_a_report_that_fails_part_way_keeps_the_files_of_the_last_one(tmp_path):
+    path = tmp_path / "s.mcap"
+    write_session(path, session_messages(duration=1.5, record_from=0.5))
+    out = tmp_path / "r"
+    argv = [str(path), "-o", str(out), "--device", "rig1", "--no-progress"]
+    assert cli.main(["report", *argv, "--csv", "sample"]) == 0
+    before = {f.name: f.read_bytes() for f in out.iterdir()}
+    export, figure = out / "vdamp_rig1_sample.csv", out / "rig1_j0_fig5_torque_velocity.png"
+    assert len(before[export.name]) > 20_000 and len(before[figure.name]) > 20_000
+
+    p = _limited_report([*argv, "--csv", "sample", "--no-figures"], 10_000, tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip().endswith(f"cannot write {export}: File too large"), p.stderr
+    p = _limited_report(argv, 10_000, tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert f"cannot write {out}/rig1_j0_fig" in p.stderr, p.stderr
+
+    assert {f.name: f.read_bytes() for f in out.iterdir()} == before  # nothing lost, no parts

@@ -58,6 +58,7 @@ from vdamp_dash.mcap_estimate import (
     recorded_params,
     reestimate,
 )
+from vdamp_dash.output_file import replacing
 
 HELP = "figures like the paper's (Figs. 5-10) and a summary table from a recording"
 
@@ -219,12 +220,16 @@ def figures(
 
     def save(fig, name: str) -> None:
         path = prefix + name + ".png"
+        part = path + ".part"  # renamed over the figure once complete: a failure keeps the old
         fig.tight_layout()
         try:
             with writing(path):
-                fig.savefig(path, dpi=110)
+                fig.savefig(part, dpi=110, format="png")
+                os.replace(part, path)
         finally:
             plt.close(fig)
+            if os.path.exists(part):
+                os.unlink(part)
         written.append(path)
 
     # Fig. 5: torque against velocity, with the trend line
@@ -435,7 +440,7 @@ def export_csv(rec: mcap_io.Recording, topic: str, path: str) -> tuple[int, int]
             columns.setdefault(k)
     names = list(columns)
     rows = 0
-    with writing(path), open(path, "w", newline="", encoding="utf-8") as fh:
+    with writing(path), replacing(path) as fh:  # a failed run keeps the file it would replace
         w = csv.writer(fh)
         w.writerow(["log_time_ns", "t", *names])
         for m in rec.messages([topic]):
@@ -462,7 +467,7 @@ def _cell(x: Any) -> str:
 def write_summary(rows: list[JointSummary], out_dir: str) -> str:
     """``summary.csv`` and ``summary.md`` in ``out_dir``; returns the markdown table."""
     path = os.path.join(out_dir, "summary.csv")
-    with writing(path), open(path, "w", newline="", encoding="utf-8") as fh:
+    with writing(path), replacing(path) as fh:
         w = csv.writer(fh)
         w.writerow(SUMMARY_COLUMNS)
         for r in rows:
@@ -474,7 +479,7 @@ def write_summary(rows: list[JointSummary], out_dir: str) -> str:
     lines = [head, sep] + ["| " + " | ".join(_cell(x) for x in r.row()) + " |" for r in rows]
     table = "\n".join(lines)
     path = os.path.join(out_dir, "summary.md")
-    with writing(path), open(path, "w", encoding="utf-8") as fh:
+    with writing(path), replacing(path) as fh:
         fh.write(table + "\n")
     return table
 
