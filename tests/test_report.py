@@ -345,13 +345,15 @@ def test_report_says_which_file_it_cannot_write(recording, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "Traceback" not in err
     assert err.startswith(
-        f"vdamp: error: cannot write {out / 'rig1_j0_fig5_torque_velocity.png'}: Is a directory"
+        f"vdamp: error: cannot write {out / 'rig1_j0_fig5_torque_velocity.png'}: "
+        "is a folder, not a file"
     ), err
     # the summary's
     out = tmp_path / "summary"
     (out / "summary.csv").mkdir(parents=True)
     assert cli.main([*base, str(out), "--no-figures"]) == 2
-    assert f"cannot write {out / 'summary.csv'}: Is a directory" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"cannot write {out / 'summary.csv'}: is a folder, not a file" in err, err
 
 
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")

@@ -21,7 +21,7 @@ import stat
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import TextIO
+from typing import Any
 
 
 def _umask() -> int:
@@ -65,15 +65,20 @@ def new_mode(st: os.stat_result | None) -> int:
 
 
 @contextmanager
-def replacing(path: str, *, encoding: str = "utf-8", newline: str = "") -> Iterator[TextIO]:
-    """A text file to write ``path`` with; ``path`` is replaced when the block ends without error.
+def replacing(
+    path: str, *, encoding: str = "utf-8", newline: str = "", binary: bool = False
+) -> Iterator[Any]:
+    """A text file (``binary``: a binary one) to write ``path`` with; ``path`` is replaced when
+    the block ends without error.
 
     Raises OSError naming ``path`` (a missing folder, no permission, ``path`` is a folder).
     """
+    how: dict[str, Any] = {} if binary else {"encoding": encoding, "newline": newline}
+    mode = "wb" if binary else "w"
     target, st = resolve(path)
     if st is not None and not stat.S_ISREG(st.st_mode):  # a device, a FIFO, a socket...
         try:
-            fh = open(target, "w", encoding=encoding, newline=newline)
+            fh = open(target, mode, **how)
         except OSError as exc:
             raise _named(exc, path) from None
         with fh:
@@ -88,7 +93,7 @@ def replacing(path: str, *, encoding: str = "utf-8", newline: str = "") -> Itera
     except OSError as exc:
         raise _named(exc, path) from None
     try:
-        with os.fdopen(fd, "w", encoding=encoding, newline=newline) as fh:
+        with os.fdopen(fd, mode, **how) as fh:
             os.fchmod(fd, new_mode(st))
             if st is not None and (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
                 try:  # root replacing another user's file keeps it theirs

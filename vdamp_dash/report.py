@@ -220,16 +220,12 @@ def figures(
 
     def save(fig, name: str) -> None:
         path = prefix + name + ".png"
-        part = path + ".part"  # renamed over the figure once complete: a failure keeps the old
         fig.tight_layout()
-        try:
-            with writing(path):
-                fig.savefig(part, dpi=110, format="png")
-                os.replace(part, path)
+        try:  # (renamed over the figure once complete: a failure keeps the one before)
+            with writing(path), replacing(path, binary=True) as fh:
+                fig.savefig(fh, dpi=110, format="png")
         finally:
             plt.close(fig)
-            if os.path.exists(part):
-                os.unlink(part)
         written.append(path)
 
     # Fig. 5: torque against velocity, with the trend line
