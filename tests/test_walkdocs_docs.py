@@ -143,3 +143,28 @@ def test_the_readme_gives_the_dashboards_decimation_default():
     script = (DOCS.parent / "scripts" / "test.sh").read_text()
     assert "apt-get install -y -qq chromium" in script and "nodejs npm" in script
     assert "cd tests/js && npm install" in script and '".[test]"' in script
+
+
+def test_every_flag_of_the_commands_is_in_the_docs():
+    """Each flag of a command is named in README.md or docs/ (the estimator's parameter flags
+    as the fields they set, with ``-`` for ``_``)."""
+    import argparse
+    import importlib
+
+    from estimator import FIELD_NAMES
+    from vdamp_dash.cli import COMMANDS
+
+    text = "\n".join(p.read_text() for p in [DOCS.parent / "README.md", *DOCS.glob("*.md")])
+    params = {"--" + f.replace("_", "-") for f in FIELD_NAMES}
+    assert "Every `EstimatorParams` field is a flag, with `-` for `_`" in text
+    for field in FIELD_NAMES:
+        assert f"`{field}`" in (DOCS / "wire.md").read_text(), field
+    for name, module in COMMANDS.items():
+        if name == "bench":
+            continue
+        parser = argparse.ArgumentParser()
+        importlib.import_module(module).add_arguments(parser)
+        flags = {s for a in parser._actions for s in a.option_strings if s.startswith("--")}
+        flags -= {"--help", "--output"} | params  # -o is named for --output
+        missing = sorted(f for f in flags if not re.search(re.escape(f) + r"(?![a-z-])", text))
+        assert missing == [], f"vdamp {name}: {missing}"

@@ -19,7 +19,8 @@ and a summary table (printed, and written as ``summary.csv`` and ``summary.md``)
 of the estimator (eq. 30, :func:`estimator.nrmse`), the overall damping of the trend line, and the
 damping error's median, 95th percentile and maximum against the reference
 (:func:`estimator.damping_error_stats`) counted only where the rig can physically produce the
-reference: not ``saturated`` (when the samples say) and moving (``|velocity| >= v_hold``).
+reference: not ``saturated`` (when the samples say) and moving (``|velocity| >=`` :data:`MOVING`,
+0.05 rad/s).
 
 The estimates are the recorded ones; without any (or with ``--reestimate``) the samples are
 re-estimated (with the recorded parameters and state, or with the estimator flags).
