@@ -69,13 +69,16 @@ def test_progress_is_rewritten_in_place_on_a_terminal(tmp_path, monkeypatch):
         (["--state-timeout", "nan"], "--state-timeout nan: must be in [0, 60] seconds"),
         (["-o", ""], "-o: empty; name the MCAP file to write"),
         (["--folder", "{file}"], "--folder {file}: is a file, not a folder of recordings"),
+        (["-o", "{folder}"], "-o {folder}: is a folder; -o names the file to write (--folder"),
+        (["-o", "{file}"], "{file}: already exists; choose another file"),
     ],
 )
 def test_bad_recording_flags_are_refused_before_anything_starts(tmp_path, capsys, flags, message):
     file = tmp_path / "notes.txt"
     file.write_text("a file")
-    argv = ["record", "--no-multicast", "--duration", "1", *(f.format(file=file) for f in flags)]
+    names = {"file": file, "folder": tmp_path}
+    argv = ["record", "--no-multicast", "--duration", "1", *(f.format(**names) for f in flags)]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
-    assert err.startswith("vdamp: error: ") and message.format(file=file) in err, err
+    assert err.startswith("vdamp: error: ") and message.format(**names) in err, err
     assert "recording to" not in err

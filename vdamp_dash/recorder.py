@@ -681,6 +681,11 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.output is not None and not args.output:
         raise CliError("-o: empty; name the MCAP file to write (or leave -o out)")
+    if args.output and os.path.isdir(args.output):
+        raise CliError(
+            f"-o {args.output}: is a folder; -o names the file to write "
+            f"(--folder {args.output} records into that folder, naming the file itself)"
+        )
     if args.output and os.path.exists(args.output):
         raise CliError(f"{args.output}: already exists; choose another file")
     if not args.output:
