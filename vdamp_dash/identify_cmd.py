@@ -138,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     rec = _open(args.file)
     with rec:
         if rec.problem:
-            print(f"{rec.name}: {rec.problem}", file=sys.stderr)
+            print(mcap_io.problem_note(rec, args.file), file=sys.stderr)
         device = pick_device(rec, args.device)
         s = load_samples(rec, device, progress=not args.no_progress)
     if s.joints == 0:

@@ -1250,10 +1250,7 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
         ) from None
     with rec:
         if rec.problem:
-            print(
-                f"{rec.name}: {rec.problem} (vdamp record --repair {args.input} writes a fixed copy)",
-                file=sys.stderr,
-            )
+            print(mcap_io.problem_note(rec, args.input), file=sys.stderr)
         device = pick_device(rec, getattr(args, "device", None))
         explicit = explicit_changes(args)
         if explicit:

@@ -38,6 +38,7 @@ import io
 import json
 import mmap
 import os
+import shlex
 import struct
 import sys
 import time
@@ -1422,6 +1423,13 @@ def _repair_messages(rec: Recording, unread: list[str]) -> Iterator[RecordedMess
         m = rec._loose_message(offset, length)
         if m is not None:
             yield m
+
+
+def problem_note(rec: Recording, path: str | os.PathLike[str]) -> str:
+    """What the commands print of a damaged recording ``rec`` read from ``path``: its
+    :attr:`Recording.problem` and the command that writes a fixed copy of it."""
+    cmd = f"vdamp record --repair {shlex.quote(os.fspath(path))}"
+    return f"{rec.name}: {rec.problem} ({cmd} writes a fixed copy)"
 
 
 def repair_output(

@@ -1043,10 +1043,7 @@ def run(args: argparse.Namespace) -> int:
         ) from None
     rec.close()
     if rec.problem:
-        print(
-            f"{rec.name}: {rec.problem} (vdamp record --repair writes a fixed copy)",
-            file=sys.stderr,
-        )
+        print(mcap_io.problem_note(rec, args.file), file=sys.stderr)
     if args.start is not None and args.start > rec.duration_s:
         raise CliError(f"--start {args.start}: the recording lasts {rec.duration_s:.1f} s")
     in_file = rec.devices

@@ -543,10 +543,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"-o {os_message(exc, args.output)}") from None
     with rec:
         if rec.problem:
-            print(
-                f"{rec.name}: {rec.problem} (vdamp record --repair writes a fixed copy)",
-                file=sys.stderr,
-            )
+            print(mcap_io.problem_note(rec, args.file), file=sys.stderr)
         with_samples = [d for d in rec.devices if rec.counts.get(wire.sample_key(d))]
         devices = args.device or with_samples
         for d in devices:
