@@ -11,12 +11,13 @@ levels, as in the paper's identification experiment.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 import numpy as np
 
 from estimator import identify_friction
-from vdamp_dash import mcap_io
+from vdamp_dash import mcap_io, wire
 from vdamp_dash.errors import CliError, recording_error
 from vdamp_dash.mcap_estimate import load_samples, pick_device
 
@@ -133,6 +134,15 @@ def _levels(values: list[float]) -> str:
     return ", ".join(f"{v:g}" for v in values) + " N"
 
 
+def _outside(args: argparse.Namespace, device: str, t: np.ndarray) -> str:
+    """The error of a --start/--end that holds none of the samples at times ``t``."""
+    return (
+        f"--start/--end: no samples of {device} from {args.start or 0:g} s"
+        + (f" to {args.end:g} s" if args.end is not None else "")
+        + f" (its samples: {t.min():.1f} to {t.max():.1f} s after the recording's start)"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     _check_flags(args)
     rec = _open(args.file)
@@ -140,13 +150,30 @@ def run(args: argparse.Namespace) -> int:
         if rec.problem:
             print(mcap_io.problem_note(rec, args.file), file=sys.stderr)
         device = pick_device(rec, args.device)
-        s = load_samples(rec, device, progress=not args.no_progress)
+        # read the part asked for only (a little wider; ``sel`` below is exact), so that a
+        # device that restarted with another joint count is read with its shape in that part
+        start_ns = None if args.start is None else rec.start_ns + math.floor(args.start * 1e9)
+        end_ns = None if args.end is None else rec.start_ns + math.ceil(args.end * 1e9)
+        s = load_samples(
+            rec, device, progress=not args.no_progress, start_ns=start_ns, end_ns=end_ns
+        )
+        if s.t.size == 0 and (start_ns, end_ns) != (None, None):
+            received = [m.log_time for m in rec.messages([wire.sample_key(device)])]
+            if received:
+                raise CliError(_outside(args, device, (np.array(received) - rec.start_ns) / 1e9))
     if s.joints == 0:
         raise CliError(f"{rec.name}: {s.why.describe(device)}")
     if s.rejected:
         print(f"warning: {rec.name}: {s.why.describe(device)}", file=sys.stderr)
     if not 0 <= args.joint < s.joints:
-        raise CliError(f"--joint {args.joint}: {device} has joints 0 to {s.joints - 1}")
+        hint = ""
+        if s.why.other_joints:
+            hint = (
+                f" in {'this part of ' if start_ns or end_ns else ''}{rec.name}, and "
+                f"{s.why.other_joints:,} of its samples have another joint count (it restarted "
+                "with another shape): --start/--end select the part to identify"
+            )
+        raise CliError(f"--joint {args.joint}: {device} has joints 0 to {s.joints - 1}{hint}")
     force = s.optional.get("normal_force")
     if force is None:
         raise CliError(
@@ -158,12 +185,7 @@ def run(args: argparse.Namespace) -> int:
     if args.end is not None:
         sel &= s.t < args.end
     if not sel.any():
-        span = f"{s.t.min():.1f} to {s.t.max():.1f} s"
-        raise CliError(
-            f"--start/--end: no samples of {device} from {args.start or 0:g} s"
-            + (f" to {args.end:g} s" if args.end is not None else "")
-            + f" (its samples: {span} after the recording's start)"
-        )
+        raise CliError(_outside(args, device, s.t))
     j = args.joint
     found = constant_levels(force[sel, j], args.tolerance, args.min_share)
     levels = found if args.level is None else args.level

@@ -1038,16 +1038,24 @@ def _progress(total: int, what: str, enabled: bool):
 
 
 def load_samples(
-    rec: mcap_io.Recording, device: str, *, t0_ns: int | None = None, progress: bool = False
+    rec: mcap_io.Recording,
+    device: str,
+    *,
+    t0_ns: int | None = None,
+    progress: bool = False,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
 ) -> SampleArrays:
-    """Every valid sample of ``device``, in recorded order (``t`` from the receive time)."""
+    """Every valid sample of ``device``, in recorded order (``t`` from the receive time); with
+    ``start_ns``/``end_ns``, those received in ``[start_ns, end_ns)`` only (absolute ns), so that
+    the joint count is that of the first sample in the window."""
     topic = wire.sample_key(device)
     t0 = rec.start_ns if t0_ns is None else t0_ns
     t, samples = [], []
     why = Rejections("sample", encoding_of(rec, topic))
     joints = None
     with _progress(rec.counts.get(topic, 0), f"samples {device}", progress) as bar:
-        for m in rec.messages([topic]):
+        for m in rec.messages([topic], start_ns, end_ns):
             bar.update()
             why.total += 1
             try:
