@@ -200,3 +200,24 @@ def test_what_the_recorder_makes_of_keys_outside_the_wires_kinds(tmp_path):
     assert summary.schemas[ref.schema_id].name == "vdamp.v1.reference"
     assert summary.schemas[ref.schema_id].data == wire.schema_bytes("reference")
     assert data["vdamp/rig1/other"] == b"\x00\x01"
+
+
+def test_a_device_publishers_status_seq_is_the_next_samples():
+    """docs/services.md: a DevicePublisher's status ``seq`` is the one the next sample gets."""
+    from vdamp_dash.publisher import DevicePublisher
+
+    services = " ".join((DOCS / "services.md").read_text().split())
+    assert "`seq` (the `seq` the next sample will get: 0 before the first)" in services
+    got: list[dict] = []
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        sub = session.declare_subscriber(
+            wire.status_key("wd1"), lambda s: got.append(json.loads(s.payload.to_bytes()))
+        )
+        with DevicePublisher(session, "wd1", 1, status_period=None) as pub:
+            pub.publish_status()
+            assert [pub.publish(0.0, 1.0, 3.0) for _ in range(3)] == [0, 1, 2]
+            assert pub.publish(0.0, float("nan"), 3.0) is None  # rejected: uses up seq 3
+            pub.publish_status()
+            assert wait_until(lambda: len(got) >= 2)
+        sub.undeclare()
+    assert [g["seq"] for g in got[:2]] == [0, 4]
