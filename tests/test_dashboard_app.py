@@ -10,6 +10,7 @@ import asyncio
 import json
 import math
 import os
+import re
 import threading
 import time
 from collections.abc import Iterator
@@ -751,4 +752,18 @@ def test_a_taken_port_is_refused_before_anything_starts():
         s.listen()
         with pytest.raises(CliError, match=f"port {port} on 127.0.0.1 is already in use"):
             check_port_free("127.0.0.1", port)
-    check_port_free("127.0.0.1", 0)  # any free port: nothing to check
+    check_port_free("127.0.0.1", 0)  # any free port
+
+
+@pytest.mark.parametrize(
+    ("host", "error"),
+    [
+        ("192.0.2.1", "cannot listen on 192.0.2.1:0: Cannot assign requested address"),
+        ("999.1.1.1", "--host 999.1.1.1: "),
+    ],
+)
+def test_a_host_that_cannot_be_listened_on_is_refused_with_any_free_port(host, error):
+    """(viser, given such a host, hung for ever in its start, deaf to SIGTERM.) 192.0.2.1 is
+    TEST-NET-1, never an address of this machine."""
+    with pytest.raises(CliError, match=re.escape(error)):
+        check_port_free(host, 0)

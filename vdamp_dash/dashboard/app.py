@@ -74,9 +74,9 @@ DEFAULT_PORT = 8080
 
 
 def check_port_free(host: str, port: int) -> None:
-    """Raise :class:`CliError` if ``host:port`` cannot be bound (another server has it)."""
-    if port == 0:
-        return
+    """Raise :class:`CliError` if ``host:port`` cannot be bound (another server has it, or the
+    host is not an address of this machine). Port 0 (any free port) checks the host: viser,
+    given a host it cannot listen on, waits for its server thread for ever."""
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except socket.gaierror as exc:
