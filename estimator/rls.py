@@ -167,7 +167,12 @@ _KERNEL_PARAMS = (
 )
 
 
-@numba.njit(cache=True, nogil=True)
+# error_model="numpy": a division by zero gives inf or NaN as IEEE 754 says (and as the paper's
+# recursion does: eq. 20 divides by sigma, exactly 0 after a run of exactly zero errors with
+# lambda_c < 0.5), which the finiteness check below reports (the caller resets); numba's default
+# ("python") raises ZeroDivisionError from the middle of the block, leaving the state half
+# updated, and again at every later sample.
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
     """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v).
 
