@@ -53,6 +53,10 @@ FOLDER_ENV = "VDAMP_RECORDINGS"
 DEFAULT_FOLDER = "recordings"
 #: messages the queue between the Zenoh callbacks and the writer thread holds
 QUEUE_SIZE = 200_000
+#: payload bytes that queue holds at most (a flood of large payloads would otherwise fill memory
+#: with up to QUEUE_SIZE of them, and a stop would wait for the writer to drain them all: at
+#: ~120 MB/s of writing, 32 MiB is drained in well under a second)
+QUEUE_BYTES = 32 << 20
 #: how long :meth:`Recorder.start` waits for the estimators' state (s)
 STATE_TIMEOUT_S = 0.5
 #: key expression of an estimator's state queryable
@@ -150,6 +154,9 @@ class Recorder:
     queue_size : int
         Capacity of the queue between the callbacks and the writer; when full, messages are
         dropped and counted.
+    queue_bytes : int
+        The most payload bytes that queue holds (a message larger than this alone is still
+        queued when the queue is empty); beyond it, messages are dropped and counted.
     state_timeout_s : float
         How long :meth:`start` waits for the estimators' state; 0 does not ask.
     chunk_interval_s : float
@@ -168,6 +175,7 @@ class Recorder:
         *,
         path: str | os.PathLike[str] | None = None,
         queue_size: int = QUEUE_SIZE,
+        queue_bytes: int = QUEUE_BYTES,
         state_timeout_s: float = STATE_TIMEOUT_S,
         chunk_interval_s: float = mcap_io.CHUNK_INTERVAL_S,
         opener: Callable[[str], IO[bytes]] | None = None,
@@ -178,6 +186,8 @@ class Recorder:
         self._devices = [wire.check_device(d) for d in devices] if devices else None
         self._path_arg = os.fspath(path) if path is not None else None
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._queue_bytes = int(queue_bytes)
+        self._queued_bytes = 0  # payload bytes in the queue (under self._lock)
         self._state_timeout = float(state_timeout_s)
         self._chunk_interval = float(chunk_interval_s)
         self._opener = opener
@@ -327,11 +337,19 @@ class Recorder:
                 with self._lock:
                     self._dropped += 1
             return
+        payload = sample.payload
+        n = len(payload)  # (before copying it out: a flood's drops cost next to nothing)
+        with self._lock:
+            if self._queued_bytes and self._queued_bytes + n > self._queue_bytes:
+                self._dropped += 1
+                return
+            self._queued_bytes += n
         try:
-            self._queue.put_nowait((str(sample.key_expr), sample.payload.to_bytes(), t))
+            self._queue.put_nowait((str(sample.key_expr), payload.to_bytes(), t))
         except queue.Full:
             with self._lock:
                 self._dropped += 1
+                self._queued_bytes -= n
 
     # -- writer thread -------------------------------------------------------------------------
     def _run(self) -> None:
@@ -371,6 +389,7 @@ class Recorder:
         w.write(topic, data, t, t if stamp is None else stamp)
         with self._lock:
             self._counts[topic] = self._counts.get(topic, 0) + 1
+            self._queued_bytes -= len(data)
         if topic.endswith("/reference"):
             self._last_reference[topic.split("/")[1]] = data
         elif topic.endswith("/status"):
@@ -419,6 +438,7 @@ class Recorder:
                     self._dropped += 1
                 except queue.Empty:
                     break
+            self._queued_bytes = 0
         self._end_mono = time.monotonic()
         if self._on_error is not None:
             try:
