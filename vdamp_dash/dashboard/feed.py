@@ -27,6 +27,11 @@ from vdamp_dash.dashboard.model import DashboardModel
 RING_CAPACITY = 8192
 #: the ingest thread's period, s
 INGEST_PERIOD_S = 0.04
+#: payload bytes one ingest round decodes at most: the ring holds a number of payloads, not of
+#: bytes, so a flood of large ones (1 MiB is a legal payload) would otherwise fill memory with
+#: thousands of them; beyond this, the round's further payloads are taken off the ring and
+#: dropped (:attr:`Feed.dropped`) without being copied
+BATCH_BYTES = 16 << 20
 #: the least time between two messages on one key expression, s
 SEND_PERIOD_S = 0.04
 
@@ -57,6 +62,8 @@ class Feed:
         self._thread = threading.Thread(target=self._run, name="vdamp-dash-ingest", daemon=True)
         #: payloads taken from the channel
         self.received = 0
+        #: payloads dropped because an ingest round had taken :data:`BATCH_BYTES` already
+        self.dropped = 0
 
     def start(self) -> Feed:
         self._thread.start()
@@ -79,21 +86,37 @@ class Feed:
 
     def _run(self) -> None:
         sub = self._sub
-        while not self._stop.is_set():
+        limit = wire.MAX_PAYLOAD_BYTES
+        stop = self._stop
+        while not stop.is_set():
             t0 = time.monotonic()
             batch: list[tuple[str, bytes]] = []
-            while len(batch) < 4 * RING_CAPACITY:
+            too_large: list[str] = []
+            size = dropped = 0
+            for _ in range(4 * RING_CAPACITY):
                 try:
                     sample = sub.try_recv()
-                except zenoh.ZError:  # the subscriber (or its session) closed under us: stopping
-                    return
+                except (zenoh.ZError, RuntimeError):  # the subscriber (or its session) closed
+                    return  # under us (RuntimeError: "Already mutably borrowed"): stopping
                 if sample is None:
                     break
-                batch.append((str(sample.key_expr), sample.payload.to_bytes()))
-            if batch:
-                self.received += len(batch)
-                self.model.ingest(batch)  # read each time: the dashboard may swap models
-            self._stop.wait(max(0.0, INGEST_PERIOD_S - (time.monotonic() - t0)))
+                payload = sample.payload
+                n = len(payload)  # (before copying it out of Zenoh)
+                if n > limit:  # rejected by the wire anyway: never copied
+                    too_large.append(
+                        f"{sample.key_expr}: payload: {n} bytes, more than the limit of {limit}"
+                    )
+                elif size + n > BATCH_BYTES:
+                    dropped += 1
+                else:
+                    size += n
+                    batch.append((str(sample.key_expr), payload.to_bytes()))
+            self.dropped += dropped
+            if (batch or too_large) and not stop.is_set():
+                self.received += len(batch) + len(too_large)
+                # (the model is read each time: the dashboard may swap models)
+                self.model.ingest(batch, rejected=too_large)
+            stop.wait(max(0.0, INGEST_PERIOD_S - (time.monotonic() - t0)))
 
 
 class Outbox:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -845,14 +845,23 @@ class DashboardModel:
             return sorted(set(self.devices) | set(self.early_status))
 
     def ingest(
-        self, batch: list[tuple[str, bytes]], now: float | None = None, wall_ns: int | None = None
+        self,
+        batch: list[tuple[str, bytes]],
+        now: float | None = None,
+        wall_ns: int | None = None,
+        *,
+        rejected: Sequence[str] = (),
     ) -> None:
-        """Decode and file ``(key expression, payload)`` pairs received in this order."""
+        """Decode and file ``(key expression, payload)`` pairs received in this order.
+
+        ``rejected``: the errors (``"key: message"``) of payloads rejected before decoding
+        (:class:`~vdamp_dash.dashboard.feed.Feed` does not copy one larger than the wire's
+        limit), counted with the decoder's."""
         now = time.monotonic() if now is None else now
         wall_ns = time.time_ns() if wall_ns is None else wall_ns
         payloads: dict[tuple[str, str], list[Any]] = {}
         others: list[tuple[str, str, Any]] = []
-        errors: list[str] = []
+        errors: list[str] = list(rejected)
         keys = self._keys
         for keyexpr, payload in batch:
             parsed = keys.get(keyexpr)
