@@ -226,14 +226,19 @@ class SimService(BackgroundService):
         return bool(self._excitations) or not self._pending.empty()
 
     def _apply_pending(self, pub: DevicePublisher) -> None:
-        while self._has_pending():
-            if self._pending.empty():
-                with self._exc_lock:
-                    if not self._excitations:
-                        continue
-                    kind, item = "excitation", self._excitations.popleft()
-            else:
-                kind, item = self._pending.get_nowait()
+        """Apply the changes waiting now, references first, in the order they came; those that
+        arrive meanwhile wait for the next sample (changes arriving as fast as they are applied
+        must not keep the loop from publishing, nor from seeing a stop)."""
+        items: list[tuple[str, Any]] = []
+        for _ in range(self._pending.qsize()):
+            try:
+                items.append(self._pending.get_nowait())
+            except queue.Empty:
+                break
+        with self._exc_lock:
+            items += [("excitation", data) for data in self._excitations]
+            self._excitations.clear()
+        for kind, item in items:
             try:
                 if kind == "reference":
                     self.rig.set_reference(item)
@@ -255,6 +260,7 @@ class SimService(BackgroundService):
                     pub.counts["references"] -= 1
                 pub.last_error = f"{kind} refused: {exc}"
                 log.warning("%s refused: %s", kind, exc)
+        if items:
             self._snapshot()
 
     def _snapshot(self) -> None:

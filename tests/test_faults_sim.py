@@ -1,0 +1,73 @@
+"""Faults ``vdamp sim`` must survive: floods of live changes (references, excitations), a stop
+during such a flood. The simulator runs as a subprocess connected to a hub session of the test,
+which publishes what a broken or hostile dashboard would."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from tests.test_services_util import Vdamp, Watch, hub, wait_subscribed
+from vdamp_dash import wire
+
+#: a process asked to stop must be gone within this (the requirement is 1 s; machines are busy)
+STOP_BOUND = 5.0
+
+pytestmark = pytest.mark.slow
+
+
+def _flood(changes, *args, seconds=2.0):
+    """Run ``vdamp sim`` 1 kHz, flood it with ``changes`` (key, payload) in turn, count the
+    samples published during ``seconds`` of flood, stop it with SIGTERM during the flood.
+    Returns (changes sent, samples during the flood, seconds to stop, returncode, stderr)."""
+    with hub() as (h, ep):
+        sim = Vdamp(ep, "sim", "--device", "flt9", "--rate", "1000", *args)
+        try:
+            samples = Watch(h, wire.sample_key("flt9"))
+            wait_subscribed(h, "vdamp/flt9/sim/excitation")
+            wait_subscribed(h, wire.reference_key("flt9"))
+            samples.wait_for(lambda m: True, what="a first sample")
+            stop = threading.Event()
+            sent = [0]
+
+            def flood() -> None:
+                while not stop.is_set():
+                    key, payload = changes[sent[0] % len(changes)]
+                    h.put(key, payload)
+                    sent[0] += 1
+
+            flooder = threading.Thread(target=flood, daemon=True)
+            flooder.start()
+            try:
+                time.sleep(0.5)
+                n0 = len(samples.messages)
+                time.sleep(seconds)
+                during = len(samples.messages) - n0
+                took = sim.terminate()  # while the flood goes on
+            finally:
+                stop.set()
+                flooder.join(10)
+            stderr = sim.stderr()
+        finally:
+            sim.terminate()
+    print(
+        f"{sent[0]} changes sent; {during} samples in {seconds} s of flood; stopped in {took:.2f} s"
+    )
+    return sent[0], during, took, sim.proc.returncode, stderr
+
+
+def test_a_flood_of_references_neither_stalls_the_samples_nor_the_stop():
+    # The simulator applied waiting changes until none was left before publishing the next
+    # sample: references arriving as fast as it applied them kept it there, publishing nothing
+    # (0 samples in 2 s here) and deaf to SIGTERM (killed after 10 s).
+    changes = [
+        (wire.reference_key("flt9"), b'{"profile":"constant","value":4}'),
+        (wire.reference_key("flt9"), b'{"profile":"constant","value":5}'),
+    ]
+    _, during, took, rc, stderr = _flood(changes, "--log-level", "warning")
+    assert rc == 0, stderr
+    assert "Traceback" not in stderr, stderr
+    assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
+    assert during >= 200, f"{during} samples in 2 s at 1 kHz during the flood"
