@@ -71,3 +71,20 @@ def test_a_flood_of_references_neither_stalls_the_samples_nor_the_stop():
     assert "Traceback" not in stderr, stderr
     assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
     assert during >= 200, f"{during} samples in 2 s at 1 kHz during the flood"
+
+
+def test_a_flood_of_refused_changes_is_logged_without_flooding():
+    # Each refused excitation (and each reference the rig refused) was logged on a line of its
+    # own: 32,804 lines in 3 s of flood here.
+    changes = [
+        ("vdamp/flt9/sim/excitation", b'{"amplitude":"big"}'),
+        ("vdamp/flt9/sim/excitation", b'{"nope":1}'),
+        ("vdamp/flt9/sim/excitation", b"[]"),
+    ]
+    _, during, took, rc, stderr = _flood(changes, "--log-level", "warning")
+    lines = stderr.splitlines()
+    print(len(lines), "lines:", *lines[:12], sep="\n")
+    assert rc == 0, stderr
+    assert "excitation refused: " in stderr
+    assert len(lines) <= 10, f"{len(lines)} lines logged"
+    assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"

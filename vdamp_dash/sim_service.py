@@ -259,7 +259,7 @@ class SimService(BackgroundService):
                 if kind == "reference":
                     pub.counts["references"] -= 1
                 pub.last_error = f"{kind} refused: {exc}"
-                log.warning("%s refused: %s", kind, exc)
+                self._flood_log.warning(f"{kind} refused", str(exc))  # (a flood: one line/10 s)
         if items:
             self._snapshot()
 
