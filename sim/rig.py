@@ -49,6 +49,12 @@ from sim.sensors import Differentiator, DiffState, lag_coefficient, quantise
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
+#: excitation changes still blending in at most: each cross-fades from the motion before it (over
+#: its ``blend`` s), itself maybe a cross-fade in progress, and every evaluation of the hand goes
+#: through all of them (nested :class:`~sim.excitation.Blend`\ s). A change beyond them is refused
+#: with :class:`ExcitationBusy` until the oldest one has taken effect. (Without the bound, a change
+#: per sample nested one level per sample: quadratic cost, then Python's recursion limit.)
+MAX_BLENDS = 32
 #: samples computed per engine block (fixed: results must not depend on how the rig is driven)
 BLOCK = 200
 #: samples per block of sensor noise drawn from each joint's noise stream
@@ -64,6 +70,21 @@ Z_FLOOR = 1e-12
 TRUE_DAMPING_V_MIN = 1e-2
 
 DEFAULT_REFERENCE: dict[str, Any] = {"profile": "constant", "value": 3.0}
+
+
+class ExcitationBusy(ValueError):
+    """:meth:`Rig.set_excitation` refused a change: :data:`MAX_BLENDS` earlier ones are still
+    blending in."""
+
+
+def blends_in_progress(traj: Trajectory) -> int:
+    """How many cross-fades (:class:`~sim.excitation.Blend`) are nested in ``traj``: the
+    excitation changes still taking effect in it (after ``simplify``)."""
+    n = 0
+    while isinstance(traj, Blend):
+        n += 1
+        traj = traj.old
+    return n
 
 
 @dataclass(frozen=True)
@@ -418,16 +439,30 @@ class Rig:
         self._refs.append((self._seq, prof, idx))
 
     def set_excitation(self, excitation: Excitation | Mapping[str, Any]) -> None:
-        """Change the hand motion from the next sample on, smoothly (``excitation.blend`` s)."""
+        """Change the hand motion from the next sample on, smoothly (``excitation.blend`` s).
+
+        Raises
+        ------
+        ValueError
+            An invalid excitation; :class:`ExcitationBusy` (a ValueError) when
+            :data:`MAX_BLENDS` earlier changes are still blending in: nothing is changed, try
+            again later.
+        """
         exc = as_excitation(excitation)
-        self._invalidate()
         n = self._seq
         t = np.array([n / self.rate])
-        phi, vel = self._hand_eval(n, t)
         current = self._hand_at(n)
         if self._hand[-1][0] == n and isinstance(current, Blend):
             current = current.old  # replaced before it took effect
-        current = current.simplify(float(t[0]))
+        current = current.simplify(float(t[0]))  # (finished blends are dropped: the same motion)
+        depth = blends_in_progress(current)
+        if depth >= MAX_BLENDS:
+            raise ExcitationBusy(
+                f"excitation: {depth} changes are still blending in (at most {MAX_BLENDS}); "
+                "try again when the oldest has taken effect"
+            )
+        self._invalidate()
+        phi, vel = self._hand_eval(n, t)
         new = start_motion(exc, float(t[0]), phi[0], vel[0], self._spawn_hand_rngs)
         self._hand = [e for e in self._hand if e[0] < n]
         self._hand.append((n, Blend(current, new, float(t[0]), exc.blend)))

@@ -88,3 +88,49 @@ def test_a_flood_of_refused_changes_is_logged_without_flooding():
     assert "excitation refused: " in stderr
     assert len(lines) <= 10, f"{len(lines)} lines logged"
     assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
+
+
+def test_a_flood_of_excitation_changes_within_the_blend_time_ends_on_the_last_one():
+    # A change per sample, each blending in over 2 s: the rig nested a cross-fade per change
+    # still blending in (an evaluation through all of them: quadratic cost, then Python's
+    # recursion limit, RecursionError), and each waiting change was a new hand motion of its own
+    # (~1 ms each): the simulator fell seconds behind (about 1,000 of 4,000 samples published,
+    # the rest skipped as dropped).
+    with hub() as (h, ep):
+        sim = Vdamp(ep, "sim", "--device", "flt10", "--blend", "2", "--log-level", "warning")
+        try:
+            statuses = Watch(h, wire.status_key("flt10"))
+            samples = Watch(h, wire.sample_key("flt10"))
+            wait_subscribed(h, "vdamp/flt10/sim/excitation")
+            samples.wait_for(lambda m: True, what="a first sample")
+            key = "vdamp/flt10/sim/excitation"
+            n0 = len(samples.messages)
+            t0 = time.monotonic()
+            k = 0
+            while time.monotonic() - t0 < 3.0:
+                h.put(key, b'{"amplitude":%.3f}' % (0.2 + 0.001 * (k % 500)))
+                k += 1
+                time.sleep(0.0002)
+            h.put(key, b'{"amplitude":0.777}')
+            during = len(samples.messages) - n0
+            last = statuses.wait_for(
+                lambda m: (
+                    isinstance(m, wire.Status)
+                    and m.extra.get("excitation", {}).get("amplitude") == 0.777
+                ),
+                what="the last change applied",
+            )
+            assert sim.running(), sim.stderr()
+            took = sim.terminate()
+            stderr = sim.stderr()
+        finally:
+            sim.terminate()
+    c = last.counts
+    print(
+        f"{k + 1} changes sent; {during} samples in 3 s; counts {dict(c)}; stopped in {took:.2f} s"
+    )
+    assert sim.proc.returncode == 0, stderr
+    assert "Traceback" not in stderr, stderr
+    assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
+    assert during >= 2000, f"{during} samples in 3 s at 1 kHz during the flood"
+    assert c["excitations"] + c["excitations_merged"] == k + 1, c  # none lost

@@ -40,6 +40,7 @@ from typing import Any
 import zenoh
 
 import sim
+from sim.rig import ExcitationBusy
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
 from vdamp_dash.publisher import DevicePublisher, json_compact
@@ -70,6 +71,10 @@ _MAX_SLEEP = 0.05
 LOOKAHEAD = 50
 #: excitation changes waiting to be applied at most (a flood merges the oldest)
 MAX_PENDING_EXCITATIONS = 64
+#: excitation changes are applied at most this often (s of samples): those arriving meanwhile
+#: wait, merged, and are applied together (each change costs a new hand motion, ~1 ms); also the
+#: delay before trying again when the rig is busy blending in earlier ones (ExcitationBusy)
+EXCITATION_RETRY_S = 0.02
 
 
 def _sleep_until(deadline_ns: int, stop: threading.Event) -> bool:
@@ -174,6 +179,8 @@ class SimService(BackgroundService):
         #: the oldest, :meth:`_merge_oldest`), and the lock of it and of its counts
         self._excitations: deque[bytes] = deque()
         self._exc_lock = threading.Lock()
+        #: the waiting excitation changes are not tried before this sample (the rig was busy)
+        self._exc_retry_seq = 0
         self._flood_log = RateLimitedLog(log)
         self._snapshot()
         self._pub: DevicePublisher | None = None
@@ -222,46 +229,81 @@ class SimService(BackgroundService):
             "excitation flood", f"more than {MAX_PENDING_EXCITATIONS} changes waiting: {why}"
         )
 
+    def _excitations_due(self) -> bool:
+        return bool(self._excitations) and (
+            self._pub is None or self._pub.seq >= self._exc_retry_seq
+        )
+
     def _has_pending(self) -> bool:
-        return bool(self._excitations) or not self._pending.empty()
+        return not self._pending.empty() or self._excitations_due()
 
     def _apply_pending(self, pub: DevicePublisher) -> None:
         """Apply the changes waiting now, references first, in the order they came; those that
         arrive meanwhile wait for the next sample (changes arriving as fast as they are applied
-        must not keep the loop from publishing, nor from seeing a stop)."""
-        items: list[tuple[str, Any]] = []
+        must not keep the loop from publishing, nor from seeing a stop).
+
+        The waiting excitation changes are checked one by one, in order (each is refused or
+        taken on its own), and the rig is given the result once: what it would make of them
+        one after the other at this sample, at the cost of one change (a new hand motion).
+        Further changes wait at least :data:`EXCITATION_RETRY_S` (merged, see
+        :meth:`_merge_oldest`), and longer while the rig is busy blending in earlier ones."""
+        refs = []
         for _ in range(self._pending.qsize()):
             try:
-                items.append(self._pending.get_nowait())
+                refs.append(self._pending.get_nowait()[1])
             except queue.Empty:
                 break
+        excitations: list[bytes] = []
         with self._exc_lock:
-            items += [("excitation", data) for data in self._excitations]
-            self._excitations.clear()
-        for kind, item in items:
+            if self._excitations_due():
+                excitations = list(self._excitations)
+                self._excitations.clear()
+        for profile in refs:
             try:
-                if kind == "reference":
-                    self.rig.set_reference(item)
-                    log.info(
-                        "reference from sample %d: %s", self.rig.seq, json_compact(item.to_dict())
-                    )
-                else:
-                    exc = decode_excitation(item, self.rig.excitation)
-                    self.rig.set_excitation(exc)
-                    self.counts["excitations"] += 1
-                    log.info(
-                        "excitation from sample %d: %s", self.rig.seq, json_compact(exc.to_dict())
-                    )
-            except ValueError as exc:  # WireError included
-                key = "excitations_rejected" if kind == "excitation" else "references_rejected"
-                target = self.counts if kind == "excitation" else pub.counts
-                target[key] = target.get(key, 0) + 1
-                if kind == "reference":
-                    pub.counts["references"] -= 1
-                pub.last_error = f"{kind} refused: {exc}"
-                self._flood_log.warning(f"{kind} refused", str(exc))  # (a flood: one line/10 s)
-        if items:
+                self.rig.set_reference(profile)
+            except ValueError as exc:
+                self._refused(pub, "reference", exc)
+                continue
+            log.info("reference from sample %d: %s", self.rig.seq, json_compact(profile.to_dict()))
+        if excitations:
+            self._apply_excitations(pub, excitations)
+        if refs or excitations:
             self._snapshot()
+
+    def _apply_excitations(self, pub: DevicePublisher, payloads: list[bytes]) -> None:
+        exc, taken = self.rig.excitation, 0
+        for data in payloads:
+            try:
+                exc = decode_excitation(data, exc)
+            except ValueError as error:  # WireError included
+                self._refused(pub, "excitation", error)
+                continue
+            taken += 1
+        if not taken:
+            return
+        retry = max(1, round(EXCITATION_RETRY_S * self.rate))
+        self._exc_retry_seq = pub.seq + retry
+        try:
+            self.rig.set_excitation(exc)
+        except ExcitationBusy as busy:
+            # they wait as one change (the oldest of those waiting): applied once the oldest
+            # blends are over
+            with self._exc_lock:
+                self._excitations.appendleft(json.dumps(exc.to_dict()).encode())
+            self.counts["excitations_merged"] += taken - 1
+            self._flood_log.warning("excitation deferred", str(busy))
+            return
+        self.counts["excitations"] += taken
+        log.info("excitation from sample %d: %s", self.rig.seq, json_compact(exc.to_dict()))
+
+    def _refused(self, pub: DevicePublisher, kind: str, exc: ValueError) -> None:
+        if kind == "excitation":
+            self.counts["excitations_rejected"] += 1
+        else:
+            pub.counts["references_rejected"] = pub.counts.get("references_rejected", 0) + 1
+            pub.counts["references"] -= 1
+        pub.last_error = f"{kind} refused: {exc}"
+        self._flood_log.warning(f"{kind} refused", str(exc))  # (a flood: one line/10 s)
 
     def _snapshot(self) -> None:
         """Copies of the live settings for the status (read from the status thread)."""
