@@ -87,3 +87,59 @@ def test_a_flood_of_large_payloads_neither_fills_memory_nor_stops_the_page(tmp_p
     assert "Traceback" not in stderr, stderr
     assert took < STOP_BOUND, f"vdamp dash took {took:.2f} s to stop"
     assert peak < 1000, f"the dashboard's memory grew to {peak:.0f} MB"
+
+
+def _junk_sample(stamp_ns: int) -> bytes:
+    return b'{"v":1,"seq":0,"stamp_ns":%d,"position":[0],"velocity":[1],"torque":[1]}' % stamp_ns
+
+
+def test_made_up_device_names_neither_fill_the_model_nor_lock_a_real_device_out():
+    from vdamp_dash.dashboard.model import MAX_DEVICES, RATE_WINDOW_S, DashboardModel
+
+    model = DashboardModel()
+    t0 = 1000.0
+    model.ingest([(f"vdamp/junk{i}/sample", _junk_sample(i + 1)) for i in range(3000)], now=t0)
+    assert len(model.devices) == MAX_DEVICES
+    assert model.rejected == 3000 - MAX_DEVICES
+    assert model.last_error.startswith("vdamp/junk2999/sample: ignored: ")
+    # a real device while the made-up ones are fresh: ignored too (nothing to forget yet) ...
+    model.ingest([("vdamp/rig1/sample", _junk_sample(5))], now=t0 + 0.5)
+    assert "rig1" not in model.devices
+    # ... and taken once one of them has been silent for RATE_WINDOW_S
+    model.ingest([("vdamp/rig1/sample", _junk_sample(6))], now=t0 + RATE_WINDOW_S + 0.1)
+    assert "rig1" in model.devices and len(model.devices) == MAX_DEVICES
+    # statuses of devices without samples are bounded as well
+    status = b'{"v":1,"service":"sim","device":"s%d","stamp_ns":1,"pid":1,"rate_hz":0,"counts":{},"uptime_s":0}'
+    model.ingest([(f"vdamp/s{i}/status", status % i) for i in range(3000)], now=t0 + 3)
+    assert len(model.early_status) <= MAX_DEVICES
+    assert len(model.device_names()) <= 2 * MAX_DEVICES
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads /proc (Linux)")
+def test_a_flood_of_made_up_device_names_neither_fills_memory_nor_delays_the_stop(tmp_path):
+    # Every device name heard got buffers of its own (and a place in the device menu): 3000
+    # made-up names, one sample each, grew the dashboard to 2.2 GB, kept it at 93 % CPU, and
+    # SIGTERM took 5.6 s.
+    port = int(free_tcp_endpoint().rsplit(":", 1)[1])
+    url = f"http://127.0.0.1:{port}/"
+    with hub() as (h, ep):
+        dash = Vdamp(ep, "dash", "--port", str(port), "--recordings", str(tmp_path))
+        try:
+            wait_subscribed(h, "vdamp/flt11/sample")
+            time.sleep(1.0)
+            for i in range(3000):
+                h.put(f"vdamp/junk{i}/sample", _junk_sample(time.time_ns()))
+                if i % 500 == 499:
+                    time.sleep(0.05)
+            time.sleep(4.0)
+            assert _page(url) == 200
+            peak = _peak_rss_mb(dash.pid)
+            took = dash.terminate()
+            stderr = dash.stderr()
+        finally:
+            dash.terminate()
+    print(f"peak RSS {peak:.0f} MB; stopped in {took:.2f} s")
+    assert dash.proc.returncode == 0, stderr
+    assert "Traceback" not in stderr, stderr
+    assert took < STOP_BOUND, f"vdamp dash took {took:.2f} s to stop"
+    assert peak < 1000, f"the dashboard's memory grew to {peak:.0f} MB"

@@ -57,6 +57,11 @@ FIXED_ORIGIN_SPAN_NS = 7 * 86_400 * 1_000_000_000
 RATE_WINDOW_S = 2.0
 #: a service's status (published about once a second) older than this (s) is stale
 STATUS_STALE_S = 3.0
+#: the most devices the dashboard keeps (buffers, menu entries), and the most devices it keeps
+#: statuses, references and configs of without samples: names anyone can make up must not fill
+#: its memory. A new device beyond them takes the place of the one heard from longest ago, if
+#: that one has been silent for RATE_WINDOW_S; else its samples are rejected (and counted).
+MAX_DEVICES = 64
 
 # Columns of the sample buffer: time, seq, then one block of J columns per field.
 SAMPLE_FIELDS = SAMPLE_COLUMNS
@@ -818,6 +823,16 @@ class WireNote:
     received: float
 
 
+def _bounded(table: dict[str, Any], device: str, default: Any) -> Any:
+    """``table.setdefault(device, default)``, making room first (the oldest entry goes) when
+    ``table`` already holds :data:`MAX_DEVICES` other devices."""
+    if device not in table:
+        while len(table) >= MAX_DEVICES:
+            del table[next(iter(table))]
+        table[device] = default
+    return table[device]
+
+
 class DashboardModel:
     """Every device heard on ``vdamp/**``; decodes payloads and files them.
 
@@ -897,7 +912,15 @@ class DashboardModel:
                 for block in blocks:
                     if kind == "sample":
                         # a change of J starts a new device record
-                        self._device(device, block.joints).add_samples(block, now, wall_ns)
+                        dev = self._device(device, block.joints, now)
+                        if dev is None:
+                            errors.append(
+                                f"vdamp/{device}/sample: ignored: the dashboard keeps at most "
+                                f"{MAX_DEVICES} devices, none of them silent"
+                            )
+                            self.rejected += len(block) - 1
+                            continue
+                        dev.add_samples(block, now, wall_ns)
                     else:
                         dev = self.devices.get(device)
                         if dev is None:
@@ -913,19 +936,25 @@ class DashboardModel:
                     if device in self.devices:
                         self.devices[device].add_status(message, now)
                     else:
-                        self.early_status.setdefault(device, {})[message.service] = ServiceStatus(
+                        _bounded(self.early_status, device, {})[message.service] = ServiceStatus(
                             message, now
                         )
                 elif kind == "reference":
+                    _bounded(self.references, device, None)
                     self.references[device] = WireNote(message, now)
                 elif kind == "config":
+                    _bounded(self.configs, device, None)
                     self.configs[device] = WireNote(message, now)
             if errors:
                 self.rejected += len(errors)
                 self.last_error = errors[-1]
 
-    def _device(self, name: str, joints: int) -> DeviceData:
+    def _device(self, name: str, joints: int, now: float | None = None) -> DeviceData | None:
+        """The record of device ``name`` with ``joints`` joints (made if needed); None if there
+        is no room for a new device (:data:`MAX_DEVICES`)."""
         dev = self.devices.get(name)
+        if dev is None and len(self.devices) >= MAX_DEVICES and not self._forget_silent(now):
+            return None
         if dev is None or dev.joints != joints:
             old = dev
             dev = DeviceData(name, joints, self.capacity, fixed_origin_ns=self.origin_ns)
@@ -935,6 +964,20 @@ class DashboardModel:
             dev.status.update(self.early_status.pop(name, {}))
             self.devices[name] = dev
         return dev
+
+    def _forget_silent(self, now: float | None) -> bool:
+        """Forget the device heard from longest ago if it has been silent for RATE_WINDOW_S."""
+        now = time.monotonic() if now is None else now
+
+        def heard(dev: DeviceData) -> float:
+            times = [t for t in (dev.last_sample_at, dev.last_estimate_at) if t is not None]
+            return max(times, default=-math.inf)
+
+        name, dev = min(self.devices.items(), key=lambda nd: heard(nd[1]))
+        if now - heard(dev) < RATE_WINDOW_S:
+            return False
+        del self.devices[name]
+        return True
 
     def status_of(self, device: str) -> dict[str, ServiceStatus]:
         with self.lock:
