@@ -4,6 +4,7 @@ session, and watches the estimates and statuses it publishes."""
 
 from __future__ import annotations
 
+import json
 import logging
 
 import numpy as np
@@ -66,3 +67,53 @@ def test_a_held_link_is_counted_as_diverged_and_the_next_sample_estimated(caplog
             dev = svc.devices["flt1"]
             assert dev.estimator is not None and dev.estimator.state_is_finite()
     assert not [r for r in caplog.records if "bug" in r.getMessage()], caplog.text
+
+
+def test_state_replies_are_made_once_per_state_and_read_as_the_state():
+    # A query of vdamp/D/estimator/state was answered with json.dumps(state()): 14 ms at 256
+    # joints and order 8, in the receiving thread, during which no sample is estimated; ~650
+    # queries/s left 132 of 1346 samples estimated. Now the reply is written by orjson from the
+    # arrays (1.3 ms) and reused until the state changes.
+    from vdamp_dash.estimator_service import DeviceEstimator
+
+    dev = DeviceEstimator("flt1", EstimatorParams(order=3))
+    assert dev.state_payload() is None  # no sample yet
+    dev.on_sample(_sample(0, 0.7, 2.1))
+    first = dev.state_payload()
+    assert json.loads(first) == json.loads(json.dumps(dev.state()))  # the same numbers
+    assert dev.state_payload() is first  # between two samples: made once
+    dev.on_sample(_sample(0, 0.7, 2.1))  # a duplicate: the state is unchanged
+    assert dev.state_payload() is first
+    dev.on_sample(_sample(1, 0.8, 2.5))
+    second = dev.state_payload()
+    assert second is not first and json.loads(second)["seq"] == 1
+    assert json.loads(second) == json.loads(json.dumps(dev.state()))
+    dev.on_config(b'{"lambda_min": 0.9}')
+    third = dev.state_payload()
+    assert json.loads(third)["config_rev"] == 1 and json.loads(third)["params"]["lambda_min"] == 0.9
+
+
+def test_a_flood_of_state_queries_gets_answers_and_the_samples_are_estimated():
+    with hub() as (h, ep), peer(ep) as s:
+        estimates = Watch(h, "vdamp/flt2/estimate")
+        with EstimatorService(s, EstimatorParams(order=8)):
+            wait_subscribed(h, wire.sample_key("flt2"))
+            pub = h.declare_publisher(wire.sample_key("flt2"))
+            J = 256
+            for seq in range(20):
+                pub.put(
+                    wire.Sample(
+                        seq=seq,
+                        stamp_ns=1 + seq,
+                        position=np.zeros(J),
+                        velocity=np.full(J, 1.0 + 0.01 * seq),
+                        torque=np.full(J, 3.0),
+                    ).to_json()
+                )
+                replies = [list(h.get("vdamp/*/estimator/state", timeout=10)) for _ in range(5)]
+                assert all(len(r) == 1 and r[0].ok is not None for r in replies)
+            last = estimates.wait_for(lambda m: m.seq == 19, what="the last estimate")
+            assert last.joints == J and last.order == 8
+            (reply,) = list(h.get("vdamp/flt2/estimator/state", timeout=10))
+            state = json.loads(reply.ok.payload.to_bytes())
+            assert state["seq"] == 19 and np.array(state["covariance"]).shape == (J, 8, 8)

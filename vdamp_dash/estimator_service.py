@@ -37,6 +37,7 @@ from collections import deque
 from typing import Any
 
 import numpy as np
+import orjson
 import zenoh
 
 from estimator import DampingEstimator, EstimatorParams
@@ -128,6 +129,8 @@ class DeviceEstimator:
         self._problems = problems or RateLimitedLog(log)
         #: the boot ids of the device's earlier runs (the last few)
         self._boots_before: deque[str] = deque(maxlen=4)
+        #: the payload of the state reply, until the state changes (see state_payload)
+        self._state_body: bytes | None = None
 
     @property
     def joints(self) -> int | None:
@@ -163,6 +166,7 @@ class DeviceEstimator:
                     f"{sample.joints} joints instead of {est.joints}: a fresh estimator",
                 )
             est = self.estimator = DampingEstimator(self.params, sample.joints)
+            self._state_body = None
             self.tracker.reset()
         boot_before = self.tracker.boot
         verdict, missing = self.tracker.check(sample.seq, sample.boot)
@@ -204,6 +208,7 @@ class DeviceEstimator:
                 and boot_before not in self._boots_before
             ):
                 self._boots_before.append(boot_before)
+        self._state_body = None
         out = est.update(sample.velocity, sample.torque)
         payload = encode_estimate(sample.seq, sample.stamp_ns, out, self.config_rev, est.last_peak)
         if payload is None or not est.state_is_finite():
@@ -240,6 +245,7 @@ class DeviceEstimator:
             self._problems.warning(f"{self.device}: config refused", str(exc))
             return False
         self.params = new
+        self._state_body = None
         if self.estimator is not None:
             self.estimator.set_params(new)
             if cfg.reset:
@@ -264,16 +270,7 @@ class DeviceEstimator:
         that sets this state and feeds the samples after ``seq`` reproduces the estimates.
         """
         est = self.estimator
-        out: dict[str, Any] = {
-            "v": wire.WIRE_VERSION,
-            "device": self.device,
-            "seq": self.last_seq,
-            "stamp_ns": self.last_stamp_ns,
-            "params": self.params.to_dict(),
-            "config_rev": self.config_rev,
-            "joints": self.joints,
-            "boot": self.tracker.boot,
-        }
+        out = self._state_head()
         if est is None:
             out.update(weights=None, covariance=None, sigma=None, last_v=None)
         else:
@@ -285,6 +282,45 @@ class DeviceEstimator:
                 last_v=est.get_state().last_v.tolist(),
             )
         return out
+
+    def _state_head(self) -> dict[str, Any]:
+        return {
+            "v": wire.WIRE_VERSION,
+            "device": self.device,
+            "seq": self.last_seq,
+            "stamp_ns": self.last_stamp_ns,
+            "params": self.params.to_dict(),
+            "config_rev": self.config_rev,
+            "joints": self.joints,
+            "boot": self.tracker.boot,
+        }
+
+    def state_payload(self) -> bytes | None:
+        """The payload of the state reply: :meth:`state` as compact JSON (floats shortest-exact,
+        written by orjson straight from the arrays), or None before the first sample.
+
+        Made once per state: queries between two samples (a flood of them) get the same bytes
+        instead of costing a serialisation each (14 ms with json.dumps at 256 joints and order
+        8, during which no sample is estimated).
+
+        Raises
+        ------
+        ValueError
+            If a number of the state is not finite (never kept: the estimator is reset).
+        """
+        est = self.estimator
+        if est is None:
+            return None
+        body = self._state_body
+        if body is None:
+            st = est.get_state()
+            arrays = (st.weights, st.covariance, st.sigma, st.last_v)
+            if not all(np.isfinite(a).all() for a in arrays):
+                raise ValueError("the estimator's state is not finite")
+            out = self._state_head()
+            out.update(zip(("weights", "covariance", "sigma", "last_v"), arrays, strict=True))
+            body = self._state_body = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)
+        return body
 
     def status(self, started: float) -> wire.Status:
         self._problems.flush()
@@ -537,8 +573,8 @@ class EstimatorService(BackgroundService):
             for name, dev in self.devices.items():
                 k = zenoh.KeyExpr(state_key(name))
                 if dev.estimator is not None and wanted.intersects(k):
-                    body = json.dumps(dev.state(), separators=(",", ":"), allow_nan=False)
-                    query.reply(k, body.encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
+                    body = dev.state_payload()
+                    query.reply(k, body, encoding=zenoh.Encoding.APPLICATION_JSON)
         except (ValueError, zenoh.ZError) as exc:
             log.warning("state query %s: %s", query.selector, exc)
             try:
