@@ -54,6 +54,7 @@ from vdamp_dash.service import (
     RateMeter,
     Seq,
     SeqTracker,
+    change_log,
     make_status,
     settle,
     setup_logging,
@@ -129,6 +130,7 @@ class DeviceEstimator:
         self._problems = problems or RateLimitedLog(log)
         #: the boot ids of the device's earlier runs (the last few)
         self._boots_before: deque[str] = deque(maxlen=4)
+        self._changes = change_log(log)
         #: the payload of the state reply, until the state changes (see state_payload)
         self._state_body: bytes | None = None
 
@@ -252,12 +254,10 @@ class DeviceEstimator:
                 self.estimator.reset()
         self.config_rev += 1
         self.counts["configs"] += 1
-        log.info(
-            "%s: config rev %d%s: %s",
-            self.device,
-            self.config_rev,
-            " (reset)" if cfg.reset else "",
-            json.dumps(dict(cfg.params), separators=(",", ":")),
+        self._changes.report(
+            f"{self.device}: config",
+            f"rev {self.config_rev}{' (reset)' if cfg.reset else ''}: "
+            + json.dumps(dict(cfg.params), separators=(",", ":")),
         )
         return True
 
@@ -324,6 +324,7 @@ class DeviceEstimator:
 
     def status(self, started: float) -> wire.Status:
         self._problems.flush()
+        self._changes.flush()
         return make_status(
             "estimator",
             self.device,

@@ -39,6 +39,7 @@ from vdamp_dash.service import (
     STATUS_PERIOD,
     RateLimitedLog,
     RateMeter,
+    change_log,
     make_status,
     new_boot_id,
 )
@@ -229,6 +230,7 @@ class DevicePublisher:
         self.reference: dict[str, Any] | None = None
         self._rate = RateMeter()
         self._log = RateLimitedLog(log)
+        self._changes = change_log(log)
         self._started = time.monotonic()
         self._closed = False
         self._lock = threading.Lock()
@@ -461,7 +463,7 @@ class DevicePublisher:
         if ref.joint is not None:
             d["joint"] = ref.joint
         self.reference = d
-        log.info("reference %s", json_compact(d))
+        self._changes.report("reference", json_compact(d))
 
     # -- status ------------------------------------------------------------------------------------
 
@@ -477,6 +479,7 @@ class DevicePublisher:
             **more.get("extra", {}),
         }
         self._log.flush()
+        self._changes.flush()
         return make_status(
             self.service,
             self.device,

@@ -40,6 +40,9 @@ STATUS_PERIOD = 1.0
 LOG_SUMMARY_PERIOD = 10.0
 #: a ``seq`` this far below the last one means the device restarted (not a late sample)
 RESTART_GAP = 500
+#: live changes (configs, references, excitations) of one kind logged at once per
+#: LOG_SUMMARY_PERIOD; the rest of a flood of them is summarised (:func:`change_log`)
+CHANGES_LOGGED = 10
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -176,11 +179,17 @@ class RateLimitedLog:
     Parameters
     ----------
     logger : logging.Logger
-        Where the lines go (WARNING level).
+        Where the lines go.
     period : float
         Seconds between two lines of one kind.
     clock : callable
         ``time.monotonic`` (tests pass a fake).
+    level : int
+        The lines' level: WARNING (problems), or INFO for news that may come in floods (the
+        live changes a service applies).
+    burst : int
+        Occurrences of a kind logged at once in a ``period`` before the rest are summarised
+        (1: the first only); a kind quiet for a ``period`` starts afresh.
 
     Examples
     --------
@@ -194,28 +203,47 @@ class RateLimitedLog:
         logger: logging.Logger,
         period: float = LOG_SUMMARY_PERIOD,
         clock: Callable[[], float] = time.monotonic,
+        *,
+        level: int = logging.WARNING,
+        burst: int = 1,
     ) -> None:
         self.logger = logger
         self.period = float(period)
         self.clock = clock
-        # kind -> [time of the last line, occurrences since, last message]
+        self.level = level
+        self.burst = max(1, int(burst))
+        # kind -> [start of its period, occurrences not logged since, last message, lines
+        # logged at once in the period]
         self._kinds: dict[str, list[Any]] = {}
         self._lock = threading.Lock()
 
     def warning(self, kind: str, message: str) -> None:
         """Report one occurrence of a problem of ``kind`` (e.g. ``"rejected sample"``)."""
+        self.report(kind, message)
+
+    def report(self, kind: str, message: str) -> None:
+        """Report one occurrence of ``kind`` (logged at the log's ``level``)."""
         now = self.clock()
         with self._lock:
             entry = self._kinds.get(kind)
             if entry is None:
-                self._kinds[kind] = [now, 0, message]
+                self._kinds[kind] = [now, 0, message, 1]
                 line = f"{kind}: {message}"
             else:
-                entry[1] += 1
-                entry[2] = message
-                line = self._summary(kind, entry, now) if now - entry[0] >= self.period else None
+                if not entry[1] and now - entry[0] >= self.period:  # quiet for a period
+                    entry[0], entry[3] = now, 0
+                if not entry[1] and entry[3] < self.burst:
+                    entry[2] = message
+                    entry[3] += 1
+                    line = f"{kind}: {message}"
+                else:
+                    entry[1] += 1
+                    entry[2] = message
+                    line = (
+                        self._summary(kind, entry, now) if now - entry[0] >= self.period else None
+                    )
         if line is not None:
-            self.logger.warning(line)
+            self.logger.log(self.level, line)
 
     def flush(self) -> None:
         """Write the summaries that are due (call this periodically)."""
@@ -226,12 +254,18 @@ class RateLimitedLog:
                 if entry[1] and now - entry[0] >= self.period:
                     lines.append(self._summary(kind, entry, now))
         for line in lines:
-            self.logger.warning(line)
+            self.logger.log(self.level, line)
 
     def _summary(self, kind: str, entry: list[Any], now: float) -> str:
         line = f"{kind}: {entry[1]:,} more in the last {now - entry[0]:.0f} s; last: {entry[2]}"
-        entry[0], entry[1] = now, 0
+        entry[0], entry[1], entry[3] = now, 0, self.burst  # (the rest of the flood: summarised)
         return line
+
+
+def change_log(logger: logging.Logger) -> RateLimitedLog:
+    """The log of the live changes a service applies: INFO lines, :data:`CHANGES_LOGGED` of a
+    kind at once per period, then a summary (a flood of valid changes does not flood the log)."""
+    return RateLimitedLog(logger, level=logging.INFO, burst=CHANGES_LOGGED)
 
 
 def setup_logging(level: str = "info") -> None:

@@ -48,6 +48,7 @@ from vdamp_dash.service import (
     STATUS_PERIOD,
     BackgroundService,
     RateLimitedLog,
+    change_log,
     new_boot_id,
     settle,
     setup_logging,
@@ -182,6 +183,7 @@ class SimService(BackgroundService):
         #: the waiting excitation changes are not tried before this sample (the rig was busy)
         self._exc_retry_seq = 0
         self._flood_log = RateLimitedLog(log)
+        self._changes = change_log(log)
         self._snapshot()
         self._pub: DevicePublisher | None = None
         self._thread: threading.Thread | None = None
@@ -264,7 +266,9 @@ class SimService(BackgroundService):
             except ValueError as exc:
                 self._refused(pub, "reference", exc)
                 continue
-            log.info("reference from sample %d: %s", self.rig.seq, json_compact(profile.to_dict()))
+            self._changes.report(
+                "reference", f"from sample {self.rig.seq}: {json_compact(profile.to_dict())}"
+            )
         if excitations:
             self._apply_excitations(pub, excitations)
         if refs or excitations:
@@ -294,7 +298,9 @@ class SimService(BackgroundService):
             self._flood_log.warning("excitation deferred", str(busy))
             return
         self.counts["excitations"] += taken
-        log.info("excitation from sample %d: %s", self.rig.seq, json_compact(exc.to_dict()))
+        self._changes.report(
+            "excitation", f"from sample {self.rig.seq}: {json_compact(exc.to_dict())}"
+        )
 
     def _refused(self, pub: DevicePublisher, kind: str, exc: ValueError) -> None:
         if kind == "excitation":
@@ -316,6 +322,7 @@ class SimService(BackgroundService):
 
     def _status_fields(self) -> dict[str, Any]:
         self._flood_log.flush()  # (about once a second: the summaries of repeated warnings)
+        self._changes.flush()
         return {
             "counts": dict(self.counts),
             "params": self.rig.params.to_dict(),
