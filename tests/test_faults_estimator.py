@@ -110,8 +110,11 @@ def test_a_flood_of_state_queries_gets_answers_and_the_samples_are_estimated():
                         torque=np.full(J, 3.0),
                     ).to_json()
                 )
+                estimates.wait_for(lambda m, q=seq: m.seq == q, what=f"the estimate of {seq}")
                 replies = [list(h.get("vdamp/*/estimator/state", timeout=10)) for _ in range(5)]
                 assert all(len(r) == 1 and r[0].ok is not None for r in replies)
+                states = [json.loads(r[0].ok.payload.to_bytes()) for r in replies]
+                assert all(st["seq"] >= seq for st in states)
             last = estimates.wait_for(lambda m: m.seq == 19, what="the last estimate")
             assert last.joints == J and last.order == 8
             (reply,) = list(h.get("vdamp/flt2/estimator/state", timeout=10))
