@@ -143,3 +143,41 @@ def test_a_flood_of_made_up_device_names_neither_fills_memory_nor_delays_the_sto
     assert "Traceback" not in stderr, stderr
     assert took < STOP_BOUND, f"vdamp dash took {took:.2f} s to stop"
     assert peak < 1000, f"the dashboard's memory grew to {peak:.0f} MB"
+
+
+def test_made_up_service_names_do_not_grow_a_devices_status_table():
+    # A device's statuses were kept per service name, any string of 1 to 64 characters: 100,000
+    # made-up names on one device grew its table (and the status panel the page rebuilds at
+    # every refresh) without bound: 44 % CPU for the dashboard at rest afterwards.
+    import json
+
+    from vdamp_dash.dashboard.model import MAX_SERVICES, DashboardModel
+
+    def status(service: str, stamp: int) -> bytes:
+        return json.dumps(
+            {
+                "v": 1,
+                "service": service,
+                "device": "rig1",
+                "stamp_ns": stamp,
+                "pid": 1,
+                "rate_hz": 0,
+                "counts": {},
+                "uptime_s": 0,
+            }
+        ).encode()
+
+    model = DashboardModel()
+    model.ingest([("vdamp/rig1/sample", _junk_sample(1))], now=0.0)
+    model.ingest([("vdamp/rig1/status", status("estimator", 1))], now=0.5)
+    model.ingest([("vdamp/rig1/status", status("sim", 1))], now=0.6)
+    for k in range(100):
+        batch = [("vdamp/rig1/status", status(f"junk{k}-{i}", 2)) for i in range(100)]
+        model.ingest(batch, now=1.0 + k * 0.01)
+        model.ingest([("vdamp/rig1/status", status("estimator", 3 + k))], now=1.0 + k * 0.01)
+    table = model.status_of("rig1")
+    assert len(table) <= MAX_SERVICES
+    assert "estimator" in table  # heard from all along: kept
+    # the same bound before the device's first sample
+    model.ingest([("vdamp/new1/status", status(f"s{i}", 1)) for i in range(1000)], now=3.0)
+    assert len(model.status_of("new1")) <= MAX_SERVICES

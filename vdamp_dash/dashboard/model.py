@@ -62,6 +62,9 @@ STATUS_STALE_S = 3.0
 #: its memory. A new device beyond them takes the place of the one heard from longest ago, if
 #: that one has been silent for RATE_WINDOW_S; else its samples are rejected (and counted).
 MAX_DEVICES = 64
+#: the most services whose statuses the dashboard keeps per device (a status names its service
+#: with any string): beyond it, the one heard from longest ago goes
+MAX_SERVICES = 16
 
 # Columns of the sample buffer: time, seq, then one block of J columns per field.
 SAMPLE_FIELDS = SAMPLE_COLUMNS
@@ -667,7 +670,7 @@ class DeviceData:
             )
 
     def add_status(self, status: wire.Status, now: float) -> None:
-        self.status[status.service] = ServiceStatus(status, now)
+        _put_status(self.status, ServiceStatus(status, now))
 
     def rate_hz(self, now: float) -> float:
         """Samples per second received over the last :data:`RATE_WINDOW_S` before ``now``
@@ -823,6 +826,16 @@ class WireNote:
     received: float
 
 
+def _put_status(table: dict[str, ServiceStatus], entry: ServiceStatus) -> None:
+    """``table[service] = entry``, making room first (the service heard from longest ago goes)
+    when ``table`` already holds :data:`MAX_SERVICES` other services."""
+    service = entry.status.service
+    if service not in table:
+        while len(table) >= MAX_SERVICES:
+            del table[min(table, key=lambda name: table[name].received)]
+    table[service] = entry
+
+
 def _bounded(table: dict[str, Any], device: str, default: Any) -> Any:
     """``table.setdefault(device, default)``, making room first (the oldest entry goes) when
     ``table`` already holds :data:`MAX_DEVICES` other devices."""
@@ -936,9 +949,8 @@ class DashboardModel:
                     if device in self.devices:
                         self.devices[device].add_status(message, now)
                     else:
-                        _bounded(self.early_status, device, {})[message.service] = ServiceStatus(
-                            message, now
-                        )
+                        table = _bounded(self.early_status, device, {})
+                        _put_status(table, ServiceStatus(message, now))
                 elif kind == "reference":
                     _bounded(self.references, device, None)
                     self.references[device] = WireNote(message, now)
@@ -961,7 +973,8 @@ class DashboardModel:
             if old is not None:
                 dev.status = old.status
                 dev.counts["sessions"] = old.counts["sessions"] + 1
-            dev.status.update(self.early_status.pop(name, {}))
+            for entry in self.early_status.pop(name, {}).values():
+                _put_status(dev.status, entry)
             self.devices[name] = dev
         return dev
 
