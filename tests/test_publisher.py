@@ -211,3 +211,22 @@ def test_wait_for_subscriber_returns_once_one_subscribes_and_gives_up_after_the_
             while not samples.messages and time.monotonic() < deadline:
                 time.sleep(0.01)
             assert [m.seq for m in samples.messages] == [seq]  # its first sample arrives
+
+
+def test_a_required_field_left_out_is_rejected_not_sent_without_it():
+    # publish(None, v, tau) (a driver whose encoder read failed) went out through the fast path
+    # as a sample without "position", which every receiver then rejects as invalid.
+    with hub() as (h, ep), peer(ep) as s:
+        samples = Watch(h, "vdamp/drv4/sample")
+        with DevicePublisher(s, "drv4", joints=2, status_period=None) as pub:
+            first = _until_received(pub, samples)
+            assert pub.publish(None, [1.0, 1.0], [3.0, 3.0]) is None
+            assert (
+                pub.last_error == f"sample {first}: position: must be an array of numbers, got null"
+            )
+            assert pub.publish([0.0, 0.0], None, [3.0, 3.0]) is None
+            assert pub.publish([0.0, 0.0], [1.0, 1.0], None) is None
+            assert pub.counts["rejected"] == 3
+            assert pub.publish([0.0, 0.0], [1.0, 1.0], [3.0, 3.0]) == first + 3
+            samples.wait_for(lambda m: m.seq == first + 3, what="the next good sample")
+        assert [m.seq for m in samples.messages] == [first + 3]  # only valid samples went out

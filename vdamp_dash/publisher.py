@@ -121,9 +121,11 @@ class SampleEncoder:
             return None
         J = self.joints
         obj: dict[str, Any] = {"v": wire.WIRE_VERSION, "seq": seq, "stamp_ns": stamp_ns}
-        for n in _VECTOR_NAMES:
+        for i, n in enumerate(_VECTOR_NAMES):
             value = given.get(n)
             if value is None:
+                if i < 3:  # position, velocity, torque are required: the wire module says so
+                    return None
                 continue
             values = _numbers(value, J)
             if values is None:
