@@ -134,3 +134,27 @@ def test_a_flood_of_excitation_changes_within_the_blend_time_ends_on_the_last_on
     assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
     assert during >= 2000, f"{during} samples in 3 s at 1 kHz during the flood"
     assert c["excitations"] + c["excitations_merged"] == k + 1, c  # none lost
+
+
+def test_a_simulator_far_behind_its_rate_stops_at_once():
+    # At 100 kHz and 256 joints the loop falls more than a second behind and skips ahead; the
+    # rig computes the samples it skips (hundreds of thousands here) in one call, seconds during
+    # which SIGTERM went unseen (6 to 9 s to stop).
+    with hub() as (h, ep):
+        args = ("--device", "flt14", "--rate", "100000", "--joints", "256")
+        sim = Vdamp(ep, "sim", *args, "--log-level", "warning")
+        try:
+            statuses = Watch(h, wire.status_key("flt14"))
+            statuses.wait_for(
+                lambda m: isinstance(m, wire.Status) and m.uptime_s > 3.0,
+                what="a status after 3 s",
+            )
+            time.sleep(1.0)
+            took = sim.terminate()
+            stderr = sim.stderr()
+        finally:
+            sim.terminate()
+    print(f"stopped in {took:.2f} s")
+    assert sim.proc.returncode == 0, stderr
+    assert "Traceback" not in stderr, stderr
+    assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"

@@ -70,6 +70,8 @@ LATE_FRACTION = 0.5
 _MAX_SLEEP = 0.05
 #: samples computed and encoded at a time, ahead of their deadlines
 LOOKAHEAD = 50
+#: samples skipped (computed, not published) at a time when the loop is badly behind
+SKIP_PIECE = 1000
 #: excitation changes waiting to be applied at most (a flood merges the oldest)
 MAX_PENDING_EXCITATIONS = 64
 #: excitation changes are applied at most this often (s of samples): those arriving meanwhile
@@ -413,7 +415,12 @@ class SimService(BackgroundService):
                 # now.
                 skip = math.ceil((now - t0) / period_ns) - (seq - k0)
                 rig.rewind(seq)
-                rig.run(skip)
+                # the rig computes the samples it skips (its state must follow them): seconds of
+                # work at a high rate and many joints, so in pieces, seeing a stop in between
+                for done in range(0, skip, SKIP_PIECE):
+                    if stop.is_set():
+                        return
+                    rig.run(min(SKIP_PIECE, skip - done))
                 pub.skip(skip)
                 ahead, next_i = [], 0
                 self.counts["dropped"] += skip
