@@ -181,3 +181,16 @@ def test_made_up_service_names_do_not_grow_a_devices_status_table():
     # the same bound before the device's first sample
     model.ingest([("vdamp/new1/status", status(f"s{i}", 1)) for i in range(1000)], now=3.0)
     assert len(model.status_of("new1")) <= MAX_SERVICES
+
+
+def test_a_field_name_that_is_not_valid_unicode_leaves_an_error_the_page_can_show():
+    # One config naming a field "\ud800" (a lone surrogate once decoded) put the surrogate in
+    # the model's last_error, which the page's status panel shows: viser could no longer encode
+    # any message to the browser (UnicodeEncodeError in every websocket, the page dead).
+    from vdamp_dash.dashboard.model import DashboardModel
+
+    model = DashboardModel()
+    model.ingest([("vdamp/rig1/estimator/config", b'{"\\ud800": 1}')], now=0.0)
+    assert model.rejected == 1
+    model.last_error.encode("utf-8")
+    assert model.last_error.startswith("vdamp/rig1/estimator/config: \\ud800: ")

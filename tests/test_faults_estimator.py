@@ -120,3 +120,24 @@ def test_a_flood_of_state_queries_gets_answers_and_the_samples_are_estimated():
             (reply,) = list(h.get("vdamp/flt2/estimator/state", timeout=10))
             state = json.loads(reply.ok.payload.to_bytes())
             assert state["seq"] == 19 and np.array(state["covariance"]).shape == (J, 8, 8)
+
+
+def test_a_field_name_that_is_not_valid_unicode_does_not_silence_the_status():
+    # JSON's "\ud800" escape decodes to a lone surrogate, which no UTF-8 text can hold. A config
+    # naming such a field was refused with the name in its reason, which became last_error: the
+    # status, which must be valid Unicode, then failed to encode every second ("status not
+    # published"), and the device's status was gone from the wire for good.
+    with hub() as (h, ep), peer(ep) as s:
+        statuses = Watch(h, "vdamp/flt3/status")
+        with EstimatorService(s, status_period=0.2):
+            wait_subscribed(h, wire.config_key("flt3"))
+            h.put(wire.config_key("flt3"), b'{"lambda_min": 0.9}')  # (makes the device known)
+            statuses.wait_for(status_of("estimator", configs=1), what="the first status")
+            h.put(wire.config_key("flt3"), b'{"\\ud800": 1}')
+            st = statuses.wait_for(
+                status_of("estimator", configs_refused=1), what="a status after the refusal"
+            )
+            print("last_error:", st.last_error)
+            assert st.last_error.startswith("config refused: \\ud800: not an estimator parameter")
+            n = len(statuses.messages)
+            statuses.wait_for(lambda m: len(statuses.messages) > n + 1, what="later statuses")

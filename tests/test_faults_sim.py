@@ -158,3 +158,27 @@ def test_a_simulator_far_behind_its_rate_stops_at_once():
     assert sim.proc.returncode == 0, stderr
     assert "Traceback" not in stderr, stderr
     assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
+
+
+def test_a_refused_change_naming_a_field_that_is_not_valid_unicode_does_not_silence_the_status():
+    # As for the estimator's configs: the refusal's reason, holding the lone surrogate of a JSON
+    # "\ud800" escape, became last_error, and no status of the simulator could be encoded again.
+    from tests.test_services_util import peer, status_of
+    from vdamp_dash.sim_service import SimService, excitation_key
+
+    with hub() as (h, ep), peer(ep) as s:
+        statuses = Watch(h, wire.status_key("flt15"))
+        with SimService(s, "flt15", rate=200.0, status_period=0.2):
+            wait_subscribed(h, excitation_key("flt15"))
+            wait_subscribed(h, wire.reference_key("flt15"))
+            statuses.wait_for(status_of("sim"), what="the first status")
+            h.put(excitation_key("flt15"), b'{"\\ud800": 1}')
+            h.put(wire.reference_key("flt15"), b'{"profile": "constant", "value": 3, "\\udfff": 1}')
+            st = statuses.wait_for(
+                status_of("sim", excitations_rejected=1, references_rejected=1),
+                what="a status after the refusals",
+            )
+            print("last_error:", st.last_error)
+            assert "\\ud" in st.last_error
+            n = len(statuses.messages)
+            statuses.wait_for(lambda m: len(statuses.messages) > n + 1, what="later statuses")

@@ -938,3 +938,27 @@ def test_messages_spell_values_as_json_does(kind, payload, message):
     assert str(info.value) == message or str(info.value).startswith(message), str(info.value)
     assert "True" not in str(info.value) and "None" not in str(info.value)
     assert "sys.set_int_max_str_digits" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "kind, payload, named",
+    [
+        ("config", b'{"\\ud800": 1}', "\\ud800: "),
+        ("reference", b'{"profile": "constant", "value": 3, "\\udfff": 1}', "\\udfff: "),
+        ("status", b'{"service": "sim", "\\ud800": 1}', ""),
+        (
+            "sample",
+            b'{"seq": 0, "stamp_ns": 1, "position": [0], "velocity": [1], "torque": [1], '
+            b'"\\ud800": [1]}',
+            "extra: ",
+        ),
+    ],
+)
+def test_a_field_name_that_is_not_valid_unicode_is_named_in_valid_unicode(kind, payload, named):
+    # JSON's "\ud800" escape decodes to a lone surrogate; a reason naming such a field held it,
+    # and whatever carried the reason on (a status, the dashboard's page) could not encode it.
+    with pytest.raises(wire.WireError) as info:
+        wire.decode(kind, payload)
+    message = str(info.value)
+    message.encode("utf-8")  # (raised UnicodeEncodeError)
+    assert message.startswith(named), message

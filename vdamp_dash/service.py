@@ -370,7 +370,10 @@ def make_status(
     last_error: str | None = None,
     extra: Mapping[str, Any] | None = None,
 ) -> wire.Status:
-    """A :class:`wire.Status` stamped now; ``started`` is the service's ``time.monotonic()``."""
+    """A :class:`wire.Status` stamped now; ``started`` is the service's ``time.monotonic()``.
+
+    ``last_error`` is made valid Unicode first (:func:`valid_text`): a reason naming a field of
+    a refused payload may hold what the payload held."""
     return wire.Status(
         service=service,
         device=device,
@@ -381,9 +384,12 @@ def make_status(
         uptime_s=round(max(time.monotonic() - started, 0.0), 3),
         latency_ms=latency_ms,
         params=params,
-        last_error=last_error,
+        last_error=None if last_error is None else valid_text(last_error),
         extra=dict(extra or {}),
     )
+
+
+valid_text = wire.valid_text
 
 
 def all_within(values: FloatArray, limit: float) -> bool:

@@ -225,8 +225,19 @@ def load_schema(kind: str) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 
 
+def valid_text(text: str) -> str:
+    """``text`` as valid Unicode: lone surrogates (what JSON's ``"\\ud800"`` escape decodes to,
+    which no UTF-8 text can hold) written as their escapes (``\\ud800``)."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return text.encode("utf-8", "backslashreplace").decode("utf-8")
+    return text
+
+
 def _fail(name: str, reason: str) -> NoReturn:
-    raise WireError(f"{name}: {reason}")
+    # (the name may be a payload's key: the message must stay valid Unicode wherever it goes)
+    raise WireError(valid_text(f"{name}: {reason}"))
 
 
 def _typename(x: object) -> str:

@@ -959,7 +959,7 @@ class DashboardModel:
                     self.configs[device] = WireNote(message, now)
             if errors:
                 self.rejected += len(errors)
-                self.last_error = errors[-1]
+                self.last_error = wire.valid_text(errors[-1])  # (the page must encode it)
 
     def _device(self, name: str, joints: int, now: float | None = None) -> DeviceData | None:
         """The record of device ``name`` with ``joints`` joints (made if needed); None if there
