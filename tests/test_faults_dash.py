@@ -194,3 +194,58 @@ def test_a_field_name_that_is_not_valid_unicode_leaves_an_error_the_page_can_sho
     assert model.rejected == 1
     model.last_error.encode("utf-8")
     assert model.last_error.startswith("vdamp/rig1/estimator/config: \\ud800: ")
+
+
+def test_a_stop_is_seen_between_the_pieces_of_a_long_ingest_round():
+    # A round of the feed (up to BATCH_BYTES of payloads) went to the model in one call: 16 MiB
+    # of samples of 256 joints took 0.35-1 s to decode, which a stop waited for (vdamp dash took
+    # 1.4 s to stop during such a flood). Now the model gets them CHUNK_BYTES at a time, and the
+    # feed's thread sees a stop in between.
+    import numpy as np
+
+    from vdamp_dash import wire
+    from vdamp_dash.dashboard.feed import Feed
+    from vdamp_dash.dashboard.model import DashboardModel
+    from vdamp_dash.zenoh_conf import test_config
+
+    J, n = 256, 4000
+    payloads = [
+        wire.Sample(
+            seq=k,
+            stamp_ns=1_700_000_000_000_000_000 + k * 1_000_000,
+            position=np.zeros(J),
+            velocity=np.full(J, 1.0),
+            torque=np.full(J, 3.0),
+        ).to_json()
+        for k in range(n)
+    ]
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        model = DashboardModel()
+        feed = Feed(session, model)  # subscribed, not started: the ring fills
+        seen = []
+        counter = session.declare_subscriber("vdamp/big1/sample", lambda s: seen.append(1))
+        pub = session.declare_publisher(
+            "vdamp/big1/sample", congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        for p in payloads:
+            pub.put(p)
+        deadline = time.monotonic() + TIMEOUT
+        while len(seen) < n:
+            assert time.monotonic() < deadline, f"{len(seen)} of {n} samples arrived"
+            time.sleep(0.01)
+        counter.undeclare()
+        feed.start()  # one round takes them all
+        while True:
+            with model.lock:
+                dev = model.devices.get("big1")
+                got = 0 if dev is None else dev.counts["samples"]
+            if got:
+                break
+            assert time.monotonic() < deadline, "nothing ingested"
+            time.sleep(0.001)
+        feed.close()
+        with model.lock:
+            kept = model.devices["big1"].counts["samples"]
+    print(f"{feed.received} taken in the round, {kept} ingested when the stop came")
+    assert feed.received == n
+    assert kept < n

@@ -32,6 +32,8 @@ INGEST_PERIOD_S = 0.04
 #: thousands of them; beyond this, the round's further payloads are taken off the ring and
 #: dropped (:attr:`Feed.dropped`) without being copied
 BATCH_BYTES = 16 << 20
+#: payload bytes given to the model at a time (a stop is seen in between)
+CHUNK_BYTES = 1 << 20
 #: the least time between two messages on one key expression, s
 SEND_PERIOD_S = 0.04
 
@@ -114,8 +116,19 @@ class Feed:
             self.dropped += dropped
             if (batch or too_large) and not stop.is_set():
                 self.received += len(batch) + len(too_large)
-                # (the model is read each time: the dashboard may swap models)
-                self.model.ingest(batch, rejected=too_large)
+                # in pieces of about CHUNK_BYTES, seeing a stop in between (a round of large
+                # payloads takes a while to decode); the model is read each time: the dashboard
+                # may swap models
+                start = used = 0
+                for i, (_, data) in enumerate(batch):
+                    used += len(data)
+                    if used >= CHUNK_BYTES:
+                        self.model.ingest(batch[start : i + 1], rejected=too_large)
+                        start, used, too_large = i + 1, 0, []
+                        if stop.is_set():
+                            return
+                if start < len(batch) or too_large:
+                    self.model.ingest(batch[start:], rejected=too_large)
             stop.wait(max(0.0, INGEST_PERIOD_S - (time.monotonic() - t0)))
 
 
