@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 
 import numpy as np
 
@@ -141,3 +142,40 @@ def test_a_field_name_that_is_not_valid_unicode_does_not_silence_the_status():
             assert st.last_error.startswith("config refused: \\ud800: not an estimator parameter")
             n = len(statuses.messages)
             statuses.wait_for(lambda m: len(statuses.messages) > n + 1, what="later statuses")
+
+
+def test_a_frozen_subscriber_of_the_estimates_does_not_hold_the_stop(tmp_path):
+    # A vdamp record stopped with SIGSTOP (a suspended machine, a hung process) no longer reads:
+    # the estimator's BLOCK puts of estimates waited for it in Zenoh's receiving thread, holding
+    # the service's lock, which the status loop and the stop waited for; then the session's
+    # close waited for the link's lease: more than 10 s after SIGTERM (killed).
+    import os
+    import signal
+
+    from tests.test_services_util import Vdamp
+
+    with hub() as (h, ep):
+        est = Vdamp(ep, "estimator", "--log-level", "warning")
+        rec = Vdamp(ep, "record", "-o", str(tmp_path / "r.mcap"), "--quiet", "--state-timeout", "0")
+        sim = None
+        try:
+            wait_subscribed(h, wire.sample_key("flt4"))
+            wait_subscribed(h, wire.estimate_key("flt4"))
+            sim = Vdamp(ep, "sim", "--device", "flt4", "--joints", "64", "--log-level", "warning")
+            estimates = Watch(h, wire.estimate_key("flt4"))
+            estimates.wait_for(lambda m: True, what="an estimate")
+            os.kill(rec.pid, signal.SIGSTOP)
+            try:
+                time.sleep(4.0)  # the link to the frozen recorder fills up
+                took = est.terminate()
+            finally:
+                os.kill(rec.pid, signal.SIGCONT)
+            stderr = est.stderr()
+        finally:
+            for p in (sim, est, rec):
+                if p is not None:
+                    p.terminate()
+    print(f"stopped in {took:.2f} s")
+    assert est.proc.returncode == 0, stderr
+    assert "Traceback" not in stderr, stderr
+    assert took < 5.0, f"vdamp estimator took {took:.2f} s to stop"

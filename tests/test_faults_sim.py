@@ -182,3 +182,36 @@ def test_a_refused_change_naming_a_field_that_is_not_valid_unicode_does_not_sile
             assert "\\ud" in st.last_error
             n = len(statuses.messages)
             statuses.wait_for(lambda m: len(statuses.messages) > n + 1, what="later statuses")
+
+
+def test_a_frozen_peer_does_not_hold_the_stop():
+    # Zenoh's close says goodbye to every peer over its link and waits for it: to a process
+    # stopped with SIGSTOP (a suspended machine, a hung process) that no longer reads, the
+    # simulator's close waited until the link's lease ran out: 7 to 12 s after SIGTERM.
+    import os
+    import signal
+
+    with hub() as (h, ep):
+        est = Vdamp(ep, "estimator", "--log-level", "warning")
+        try:
+            wait_subscribed(h, wire.sample_key("flt16"))
+            args = ("--device", "flt16", "--joints", "64", "--log-level", "warning")
+            sim = Vdamp(ep, "sim", *args)
+            try:
+                estimates = Watch(h, wire.estimate_key("flt16"))
+                estimates.wait_for(lambda m: True, what="an estimate")
+                os.kill(est.pid, signal.SIGSTOP)
+                try:
+                    time.sleep(4.0)  # the link to the frozen estimator fills up
+                    took = sim.terminate()
+                finally:
+                    os.kill(est.pid, signal.SIGCONT)
+                stderr = sim.stderr()
+            finally:
+                sim.terminate()
+        finally:
+            est.terminate()
+    print(f"stopped in {took:.2f} s")
+    assert sim.proc.returncode == 0, stderr
+    assert "Traceback" not in stderr, stderr
+    assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"

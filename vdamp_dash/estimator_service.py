@@ -68,6 +68,8 @@ log = logging.getLogger("vdamp.estimator")
 
 #: the most devices one service estimates (a flood of device names cannot exhaust memory)
 MAX_DEVICES = 256
+#: how long a stop waits for the sample being handled (s): one blocked in a put is left behind
+STOP_WAIT_S = 0.25
 
 _E = wire.LIMIT_ESTIMATE
 
@@ -483,17 +485,28 @@ class EstimatorService(BackgroundService):
             try:
                 statuses = Periodic(self.status_period)
                 while not stop.wait(min(0.05, self.status_period)):
-                    if statuses.due():
-                        with self._lock:
+                    # (not waiting long for a callback blocked in a put: a stop must be seen)
+                    if statuses.due() and self._lock.acquire(timeout=STOP_WAIT_S):
+                        try:
                             self._publish_statuses()
+                        finally:
+                            self._lock.release()
             finally:
                 self._closed = True  # the callbacks return at once from now on
-                with self._lock:
-                    self._publish_statuses()
-                    for pubs in self._publishers.values():
-                        for p in pubs:
-                            p.undeclare()
-                    self._publishers.clear()
+                # (a callback blocked in a put holds the lock: BLOCK congestion control and a
+                # subscriber that does not read, e.g. a process stopped with SIGSTOP; the stop
+                # does not wait for it)
+                if self._lock.acquire(timeout=STOP_WAIT_S):
+                    try:
+                        self._publish_statuses()
+                        for pubs in self._publishers.values():
+                            for p in pubs:
+                                p.undeclare()
+                        self._publishers.clear()
+                    finally:
+                        self._lock.release()
+                else:
+                    log.warning("an estimate is stuck on its way out: stopping without it")
 
     def _device(self, key: str, suffix: str) -> DeviceEstimator | None:
         name = key[len(wire.PREFIX) + 1 : len(key) - len(suffix)]

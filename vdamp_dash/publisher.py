@@ -504,10 +504,10 @@ class DevicePublisher:
         while not self._stop.wait(period):
             try:
                 self.publish_status()
-            except zenoh.ZError:
-                if self._stop.is_set():
-                    return
-                raise
+            except zenoh.ZError as exc:
+                if self._stop.is_set() or "closed" in str(exc):
+                    return  # (stopping: the session may close before this publisher does)
+                self._log.warning("status not published", str(exc))
 
     # -- life cycle ----------------------------------------------------------------------------------
 

@@ -72,6 +72,9 @@ _MAX_SLEEP = 0.05
 LOOKAHEAD = 50
 #: samples skipped (computed, not published) at a time when the loop is badly behind
 SKIP_PIECE = 1000
+#: how long ``vdamp sim`` waits for its loop to finish at a stop (s); a loop blocked in a put
+#: is left to the process's exit
+STOP_WAIT_S = 0.25
 #: excitation changes waiting to be applied at most (a flood merges the oldest)
 MAX_PENDING_EXCITATIONS = 64
 #: excitation changes are applied at most this often (s of samples): those arriving meanwhile
@@ -685,5 +688,14 @@ def run(args: argparse.Namespace) -> int:
             params=params,
             truth=not args.no_truth,
         )
-        service.run(stop)
+        # The loop runs in a thread of its own, so that a stop does not wait for a put that
+        # blocks (BLOCK congestion control: a subscriber that does not read, a process stopped
+        # with SIGSTOP, holds it up to Zenoh's wait_before_close, 5 s).
+        service.start()
+        thread = service._thread
+        while thread is not None and thread.is_alive() and not stop.wait(0.05):
+            pass
+        service.stop(timeout=STOP_WAIT_S)
+        if service.error is not None:
+            raise service.error
     return 0

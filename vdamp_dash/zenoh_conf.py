@@ -23,6 +23,7 @@ import json
 import os
 import re
 import socket
+import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
@@ -266,5 +267,34 @@ def open_session(args: argparse.Namespace | zenoh.Config) -> Iterator[zenoh.Sess
             f"cannot open the zenoh session: {_clean(exc)} "
             "(check --listen, --connect, --mode and --zenoh-config)"
         ) from None
-    with session:
+    try:
         yield session
+    finally:
+        close_session(session)
+
+
+#: how long a command waits for its session to close before it exits anyway (s)
+CLOSE_TIMEOUT_S = 0.25
+
+
+def close_session(session: zenoh.Session, timeout: float = CLOSE_TIMEOUT_S) -> bool:
+    """Close ``session``, waiting at most ``timeout`` s; False if it did not close in time.
+
+    Zenoh's close says goodbye to every peer over its link and waits for that: a peer that
+    does not read (a process stopped with SIGSTOP, a suspended machine, a hung process) held
+    it until the link's lease ran out, 7 to 12 s here, and with it the stop of the process.
+    The close goes on in a daemon thread; a process that exits meanwhile leaves it to the
+    operating system, which closes the sockets.
+    """
+    done = threading.Event()
+
+    def close() -> None:
+        try:
+            session.close()
+        except zenoh.ZError:
+            pass
+        finally:
+            done.set()
+
+    threading.Thread(target=close, name="vdamp-zenoh-close", daemon=True).start()
+    return done.wait(timeout)
