@@ -26,6 +26,7 @@ class Wire:
     """The latest sample and estimator status of a device, as seen on the Zenoh network."""
 
     def __init__(self, session: zenoh.Session, device: str) -> None:
+        self.session = session
         self.lock = threading.Lock()
         self.sample: wire.Sample | None = None
         self.estimator: wire.Status | None = None
@@ -292,3 +293,24 @@ def test_record_then_replay_from_the_page(page, demo):
         interval=0.5,
         what="the replay banner to go",
     )
+
+
+def test_html_in_a_status_from_the_wire_is_shown_as_text_not_run(page, on_wire):
+    """viser renders raw HTML in markdown, scripts included: a status whose service name and
+    last_error carry HTML must show it as text, and no element of it may reach the page."""
+    service = '<b id="vdamp-svc">svc</b>'
+    error = '<img id="vdamp-pwned" src="x" onerror="window.__vdampPwned = 1"> | *x*'
+    status = wire.Status(service, "rig1", time.time_ns(), 1, 1.0, {}, 1.0, last_error=error)
+
+    def shown() -> bool:
+        on_wire.session.put(wire.status_key("rig1"), status.to_json())
+        return page.evaluate(
+            "(t) => document.body.textContent.includes(t)", '<img id="vdamp-pwned"'
+        )
+
+    wait_until(shown, 30, interval=0.5, what="the status's last_error shown as text")
+    assert page.evaluate("document.body.textContent.includes('<b id=\"vdamp-svc\">svc</b>')")
+    assert page.evaluate("document.body.textContent.includes('| *x*')")  # markdown as text too
+    assert page.locator("#vdamp-pwned").count() == 0
+    assert page.locator("#vdamp-svc").count() == 0
+    assert page.evaluate("window.__vdampPwned === undefined")

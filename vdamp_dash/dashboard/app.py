@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import html
 import json
 import logging
 import math
@@ -42,6 +43,7 @@ from vdamp_dash.dashboard.gui import (
     Gui,
     banner_html,
     build_gui,
+    md_text,
     panel_label,
 )
 from vdamp_dash.dashboard.model import RATE_WINDOW_S, DashboardModel, clamp_window
@@ -857,7 +859,8 @@ class Dashboard:
             level, text = (
                 "info",
                 (
-                    f"<b>Replay</b> of <code>{name}</code>. The live devices keep running: "
+                    f"<b>Replay</b> of <code>{html.escape(str(name))}</code>. The live devices "
+                    "keep running: "
                     "<i>Back to live</i> under Recording and replay."
                 ),
             )
@@ -1085,7 +1088,8 @@ def _status_md(
         if entry.stale(now):  # its last figures are not live
             rate, latency = _silent(entry.age(now)), "–"
         drops = sum(st.counts.get(k, 0) for k in ("dropped", "missing"))
-        rows.append(f"| {name} | {rate} | {latency} | {drops} | {st.counts.get('rejected', 0)} |")
+        rejected_n = st.counts.get("rejected", 0)
+        rows.append(f"| {md_text(name)} | {rate} | {latency} | {drops} | {rejected_n} |")
     notes = []
     for name in sorted(statuses):
         err = statuses[name].status.last_error
@@ -1095,7 +1099,8 @@ def _status_md(
         notes.append(f"dashboard: {last_error}")
     text = "\n".join(rows)
     if notes:
-        text += "\n\n" + "  \n".join(f"⚠ {n[:160]}" for n in notes[-3:])
+        # (from the wire: shown as text, never as the HTML or markdown it may hold)
+        text += "\n\n" + "  \n".join(f"⚠ {md_text(n[:160])}" for n in notes[-3:])
     text += (
         "\n\n*latency: a service's p50/p99; the dashboard's is now − sample stamp. "
         "drops: samples lost (seq gaps, queue overflows). silent: nothing (no sample, no "

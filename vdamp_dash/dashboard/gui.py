@@ -11,6 +11,8 @@ panel on the right.
 
 from __future__ import annotations
 
+import html
+import re
 from dataclasses import dataclass, field
 
 import viser
@@ -215,6 +217,34 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
         status=status,
         recording_folder=recording_folder,
     )
+
+
+#: what markdown reads as markup inside a line (a line of ours never starts with the text)
+_MD_PUNCT = re.compile(r"([\\`*_\[\]|~])")
+
+
+def md_text(text: object) -> str:
+    """``text`` from outside the program (a status from the wire, a recording's metadata or
+    name) for viser's markdown, shown as itself: viser renders raw HTML in markdown unsanitised,
+    scripts included, so anyone who can publish a status could otherwise run script in every
+    tab. HTML's ``& < >`` become entities, markdown's punctuation is escaped (so ``|`` cannot
+    split a table cell nor ``*`` start emphasis), line breaks become spaces.
+
+    >>> print(md_text('<img src=x onerror="alert(1)"> | *a*'))
+    &lt;img src=x onerror="alert(1)"&gt; \\| \\*a\\*
+    """
+    t = " ".join(html.escape(str(text), quote=False).splitlines())
+    return _MD_PUNCT.sub(r"\\\1", t)
+
+
+def md_code(text: object) -> str:
+    """``text`` from outside the program as a markdown code span: shown verbatim (markdown
+    renders no HTML in a code span); a backtick in it becomes ``'`` so it cannot end the span.
+
+    >>> md_code("a`<b>.mcap")
+    "`a'<b>.mcap`"
+    """
+    return "`" + " ".join(str(text).replace("`", "'").splitlines()) + "`"
 
 
 def banner_html(level: str, text: str) -> str:

@@ -32,6 +32,7 @@ import viser
 import zenoh
 
 from estimator import EstimatorParams
+from vdamp_dash.dashboard.gui import md_code, md_text
 from vdamp_dash.dashboard.uploads import UploadGuard, take_upload
 from vdamp_dash.recorder import Recorder, RecorderError, recordings_folder
 from vdamp_dash.replay import (
@@ -101,7 +102,7 @@ class RecordingControls:
             self.record = gui.add_button(
                 "Record", icon=viser.Icon.PLAYER_RECORD, color="red", hint="vdamp/** to MCAP"
             )
-            self.record_info = gui.add_markdown(f"*not recording* · folder `{self.folder}`")
+            self.record_info = gui.add_markdown(f"*not recording* · folder {md_code(self.folder)}")
             self.sessions = gui.add_dropdown("recording", (_NONE,), hint="the recordings folder")
             self.session_info = gui.add_markdown("")
             self.upload = gui.add_upload_button(
@@ -241,8 +242,8 @@ class RecordingControls:
         name = os.path.basename(stats.path or "")
         self._select_next = name  # the browser shows the new recording once listed
         self._last_saved = (
-            f"saved `{name}` · {stats.duration_s:.1f} s · {human_bytes(stats.bytes)} · "
-            f"{stats.messages:,} messages" + (f" · ⚠ {stats.error}" if stats.error else "")
+            f"saved {md_code(name)} · {stats.duration_s:.1f} s · {human_bytes(stats.bytes)} · "
+            f"{stats.messages:,} messages" + (f" · ⚠ {md_text(stats.error)}" if stats.error else "")
         )
 
     def _on_record_error(self, message: str) -> None:
@@ -312,7 +313,7 @@ class RecordingControls:
         if rec is not None and rec.recording:
             st = rec.stats
             self.record_info.content = (
-                f"● recording `{os.path.basename(st.path or '')}` · {st.duration_s:.1f} s · "
+                f"● recording {md_code(os.path.basename(st.path or ''))} · {st.duration_s:.1f} s · "
                 f"{human_bytes(st.bytes)} · {st.messages:,} messages"
                 + (f" · {st.dropped} dropped" if st.dropped else "")
             )
@@ -322,7 +323,7 @@ class RecordingControls:
                     self._stop_recording()
         else:
             saved = self._last_saved or "*not recording*"
-            self.record_info.content = f"{saved} · folder `{self.folder}`"
+            self.record_info.content = f"{saved} · folder {md_code(self.folder)}"
         now = time.monotonic()
         if force or now - self._listed_at > LIST_EVERY_S:
             self._listed_at = now
@@ -333,8 +334,10 @@ class RecordingControls:
             state = "playing" if c.playing else ("ended" if c.ended else "paused")
             if c.loop and c.passes > 1:
                 state += f" · pass {c.passes}"
-            err = f" · ⚠ {c.error}" if c.error else ""
-            self.position.content = f"`{self.loaded}` · {pos:.1f} / {dur:.1f} s · {state}{err}"
+            err = f" · ⚠ {md_text(c.error)}" if c.error else ""
+            self.position.content = (
+                f"{md_code(self.loaded)} · {pos:.1f} / {dur:.1f} s · {state}{err}"
+            )
             value = min(self.seek.max, round(pos, 1))
             # not while a tab's move of the slider is in flight (viser stores it before the
             # callback seeks): the old position put back then would be what the callback seeks to
@@ -351,7 +354,7 @@ class RecordingControls:
         try:
             infos = list_recordings(self.folder)
         except OSError as exc:
-            self.session_info.content = f"⚠ cannot read `{self.folder}`: {exc.strerror}"
+            self.session_info.content = f"⚠ cannot read {md_code(self.folder)}: {exc.strerror}"
             return
         self._infos = {i.name: i for i in infos}
         names = tuple(self._infos) or (_NONE,)
@@ -370,7 +373,7 @@ class RecordingControls:
             self.session_info.content = "*no recording yet*"
             return
         start = info.start.strftime("%Y-%m-%d %H:%M:%S UTC") if info.start else "–"
-        devices = ", ".join(info.devices) or "–"
+        devices = md_text(", ".join(info.devices)) or "–"
         text = (
             f"{start} · {info.duration_s:.1f} s · {human_bytes(info.size)} · "
             f"{info.messages:,} messages · {devices}"
@@ -378,7 +381,7 @@ class RecordingControls:
         if self._being_recorded(info.path):  # (no summary yet: it is not damaged)
             text = f"● being recorded · {text}"
         elif info.problem:
-            text += f"  \n⚠ {info.problem}"
+            text += f"  \n⚠ {md_text(info.problem)}"
         self.session_info.content = text
 
     def _being_recorded(self, path: str) -> bool:
