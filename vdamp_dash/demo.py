@@ -95,7 +95,7 @@ def name_os_threads() -> None:
 def run(args: argparse.Namespace) -> int:
     from vdamp_dash.dashboard.app import check_port_free, dashboard_from_args, recordings_note
     from vdamp_dash.estimator_service import EstimatorService
-    from vdamp_dash.service import stop_on_signals
+    from vdamp_dash.service import settle, stop_on_signals
     from vdamp_dash.sim_service import SimService
     from vdamp_dash.zenoh_conf import open_session
 
@@ -121,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
             estimator = EstimatorService(session)
             with estimator, sim:
                 name_os_threads()
+                settle()  # (the final garbage collection then takes no second of the stop)
                 joints = f"{args.joints} joint{'s' if args.joints > 1 else ''}"
                 print(
                     f"vdamp demo: dashboard at {dash.url}  (device {args.device}, {joints} at "

@@ -1212,7 +1212,7 @@ def dashboard_from_args(session: zenoh.Session, args: argparse.Namespace, title:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdamp_dash.service import stop_on_signals
+    from vdamp_dash.service import settle, stop_on_signals
     from vdamp_dash.zenoh_conf import open_session
 
     check_web_arguments(args)
@@ -1223,6 +1223,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):
         with dashboard_from_args(session, args) as dash:
+            settle()  # (the final garbage collection then takes no second of the stop)
             print(
                 f"vdamp dash: open {dash.url}  (listening to vdamp/**; Ctrl-C to stop)\n"
                 f"  {recordings_note(args)}",
