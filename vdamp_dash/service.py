@@ -58,6 +58,30 @@ def new_boot_id() -> str:
 
 
 @contextmanager
+def deferred_sigint() -> Iterator[None]:
+    """Hold a Ctrl-C (SIGINT) that comes within the block until its end, then deliver it to
+    the handler there was before: for code that catches every exception, KeyboardInterrupt
+    included (trimesh's import does, around its optional imports, for about half a second),
+    which would otherwise swallow it. A SIGINT ignored before (a command started with ``&`` by
+    a non-interactive shell) stays ignored; outside the main thread nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.getsignal(signal.SIGINT)
+    if before is signal.SIG_IGN or before is None:
+        yield
+        return
+    got: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
+        if got:
+            signal.raise_signal(signal.SIGINT)
+
+
+@contextmanager
 def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
     """Within the block, SIGINT (Ctrl-C) and SIGTERM set ``stop`` instead of killing the process.
 

@@ -12,8 +12,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import trimesh
 import viser
+
+from vdamp_dash.service import deferred_sigint
+
+with deferred_sigint():  # its import catches a Ctrl-C and carries on
+    import trimesh
 
 
 def _assets() -> Path:
