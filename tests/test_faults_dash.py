@@ -5,28 +5,24 @@ hub session of the test, which publishes what a broken or hostile publisher woul
 from __future__ import annotations
 
 import os
-import threading
 import time
 import urllib.request
 
 import pytest
 import zenoh
 
-from tests.test_services_util import TIMEOUT, Vdamp, hub, wait_subscribed
+from tests.test_services_util import (
+    TIMEOUT,
+    Vdamp,
+    assert_stopped_cleanly,
+    flooding,
+    hub,
+    peak_rss_mb,
+    wait_subscribed,
+)
 from vdamp_dash.zenoh_conf import free_tcp_endpoint
 
-#: a process asked to stop must be gone within this (the requirement is 1 s; machines are busy)
-STOP_BOUND = 5.0
-
 pytestmark = pytest.mark.slow
-
-
-def _peak_rss_mb(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    raise AssertionError("no VmHWM in /proc/PID/status")
 
 
 def _page(url: str) -> int:
@@ -60,32 +56,17 @@ def test_a_flood_of_large_payloads_neither_fills_memory_nor_stops_the_page(tmp_p
             pub = h.declare_publisher(
                 "vdamp/flt7/status", congestion_control=zenoh.CongestionControl.BLOCK
             )
-            stop = threading.Event()
-            sent = [0]
-
-            def flood() -> None:
-                while not stop.is_set():
-                    pub.put(too_large if sent[0] % 10 == 9 else legal)
-                    sent[0] += 1
-
-            flooder = threading.Thread(target=flood, daemon=True)
-            flooder.start()
-            try:
+            with flooding(lambda k: pub.put(too_large if k % 10 == 9 else legal)) as sent:
                 time.sleep(2.0)
                 assert _page(url) == 200  # still serving
                 time.sleep(2.0)
-                peak = _peak_rss_mb(dash.pid)
+                peak = peak_rss_mb(dash.pid)
                 took = dash.terminate()  # while the flood goes on
-            finally:
-                stop.set()
-                flooder.join(10)
             stderr = dash.stderr()
         finally:
             dash.terminate()
     print(f"sent {sent[0]} payloads of ~1 MB; peak RSS {peak:.0f} MB; stopped in {took:.2f} s")
-    assert dash.proc.returncode == 0, stderr
-    assert "Traceback" not in stderr, stderr
-    assert took < STOP_BOUND, f"vdamp dash took {took:.2f} s to stop"
+    assert_stopped_cleanly("dash", dash.proc.returncode, stderr, took)
     assert peak < 1000, f"the dashboard's memory grew to {peak:.0f} MB"
 
 
@@ -133,15 +114,13 @@ def test_a_flood_of_made_up_device_names_neither_fills_memory_nor_delays_the_sto
                     time.sleep(0.05)
             time.sleep(4.0)
             assert _page(url) == 200
-            peak = _peak_rss_mb(dash.pid)
+            peak = peak_rss_mb(dash.pid)
             took = dash.terminate()
             stderr = dash.stderr()
         finally:
             dash.terminate()
     print(f"peak RSS {peak:.0f} MB; stopped in {took:.2f} s")
-    assert dash.proc.returncode == 0, stderr
-    assert "Traceback" not in stderr, stderr
-    assert took < STOP_BOUND, f"vdamp dash took {took:.2f} s to stop"
+    assert_stopped_cleanly("dash", dash.proc.returncode, stderr, took)
     assert peak < 1000, f"the dashboard's memory grew to {peak:.0f} MB"
 
 

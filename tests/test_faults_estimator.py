@@ -11,7 +11,15 @@ import time
 import numpy as np
 
 from estimator import DampingEstimator, EstimatorParams
-from tests.test_services_util import Watch, hub, peer, status_of, wait_subscribed
+from tests.test_services_util import (
+    Watch,
+    assert_stopped_cleanly,
+    frozen,
+    hub,
+    peer,
+    status_of,
+    wait_subscribed,
+)
 from vdamp_dash import wire
 from vdamp_dash.estimator_service import EstimatorService
 
@@ -149,8 +157,6 @@ def test_a_frozen_subscriber_of_the_estimates_does_not_hold_the_stop(tmp_path):
     # the estimator's BLOCK puts of estimates waited for it in Zenoh's receiving thread, holding
     # the service's lock, which the status loop and the stop waited for; then the session's
     # close waited for the link's lease: more than 10 s after SIGTERM (killed).
-    import os
-    import signal
 
     from tests.test_services_util import Vdamp
 
@@ -164,18 +170,13 @@ def test_a_frozen_subscriber_of_the_estimates_does_not_hold_the_stop(tmp_path):
             sim = Vdamp(ep, "sim", "--device", "flt4", "--joints", "64", "--log-level", "warning")
             estimates = Watch(h, wire.estimate_key("flt4"))
             estimates.wait_for(lambda m: True, what="an estimate")
-            os.kill(rec.pid, signal.SIGSTOP)
-            try:
+            with frozen(rec.pid):
                 time.sleep(4.0)  # the link to the frozen recorder fills up
                 took = est.terminate()
-            finally:
-                os.kill(rec.pid, signal.SIGCONT)
             stderr = est.stderr()
         finally:
             for p in (sim, est, rec):
                 if p is not None:
                     p.terminate()
     print(f"stopped in {took:.2f} s")
-    assert est.proc.returncode == 0, stderr
-    assert "Traceback" not in stderr, stderr
-    assert took < 5.0, f"vdamp estimator took {took:.2f} s to stop"
+    assert_stopped_cleanly("estimator", est.proc.returncode, stderr, took)

@@ -7,27 +7,22 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
 import time
 
 import pytest
 import zenoh
 
-from tests.test_services_util import Vdamp, hub, wait_subscribed
+from tests.test_services_util import (
+    STOP_BOUND,
+    Vdamp,
+    flooding,
+    hub,
+    peak_rss_mb,
+    wait_subscribed,
+)
 from vdamp_dash import mcap_io
 
-#: a process asked to stop must be gone within this (the requirement is 1 s; machines are busy)
-STOP_BOUND = 5.0
-
 pytestmark = pytest.mark.slow
-
-
-def _peak_rss_mb(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    raise AssertionError("no VmHWM in /proc/PID/status")
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads /proc (Linux)")
@@ -47,23 +42,10 @@ def test_a_flood_of_large_payloads_neither_fills_memory_nor_delays_the_stop(tmp_
             pub = h.declare_publisher(
                 "vdamp/flt4/sample", congestion_control=zenoh.CongestionControl.BLOCK
             )
-            stop = threading.Event()
-            sent = [0]
-
-            def flood() -> None:
-                while not stop.is_set():
-                    pub.put(payload)
-                    sent[0] += 1
-
-            flooder = threading.Thread(target=flood, daemon=True)
-            flooder.start()
-            try:
+            with flooding(lambda k: pub.put(payload)) as sent:
                 time.sleep(3.0)
-                peak = _peak_rss_mb(rec.pid)
+                peak = peak_rss_mb(rec.pid)
                 took = rec.terminate()  # while the flood goes on
-            finally:
-                stop.set()
-                flooder.join(10)
             stderr = rec.stderr()
         finally:
             rec.terminate(signal.SIGKILL)

@@ -4,16 +4,21 @@ which publishes what a broken or hostile dashboard would."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
 
-from tests.test_services_util import Vdamp, Watch, hub, wait_subscribed
+from tests.test_services_util import (
+    STOP_BOUND,
+    Vdamp,
+    Watch,
+    assert_stopped_cleanly,
+    flooding,
+    frozen,
+    hub,
+    wait_subscribed,
+)
 from vdamp_dash import wire
-
-#: a process asked to stop must be gone within this (the requirement is 1 s; machines are busy)
-STOP_BOUND = 5.0
 
 pytestmark = pytest.mark.slow
 
@@ -29,26 +34,12 @@ def _flood(changes, *args, seconds=2.0):
             wait_subscribed(h, "vdamp/flt9/sim/excitation")
             wait_subscribed(h, wire.reference_key("flt9"))
             samples.wait_for(lambda m: True, what="a first sample")
-            stop = threading.Event()
-            sent = [0]
-
-            def flood() -> None:
-                while not stop.is_set():
-                    key, payload = changes[sent[0] % len(changes)]
-                    h.put(key, payload)
-                    sent[0] += 1
-
-            flooder = threading.Thread(target=flood, daemon=True)
-            flooder.start()
-            try:
+            with flooding(lambda k: h.put(*changes[k % len(changes)])) as sent:
                 time.sleep(0.5)
                 n0 = len(samples.messages)
                 time.sleep(seconds)
                 during = len(samples.messages) - n0
                 took = sim.terminate()  # while the flood goes on
-            finally:
-                stop.set()
-                flooder.join(10)
             stderr = sim.stderr()
         finally:
             sim.terminate()
@@ -67,9 +58,7 @@ def test_a_flood_of_references_neither_stalls_the_samples_nor_the_stop():
         (wire.reference_key("flt9"), b'{"profile":"constant","value":5}'),
     ]
     _, during, took, rc, stderr = _flood(changes, "--log-level", "warning")
-    assert rc == 0, stderr
-    assert "Traceback" not in stderr, stderr
-    assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
+    assert_stopped_cleanly("sim", rc, stderr, took)
     assert during >= 200, f"{during} samples in 2 s at 1 kHz during the flood"
 
 
@@ -129,9 +118,7 @@ def test_a_flood_of_excitation_changes_within_the_blend_time_ends_on_the_last_on
     print(
         f"{k + 1} changes sent; {during} samples in 3 s; counts {dict(c)}; stopped in {took:.2f} s"
     )
-    assert sim.proc.returncode == 0, stderr
-    assert "Traceback" not in stderr, stderr
-    assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
+    assert_stopped_cleanly("sim", sim.proc.returncode, stderr, took)
     assert during >= 2000, f"{during} samples in 3 s at 1 kHz during the flood"
     assert c["excitations"] + c["excitations_merged"] == k + 1, c  # none lost
 
@@ -155,9 +142,7 @@ def test_a_simulator_far_behind_its_rate_stops_at_once():
         finally:
             sim.terminate()
     print(f"stopped in {took:.2f} s")
-    assert sim.proc.returncode == 0, stderr
-    assert "Traceback" not in stderr, stderr
-    assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
+    assert_stopped_cleanly("sim", sim.proc.returncode, stderr, took)
 
 
 def test_a_refused_change_naming_a_field_that_is_not_valid_unicode_does_not_silence_the_status():
@@ -188,8 +173,6 @@ def test_a_frozen_peer_does_not_hold_the_stop():
     # Zenoh's close says goodbye to every peer over its link and waits for it: to a process
     # stopped with SIGSTOP (a suspended machine, a hung process) that no longer reads, the
     # simulator's close waited until the link's lease ran out: 7 to 12 s after SIGTERM.
-    import os
-    import signal
 
     with hub() as (h, ep):
         est = Vdamp(ep, "estimator", "--log-level", "warning")
@@ -200,18 +183,13 @@ def test_a_frozen_peer_does_not_hold_the_stop():
             try:
                 estimates = Watch(h, wire.estimate_key("flt16"))
                 estimates.wait_for(lambda m: True, what="an estimate")
-                os.kill(est.pid, signal.SIGSTOP)
-                try:
+                with frozen(est.pid):
                     time.sleep(4.0)  # the link to the frozen estimator fills up
                     took = sim.terminate()
-                finally:
-                    os.kill(est.pid, signal.SIGCONT)
                 stderr = sim.stderr()
             finally:
                 sim.terminate()
         finally:
             est.terminate()
     print(f"stopped in {took:.2f} s")
-    assert sim.proc.returncode == 0, stderr
-    assert "Traceback" not in stderr, stderr
-    assert took < STOP_BOUND, f"vdamp sim took {took:.2f} s to stop"
+    assert_stopped_cleanly("sim", sim.proc.returncode, stderr, took)

@@ -168,3 +168,54 @@ def wait_subscribed(session: zenoh.Session, key: str, timeout: float = TIMEOUT) 
             time.sleep(0.02)
     finally:
         probe.undeclare()
+
+
+#: a process asked to stop must be gone within this (the requirement is 1 s; machines are busy)
+STOP_BOUND = 5.0
+
+
+def peak_rss_mb(pid: int) -> float:
+    """The peak resident memory of process ``pid`` so far, in MB (Linux: /proc)."""
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    raise AssertionError("no VmHWM in /proc/PID/status")
+
+
+@contextlib.contextmanager
+def flooding(put: Callable[[int], Any]) -> Iterator[list[int]]:
+    """Within the block a thread calls ``put(k)`` for k = 0, 1, 2, ... as fast as it returns;
+    yields the count of calls made so far (a one-element list, read it after the block)."""
+    stop = threading.Event()
+    sent = [0]
+
+    def run() -> None:
+        while not stop.is_set():
+            put(sent[0])
+            sent[0] += 1
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield sent
+    finally:
+        stop.set()
+        thread.join(10)
+
+
+def assert_stopped_cleanly(name: str, returncode: int | None, stderr: str, took: float) -> None:
+    """``vdamp NAME`` exited with status 0, no traceback, within :data:`STOP_BOUND` s."""
+    assert returncode == 0, stderr
+    assert "Traceback" not in stderr, stderr
+    assert took < STOP_BOUND, f"vdamp {name} took {took:.2f} s to stop"
+
+
+@contextlib.contextmanager
+def frozen(pid: int) -> Iterator[None]:
+    """Process ``pid`` stopped (SIGSTOP, as a suspended machine) within the block."""
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        yield
+    finally:
+        os.kill(pid, signal.SIGCONT)
