@@ -459,6 +459,11 @@ class BackgroundService:
         self._thread.start()
         return self
 
+    @property
+    def running(self) -> bool:
+        """Whether the service's thread is running (started and not yet returned)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def stop(self, timeout: float = 3.0) -> None:
         """Stop the background thread and wait for it (undeclares everything)."""
         self._stop.set()

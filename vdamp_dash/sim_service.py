@@ -692,8 +692,7 @@ def run(args: argparse.Namespace) -> int:
         # blocks (BLOCK congestion control: a subscriber that does not read, a process stopped
         # with SIGSTOP, holds it up to Zenoh's wait_before_close, 5 s).
         service.start()
-        thread = service._thread
-        while thread is not None and thread.is_alive() and not stop.wait(0.05):
+        while service.running and not stop.wait(0.05):
             pass
         service.stop(timeout=STOP_WAIT_S)
         if service.error is not None:
