@@ -360,14 +360,21 @@ class Manual(Trajectory):
         vel = np.empty((n, nj))
         if n == 0:
             return phi, vel
-        for j in range(nj):
-            t0s, dur, p0, p1 = self._joint_arrays(j, float(t[-1]))
-            i = np.maximum(np.searchsorted(t0s, t, side="right") - 1, 0)
-            T = dur[i]
-            s, ds = smoothstep((t - t0s[i]) / T)
-            d = p1[i] - p0[i]
-            phi[:, j] = p0[i] + d * s
-            vel[:, j] = d * ds / T
+        # the segment of each (sample, joint), as an index into the joints' segments laid end
+        # to end; then the arithmetic once on (n, J) arrays, element by element the same as
+        # joint by joint (the loop costs a search per joint, not six array passes)
+        t_end = float(t[-1])
+        parts = [self._joint_arrays(j, t_end) for j in range(nj)]
+        idx = np.empty((n, nj), dtype=np.intp)
+        offset = 0
+        for j, (t0s, _, _, _) in enumerate(parts):
+            idx[:, j] = np.maximum(np.searchsorted(t0s, t, side="right") - 1, 0) + offset
+            offset += t0s.shape[0]
+        t0s, dur, p0, p1 = (np.concatenate([a[k] for a in parts])[idx] for k in range(4))
+        s, ds = smoothstep((t[:, None] - t0s) / dur)
+        d = p1 - p0
+        np.add(p0, d * s, out=phi)
+        np.divide(d * ds, dur, out=vel)
         return phi, vel
 
     def forget_before(self, t: float) -> None:

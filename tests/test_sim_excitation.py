@@ -196,3 +196,25 @@ def test_excitation_dict_round_trip():
         Excitation.from_dict({"speed": 2.0})
     with pytest.raises(ValueError, match="^excitation"):
         Excitation.from_dict([1, 2])  # type: ignore[arg-type]
+
+
+def test_manual_joints_evaluated_together_are_each_joints_strokes():
+    """Manual.evaluate works on all joints at once; every (sample, joint) must still be the
+    minimum-jerk formula of that joint's own stroke, found by searching that joint alone."""
+    from sim.excitation import Manual, smoothstep
+
+    rngs = [np.random.default_rng(s) for s in (1, 2, 3, 4, 5)]
+    traj = Manual(Excitation(pause_probability=0.3), 0.0, np.zeros(5), rngs)
+    for t in (np.arange(0, 2000) / 1000.0, np.arange(2000, 2003) / 1000.0, np.array([7.5])):
+        phi, vel = traj.evaluate(t)
+        assert phi.shape == vel.shape == (t.shape[0], 5)
+        for j in range(5):
+            t0s, dur, p0, p1 = (np.array(a[j]) for a in (traj.t0s, traj.dur, traj.p0, traj.p1))
+            i = np.maximum(np.searchsorted(t0s, t, side="right") - 1, 0)
+            s, ds = smoothstep((t - t0s[i]) / dur[i])
+            d = p1[i] - p0[i]
+            np.testing.assert_array_equal(phi[:, j], p0[i] + d * s)
+            np.testing.assert_array_equal(vel[:, j], d * ds / dur[i])
+    # the joints move differently (the columns are not one joint's copied)
+    phi = traj.evaluate(np.arange(0, 2000) / 1000.0)[0]
+    assert all(not np.array_equal(phi[:, 0], phi[:, j]) for j in range(1, 5))
