@@ -80,3 +80,12 @@ def test_the_status_table_says_silent_instead_of_the_last_figures():
     assert later["dashboard"][:2] == ["0 · *silent 15 s*", "–"]
     assert later["sim"][:2] == ["*silent 15 s*", "–"]
     assert later["sim"][2:] == ["2", "0"]  # the counters it last reported stay
+
+
+def test_messages_the_feed_dropped_are_said_in_the_status():
+    info = {"rate": 1000.0, "latency": 1.0, "counts": {"gaps": 0}, "sample_age": 0.1}
+    assert "dropped unread" not in _status_md(info, {}, 0, None, 0.0)
+    text = _status_md(info, {}, 0, None, 0.0, dropped=1234)
+    assert (
+        "⚠ dashboard: 1,234 messages dropped unread (more than 16 MiB arrived within 40 ms)" in text
+    )

@@ -37,7 +37,7 @@ import sim
 from vdamp_dash import wire
 from vdamp_dash.dashboard import charts
 from vdamp_dash.dashboard.coalesce import Coalescer
-from vdamp_dash.dashboard.feed import Feed, Outbox
+from vdamp_dash.dashboard.feed import BATCH_BYTES, INGEST_PERIOD_S, Feed, Outbox
 from vdamp_dash.dashboard.gui import (
     PROFILE_HELP,
     Gui,
@@ -800,6 +800,8 @@ class Dashboard:
                     else now - dev.last_estimate_at,
                 }
             rejected, last_error = self.model.rejected, self.model.last_error
+        feed = self.feed if sel.source == "live" else self._replay_feed
+        dropped = feed.dropped if feed is not None else 0
         with self.server.atomic():
             label = panel_label(self.title, sel.device, sel.source)
             if label != self.panel_label:
@@ -812,7 +814,7 @@ class Dashboard:
                 g.readouts.content = _readouts_md(readouts, sel, info)
                 # the 3D label goes with the 3D view's batch (see _refresh_loop)
                 self._label = (readouts.normal_force, readouts.damping)
-            g.status.content = _status_md(info, statuses, rejected, last_error, now)
+            g.status.content = _status_md(info, statuses, rejected, last_error, now, dropped)
         if sel.source == "live":  # (a replay's recorded settings are not the live devices')
             self._sync_controls(statuses, now)
         if self.recording is not None:
@@ -1059,11 +1061,17 @@ def _silent(age: float) -> str:
 
 
 def _status_md(
-    info: dict | None, statuses: dict, rejected: int, last_error: str | None, now: float
+    info: dict | None,
+    statuses: dict,
+    rejected: int,
+    last_error: str | None,
+    now: float,
+    dropped: int = 0,
 ) -> str:
     """The status table at ``now`` (``time.monotonic()``): a source that has gone silent says
     so (the dashboard's sample rate after :data:`RATE_WINDOW_S`, a service's status after
-    :data:`STATUS_STALE_S`) instead of showing its last rate and latency as live."""
+    :data:`STATUS_STALE_S`) instead of showing its last rate and latency as live. ``dropped``:
+    messages the feed dropped unread (:attr:`Feed.dropped`), said in a note when there are any."""
     if info is None and not statuses:
         return "*no device yet*"
     rows = ["| from | Hz | latency ms | drops | rejected |", "|---|--:|--:|--:|--:|"]
@@ -1097,6 +1105,11 @@ def _status_md(
             notes.append(f"{name}: {err}")
     if last_error:
         notes.append(f"dashboard: {last_error}")
+    if dropped:
+        notes.append(
+            f"dashboard: {dropped:,} messages dropped unread (more than "
+            f"{BATCH_BYTES >> 20} MiB arrived within {INGEST_PERIOD_S * 1000:.0f} ms)"
+        )
     text = "\n".join(rows)
     if notes:
         # (from the wire: shown as text, never as the HTML or markdown it may hold)
