@@ -767,3 +767,18 @@ def test_a_host_that_cannot_be_listened_on_is_refused_with_any_free_port(host, e
     TEST-NET-1, never an address of this machine."""
     with pytest.raises(CliError, match=re.escape(error)):
         check_port_free(host, 0)
+
+
+def test_the_status_table_shows_what_the_feed_dropped(tmp_path):
+    """Feed.dropped (payloads beyond 16 MiB in one ingest round) reaches the page's status,
+    device or none (a flood of made-up names is one such case)."""
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(tmp_path))  # not started: refreshed here
+        try:
+            dash._refresh_slow(time.monotonic())
+            assert "dropped unread" not in dash.gui.status.content
+            dash.feed.dropped = 1234  # as the ingest thread counts them
+            dash._refresh_slow(time.monotonic())
+            assert "1,234 messages dropped unread" in dash.gui.status.content
+        finally:
+            dash.close()

@@ -1060,6 +1060,13 @@ def _silent(age: float) -> str:
     return f"*silent {age:.0f} s*"
 
 
+def _dropped_note(dropped: int) -> str:
+    return (
+        f"dashboard: {dropped:,} messages dropped unread (more than "
+        f"{BATCH_BYTES >> 20} MiB arrived within {INGEST_PERIOD_S * 1000:.0f} ms)"
+    )
+
+
 def _status_md(
     info: dict | None,
     statuses: dict,
@@ -1073,7 +1080,7 @@ def _status_md(
     :data:`STATUS_STALE_S`) instead of showing its last rate and latency as live. ``dropped``:
     messages the feed dropped unread (:attr:`Feed.dropped`), said in a note when there are any."""
     if info is None and not statuses:
-        return "*no device yet*"
+        return "*no device yet*" + (f"\n\n⚠ {_dropped_note(dropped)}" if dropped else "")
     rows = ["| from | Hz | latency ms | drops | rejected |", "|---|--:|--:|--:|--:|"]
     if info is not None:
         c = info["counts"]
@@ -1106,10 +1113,7 @@ def _status_md(
     if last_error:
         notes.append(f"dashboard: {last_error}")
     if dropped:
-        notes.append(
-            f"dashboard: {dropped:,} messages dropped unread (more than "
-            f"{BATCH_BYTES >> 20} MiB arrived within {INGEST_PERIOD_S * 1000:.0f} ms)"
-        )
+        notes.append(_dropped_note(dropped))
     text = "\n".join(rows)
     if notes:
         # (from the wire: shown as text, never as the HTML or markdown it may hold)
