@@ -368,7 +368,12 @@ class Rig:
         self._noise_cache: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
         self._noise_next = 0
         self._seq = 0
+        #: the first sample whose settings and noise the engine keeps (see :meth:`_ensure`)
+        self._keep_from = 0
         self._block: _Block | None = None
+        #: the block just before ``_block`` (contiguous), kept so that :meth:`rewind` can go
+        #: back into it; the settings and noise it was computed with are kept as long
+        self._prev: _Block | None = None
         self._resume: _State | None = None
         # timelines of live settings: (first sample, setting)
         self._excitation = as_excitation(excitation)
@@ -510,14 +515,16 @@ class Rig:
         For a real-time loop that runs the rig ahead of its deadlines: a live change (a
         reference, an excitation) that must apply from the next sample not yet published
         rewinds to it first. Samples before ``seq`` stay as they were; the later ones are the
-        same as before unless a setting changes. ``seq`` must be within the block computed
-        last (at most :data:`BLOCK` samples back).
+        same as before unless a setting changes. ``seq`` must be within the last two blocks
+        computed (at least :data:`BLOCK` samples back), and not before a setting changed.
         """
-        b = self._block
+        b, p = self._block, self._prev
         if isinstance(seq, bool) or not isinstance(seq, int | np.integer):
             raise ValueError(f"seq: must be an integer, got {seq!r}")
-        if b is None or not b.k0 <= seq <= self._seq:
-            lo = "-" if b is None else b.k0
+        if b is not None and p is not None and p.k0 <= seq < b.k0 <= self._seq:
+            self._block, self._prev = p, None  # the later block is computed again from p's end
+        elif b is None or not b.k0 <= seq <= self._seq:
+            lo = "-" if b is None else (p or b).k0
             raise ValueError(f"seq: {seq} is not within the samples computed last ({lo}..)")
         self._seq = int(seq)
 
@@ -555,14 +562,16 @@ class Rig:
         b = self._block
         if b is not None and self._seq < b.stop:
             self._resume = b.state_before(self._seq)
-            self._block = None
+            self._block = self._prev = None
 
     def _ensure(self) -> _Block:
         b = self._block
         if b is not None and b.k0 <= self._seq < b.stop:
             return b
         state = b.state_end if b is not None else self._resume
-        self._block = self._compute(self._seq, BLOCK, state)
+        # b, if any, ends where the new block starts: kept, with what it needs (see rewind)
+        self._keep_from = b.k0 if b is not None else self._seq
+        self._block, self._prev = self._compute(self._seq, BLOCK, state), b
         self._resume = None
         return self._block
 
@@ -623,7 +632,7 @@ class Rig:
                 np.stack([d[i] for d in draws], axis=1) for i in range(3)
             )
             self._noise_next += 1
-        for b in [b for b in self._noise_cache if b < b0]:
+        for b in [b for b in self._noise_cache if b < min(b0, self._keep_from // NOISE_BLOCK)]:
             del self._noise_cache[b]
         gauss, u_spike, u_sign = (
             np.concatenate([self._noise_cache[b][i] for b in range(b0, b1 + 1)]) for i in range(3)
@@ -663,7 +672,7 @@ class Rig:
     def _compute(self, k0: int, n: int, state: _State | None) -> _Block:
         """Samples ``k0 .. k0 + n - 1`` from the engine state just before ``k0``."""
         p = self.params
-        self._prune(k0)
+        self._prune(min(k0, self._keep_from))
         k = np.arange(k0, k0 + n)
         t = k / self.rate
         phi, vel = self._hand_eval(k0, t)

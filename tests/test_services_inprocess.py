@@ -4,6 +4,7 @@ the wire by a hub session: references, excitation, configs, the state queryable,
 from __future__ import annotations
 
 import json
+import threading
 import time
 
 import numpy as np
@@ -292,3 +293,32 @@ def test_a_flood_merges_the_oldest_waiting_changes_keeping_every_field():
         assert waiting[-1] == sent[-1]  # the newest is never touched
         assert sim.counts["excitations_dropped"] == 1  # the one that is not an object
         assert sim.counts["excitations_merged"] == len(sent) - 1 - MAX_PENDING_EXCITATIONS
+
+
+def test_the_sims_blocks_and_encoding_are_computed_off_the_publishing_thread():
+    """A block of the rig takes milliseconds with many joints; computed on the thread that
+    publishes, it made the samples due meanwhile late (10 % of them at J = 100). They are
+    computed by a thread of their own, which also applies the live changes."""
+    with hub() as (h, ep), peer(ep) as s:
+        samples = Watch(h, "vdamp/thr1/sample")
+        sim = SimService(s, "thr1", joints=3, rate=1000.0, seed=2)
+        where: dict[str, set[str]] = {"block": set(), "change": set(), "publish": set()}
+
+        def spy(name, fn):
+            def wrapped(*args, **kwargs):
+                where[name].add(threading.current_thread().name)
+                return fn(*args, **kwargs)
+
+            return wrapped
+
+        sim.rig._compute = spy("block", sim.rig._compute)
+        sim.rig.set_reference = spy("change", sim.rig.set_reference)
+        with sim:
+            samples.wait_for(lambda m: m.seq > 450, what="three blocks of samples")
+            pub = sim._pub
+            pub.put_encoded = spy("publish", pub.put_encoded)
+            h.put(wire.reference_key("thr1"), wire.Reference("constant", {"value": 4.0}).to_json())
+            changed = samples.wait_for(lambda m: m.damping_ref[0] == 4.0, what="damping_ref 4")
+            samples.wait_for(lambda m: m.seq > changed.seq + 250, what="samples after it")
+    assert where["block"] == where["change"] == {"vdamp-sim-compute-thr1"}, where
+    assert where["publish"] == {"vdamp-sim-thr1"}, where

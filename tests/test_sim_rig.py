@@ -256,6 +256,39 @@ def test_rewind_recomputes_from_an_earlier_sample_as_if_never_run_ahead():
         Rig().rewind(0)
 
 
+def test_rewind_goes_back_into_the_block_before_the_last():
+    """The simulator keeps up to 109 samples computed ahead, so a change may have to apply
+    from a sample of the block before the one computed last: the samples again, and a change
+    there, are what a rig driven to that sample directly gives (noise blocks of 1000 too)."""
+    for k_run, k_change, change in (
+        (440, 380, ("set_reference", {"profile": "constant", "value": 6.0})),
+        (449, 385, ("set_excitation", {"kind": "chirp"})),
+        (1040, 950, ("set_reference", {"profile": "constant", "value": 1.0})),  # noise block 0
+    ):
+        direct, ahead = Rig(joints=3, seed=7), Rig(joints=3, seed=7)
+        direct.run(k_change)
+        ahead.run(k_run)  # into the block after the one holding k_change
+        ahead.rewind(k_change)
+        _equal(ahead.run(300), direct.run(300))  # the same samples again
+        direct, ahead = Rig(joints=3, seed=7), Rig(joints=3, seed=7)
+        direct.run(k_change)
+        ahead.run(k_run)
+        ahead.rewind(k_change)
+        for rig in (direct, ahead):
+            getattr(rig, change[0])(change[1])
+        _equal(ahead.run(900), direct.run(900))
+    rig = Rig(seed=7)
+    rig.run(650)  # blocks [400, 600) and [600, 800)
+    with pytest.raises(ValueError, match="seq: 390 is not within the samples computed last"):
+        rig.rewind(390)
+    rig.rewind(450)  # back into [400, 600), which is the last block again
+    with pytest.raises(ValueError, match="seq: 399 is not within"):
+        rig.rewind(399)
+    rig.set_reference({"profile": "constant", "value": 2.0})
+    with pytest.raises(ValueError, match="seq: 449 is not within"):
+        rig.rewind(449)  # nor before a change
+
+
 def test_joints_are_independent_and_shapes_right():
     one = simulate(2.0, joints=1, seed=5)
     three = simulate(2.0, joints=3, seed=5)

@@ -328,9 +328,10 @@ class DevicePublisher:
         return seq
 
     def encode_block(
-        self, stamps_ns: list[int], fields: Mapping[str, np.ndarray]
+        self, stamps_ns: list[int], fields: Mapping[str, np.ndarray], seq0: int | None = None
     ) -> list[bytes] | None:
-        """The payloads of the next ``n`` samples, from ``seq`` on, without publishing them.
+        """The payloads of the next ``n`` samples, from ``seq`` on (or from ``seq0``, for a
+        loop that computes further ahead than it has published), without publishing them.
 
         For a loop that computes its samples ahead (the simulator): ``fields`` maps sample
         fields (``position``, ``velocity``, ``torque`` and any of ``normal_force``,
@@ -358,7 +359,7 @@ class DevicePublisher:
             if type(sat) is not np.ndarray or sat.shape != (n, J) or sat.dtype != np.bool_:
                 return None
             arrays["saturated"] = sat
-        seq0 = self._seq
+        seq0 = self._seq if seq0 is None else seq0
         if seq0 + n > wire.INT64_MAX or any(not 0 <= t <= wire.INT64_MAX for t in stamps_ns):
             return None
         return wire.sample_payloads(seq0, stamps_ns, arrays, self.boot)

@@ -30,6 +30,7 @@ import json
 import logging
 import math
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -70,6 +71,16 @@ LATE_FRACTION = 0.5
 _MAX_SLEEP = 0.05
 #: samples computed and encoded at a time, ahead of their deadlines
 LOOKAHEAD = 50
+#: samples kept computed ahead at least (s of them: AHEAD_MIN / rate): enough to cover a block
+#: of the rig (3-4 ms at J = 100 on the build machine) and a scheduling hiccup. With the chunk
+#: being computed, the samples not yet published stay within the rig's last two blocks, which
+#: is as far back as it can rewind for a live change
+AHEAD_MIN = 60
+assert AHEAD_MIN + LOOKAHEAD <= sim.rig.BLOCK
+#: the interpreter's thread switch interval at most (s) while a simulator runs: how long the
+#: publishing thread, woken at a deadline, may wait for the GIL held by the computing one
+#: (Python's default is 5 ms, five sample periods at 1 kHz)
+SWITCH_INTERVAL_S = 2e-4
 #: samples skipped (computed, not published) at a time when the loop is badly behind
 SKIP_PIECE = 1000
 #: how long ``vdamp sim`` waits for its loop to finish at a stop (s); a loop blocked in a put
@@ -117,6 +128,96 @@ def decode_excitation(payload: Any, current: sim.Excitation) -> sim.Excitation:
     if obj.pop("v", 1) != 1:
         raise wire.WireError("v: unsupported version")
     return sim.Excitation.from_dict({**current.to_dict(), **obj})
+
+
+class _Ahead:
+    """What the computing thread of :meth:`SimService._loop` has ready, and what it is asked.
+
+    ``items`` holds the next samples to publish, in order from the publisher's next ``seq``:
+    payloads (bytes) or, for the per-sample path, :class:`sim.RigSample`. Only the publishing
+    thread takes from it; the computing thread appends to it and, serving a request, empties
+    it while the publishing thread waits (so the publisher's ``seq`` holds still meanwhile).
+    """
+
+    def __init__(self) -> None:
+        self.cv = threading.Condition()
+        self.items: deque[bytes | sim.RigSample] = deque()
+        self.request: str | None = None  # "change" or "skip", from the publishing thread
+        self.request_at = 0  # time.monotonic_ns() when it asked
+        self.served = 0  # requests served so far
+        self.closed = False
+        self.error: BaseException | None = None
+
+    # -- the publishing thread
+    def ask(self, request: str, stop: threading.Event, now: int = 0) -> bool:
+        """Ask for ``request`` and wait until it is served; False on a stop."""
+        with self.cv:
+            self.request, self.request_at = request, now
+            served = self.served
+            self.cv.notify_all()
+            while self.served == served:
+                self._raise()
+                if stop.is_set():
+                    return False
+                self.cv.wait(0.05)
+        return True
+
+    def first(self, stop: threading.Event) -> bytes | sim.RigSample | None:
+        """The next item (left in place: :meth:`pop` takes it), waiting for it; None on a stop."""
+        with self.cv:
+            while not self.items:
+                self._raise()
+                if stop.is_set():
+                    return None
+                self.cv.wait(0.05)
+            return self.items[0]
+
+    def pop(self) -> None:
+        with self.cv:
+            self.items.popleft()
+            if len(self.items) < AHEAD_MIN:
+                self.cv.notify_all()
+
+    def close(self) -> None:
+        with self.cv:
+            self.closed = True
+            self.cv.notify_all()
+
+    def _raise(self) -> None:
+        if self.error is not None:
+            raise self.error
+
+    # -- the computing thread
+    def wait_for_work(self, stop: threading.Event) -> tuple[str | None, int]:
+        """``(request or None, time asked)`` once there is something to do; a request empties
+        ``items`` first (the publishing thread waits for it meanwhile). ``"stop"`` at a stop."""
+        with self.cv:
+            while self.request is None and len(self.items) >= AHEAD_MIN:
+                if self.closed or stop.is_set():
+                    return "stop", 0
+                self.cv.wait(0.05)
+            if self.closed or stop.is_set():
+                return "stop", 0
+            if self.request is not None:
+                self.items.clear()
+            return self.request, self.request_at
+
+    def add(self, items: list[bytes | sim.RigSample], served: bool) -> None:
+        """Append what was computed; a request that came meanwhile drops it (its samples are
+        computed again after the rewind). ``served``: these answer the request taken."""
+        with self.cv:
+            if served:
+                self.request = None
+                self.served += 1
+            elif self.request is not None:
+                return
+            self.items.extend(items)
+            self.cv.notify_all()
+
+    def fail(self, exc: BaseException) -> None:
+        with self.cv:
+            self.error = exc
+            self.cv.notify_all()
 
 
 class SimService(BackgroundService):
@@ -344,7 +445,12 @@ class SimService(BackgroundService):
     # -- the loop ------------------------------------------------------------------------------------
 
     def run(self, stop: threading.Event) -> None:
-        """Publish samples in real time until ``stop`` is set; then undeclare everything."""
+        """Publish samples in real time until ``stop`` is set; then undeclare everything.
+
+        Lowers the interpreter's thread switch interval to :data:`SWITCH_INTERVAL_S` (for the
+        whole process) if it is longer."""
+        if sys.getswitchinterval() > SWITCH_INTERVAL_S:
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
         with (
             DevicePublisher(
                 self.session,
@@ -375,69 +481,111 @@ class SimService(BackgroundService):
             pub.publish_status()
 
     def _loop(self, pub: DevicePublisher, stop: threading.Event) -> None:
-        """Publish on absolute deadlines, computing and encoding up to :data:`LOOKAHEAD`
-        samples at a time (one numpy pass and one bounds check per block instead of per
-        sample). A live change rewinds the rig to the first sample not yet published, so it
-        still applies from the next sample."""
-        rig, rate = self.rig, self.rate
+        """Publish on absolute deadlines what a second thread computes ahead.
+
+        The computing thread (:meth:`_compute_loop`) keeps at least :data:`AHEAD_MIN` samples
+        computed and encoded, up to :data:`LOOKAHEAD` at a time (one numpy pass and one bounds
+        check per block instead of per sample); this thread sleeps to each deadline and
+        publishes. A block of the rig takes milliseconds with many joints (3-4 ms at J = 100),
+        which, computed here, made the samples due meanwhile late, then sent at once. A live
+        change, or a skip when badly behind, is asked of the computing thread, which drops
+        what it has ahead, rewinds the rig to the first sample not yet published (within the
+        rig's last two blocks: ``AHEAD_MIN + LOOKAHEAD <= sim.rig.BLOCK``) and goes on from
+        there, so a change still applies from the next sample.
+        """
+        rate = self.rate
         period_ns = 1e9 / rate
         late_ns = LATE_FRACTION * period_ns
         behind_ns = MAX_BEHIND * 1e9
-        truth = self.truth
         t0 = time.monotonic_ns()
         wall0 = time.time_ns()
-        k0 = rig.seq
-        ahead: list[bytes] = []  # payloads of samples next, ..., computed but not published
-        next_i = 0
-        while not stop.is_set():
-            if self._has_pending():
-                if next_i < len(ahead):
-                    rig.rewind(pub.seq)  # the samples computed ahead are computed again
-                ahead, next_i = [], 0
-                self._apply_pending(pub)
-            if next_i >= len(ahead):
-                ahead, next_i = self._compute_ahead(pub, wall0, k0, period_ns, truth), 0
-                if not ahead:  # a value the fast path leaves to publish(): one sample
-                    offset = round((rig.seq - k0) * period_ns)
-                    if not _sleep_until(t0 + offset, stop):
-                        return
-                    self._publish_one(pub, wall0 + offset, truth)
-                    continue
-            seq = pub.seq
-            deadline = t0 + round((seq - k0) * period_ns)
-            now = time.monotonic_ns()
-            if now < deadline:
-                if not _sleep_until(deadline, stop):
+        k0 = self.rig.seq
+        ahead = _Ahead()
+        worker = threading.Thread(
+            target=self._compute_loop,
+            args=(pub, ahead, stop, (t0, wall0, k0, period_ns)),
+            name=f"vdamp-sim-compute-{self.device}",
+            daemon=True,
+        )
+        worker.start()
+        try:
+            while not stop.is_set():
+                if self._has_pending() and not ahead.ask("change", stop):
                     return
-                if self._has_pending():
-                    continue  # apply it to this sample
+                item = ahead.first(stop)
+                if item is None:
+                    return
+                seq = pub.seq
+                offset = round((seq - k0) * period_ns)
+                deadline = t0 + offset
                 now = time.monotonic_ns()
-            elif now - deadline > behind_ns:
-                # Badly behind: skip the samples whose time has passed (the estimator sees a gap).
-                # This sample and the ones due before now are dropped; the next one is due after
-                # now.
-                skip = math.ceil((now - t0) / period_ns) - (seq - k0)
-                rig.rewind(seq)
-                # the rig computes the samples it skips (its state must follow them): seconds of
-                # work at a high rate and many joints, so in pieces, seeing a stop in between
-                for done in range(0, skip, SKIP_PIECE):
-                    if stop.is_set():
+                if now < deadline:
+                    if not _sleep_until(deadline, stop):
                         return
-                    rig.run(min(SKIP_PIECE, skip - done))
-                pub.skip(skip)
-                ahead, next_i = [], 0
-                self.counts["dropped"] += skip
-                log.warning("%.0f ms behind: skipped %d samples", (now - deadline) / 1e6, skip)
-                continue
-            elif now - deadline > late_ns:
-                self.counts["late"] += 1
-            pub.put_encoded(ahead[next_i])
-            next_i += 1
+                    if self._has_pending():
+                        continue  # apply it to this sample
+                    now = time.monotonic_ns()
+                elif now - deadline > behind_ns:
+                    # Badly behind: skip the samples whose time has passed (the estimator sees
+                    # a gap); the computing thread works out how many from ``now``
+                    if not ahead.ask("skip", stop, now):
+                        return
+                    continue
+                elif now - deadline > late_ns:
+                    self.counts["late"] += 1
+                ahead.pop()
+                if type(item) is bytes:
+                    pub.put_encoded(item)
+                else:  # a value the fast path leaves to publish(), which names it
+                    self._publish_sample(pub, item, wall0 + offset)
+        finally:
+            ahead.close()
+            worker.join(timeout=STOP_WAIT_S)
+
+    def _compute_loop(
+        self,
+        pub: DevicePublisher,
+        ahead: _Ahead,
+        stop: threading.Event,
+        clock: tuple[int, int, int, float],
+    ) -> None:
+        """The computing thread of :meth:`_loop`: fill ``ahead``, serve its requests."""
+        t0, wall0, k0, period_ns = clock
+        rig = self.rig
+        try:
+            while True:
+                request, now = ahead.wait_for_work(stop)
+                if request == "stop":
+                    return
+                seq = pub.seq  # (a request holds the publishing thread: seq holds still)
+                if request == "change":
+                    rig.rewind(seq)
+                    self._apply_pending(pub)
+                elif request == "skip":
+                    skip = math.ceil((now - t0) / period_ns) - (seq - k0)
+                    rig.rewind(seq)
+                    # the rig computes the samples it skips (its state must follow them):
+                    # seconds of work at a high rate and many joints, so in pieces, seeing a
+                    # stop in between
+                    for done in range(0, skip, SKIP_PIECE):
+                        if stop.is_set() or ahead.closed:
+                            return
+                        rig.run(min(SKIP_PIECE, skip - done))
+                    pub.skip(skip)
+                    self.counts["dropped"] += skip
+                    deadline = t0 + round((seq - k0) * period_ns)
+                    log.warning("%.0f ms behind: skipped %d samples", (now - deadline) / 1e6, skip)
+                items = self._compute_ahead(pub, wall0, k0, period_ns)
+                ahead.add(items, served=request is not None)
+        except BaseException as exc:  # the publishing thread raises it
+            ahead.fail(exc)
 
     def _compute_ahead(
-        self, pub: DevicePublisher, wall0: int, k0: int, period_ns: float, truth: bool
-    ) -> list[bytes]:
-        """The payloads of the next samples, up to :data:`LOOKAHEAD` and within one rig block."""
+        self, pub: DevicePublisher, wall0: int, k0: int, period_ns: float
+    ) -> list[bytes | sim.RigSample]:
+        """The payloads of the next samples, up to :data:`LOOKAHEAD` and within one rig block;
+        or, when a value needs :meth:`DevicePublisher.publish`'s per-sample path (which names
+        the offending field), that one sample as a :class:`sim.RigSample`."""
         rig = self.rig
         n = min(LOOKAHEAD, rig.computed_ahead() or LOOKAHEAD)
         seq0 = rig.seq
@@ -450,23 +598,22 @@ class SimService(BackgroundService):
             "normal_force": r.normal_force,
             "damping_ref": r.damping_ref,
         }
-        if truth:
+        if self.truth:
             fields.update(
                 true_velocity=r.true_velocity,
                 true_torque=r.true_torque,
                 true_damping=r.true_damping,
                 saturated=r.saturated,
             )
-        payloads = pub.encode_block(stamps, fields)
+        payloads = pub.encode_block(stamps, fields, seq0=seq0)
         if payloads is None:
             rig.rewind(seq0)
-            return []
+            return [rig.step()]
         return payloads
 
-    def _publish_one(self, pub: DevicePublisher, stamp: int, truth: bool) -> None:
+    def _publish_sample(self, pub: DevicePublisher, s: sim.RigSample, stamp: int) -> None:
         """One sample through :meth:`DevicePublisher.publish`, which names a bad value."""
-        s = self.rig.step()
-        if truth:
+        if self.truth:
             pub.publish(
                 s.position,
                 s.velocity,
