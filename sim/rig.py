@@ -632,7 +632,7 @@ class Rig:
                 np.stack([d[i] for d in draws], axis=1) for i in range(3)
             )
             self._noise_next += 1
-        for b in [b for b in self._noise_cache if b < min(b0, self._keep_from // NOISE_BLOCK)]:
+        for b in [b for b in self._noise_cache if b < self._keep_from // NOISE_BLOCK]:
             del self._noise_cache[b]
         gauss, u_spike, u_sign = (
             np.concatenate([self._noise_cache[b][i] for b in range(b0, b1 + 1)]) for i in range(3)
@@ -672,7 +672,7 @@ class Rig:
     def _compute(self, k0: int, n: int, state: _State | None) -> _Block:
         """Samples ``k0 .. k0 + n - 1`` from the engine state just before ``k0``."""
         p = self.params
-        self._prune(min(k0, self._keep_from))
+        self._prune(self._keep_from)  # (<= k0: the block before is kept, see _ensure)
         k = np.arange(k0, k0 + n)
         t = k / self.rate
         phi, vel = self._hand_eval(k0, t)
