@@ -21,18 +21,28 @@ import trimesh
 
 OUT = Path(__file__).resolve().parent / "vpda"
 
+# Level of detail. Headless Chromium renders WebGL in software (SwiftShader): there the frame
+# time grows with the triangle count (10,400 triangles took a third more time a frame than
+# 3,600), so these are as few as keep the shapes round at the dashboard's size.
+#: sides of the round parts (cylinders and the plates' rings)
+SECTIONS = 32
+#: sides of the spring's wire, and points along each of its turns
+WIRE_SIDES, COIL_POINTS_PER_TURN = 6, 24
+#: subdivisions of the link's knob (an icosphere: 320 triangles at 2)
+KNOB_SUBDIVISIONS = 2
+
 # heights along the axis (m)
 Z_BASE, Z_MOTOR, Z_SPRING, Z_PLATES, Z_LINK = 0.0, 0.095, 0.14, 0.175, 0.195
 
 
-def _cyl(radius: float, z0: float, z1: float, sections: int = 64) -> trimesh.Trimesh:
+def _cyl(radius: float, z0: float, z1: float, sections: int = SECTIONS) -> trimesh.Trimesh:
     m = trimesh.creation.cylinder(radius=radius, height=z1 - z0, sections=sections)
     m.apply_translation((0.0, 0.0, 0.5 * (z0 + z1)))
     return m
 
 
 def _ring(r_in: float, r_out: float, z0: float, z1: float) -> trimesh.Trimesh:
-    m = trimesh.creation.annulus(r_min=r_in, r_max=r_out, height=z1 - z0, sections=64)
+    m = trimesh.creation.annulus(r_min=r_in, r_max=r_out, height=z1 - z0, sections=SECTIONS)
     m.apply_translation((0.0, 0.0, 0.5 * (z0 + z1)))
     return m
 
@@ -45,7 +55,7 @@ def _box(
     return m
 
 
-def _tube(path: np.ndarray, radius: float, sides: int = 12) -> trimesh.Trimesh:
+def _tube(path: np.ndarray, radius: float, sides: int = WIRE_SIDES) -> trimesh.Trimesh:
     """A closed tube of ``radius`` swept along the polyline ``path`` (n, 3)."""
     tangent = np.gradient(path, axis=0)
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
@@ -99,7 +109,7 @@ def housing() -> trimesh.Trimesh:
 
 def spring(turns: float = 4.5, radius: float = 0.034, wire: float = 0.0045) -> trimesh.Trimesh:
     """A coil spring between the motor flange and the damper."""
-    n = int(turns * 48)
+    n = int(turns * COIL_POINTS_PER_TURN)
     s = np.linspace(0.0, 1.0, n)
     path = np.column_stack(
         (
@@ -132,9 +142,9 @@ def link(length: float = 0.24) -> trimesh.Trimesh:
     """The output link: hub, arm and handle, turning about +z through the origin."""
     zc = Z_LINK + 0.012
     arm = _box((length, 0.032, 0.016), (0.5 * length, 0.0, zc))
-    knob = trimesh.creation.icosphere(subdivisions=3, radius=0.02)
+    knob = trimesh.creation.icosphere(subdivisions=KNOB_SUBDIVISIONS, radius=0.02)
     knob.apply_translation((length, 0.0, zc))
-    handle = _cyl(0.012, zc, zc + 0.06, sections=32)
+    handle = _cyl(0.012, zc, zc + 0.06, sections=SECTIONS // 2)
     handle.apply_translation((length, 0.0, 0.0))
     return trimesh.util.concatenate(
         [_cyl(0.03, Z_PLATES + 0.004, Z_LINK + 0.024), arm, knob, handle]
