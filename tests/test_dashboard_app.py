@@ -782,3 +782,30 @@ def test_the_status_table_shows_what_the_feed_dropped(tmp_path):
             assert "1,234 messages dropped unread" in dash.gui.status.content
         finally:
             dash.close()
+
+
+def test_the_charts_refresh_after_each_round_of_the_feed_not_on_a_clock_of_their_own():
+    """Each ingest round that gives the model something (``Feed.fresh``) starts a refresh of the
+    charts at once. (A refresh thread on a clock of its own drifts against the feed's: while the
+    two tick close together, some refreshes find nothing new and the next ones two rounds.)
+    Here the refresh period is 5 s and the rounds are made by hand: each one is followed by a
+    refresh long before a 5-s clock would tick again."""
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=None, refresh_hz=0.2)
+        called = threading.Event()
+        real = dash._refresh_charts
+
+        def spy(last_key):
+            called.set()
+            return real(last_key)
+
+        dash._refresh_charts = spy
+        dash._refresh.start()  # the refresh thread alone: the feed's rounds are made here
+        try:
+            for i in range(3):
+                time.sleep(0.2)
+                called.clear()
+                dash.feed.fresh.set()  # as the ingest thread does after a round with data
+                assert called.wait(2.5), f"round {i}: no chart refresh followed it"
+        finally:
+            dash.close()

@@ -17,7 +17,7 @@ from vdamp_dash.dashboard.model import (
 
 
 def _receive(dev: DeviceData, start: float, seconds: float, k0: int = 0) -> float:
-    """1003 samples a second, in batches of 40 ms (the ingest thread's 25 Hz); the last time."""
+    """1003 samples a second, in batches of 40 ms (ingest rounds 40 ms apart); the last time."""
     batches = round(seconds / 0.04)
     per = 1003 * 0.04
     k = k0
@@ -85,7 +85,9 @@ def test_the_status_table_says_silent_instead_of_the_last_figures():
 def test_messages_the_feed_dropped_are_said_in_the_status():
     info = {"rate": 1000.0, "latency": 1.0, "counts": {"gaps": 0}, "sample_age": 0.1}
     assert "dropped unread" not in _status_md(info, {}, 0, None, 0.0)
-    text = _status_md(info, {}, 0, None, 0.0, dropped=1234)
+    text = _status_md(info, {}, 0, None, 0.0, dropped=1234, feed_period_s=0.02)
     assert (
-        "⚠ dashboard: 1,234 messages dropped unread (more than 16 MiB arrived within 40 ms)" in text
+        "⚠ dashboard: 1,234 messages dropped unread (more than 16 MiB arrived within 20 ms)" in text
     )
+    # the feed's own period by default
+    assert "arrived within 40 ms" in _status_md(info, {}, 0, None, 0.0, dropped=1)

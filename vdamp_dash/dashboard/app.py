@@ -54,7 +54,7 @@ HELP = "the live web dashboard: charts, 3D view and controls of the devices on Z
 
 log = logging.getLogger("vdamp.dash")
 
-#: chart refreshes per second
+#: chart refreshes per second, at most (the live feed ingests as often: see ``_refresh_loop``)
 REFRESH_HZ = 25.0
 #: 3D view updates per second (a browser without a GPU renders WebGL in software, slowly)
 SCENE_HZ = 20.0
@@ -201,7 +201,9 @@ class Dashboard:
             target=self._later_loop, name="vdamp-dash-controls", daemon=True
         )
         self.outbox = Outbox(session).start()
-        self.feed = Feed(session, self.live_model)
+        #: the feeds' ingest period: a round for each chart refresh
+        self._feed_period = min(INGEST_PERIOD_S, 1.0 / self.refresh_hz)
+        self.feed = Feed(session, self.live_model, period_s=self._feed_period)
         self._connect()
         self.recording = None
         if _recorder_available():
@@ -260,7 +262,9 @@ class Dashboard:
             from vdamp_dash.dashboard.recording import isolated_config
 
             self._replay_session = zenoh.open(isolated_config())
-            self._replay_feed = Feed(self._replay_session, self.replay_model).start()
+            self._replay_feed = Feed(
+                self._replay_session, self.replay_model, period_s=self._feed_period
+            ).start()
         return self._replay_session
 
     def reset_replay_view(self, origin_ns: int | None = None) -> None:
@@ -687,7 +691,14 @@ class Dashboard:
 
     # ---------------------------------------------------------------- refresh
     def _refresh_loop(self) -> None:
-        """Charts every period; the 3D view half a period later, in a batch of its own.
+        """Charts after each round of the feed shown, at most ``refresh_hz`` times a second; the 3D
+        view half a period later, in a batch of its own.
+
+        The charts follow the feed's rounds (:attr:`Feed.fresh`) instead of a clock of their own:
+        two clocks of about the same rate drift against each other, and while their ticks are
+        close together some refreshes find no new data and the next ones find two rounds, so the
+        page gets its updates unevenly (a page that makes only a few more frames than it gets
+        updates then shows two updates in one frame and none in the next).
 
         The page applies a batch of GUI-only messages (chart data) at once, but holds any batch
         that touches the 3D scene, and everything queued behind it, until its next WebGL frame.
@@ -696,22 +707,36 @@ class Dashboard:
         takes the frames the browser can render.
         """
         period = 1.0 / self.refresh_hz
-        next_tick = time.monotonic()
-        next_slow = next_tick
+        last = -math.inf
+        next_slow = time.monotonic()
         last_key: tuple | None = None
         while not self._stop.is_set():
+            feed = self.feed if self.selection().source == "live" else self._replay_feed
+            if feed is None:
+                self._stop.wait(period)
+            else:  # (a period at most: the readouts and the banner go on without data)
+                feed.fresh.wait(period)
+                feed.fresh.clear()
+            # charts drawn at most refresh_hz times a second (a feed ingests more often than a
+            # slow refresh)
+            if self._stop.wait(max(0.0, last + 0.9 * period - time.monotonic())):
+                break
             now = time.monotonic()
             try:
+                drawn = self.refreshes
                 last_key = self._refresh_charts(last_key)
+                if self.refreshes != drawn:
+                    last = now
                 if now >= next_slow:
                     next_slow = now + 1.0 / SLOW_HZ
                     self._refresh_slow(now)
             except Exception:  # never let one bad refresh stop the page
                 log.exception("refresh failed")
-            next_tick += period
             pose, self._pose = self._pose, None
             label, self._label = self._label, None
-            if (pose or label) and not self._stop.wait(max(0.0, next_tick - period / 2 - now)):
+            if (pose or label) and not self._stop.wait(
+                max(0.0, now + period / 2 - time.monotonic())
+            ):
                 try:
                     with self.server.atomic():
                         if pose is not None:
@@ -720,11 +745,6 @@ class Dashboard:
                             self.scene.update_label(*label)
                 except Exception:
                     log.exception("3D view update failed")
-            delay = next_tick - time.monotonic()
-            if delay < -period:  # fell behind: do not try to catch up in a burst
-                next_tick = time.monotonic()
-                delay = 0.0
-            self._stop.wait(max(0.0, delay))
 
     def _refresh_charts(self, last_key: tuple | None) -> tuple | None:
         if not self.server.get_clients():  # nobody looks: a tab that connects gets the next one
@@ -802,6 +822,7 @@ class Dashboard:
             rejected, last_error = self.model.rejected, self.model.last_error
         feed = self.feed if sel.source == "live" else self._replay_feed
         dropped = feed.dropped if feed is not None else 0
+        feed_period = feed.period_s if feed is not None else self._feed_period
         with self.server.atomic():
             label = panel_label(self.title, sel.device, sel.source)
             if label != self.panel_label:
@@ -814,7 +835,9 @@ class Dashboard:
                 g.readouts.content = _readouts_md(readouts, sel, info)
                 # the 3D label goes with the 3D view's batch (see _refresh_loop)
                 self._label = (readouts.normal_force, readouts.damping)
-            g.status.content = _status_md(info, statuses, rejected, last_error, now, dropped)
+            g.status.content = _status_md(
+                info, statuses, rejected, last_error, now, dropped, feed_period
+            )
         if sel.source == "live":  # (a replay's recorded settings are not the live devices')
             self._sync_controls(statuses, now)
         if self.recording is not None:
@@ -1060,10 +1083,10 @@ def _silent(age: float) -> str:
     return f"*silent {age:.0f} s*"
 
 
-def _dropped_note(dropped: int) -> str:
+def _dropped_note(dropped: int, period_s: float) -> str:
     return (
         f"dashboard: {dropped:,} messages dropped unread (more than "
-        f"{BATCH_BYTES >> 20} MiB arrived within {INGEST_PERIOD_S * 1000:.0f} ms)"
+        f"{BATCH_BYTES >> 20} MiB arrived within {period_s * 1000:.0f} ms)"
     )
 
 
@@ -1074,13 +1097,15 @@ def _status_md(
     last_error: str | None,
     now: float,
     dropped: int = 0,
+    feed_period_s: float = INGEST_PERIOD_S,
 ) -> str:
     """The status table at ``now`` (``time.monotonic()``): a source that has gone silent says
     so (the dashboard's sample rate after :data:`RATE_WINDOW_S`, a service's status after
     :data:`STATUS_STALE_S`) instead of showing its last rate and latency as live. ``dropped``:
-    messages the feed dropped unread (:attr:`Feed.dropped`), said in a note when there are any."""
+    messages the feed dropped unread (:attr:`Feed.dropped`), said in a note when there are any;
+    ``feed_period_s``: the feed's ingest period (:attr:`Feed.period_s`)."""
     if info is None and not statuses:
-        return "*no device yet*" + (f"\n\n⚠ {_dropped_note(dropped)}" if dropped else "")
+        return "*no device yet*" + (f"\n\n⚠ {_dropped_note(dropped, feed_period_s)}" if dropped else "")
     rows = ["| from | Hz | latency ms | drops | rejected |", "|---|--:|--:|--:|--:|"]
     if info is not None:
         c = info["counts"]
@@ -1113,7 +1138,7 @@ def _status_md(
     if last_error:
         notes.append(f"dashboard: {last_error}")
     if dropped:
-        notes.append(_dropped_note(dropped))
+        notes.append(_dropped_note(dropped, feed_period_s))
     text = "\n".join(rows)
     if notes:
         # (from the wire: shown as text, never as the HTML or markdown it may hold)

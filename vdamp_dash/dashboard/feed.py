@@ -3,9 +3,12 @@
 :class:`Feed` subscribes to ``vdamp/**`` with a bounded :class:`zenoh.handlers.RingChannel`
 (zenoh fills it from its own threads without running any Python; when the dashboard falls
 behind, the oldest payloads are dropped, never the session's), and one ingest thread drains it
-about 25 times a second (batches amortise numpy's per-call cost), decoding with
+every :data:`INGEST_PERIOD_S` at most (batches amortise numpy's per-call cost), decoding with
 :mod:`vdamp_dash.dashboard.decode` (the wire module's rules, batched) into the
-:class:`~vdamp_dash.dashboard.model.DashboardModel`.
+:class:`~vdamp_dash.dashboard.model.DashboardModel`. After each round that gave the model
+something it sets :attr:`Feed.fresh`: the dashboard's refresh thread draws the charts then, so
+the two threads keep one clock between them (two clocks of about the same rate would beat:
+some refreshes would find nothing new and the next one twice as much).
 
 :class:`Outbox` publishes what the controls ask for. GUI callbacks put already-encoded
 payloads in a latest-value slot per key expression; one sender thread publishes them, so a
@@ -25,7 +28,8 @@ from vdamp_dash.dashboard.model import DashboardModel
 
 #: payloads the ring channel holds (4 s of one 1 kHz device's samples and estimates)
 RING_CAPACITY = 8192
-#: the ingest thread's period, s
+#: the ingest thread's longest period, s (the dashboard asks for a shorter one when it refreshes
+#: its charts more often)
 INGEST_PERIOD_S = 0.04
 #: payload bytes one ingest round decodes at most: the ring holds a number of payloads, not of
 #: bytes, so a flood of large ones (1 MiB is a legal payload) would otherwise fill memory with
@@ -49,6 +53,8 @@ class Feed:
         Where decoded messages go.
     key_expr : str
         What to subscribe to.
+    period_s : float
+        The time from one ingest round to the next, s: :data:`INGEST_PERIOD_S` at most.
     """
 
     def __init__(
@@ -57,8 +63,12 @@ class Feed:
         model: DashboardModel,
         key_expr: str = wire.ALL,
         capacity: int = RING_CAPACITY,
+        period_s: float = INGEST_PERIOD_S,
     ) -> None:
+        if not 0.0 < period_s <= INGEST_PERIOD_S:
+            raise ValueError(f"period_s {period_s}: must be in (0, {INGEST_PERIOD_S:.4f}] s")
         self.model = model
+        self.period_s = float(period_s)
         self._sub = session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="vdamp-dash-ingest", daemon=True)
@@ -66,6 +76,8 @@ class Feed:
         self.received = 0
         #: payloads dropped because an ingest round had taken :data:`BATCH_BYTES` already
         self.dropped = 0
+        #: set after each round that gave the model something (whoever waits on it clears it)
+        self.fresh = threading.Event()
 
     def start(self) -> Feed:
         self._thread.start()
@@ -129,7 +141,8 @@ class Feed:
                             return
                 if start < len(batch) or too_large:
                     self.model.ingest(batch[start:], rejected=too_large)
-            stop.wait(max(0.0, INGEST_PERIOD_S - (time.monotonic() - t0)))
+                self.fresh.set()
+            stop.wait(max(0.0, self.period_s - (time.monotonic() - t0)))
 
 
 class Outbox:
