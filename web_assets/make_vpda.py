@@ -23,7 +23,7 @@ OUT = Path(__file__).resolve().parent / "vpda"
 
 # Level of detail. Headless Chromium renders WebGL in software (SwiftShader): there the frame
 # time grows with the triangle count. With the 10,400 triangles of before, the dashboard's page
-# made 20-45 % fewer frames a second than with these 3,700 (two A/B runs in one page, 2026-12-24),
+# made 17-31 % fewer frames a second than with 3,600-3,700 (two A/B runs in one page, 2026-12-24),
 # and 2,200 gained little more; these are as few as keep the shapes round at the dashboard's size.
 #: sides of the round parts (cylinders and the plates' rings)
 SECTIONS = 32
