@@ -21,12 +21,16 @@ opens its page. After a warm-up, over ``--duration`` s:
   (``--hide-3d`` hides the 3D canvas to show it).
 
 The machine's load average is printed too: other processes on the same cores change every
-figure.
+figure. So is the **machine's speed** before and after the run: the time of a fixed pure-Python
+loop (best of 5, the machine otherwise idle). On a virtual machine the host may give the same
+cores less time for a while, and then the demo's CPU and the page's frame rate change with it
+(docs/dashboard.md, Performance, has the build VM's figures).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import re
 import shutil
@@ -138,6 +142,18 @@ def _threads(pid: int) -> dict[str, float]:
     return dict(out)
 
 
+def cpu_probe_ms() -> float:
+    """The machine's speed: ms for one fixed pure-Python loop, the best of 5 (more: slower)."""
+    best = math.inf
+    for _ in range(5):
+        t = time.perf_counter()
+        s = 0
+        for i in range(1_000_000):
+            s += i * i
+        best = min(best, time.perf_counter() - t)
+    return 1000.0 * best
+
+
 def _chromium_cpu() -> float:
     total = 0.0
     for pid in os.listdir("/proc"):
@@ -184,6 +200,7 @@ class Result:
     raf_hz: float = float("nan")
     shown_hz: float = float("nan")
     chromium_cpu: float = float("nan")
+    probe_ms: tuple[float, float] = (float("nan"), float("nan"))
 
 
 def _start_demo(args: argparse.Namespace, folder: str) -> tuple[subprocess.Popen, str]:
@@ -301,6 +318,7 @@ def run_dash(args: argparse.Namespace) -> int:
     if not args.no_browser and not os.path.exists(CHROMIUM):
         print(f"vdamp bench dash: {CHROMIUM} is not installed (or use --no-browser)")
         return 2
+    probe_before = cpu_probe_ms()
     folder = tempfile.mkdtemp(prefix="vdamp-bench-dash-")
     proc, url = _start_demo(args, folder)
     try:
@@ -313,6 +331,7 @@ def run_dash(args: argparse.Namespace) -> int:
     finally:
         _stop(proc)
         shutil.rmtree(folder, ignore_errors=True)
+    res.probe_ms = (probe_before, cpu_probe_ms())
     return _report(args, res)
 
 
@@ -351,4 +370,5 @@ def _report(args: argparse.Namespace, r: Result) -> int:
         row("  headless Chromium CPU (% of one core)", f"{r.chromium_cpu:.1f}")
     row("machine load average (1, 5, 15 min)", " ".join(f"{x:.1f}" for x in r.load))
     row("cores", str(os.cpu_count()))
+    row("machine speed: a fixed loop, ms (before, after)", " ".join(f"{x:.0f}" for x in r.probe_ms))
     return 0 if ok_cpu and ok_refresh else 1

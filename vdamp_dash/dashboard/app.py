@@ -1105,7 +1105,9 @@ def _status_md(
     messages the feed dropped unread (:attr:`Feed.dropped`), said in a note when there are any;
     ``feed_period_s``: the feed's ingest period (:attr:`Feed.period_s`)."""
     if info is None and not statuses:
-        return "*no device yet*" + (f"\n\n⚠ {_dropped_note(dropped, feed_period_s)}" if dropped else "")
+        return "*no device yet*" + (
+            f"\n\n⚠ {_dropped_note(dropped, feed_period_s)}" if dropped else ""
+        )
     rows = ["| from | Hz | latency ms | drops | rejected |", "|---|--:|--:|--:|--:|"]
     if info is not None:
         c = info["counts"]
