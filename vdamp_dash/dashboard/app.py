@@ -5,10 +5,10 @@ one next to the simulator and the estimator). Threads:
 
 - Zenoh fills a ring channel; the ingest thread (:class:`~vdamp_dash.dashboard.feed.Feed`)
   decodes it into the :class:`~vdamp_dash.dashboard.model.DashboardModel`;
-- the refresh thread, :data:`REFRESH_HZ` times a second, cuts the selected device and joint's
-  window out of the model, decimates it and assigns every chart's data in one
-  ``server.atomic()`` block; it also turns the 3D link, and about four times a second rewrites
-  the readouts, the status and the banner;
+- the refresh thread, after each of the feed's rounds (:data:`REFRESH_HZ` times a second at
+  most), cuts the selected device and joint's window out of the model, decimates it and
+  assigns every chart's data in one ``server.atomic()`` block; it also turns the 3D link, and
+  :data:`SLOW_HZ` times a second rewrites the readouts, the status and the banner;
 - viser's callbacks validate what the controls ask for with :mod:`vdamp_dash.wire` (an invalid
   value is shown to the tab that typed it, in a notification, and never sent) and hand the
   payload to the :class:`~vdamp_dash.dashboard.feed.Outbox`'s sender thread.
