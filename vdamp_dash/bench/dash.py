@@ -23,7 +23,8 @@ opens its page. After a warm-up, over ``--duration`` s:
 The machine's load average is printed too: other processes on the same cores change every
 figure. So is the **machine's speed** before and after the run: the time of a fixed pure-Python
 loop (best of 5, the machine otherwise idle). On a virtual machine the host may give the same
-cores less time for a while, and then the demo's CPU and the page's frame rate change with it
+cores less time for a while, and then the demo's CPU and the page's frame rate change with it.
+The loop is one sign of that, not a full one: the demo's own CPU for the same work is another
 (docs/dashboard.md, Performance, has the build VM's figures).
 """
 
