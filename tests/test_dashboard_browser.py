@@ -314,3 +314,48 @@ def test_html_in_a_status_from_the_wire_is_shown_as_text_not_run(page, on_wire):
     assert page.locator("#vdamp-pwned").count() == 0
     assert page.locator("#vdamp-svc").count() == 0
     assert page.evaluate("window.__vdampPwned === undefined")
+
+
+#: each chart's first and last x, and its x scale, from viser's test registry of its charts
+X_RANGES = """() => Object.values((window.__viserTestpoints || {}).uplots || {}).map(({chart}) => {
+  const x = chart.data[0]; const s = chart.scales.x;
+  return [x[0], x[x.length - 1], s.min, s.max]; })"""
+
+
+def _whole_windows(page) -> bool:
+    ranges = page.evaluate(X_RANGES)
+    return len(ranges) >= 6 and all(
+        s0 is not None
+        and s1 is not None
+        and x1 - x0 > 1.0
+        and abs(s0 - x0) < 0.05 * (x1 - x0)
+        and abs(s1 - x1) < 0.05 * (x1 - x0)
+        for x0, x1, s0, s1 in ranges
+    )
+
+
+def test_a_tab_opened_on_a_running_demo_shows_each_charts_whole_window(browser, demo, on_wire):
+    """A tab opened on a demo that has run for seconds shows the whole window in every chart.
+
+    viser's uPlot component could keep, for good, an x range of a slice near the data's start
+    (the chart then stood still on a second of data): it did so in 5 of 6 tabs opened 8 s into
+    a demo before the dashboard made the charts anew for a tab that connects and held their
+    data while the page made them (``Dashboard._renew``)."""
+    wait_until(
+        lambda: on_wire.sample is not None and on_wire.sample.seq > 5000,
+        60,
+        what="5 s of samples from the demo",
+    )
+    page = open_page(browser, demo.url)
+    try:
+        page.wait_for_function("document.querySelectorAll('.uplot canvas').length >= 6")
+        wait_until(
+            lambda: _whole_windows(page), 60, interval=0.5, what="every chart's x range on its data"
+        )
+        first = page.evaluate(X_RANGES)
+        time.sleep(2.0)  # and the ranges follow the data
+        later = page.evaluate(X_RANGES)
+        assert _whole_windows(page), later
+        assert all(b[1] > a[1] for a, b in zip(first, later, strict=True)), (first, later)
+    finally:
+        page.close()

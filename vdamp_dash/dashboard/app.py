@@ -60,6 +60,9 @@ REFRESH_HZ = 25.0
 SCENE_HZ = 20.0
 #: points per chart series at most
 MAX_POINTS = 1000
+#: after a tab connects, the charts are made anew and get no new data for this long, s (see
+#: ``Dashboard._renew``)
+CHART_SETTLE_S = 2.5
 #: slow readouts (text, status, banner, device list) per second
 SLOW_HZ = 3.0
 #: no sample (estimate) for this long (s): the banner says so
@@ -217,6 +220,10 @@ class Dashboard:
         self.refreshes = 0
         self._chart_order = 2
         self._chart_reestimate = False
+        #: a tab connected: the charts are to be made anew (see _renew)
+        self._renew_charts = False
+        self._hold_until = -math.inf
+        self.server.on_client_connect(self._on_client_connect)
 
     # ---------------------------------------------------------------- lifecycle
     @property
@@ -746,9 +753,39 @@ class Dashboard:
                 except Exception:
                     log.exception("3D view update failed")
 
+    def _on_client_connect(self, client: viser.ClientHandle) -> None:
+        self._renew_charts = True
+
+    def _renew(self, data: dict[str, tuple] | None) -> None:
+        """Every chart made anew with ``data`` (else the data it shows), for a tab that has just
+        connected.
+
+        viser gives a tab that connects each chart as it was added, then its latest data; the
+        page's uPlot component makes its chart once with the data it was added with (for the
+        charts of the page's start, the empty placeholder at x 0 to 1), takes the latest data,
+        and makes the chart again once it knows its width. Its bookkeeping of the x range
+        (kept relative to the data's span, so that a user's zoom survives new data) then
+        compares the first chart's x range with the latest data's, and keeps the result: the
+        chart shows a slice near x 0 for good (in 5 of 6 tabs opened 8 s into a demo, with the
+        code of session 11; with this, in none of 8). Added again with the data they show, the
+        charts come to the new tab with an x range near the latest data's; and no new data is
+        sent to them for :data:`CHART_SETTLE_S`, while the page makes them (twice): the same
+        bookkeeping, run between the making of a chart and its first drawing, takes an x range
+        not set yet as 0 to 1. Every tab's charts are made anew (a zoom in another tab is lost
+        when one connects)."""
+        self._renew_charts = False
+        with self.server.atomic():
+            for name, old in list(self.gui.charts.items()):
+                arrays = old.data if data is None else data[name]
+                self._replace_chart(name, tuple(old.series[1:]), data=arrays)
+        self._hold_until = time.monotonic() + CHART_SETTLE_S
+
     def _refresh_charts(self, last_key: tuple | None) -> tuple | None:
         if not self.server.get_clients():  # nobody looks: a tab that connects gets the next one
             return None
+        renew = self._renew_charts
+        if not renew and time.monotonic() < self._hold_until:  # (see _renew)
+            return last_key
         sel = self.selection()
         model = self.model
         reestimate = (
@@ -761,7 +798,7 @@ class Dashboard:
             joint = min(sel.joint, dev.joints - 1)
             key = (id(model), sel.device, joint, sel.window_s, reestimate, dev.samples.total,
                    dev.estimates.total)  # fmt: skip
-            if key == last_key and not self.__dict__.pop("_force_refresh", False):
+            if key == last_key and not self.__dict__.pop("_force_refresh", False) and not renew:
                 return last_key
             win = dev.window(joint, sel.window_s, self.max_points)
         r = win.readouts
@@ -772,11 +809,19 @@ class Dashboard:
         if scene:
             self._pose = (r.position, r.normal_force)  # sent by the loop, apart from the charts
         if sel.paused:
+            if renew:  # with what they show
+                self._renew(None)
             return key
         # the re-estimate is drawn once there is one (a chart's series are fixed for its life)
         reestimate = reestimate and bool(np.isfinite(win.e_y[:, 7]).any())
         data = charts.chart_data(win, reestimate)
         order = len(data["weights"]) - 1
+        if renew:
+            self._chart_reestimate, self._chart_order = reestimate, order
+            with self.server.atomic():
+                self._renew_series(data)
+            self.refreshes += 1
+            return key
         with self.server.atomic():
             if reestimate != self._chart_reestimate:
                 self._replace_chart("damping", charts.damping_series(reestimate))
@@ -789,14 +834,28 @@ class Dashboard:
         self.refreshes += 1
         return key
 
-    def _replace_chart(self, name: str, series: tuple) -> None:
-        """A new chart with other series where chart ``name`` was (see ``charts.add_chart``)."""
+    def _renew_series(self, data: dict[str, tuple]) -> None:
+        """:meth:`_renew` with ``data``, each chart with the series that ``data`` has."""
+        self._renew_charts = False
+        for name, arrays in data.items():
+            if name == "damping":
+                series = charts.damping_series(self._chart_reestimate)
+            elif name == "weights":
+                series = charts.coefficient_series(self._chart_order)
+            else:
+                series = charts.SPEC_OF[name].series
+            self._replace_chart(name, series, data=arrays)
+        self._hold_until = time.monotonic() + CHART_SETTLE_S
+
+    def _replace_chart(self, name: str, series: tuple, data: tuple | None = None) -> None:
+        """A new chart with ``series`` (and ``data``, else empty) where chart ``name`` was (see
+        ``charts.add_chart``)."""
         old = self.gui.charts[name]
         order = old.order
         old.remove()
         with self.gui.chart_tab:
             self.gui.charts[name] = charts.add_chart(
-                self.server.gui, charts.SPEC_OF[name], series, order=order
+                self.server.gui, charts.SPEC_OF[name], series, order=order, data=data
             )
 
     def _refresh_slow(self, now: float) -> None:

@@ -106,8 +106,9 @@ def add_chart(
     spec: ChartSpec,
     series: tuple[up.Series, ...] | None = None,
     order: float | None = None,
+    data: tuple[np.ndarray, ...] | None = None,
 ) -> viser.GuiUplotHandle:
-    """Add one chart (empty) in the current GUI container.
+    """Add one chart (empty, or with ``data``) in the current GUI container.
 
     A chart's series are fixed for its life: viser's uPlot does not survive a change of
     ``series`` (it draws nothing afterwards), so a chart whose series change is replaced by a
@@ -115,7 +116,7 @@ def add_chart(
     """
     series = spec.series if series is None else series
     return gui.add_uplot(
-        data=_empty(len(series)),
+        data=_empty(len(series)) if data is None else data,
         series=(_X, *series),
         bands=spec.bands,
         scales=_SCALES,
