@@ -757,8 +757,8 @@ class Dashboard:
         self._renew_charts = True
 
     def _renew(self, data: dict[str, tuple] | None) -> None:
-        """Every chart made anew with ``data`` (else the data it shows), for a tab that has just
-        connected.
+        """Every chart made anew, with its series of now and ``data`` (else the data it shows),
+        for a tab that has just connected.
 
         viser gives a tab that connects each chart as it was added, then its latest data; the
         page's uPlot component makes its chart once with the data it was added with (for the
@@ -777,8 +777,16 @@ class Dashboard:
         with self.server.atomic():
             for name, old in list(self.gui.charts.items()):
                 arrays = old.data if data is None else data[name]
-                self._replace_chart(name, tuple(old.series[1:]), data=arrays)
+                self._replace_chart(name, self._series_of(name), data=arrays)
         self._hold_until = time.monotonic() + CHART_SETTLE_S
+
+    def _series_of(self, name: str) -> tuple:
+        """Chart ``name``'s series as the dashboard has them now."""
+        if name == "damping":
+            return charts.damping_series(self._chart_reestimate)
+        if name == "weights":
+            return charts.coefficient_series(self._chart_order)
+        return charts.SPEC_OF[name].series
 
     def _refresh_charts(self, last_key: tuple | None) -> tuple | None:
         if not self.server.get_clients():  # nobody looks: a tab that connects gets the next one
@@ -818,8 +826,7 @@ class Dashboard:
         order = len(data["weights"]) - 1
         if renew:
             self._chart_reestimate, self._chart_order = reestimate, order
-            with self.server.atomic():
-                self._renew_series(data)
+            self._renew(data)
             self.refreshes += 1
             return key
         with self.server.atomic():
@@ -833,19 +840,6 @@ class Dashboard:
                 charts.set_data(self.gui.charts[name], arrays)
         self.refreshes += 1
         return key
-
-    def _renew_series(self, data: dict[str, tuple]) -> None:
-        """:meth:`_renew` with ``data``, each chart with the series that ``data`` has."""
-        self._renew_charts = False
-        for name, arrays in data.items():
-            if name == "damping":
-                series = charts.damping_series(self._chart_reestimate)
-            elif name == "weights":
-                series = charts.coefficient_series(self._chart_order)
-            else:
-                series = charts.SPEC_OF[name].series
-            self._replace_chart(name, series, data=arrays)
-        self._hold_until = time.monotonic() + CHART_SETTLE_S
 
     def _replace_chart(self, name: str, series: tuple, data: tuple | None = None) -> None:
         """A new chart with ``series`` (and ``data``, else empty) where chart ``name`` was (see
