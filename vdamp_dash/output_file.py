@@ -23,6 +23,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from vdamp_dash.errors import CliError
+
 
 def _umask() -> int:
     """The process's umask (Linux reports it in /proc; elsewhere set and restored)."""
@@ -111,3 +113,13 @@ def replacing(
         except FileNotFoundError:
             pass
         raise
+
+
+@contextmanager
+def writing(path: str) -> Iterator[None]:
+    """Turn an ``OSError`` while writing ``path`` into a CliError naming the file and why
+    (``cannot write DIR/summary.csv: No space left on device``)."""
+    try:
+        yield
+    except OSError as exc:
+        raise CliError(f"cannot write {path}: {exc.strerror or exc}") from None

@@ -39,8 +39,7 @@ import math
 import os
 import re
 import sys
-from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,6 +49,7 @@ from estimator import EstimatorParams, damping_error_stats, nrmse
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.errors import CliError, os_message, recording_error
 from vdamp_dash.estimator_flags import explicit_changes, params_from_args
+from vdamp_dash.figures import pyplot, save_png
 from vdamp_dash.mcap_estimate import (
     EstimateArrays,
     SampleArrays,
@@ -59,7 +59,7 @@ from vdamp_dash.mcap_estimate import (
     recorded_params,
     reestimate,
 )
-from vdamp_dash.output_file import replacing
+from vdamp_dash.output_file import replacing, writing
 
 HELP = "figures like the paper's (Figs. 5-10) and a summary table from a recording"
 
@@ -181,16 +181,6 @@ def summarise(
     )
 
 
-@contextmanager
-def writing(path: str) -> Iterator[None]:
-    """Turn an ``OSError`` while writing ``path`` into a CliError naming the file and why
-    (``cannot write DIR/summary.csv: No space left on device``)."""
-    try:
-        yield
-    except OSError as exc:
-        raise CliError(f"cannot write {path}: {exc.strerror or exc}") from None
-
-
 # --------------------------------------------------------------------------------------------
 # Figures
 # --------------------------------------------------------------------------------------------
@@ -210,24 +200,14 @@ def figures(
     moving: float = MOVING,
 ) -> list[str]:
     """Write the PNG figures of one joint; returns their paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     prefix = os.path.join(out_dir, f"{device}_j{j}_")
     written: list[str] = []
     t, v, tau = samples.t, samples.velocity[:, j], samples.torque[:, j]
 
     def save(fig, name: str) -> None:
         path = prefix + name + ".png"
-        fig.tight_layout()
-        try:  # (renamed over the figure once complete: a failure keeps the one before)
-            with writing(path), replacing(path, binary=True) as fh:
-                fig.savefig(fh, dpi=110, format="png")
-        finally:
-            plt.close(fig)
-        written.append(path)
+        written.append(save_png(fig, path))
 
     # Fig. 5: torque against velocity, with the trend line
     fig, ax = plt.subplots(figsize=(6, 4.5))

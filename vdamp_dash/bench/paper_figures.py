@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import os
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from vdamp_dash.bench.paper import FORCES
+from vdamp_dash.figures import pyplot, save_png
 
-from vdamp_dash.bench.paper import FORCES  # noqa: E402
+plt = pyplot()
 
 
 def _save(fig, out: str, name: str) -> None:
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, name), dpi=110)
-    plt.close(fig)
+    save_png(fig, os.path.join(out, name))
 
 
 def _rel_err(d, ref):
