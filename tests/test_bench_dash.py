@@ -72,3 +72,53 @@ def test_the_report_judges_both_budgets_and_gives_the_machines_speed(capsys):
     assert re.search(r"chart refreshes shown by the page \(Hz\) +\| +19\.9 \| +>= 20 \| NO", out)
     assert dash._report(_args(), dash.Result(shown_hz=25.0, **{**base, "cpu": 50.1})) == 1
     assert dash._report(_args(no_browser=True), dash.Result(**base)) == 0
+
+
+def test_the_run_is_sampled_each_second_from_the_process_and_the_page(tmp_path):
+    """``_measure`` on a real process: one row a second, each rate the counters' change over
+    that row's own interval; the figure draws those rows and the budgets."""
+    import subprocess
+    import sys
+
+    from matplotlib.image import imread
+
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    calls = []
+
+    def counters():  # the page's [redraws, frames, frames showing a redraw], growing
+        calls.append(None)
+        n = len(calls)
+        return [6 * n, 30 * n, 20 * n]
+
+    try:
+        cpu, threads, line = dash._measure(busy, 2.5, counters)
+    finally:
+        busy.kill()
+        busy.wait()
+    assert len(line.t) == 3 and line.t == sorted(line.t) and line.t[-1] >= 2.5
+    spans = [line.t[0]] + [b - a for a, b in zip(line.t, line.t[1:], strict=False)]
+    for span, shown, frames in zip(spans, line.shown_hz, line.raf_hz, strict=True):
+        assert abs(shown * span - 20) < 1e-9 and abs(frames * span - 30) < 1e-9
+    assert cpu > 10 and all(c > 0 for c in line.cpu)  # a busy loop (the cores are shared)
+    assert threads
+
+    r = dash.Result(cpu=cpu, threads=threads, load=(0, 0, 0), shown_hz=21.0, raf_hz=33.0,
+                    chromium_cpu=140.0, timeline=line)  # fmt: skip
+    fig = dash.timeline_figure(r)
+    top, bottom = fig.axes
+    drawn = {ln.get_label(): list(ln.get_ydata()) for ln in top.lines + bottom.lines}
+    assert drawn["chart refreshes shown (mean 21.0)"] == line.shown_hz
+    assert drawn["page animation frames (mean 33.0)"] == line.raf_hz
+    assert drawn[f"demo (mean {cpu:.1f} %)"] == line.cpu
+    assert drawn["budget >= 20"] == [20, 20] and drawn["demo budget <= 50 %"] == [50, 50]
+    path = dash.plot_timeline(r, str(tmp_path / "out" / "dash.png"))
+    assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    assert imread(path).shape[0] > 300
+
+
+def test_without_a_tab_the_figure_has_the_cpu_alone(tmp_path):
+    line = dash.Timeline([1.0, 2.0], [12.0, 14.0], [float("nan")] * 2, [float("nan")] * 2,
+                         [float("nan")] * 2)  # fmt: skip
+    fig = dash.timeline_figure(dash.Result(cpu=13.0, threads={}, load=(0, 0, 0), timeline=line))
+    (ax,) = fig.axes
+    assert [list(ln.get_ydata()) for ln in ax.lines][0] == [12.0, 14.0]

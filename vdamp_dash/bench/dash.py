@@ -20,6 +20,10 @@ opens its page. After a warm-up, over ``--duration`` s:
   batch of messages; on a small machine that is what limits the page's frame rate
   (``--hide-3d`` hides the 3D canvas to show it).
 
+Each second of the run is sampled too (the demo's and Chromium's CPU, the refreshes shown and
+the frames) and drawn into ``--out``/dash.png, so a dip (a slow second of the host, a stall of
+the page) is told apart from a rate that is low all along.
+
 The machine's load average is printed too: other processes on the same cores change every
 figure. So is the **machine's speed** before and after the run: the time of a fixed pure-Python
 loop (best of 5, the machine otherwise idle). On a virtual machine the host may give the same
@@ -43,6 +47,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -106,6 +111,12 @@ def add_dash_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="ARG",
         help="one more Chromium command-line flag (repeatable), e.g. --browser-arg=--use-angle=swiftshader",
+    )
+    parser.add_argument(
+        "--out",
+        default="out/bench-dash",
+        metavar="DIR",
+        help="folder for the figure (dash.png: each second of the run; default out/bench-dash)",
     )
     parser.add_argument(
         "--url-query",
@@ -202,6 +213,23 @@ class Result:
     shown_hz: float = float("nan")
     chromium_cpu: float = float("nan")
     probe_ms: tuple[float, float] = (float("nan"), float("nan"))
+    timeline: Timeline | None = None
+
+
+@dataclass
+class Timeline:
+    """The run second by second: ``t`` the end of each interval (s since measuring began),
+    and each rate over that interval (NaN where not measured: no tab)."""
+
+    t: list[float]
+    cpu: list[float]  # demo, % of one core
+    chromium_cpu: list[float]  # % of one core
+    shown_hz: list[float]
+    raf_hz: list[float]
+
+    @classmethod
+    def empty(cls) -> Timeline:
+        return cls([], [], [], [], [])
 
 
 def _start_demo(args: argparse.Namespace, folder: str) -> tuple[subprocess.Popen, str]:
@@ -255,12 +283,38 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait(5)
 
 
-def _measure(proc: subprocess.Popen, seconds: float) -> tuple[float, dict[str, float]]:
+def _measure(
+    proc: subprocess.Popen, seconds: float, page_counters: Callable[[], list[int]] | None = None
+) -> tuple[float, dict[str, float], Timeline]:
+    """The demo's CPU and its threads' over ``seconds``, and a :class:`Timeline` sampled every
+    second (with ``page_counters``, the page's counters :data:`_COUNTERS`, read each second)."""
+    line = Timeline.empty()
     c0, th0, t0 = _cpu_seconds(proc.pid), _threads(proc.pid), time.monotonic()
-    time.sleep(seconds)
+    prev = (
+        t0,
+        c0,
+        _chromium_cpu() if page_counters else math.nan,
+        page_counters and page_counters(),
+    )
+    while (left := t0 + seconds - time.monotonic()) > 0:
+        time.sleep(min(1.0, left))
+        now, c = time.monotonic(), _cpu_seconds(proc.pid)
+        g = _chromium_cpu() if page_counters else math.nan
+        counters = page_counters and page_counters()
+        dt = now - prev[0]
+        line.t.append(now - t0)
+        line.cpu.append(100.0 * (c - prev[1]) / dt)
+        line.chromium_cpu.append(100.0 * (g - prev[2]) / dt)
+        if counters and prev[3]:
+            line.raf_hz.append((counters[1] - prev[3][1]) / dt)
+            line.shown_hz.append((counters[2] - prev[3][2]) / dt)
+        else:
+            line.raf_hz.append(math.nan)
+            line.shown_hz.append(math.nan)
+        prev = (now, c, g, counters)
     c1, th1, dt = _cpu_seconds(proc.pid), _threads(proc.pid), time.monotonic() - t0
     threads = {k: 100.0 * (v - th0.get(k, 0.0)) / dt for k, v in th1.items()}
-    return 100.0 * (c1 - c0) / dt, threads
+    return 100.0 * (c1 - c0) / dt, threads, line
 
 
 def _with_browser(args: argparse.Namespace, proc: subprocess.Popen, url: str) -> Result:
@@ -295,7 +349,7 @@ def _with_browser(args: argparse.Namespace, proc: subprocess.Popen, url: str) ->
             page.wait_for_timeout(args.warmup * 1000)
             c0, f0 = page.evaluate(_COUNTERS), dict(frames)
             g0, t0 = _chromium_cpu(), time.monotonic()
-            cpu, threads = _measure(proc, args.duration)
+            cpu, threads, line = _measure(proc, args.duration, lambda: page.evaluate(_COUNTERS))
             dt = time.monotonic() - t0
             g1 = _chromium_cpu()
             c1, f1 = page.evaluate(_COUNTERS), dict(frames)
@@ -312,6 +366,7 @@ def _with_browser(args: argparse.Namespace, proc: subprocess.Popen, url: str) ->
         raf_hz=(c1[1] - c0[1]) / dt,
         shown_hz=(c1[2] - c0[2]) / dt,
         chromium_cpu=100.0 * (g1 - g0) / dt,
+        timeline=line,
     )
 
 
@@ -325,15 +380,34 @@ def run_dash(args: argparse.Namespace) -> int:
     try:
         if args.no_browser:
             time.sleep(args.warmup)
-            cpu, threads = _measure(proc, args.duration)
-            res = Result(cpu=cpu, threads=threads, load=os.getloadavg())
+            cpu, threads, line = _measure(proc, args.duration)
+            res = Result(cpu=cpu, threads=threads, load=os.getloadavg(), timeline=line)
         else:
             res = _with_browser(args, proc, url)
     finally:
         _stop(proc)
         shutil.rmtree(folder, ignore_errors=True)
     res.probe_ms = (probe_before, cpu_probe_ms())
-    return _report(args, res)
+    status = _report(args, res)
+    if res.timeline is not None and res.timeline.t:
+        path = plot_timeline(res, os.path.join(args.out, "dash.png"), _title(args))
+        print(f"\nfigure: {path}")
+    return status
+
+
+def _title(args: argparse.Namespace) -> str:
+    tab = "no tab" if args.no_browser else f"one tab {args.viewport}"
+    hide = ", 3D hidden" if args.hide_3d else ""
+    if args.scene_hz is not None:
+        hide += f", 3D view {args.scene_hz:g} Hz"
+    if args.browser_arg and not args.no_browser:
+        hide += f", Chromium also {' '.join(args.browser_arg)}"
+    if args.url_query and not args.no_browser:
+        hide += f", page ?{args.url_query}"
+    return (
+        f"vdamp bench dash: demo at {args.rate:g} Hz, {args.joints} joint(s), window "
+        f"{args.window:g} s, {tab}{hide}; {args.duration:g} s measured after {args.warmup:g} s"
+    )
 
 
 def _report(args: argparse.Namespace, r: Result) -> int:
@@ -343,18 +417,7 @@ def _report(args: argparse.Namespace, r: Result) -> int:
     def row(name: str, value: str, budget: str = "", verdict: str = "") -> None:
         print(f"| {name:<44} | {value:>14} | {budget:>8} | {verdict:<4} |")
 
-    tab = "no tab" if args.no_browser else f"one tab {args.viewport}"
-    hide = ", 3D hidden" if args.hide_3d else ""
-    if args.scene_hz is not None:
-        hide += f", 3D view {args.scene_hz:g} Hz"
-    if args.browser_arg and not args.no_browser:
-        hide += f", Chromium also {' '.join(args.browser_arg)}"
-    if args.url_query and not args.no_browser:
-        hide += f", page ?{args.url_query}"
-    print(
-        f"\nvdamp bench dash: demo at {args.rate:g} Hz, {args.joints} joint(s), window "
-        f"{args.window:g} s, {tab}{hide}; {args.duration:g} s measured after {args.warmup:g} s"
-    )
+    print(f"\n{_title(args)}")
     print(f"| {'measure':<44} | {'value':>14} | {'budget':>8} | ok   |")
     print(f"|{'-' * 46}|{'-' * 16}|{'-' * 10}|------|")
     row("demo CPU (% of one core)", f"{r.cpu:.1f}", f"<= {CPU_BUDGET:g}", "yes" if ok_cpu else "NO")
@@ -373,3 +436,57 @@ def _report(args: argparse.Namespace, r: Result) -> int:
     row("cores", str(os.cpu_count()))
     row("machine speed: a fixed loop, ms (before, after)", " ".join(f"{x:.0f}" for x in r.probe_ms))
     return 0 if ok_cpu and ok_refresh else 1
+
+
+def plot_timeline(r: Result, path: str, title: str = "vdamp bench dash") -> str:
+    """Draw the run second by second (:func:`timeline_figure`) into the PNG ``path``."""
+    from vdamp_dash.figures import save_png
+
+    return save_png(timeline_figure(r, title), path)
+
+
+def timeline_figure(r: Result, title: str = "vdamp bench dash") -> Any:
+    """The matplotlib figure of the run second by second.
+
+    Top: the chart refreshes shown by the page and its animation frames per second, with the
+    budget (>= 20) and the run's mean. Bottom: the demo's CPU (budget <= 50 %) and headless
+    Chromium's, in % of one core. Without a tab, the bottom panel only.
+    """
+    from vdamp_dash.figures import pyplot
+
+    plt = pyplot()
+    line = r.timeline
+    assert line is not None
+    browser = any(math.isfinite(v) for v in line.shown_hz)
+    fig, axes = plt.subplots(2 if browser else 1, 1, figsize=(9, 6 if browser else 3.2),
+                             sharex=True, squeeze=False)  # fmt: skip
+    axes = axes[:, 0]
+    if browser:
+        ax = axes[0]
+        ax.plot(
+            line.t,
+            line.shown_hz,
+            "o-",
+            ms=3,
+            label=f"chart refreshes shown (mean {r.shown_hz:.1f})",
+        )
+        ax.plot(line.t, line.raf_hz, "s-", ms=2, lw=0.8, alpha=0.6,
+                label=f"page animation frames (mean {r.raf_hz:.1f})")  # fmt: skip
+        ax.axhline(REFRESH_BUDGET, color="r", ls="--", lw=1, label=f"budget >= {REFRESH_BUDGET:g}")
+        ax.set_ylabel("per second")
+        ax.set_ylim(bottom=0)
+        ax.legend(loc="lower right", fontsize=8)
+        ax.grid(alpha=0.3)
+    ax = axes[-1]
+    ax.plot(line.t, line.cpu, "o-", ms=3, label=f"demo (mean {r.cpu:.1f} %)")
+    if browser:
+        ax.plot(line.t, line.chromium_cpu, "s-", ms=2, lw=0.8, alpha=0.6,
+                label=f"headless Chromium (mean {r.chromium_cpu:.0f} %)")  # fmt: skip
+    ax.axhline(CPU_BUDGET, color="r", ls="--", lw=1, label=f"demo budget <= {CPU_BUDGET:g} %")
+    ax.set_ylabel("CPU, % of one core")
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("s since measuring began")
+    ax.legend(loc="center right", fontsize=8)
+    ax.grid(alpha=0.3)
+    axes[0].set_title(title, fontsize=9)
+    return fig
