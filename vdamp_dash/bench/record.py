@@ -10,6 +10,11 @@ is replayed as fast as possible with re-estimation (:class:`ReplayController`, s
 process: its duration divided by the wall time is the speed-up over real time. Measured three
 ways: onto a publisher that discards (the controller's own cost), onto a real Zenoh session
 with nobody subscribed, and the offline re-estimation alone (``vdamp estimate REC.mcap``'s core).
+
+Figure: ``--out``/record.png (default ``out/bench-record``; the path is printed last), drawn by
+:func:`record_figure`. Top left: MB per minute of recording per J (log axis); top right: the
+messages dropped by the recorder and lost (sent but not read back) per J, of those sent; bottom:
+the replay speed-up over real time of the three ways, with the 100x target as a line.
 """
 
 from __future__ import annotations
@@ -21,8 +26,15 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+
+from vdamp_dash.figures import pyplot, save_png
+
+#: what a replay with re-estimation must reach, in multiples of real time
+REPLAY_TARGET = 100.0
 
 HELP = "recording at 1 kHz (J = 1, 100): loss and MB/min; replay with re-estimation speed-up"
 
@@ -45,6 +57,9 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
         help="seconds of the one-joint recording replayed (default 60)",
     )
     parser.add_argument("--folder", default=None, help="where to write (default: a temp folder)")
+    parser.add_argument(
+        "--out", default="out/bench-record", metavar="DIR", help="folder for record.png"
+    )
     parser.add_argument("--publisher", nargs=3, metavar=("EP", "J", "S"), help=argparse.SUPPRESS)
 
 
@@ -279,8 +294,10 @@ def run_record(args: argparse.Namespace) -> int:
     )
     print("| J | rate (Hz) | sent | written | dropped | read back | lost | MB/min |")
     print("|---|---|---|---|---|---|---|---|")
+    cases = []
     for joints in args.joints:
         r = record_case(joints, args.duration, args.rate, folder)
+        cases.append(r)
         print(
             f"| {joints} | {r['rate_hz']:.0f} | {r['sent']:,} | {r['written']:,} | {r['dropped']:,} | "
             f"{r['read_back']:,} | {r['lost']:,} | {r['mb_per_min']:.2f} |",
@@ -297,10 +314,13 @@ def run_record(args: argparse.Namespace) -> int:
     )
     print("| where the replay publishes | x real time | messages | re-estimates |")
     print("|---|---|---|---|")
+    replays: list[tuple[str, float]] = []
     ratio, pub, re = replay_case(path, _NullSession())
+    replays.append(("in-process (publisher discards)", ratio))
     print(f"| in-process (publisher discards) | {ratio:.0f} | {pub:,} | {re:,} |", flush=True)
     with zenoh.open(test_config()) as session:
         ratio, pub, re = replay_case(path, session)
+    replays.append(("a Zenoh session, nobody subscribed", ratio))
     print(f"| a Zenoh session, nobody subscribed | {ratio:.0f} | {pub:,} | {re:,} |", flush=True)
     with mcap_io.open_recording(path) as rec:
         wall = float("inf")
@@ -309,5 +329,86 @@ def run_record(args: argparse.Namespace) -> int:
             out, _ = reestimate(rec)
             wall = min(wall, time.perf_counter() - t)
     n = out["rig1"].seq.size
+    replays.append(("offline re-estimation only", rec.duration_s / wall))
     print(f"| offline re-estimation only | {rec.duration_s / wall:.0f} | - | {n:,} |")
+    title = (
+        f"vdamp bench record: {args.rate:g} Hz, {args.duration:g} s per case; "
+        f"replay of {seconds:.0f} s of one joint, best of 3"
+    )
+    fig = record_figure(cases, replays, title)
+    print(f"figure: {save_png(fig, os.path.join(args.out, 'record.png'))}")
     return 0
+
+
+def record_figure(
+    cases: Sequence[dict],
+    replays: Sequence[tuple[str, float]],
+    title: str = "vdamp bench record",
+    target: float = REPLAY_TARGET,
+) -> Any:
+    """The figure of ``vdamp bench record`` (not saved).
+
+    ``cases`` are :func:`record_case`'s results (``joints``, ``sent``, ``dropped``, ``lost``,
+    ``mb_per_min`` are drawn); ``replays`` the ways of replaying with their speed-up over real
+    time. Top left: MB per minute per J (log axis); top right: dropped and lost messages per J,
+    each bar labelled with its count, of the messages sent (under J); bottom: the speed-ups as horizontal bars
+    (green where the ``target`` is met), the target as a red dashed line.
+    """
+    plt = pyplot()
+    fig = plt.figure(figsize=(10, 7.5))
+    grid = fig.add_gridspec(2, 2, height_ratios=[1, 0.9])
+    size, loss, replay = (fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]),
+                          fig.add_subplot(grid[1, :]))  # fmt: skip
+    labels = [f"J={c['joints']}" for c in cases]
+    x = np.arange(len(cases))
+
+    mb = [c["mb_per_min"] for c in cases]
+    bars = size.bar(x, mb, width=0.5, color="tab:blue")
+    size.bar_label(bars, [f"{v:,.3g}" for v in mb], fontsize=8, padding=2)
+    if cases and min(mb) > 0:
+        from matplotlib.ticker import FuncFormatter, LogFormatter
+
+        size.set_yscale("log")
+        size.set_ylim(min(mb) / 3, max(mb) * 4)
+        size.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        size.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False))
+    size.set_xticks(x, labels)
+    size.set_ylabel("MB per minute of recording")
+    size.set_title("recording size", fontsize=9)
+    size.grid(axis="y", which="both", alpha=0.3)
+
+    w = 0.35
+    counts = {
+        "dropped (recorder)": [c["dropped"] for c in cases],
+        "lost (sent, not read back)": [c["lost"] for c in cases],
+    }
+    for k, (name, values) in enumerate(counts.items()):
+        colour = ("tab:orange", "tab:red")[k]
+        bars = loss.bar(x + (k - 0.5) * w, values, width=w, label=name, color=colour)
+        # in the bar's colour: a bar of 0 is not seen, its label is
+        loss.bar_label(bars, [f"{v:,}" for v in values], fontsize=8, padding=2, color=colour)
+    high = max([1, *counts["dropped (recorder)"], *counts["lost (sent, not read back)"]])
+    loss.set_ylim(min([0, *counts["lost (sent, not read back)"]]) * 1.3, high * 1.3)
+    loss.set_xticks(x, [f"{j}\nof {c['sent']:,} sent" for j, c in zip(labels, cases, strict=True)])
+    loss.set_ylabel("messages")
+    loss.set_title("dropped and lost messages (must be 0)", fontsize=9)
+    loss.legend(loc="upper left", fontsize=8)
+    loss.grid(axis="y", alpha=0.3)
+
+    ys = np.arange(len(replays))[::-1]
+    speed = [v for _, v in replays]
+    met = ["tab:green" if v >= target else "tab:gray" for v in speed]
+    bars = replay.barh(ys, speed, height=0.55, color=met)
+    replay.bar_label(bars, [f"{v:,.0f}x" for v in speed], fontsize=8, padding=3)
+    replay.axvline(target, color="tab:red", ls="--", lw=1.5)
+    top = len(replays) - 0.5  # room above the top bar for the target's label
+    replay.text(target, top + 0.15, f" target >= {target:g}x", color="tab:red", fontsize=8,
+                va="center")  # fmt: skip
+    replay.set_ylim(-0.5, top + 0.35)
+    replay.set_yticks(ys, [name for name, _ in replays], fontsize=8)
+    replay.set_xlim(0, max([target, *speed]) * 1.15)
+    replay.set_xlabel("replay with re-estimation, x real time (green: target met)")
+    replay.set_title("replay speed-up", fontsize=9)
+    replay.grid(axis="x", alpha=0.3)
+    fig.suptitle(title, fontsize=9)
+    return fig
