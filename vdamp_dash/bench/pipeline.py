@@ -16,6 +16,15 @@ Reported per J, over ``--duration`` seconds after a ``--warmup``:
   same cores;
 - stop: how long each service took to exit after SIGTERM.
 
+Besides the table (stdout) and ``--json``, one PNG figure, ``DIR/latency-cpu.png`` (``--out DIR``,
+default ``out/bench-pipeline``; :func:`plot_results`), has a row per J: on the left the latency
+distribution of the estimator case and of the bare-relay baseline as exceedance curves (the
+fraction of estimates at least ``x`` ms late, log-log, so that p50 and the p99 tail are both
+legible) with the issue's targets, p50 <= 0.3 ms and p99 <= 1 ms, as a shaded region a curve
+meeting them stays out of, and the loss in the legend; on the right the CPU % of each process
+(sim, estimator or relay, hub) as bars. For the figure, each case keeps its latencies as counts
+in fixed log bins (:func:`latency_histogram`: 2.8 kB whatever the duration).
+
 Wall-clock figures depend on the machine (and what else runs on it); the bench prints them, the
 tests never assert on them.
 """
@@ -31,17 +40,29 @@ import sys
 import threading
 import time
 from array import array
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import zenoh
 
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
+from vdamp_dash.figures import pyplot, save_png
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, make_config
 
 _TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+#: Edges of the latency histogram each case keeps, ms: 0, then 1 us to 10 s in 50 log-spaced bins
+#: a decade (each 4.7 % wider than the one before).
+LATENCY_EDGES_MS = np.concatenate([[0.0], np.logspace(-3, 4, 7 * 50 + 1)])
+
+#: The issue's targets for the latency (estimate arrival minus sample arrival): (quantile, ms).
+LATENCY_TARGETS_MS = ((0.50, 0.3), (0.99, 1.0))
+
+#: The figure's file name in ``--out``.
+FIGURE = "latency-cpu.png"
 
 
 def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,6 +94,66 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
         help="a zenoh configuration file for every process of the bench (the services, the "
         "router and watcher), e.g. to measure zenoh's low-latency transport",
     )
+    parser.add_argument(
+        "--out",
+        default="out/bench-pipeline",
+        metavar="DIR",
+        help=f"folder for the figure, {FIGURE} (default out/bench-pipeline)",
+    )
+
+
+def latency_histogram(lat_ms: npt.ArrayLike) -> npt.NDArray[np.int64]:
+    r"""Counts of the latencies ``lat_ms`` (ms) in the fixed log bins of :data:`LATENCY_EDGES_MS`.
+
+    With the edges :math:`0 = e_0 < e_1 < \dots < e_{M-1}`, ``counts[0]`` holds the negative
+    values (an estimate timestamped before its sample by the watcher, whose two subscriptions run
+    on different threads), ``counts[k]`` those in :math:`[e_{k-1}, e_k)` (``counts[1]``: from 0 to
+    1 us) and ``counts[M]`` those from :math:`e_{M-1}` (10 s) on; NaN are left out.
+
+    This, not the values, is what a case keeps of its latencies: :math:`M + 1` integers (2.8 kB)
+    whatever the duration, where J=100 for 600 s at 1 kHz measures 600 000 of them. No value is
+    dropped (unlike a reservoir sample, the tail is complete); what is lost is only where inside
+    its bin, at most 4.7 % wide, a value lies. The table's percentiles are computed from the
+    values themselves.
+    """
+    x = np.asarray(lat_ms, dtype=np.float64).ravel()
+    x = x[~np.isnan(x)]
+    idx = np.searchsorted(LATENCY_EDGES_MS, x, side="right")
+    return np.bincount(idx, minlength=LATENCY_EDGES_MS.size + 1).astype(np.int64)
+
+
+def _empty_histogram() -> npt.NDArray[np.int64]:
+    return np.zeros(LATENCY_EDGES_MS.size + 1, dtype=np.int64)
+
+
+def exceedance(
+    counts: npt.NDArray[np.int64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    r"""The exceedance curve of a :func:`latency_histogram`: edges ``x`` (ms) and the fraction
+    ``y`` of the latencies at or above each,
+
+    .. math:: y_j = P(X \ge e_j) = \frac{1}{N} \sum_{k > j} c_k ,
+
+    exact at the edges (the binning limits where the curve is known, not its values). Between two
+    edges the true curve lies between their ``y``; drawn as steps from each edge on
+    (``drawstyle="steps-post"``), the curve is never below the measurement: a latency is never
+    shown smaller than it was.
+
+    Trimmed for a log axis, to the edges from the one below the smallest value of at least 1 us
+    (so the curve starts below 1 when some values are negative or under 1 us: the legend of
+    :func:`draw_results` counts them) to the last with some value at or above it; both empty when
+    no value is 1 us or more.
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    n = int(counts.sum())
+    if n == 0:
+        return np.empty(0), np.empty(0)
+    above = np.cumsum(counts[::-1])[::-1][1:]  # above[j] = sum(counts[j+1:]), j = 0..M-1
+    if above[1] == 0:
+        return np.empty(0), np.empty(0)
+    lo = int(np.nonzero(counts[2:])[0][0]) + 1  # counts[lo + 1]: the first bin from 1 us with some
+    hi = int(np.nonzero(above)[0][-1])
+    return LATENCY_EDGES_MS[lo : hi + 1].copy(), above[lo : hi + 1] / n
 
 
 @dataclass
@@ -99,6 +180,10 @@ class CaseResult:
     est_p99_ms: float | None
     sim_stop_s: float
     estimator_stop_s: float
+    # the latencies as counts in fixed log bins (latency_histogram), for the figure; not in --json
+    latency_counts: npt.NDArray[np.int64] = field(
+        default_factory=_empty_histogram, repr=False, compare=False
+    )
 
 
 def _seq_of(payload: bytes) -> int:
@@ -269,6 +354,7 @@ def run_case(
         est_p99_ms=lat_est.get("p99"),
         sim_stop_s=round(sim_stop, 2),
         estimator_stop_s=round(est_stop, 2),
+        latency_counts=latency_histogram(lat / 1e6),
     )
 
 
@@ -360,6 +446,163 @@ def format_table(results: list[CaseResult]) -> str:
     return "\n".join([line(header), sep, *(line(r) for r in rows)])
 
 
+_CASE_STYLE = {
+    # case: (legend name, colour)
+    "estimator": ("estimator", "C0"),
+    "relay": ("bare relay (baseline)", "C1"),
+}
+_PROCESSES = (
+    ("sim_cpu_pct", "sim"),
+    ("estimator_cpu_pct", "estimator\n(relay in baseline)"),
+    ("hub_cpu_pct", "hub\n(router + watcher)"),
+)
+
+
+def _quantile_label(y: float, _pos: object = None) -> str:
+    """A tick of the exceedance axis: the fraction, and the percentile it marks."""
+    if y >= 1:
+        return "1"
+    return f"{y:g} (p{100 * (1 - y):.10g})"
+
+
+def draw_results(results: list[CaseResult], subtitle: str = "") -> Any:
+    """The figure of ``results`` (a matplotlib Figure; nothing is written).
+
+    One row per number of joints J, in the order of ``results``:
+
+    - left, the latency of each case (estimate arrival minus sample arrival at the watcher, ms) as
+      the exceedance curve of :func:`exceedance`, log-log: the fraction of estimates at least ``x``
+      late, so p50 is where the curve crosses 0.5 and p99 where it crosses 0.01. The issue's
+      targets (:data:`LATENCY_TARGETS_MS`) are shaded: target ``(q, t)`` forbids the region
+      ``x > t, y > 1 - q``, so a curve meeting every target stays out of the red. A cross marks
+      each case's largest latency (at ``1/N``). The legend gives each case's p50/p99/max (from the
+      values, as in the table), count and loss. The x axis is shared by the rows;
+    - right, the CPU of each process over the case's window, in % of one core, a bar per case.
+    """
+    plt = pyplot()
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+
+    joints = list(dict.fromkeys(r.joints for r in results))
+    rows = max(len(joints), 1)
+    fig, axes = plt.subplots(
+        rows, 2, figsize=(12.5, 4.4 * rows), squeeze=False, width_ratios=(2.1, 1), sharex="col"
+    )
+    curves = {(r.case, r.joints): exceedance(r.latency_counts) for r in results}
+    xs = [x for x, _ in curves.values() if x.size]
+    targets_ms = [t for _, t in LATENCY_TARGETS_MS]
+    if xs:
+        x_lo = min(min(float(x[0]) for x in xs), *targets_ms) / 1.5
+        x_hi = max(max(float(x[-1]) for x in xs), *targets_ms) * 1.5
+    else:
+        x_lo, x_hi = min(targets_ms) / 10, max(targets_ms) * 10
+    most = max([int(r.latency_counts.sum()) for r in results] + [1000])
+    y_lo = 10 ** np.floor(np.log10(0.5 / most))
+    ticks = [0.5] + [10.0**-k for k in range(1, int(-np.log10(y_lo)) + 1)]
+
+    for row, j in enumerate(joints):
+        lat_ax, cpu_ax = axes[row]
+        cases = [r for r in results if r.joints == j]
+        missed = "misses a target: " + ", ".join(
+            f"p{100 * q:g} \u2264 {t:g} ms" for q, t in LATENCY_TARGETS_MS
+        )
+        for i, (q, t) in enumerate(LATENCY_TARGETS_MS):
+            lat_ax.fill_between(
+                [t, x_hi * 10],
+                1 - q,
+                10,
+                color="tab:red",
+                alpha=0.1,
+                lw=0,
+                label=None if i else f"a curve in here {missed}",
+            )
+            lat_ax.plot([t], [1 - q], marker="o", mfc="none", color="tab:red", ms=7, gid="target")
+            lat_ax.annotate(
+                f"target p{100 * q:g} \u2264 {t:g} ms",
+                (t, 1 - q),
+                xytext=(6, 4),
+                textcoords="offset points",
+                color="tab:red",
+                fontsize=8,
+                bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.7},
+            )
+        for r in cases:
+            name, colour = _CASE_STYLE.get(r.case, (r.case, "C2"))
+            x, y = curves[(r.case, r.joints)]
+            n = int(r.latency_counts.sum())
+            negative, tiny = int(r.latency_counts[0]), int(r.latency_counts[1])
+            label = (
+                f"{name}: p50 {r.latency_p50_ms:.3f}, p99 {r.latency_p99_ms:.3f}, "
+                f"max {r.latency_max_ms:.2f} ms\n"
+                f"{n} estimates in {r.duration_s:g} s; lost {r.lost_samples} samples, "
+                f"{r.lost_estimates} estimates"
+            )
+            if negative or tiny:
+                label += (
+                    f"\n{negative} seen before their sample, {tiny} within 1 \u00b5s of it "
+                    "(the curve starts below 1)"
+                )
+            if n == 0:
+                label = f"{name}: no latency measured; lost {r.lost_samples} samples, "
+                label += f"{r.lost_estimates} estimates"
+            lat_ax.plot(x, y, drawstyle="steps-post", color=colour, lw=1.6, label=label, gid=r.case)
+            if n:  # the largest value, exact: at most 1/n of the estimates are as late
+                lat_ax.plot(
+                    [r.latency_max_ms],
+                    [1 / n],
+                    marker="x",
+                    color=colour,
+                    ms=6,
+                    ls="",
+                    gid=f"max-{r.case}",
+                )
+        lat_ax.set_xscale("log")
+        lat_ax.set_yscale("log")
+        lat_ax.set_xlim(x_lo, x_hi)
+        lat_ax.set_ylim(y_lo, 1.6)
+        lat_ax.yaxis.set_major_locator(FixedLocator(ticks))
+        lat_ax.yaxis.set_major_formatter(FuncFormatter(_quantile_label))
+        lat_ax.yaxis.set_minor_formatter(NullFormatter())
+        lat_ax.tick_params(axis="x", labelbottom=True)
+        lat_ax.grid(True, which="major", alpha=0.4)
+        lat_ax.grid(True, which="minor", axis="x", alpha=0.15)
+        lat_ax.set_ylabel("fraction of estimates \u2265 x late")
+        lat_ax.set_title(
+            f"J = {j}: latency, estimate arrival \u2212 sample arrival at the watcher", fontsize=10
+        )
+        lat_ax.legend(loc="lower left", fontsize=7.5, framealpha=0.9)
+        if row == rows - 1:
+            lat_ax.set_xlabel("latency x, ms")
+
+        width = 0.8 / max(len(cases), 1)
+        top = max([getattr(r, a) for r in cases for a, _ in _PROCESSES] + [1.0])
+        for k, r in enumerate(cases):
+            name, colour = _CASE_STYLE.get(r.case, (r.case, "C2"))
+            pos = np.arange(len(_PROCESSES)) + (k - (len(cases) - 1) / 2) * width
+            heights = [getattr(r, a) for a, _ in _PROCESSES]
+            bars = cpu_ax.bar(
+                pos, heights, width, color=colour, label=f"{name}, {r.duration_s:g} s", gid=r.case
+            )
+            cpu_ax.bar_label(bars, fmt="%.1f", fontsize=8, padding=2)
+        cpu_ax.set_xticks(np.arange(len(_PROCESSES)), [t for _, t in _PROCESSES], fontsize=8)
+        cpu_ax.tick_params(axis="x", labelbottom=True)
+        cpu_ax.set_ylim(0, top * 1.35)
+        cpu_ax.set_ylabel("CPU, % of one core")
+        cpu_ax.set_title(f"J = {j}: CPU per process", fontsize=10)
+        cpu_ax.grid(True, axis="y", alpha=0.3)
+        if cases:
+            cpu_ax.legend(loc="upper left", fontsize=7.5)
+    if not joints:
+        axes[0][0].text(0.5, 0.5, "no results", ha="center", transform=axes[0][0].transAxes)
+    title = "vdamp bench pipeline: sim \u2192 estimator over Zenoh on loopback"
+    fig.suptitle(f"{title}\n{subtitle}" if subtitle else title, fontsize=11)
+    return fig
+
+
+def plot_results(results: list[CaseResult], path: str, subtitle: str = "") -> str:
+    """Write the figure of :func:`draw_results` to the PNG ``path``; returns ``path``."""
+    return save_png(draw_results(results, subtitle), path)
+
+
 def run_pipeline(args: argparse.Namespace) -> int:
     try:
         joints = [int(j) for j in str(args.joints).split(",") if j.strip()]
@@ -375,15 +618,19 @@ def run_pipeline(args: argparse.Namespace) -> int:
     if not args.duration > 0 or not args.rate > 0 or args.warmup < 0:
         print("vdamp: error: --duration and --rate must be > 0, --warmup >= 0", file=sys.stderr)
         return 2
+    load0 = os.getloadavg()[0]
     print(
         f"vdamp bench pipeline: sim and estimator as separate processes over Zenoh on loopback, "
         f"{args.rate:g} Hz, {args.duration:g} s per case after {args.warmup:g} s warm-up"
         f"{', no ground truth' if args.no_truth else ''}; {os.cpu_count()} CPUs, "
-        f"load average {os.getloadavg()[0]:.1f}",
+        f"load average {load0:.1f}",
         file=sys.stderr,
     )
     if args.baseline < 0:
         print("vdamp: error: --baseline must be >= 0", file=sys.stderr)
+        return 2
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        print(f"vdamp: error: --out {args.out}: is a file, not a folder", file=sys.stderr)
         return 2
     conf = args.zenoh_config
     if conf is not None:
@@ -430,11 +677,26 @@ def run_pipeline(args: argparse.Namespace) -> int:
         with open(args.json, "w") as fh:
             json.dump(
                 {
-                    "cases": [asdict(r) for r in results],
+                    "cases": [_json_case(r) for r in results],
                     "sleep_overshoot_ms": {"p50": jitter[0], "p99": jitter[1]},
                 },
                 fh,
                 indent=2,
             )
+    subtitle = (
+        f"{args.rate:g} Hz, {os.cpu_count()} CPUs, load average {load0:.1f} at the start, "
+        f"{os.getloadavg()[0]:.1f} at the end; "
+        f"this machine's {1e3 / args.rate:g} ms sleep overshoots by p50 {jitter[0]:.3f}, "
+        f"p99 {jitter[1]:.3f} ms"
+    )
+    figure = plot_results(results, os.path.join(args.out, FIGURE), subtitle)
+    print(f"figure: {figure}", file=sys.stderr)
     ok = all(r.lost_samples == 0 and r.lost_estimates == 0 for r in results)
     return 0 if ok else 1
+
+
+def _json_case(r: CaseResult) -> dict[str, Any]:
+    """A case as ``--json`` writes it: every field but the latency histogram."""
+    d = asdict(r)
+    del d["latency_counts"]
+    return d
