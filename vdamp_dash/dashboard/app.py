@@ -35,7 +35,7 @@ import zenoh
 
 import sim
 from vdamp_dash import wire
-from vdamp_dash.dashboard import charts
+from vdamp_dash.dashboard import charts, viser_fix
 from vdamp_dash.dashboard.coalesce import Coalescer
 from vdamp_dash.dashboard.feed import BATCH_BYTES, INGEST_PERIOD_S, Feed, Outbox
 from vdamp_dash.dashboard.gui import (
@@ -168,6 +168,7 @@ class Dashboard:
         self.replay_model = DashboardModel()
         self._replay_session: zenoh.Session | None = None
         self._replay_feed: Feed | None = None
+        viser_fix.install()  # before the server makes its message buffers
         self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
         if port and self.server.get_port() != port:  # lost a race for the port
             self.server.stop()
