@@ -213,21 +213,23 @@ class Tab:
 
     def __init__(self) -> None:
         self.notes: list[str] = []
+        self.bodies: list[str] = []
 
     def add_notification(self, title: str, body: str, **kw) -> None:
         self.notes.append(title)
+        self.bodies.append(body)
 
 
 def from_tab(handle, tab: Tab | None = None) -> SimpleNamespace:
     return SimpleNamespace(client=tab or Tab(), client_id=1, target=handle)
 
 
-def keystroke(handle, x: float | bool) -> None:
+def keystroke(handle, x: float | bool, tab: Tab | None = None) -> None:
     """A tab's report of a control (a number box, a checkbox): viser stores the value, then
     calls the control's callbacks (a number box reports at every keystroke)."""
     handle._impl.value = x
     for callback in handle._impl.update_cb:
-        callback(from_tab(handle))
+        callback(from_tab(handle, tab))
 
 
 def report(pub: Publisher, device: str, **extra) -> None:
@@ -322,8 +324,9 @@ def test_a_typed_value_beyond_a_slider_goes_to_its_end_as_a_slider_move(setup):
     g.profile.value = "constant"
     value, rho = g.profile_params["constant"]["value"], g.estimator_log["rho"]
 
-    keystroke(value, 50.0)  # the slider goes to 10
-    keystroke(rho, 400.0)  # log10: 10 ** 400 overflows a float; the slider goes to 6
+    tab = Tab()
+    keystroke(value, 50.0, tab)  # the slider goes to 10
+    keystroke(rho, 400.0, tab)  # log10: 10 ** 400 overflows a float; the slider goes to 6
     keystroke(g.window, 1000.0)
     # when the typed change is sent, once the box is still (coalesce.py)
     wait_until(
@@ -336,6 +339,13 @@ def test_a_typed_value_beyond_a_slider_goes_to_its_end_as_a_slider_move(setup):
     time.sleep(0.3)
     assert [wire.decode_reference(p).params["value"] for p in got[rkey]] == [10.0]
     assert [wire.decode_config(p).params["rho"] for p in got[ckey]] == [1e6]
+    # and the tab that typed them is told what was sent instead
+    wait_until(lambda: len(tab.bodies) == 2, 5, what="two notifications")
+    assert sorted(tab.bodies) == [
+        "D_d (N m s/rad): 50 is outside 0 to 10; 10 sent",
+        "log10 ρ: 400 is outside -2 to 6; 6 sent",
+    ]
+    assert set(tab.notes) == {"Brought into the slider's range"}
 
 
 def test_a_number_typed_key_by_key_is_sent_once_finished(setup):

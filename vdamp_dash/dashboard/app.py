@@ -199,7 +199,8 @@ class Dashboard:
         self._changed_at: dict[object, float] = {}  # key -> when a control of it last changed
         self._replay_noted: dict[object, float] = {}  # client id -> its last replay refusal
         # key -> (what to call when it is due, the typed controls it waits for, by id)
-        self._later_sends: dict[object, tuple[Any, dict[int, Any]]] = {}
+        #: changes waiting to settle: key -> (send, the typed controls by id, the tab that typed)
+        self._later_sends: dict[object, tuple[Any, dict[int, Any], Any]] = {}
         self._later_cond = threading.Condition()
         self._later_thread = threading.Thread(
             target=self._later_loop, name="vdamp-dash-controls", daemon=True
@@ -404,16 +405,24 @@ class Dashboard:
             g.profile_help.content = PROFILE_HELP.get(profile, "")
 
     @staticmethod
-    def _into_range(handle: Any) -> None:
+    def _into_range(handle: Any) -> str | None:
         """A value typed into a slider's number box beyond the slider's range goes to its end,
         as a slider move would (Mantine clamps the box only when it loses focus, after the value
         was sent: the out-of-range value and then the clamped one would both go out). Done when
         the change is sent (:meth:`_send_settled`), not at each keystroke: a partial value put
-        back into the box would spoil what is being typed (0 of 0.95 made 0.5)."""
-        if isinstance(handle, viser.GuiSliderHandle):
-            value = handle.value
-            if not handle.min <= value <= handle.max:  # (NaN too)
-                handle.value = _clip_to(handle, value) if value == value else handle.min
+        back into the box would spoil what is being typed (0 of 0.95 made 0.5). Returns what
+        was done, for the tab that typed it (``λ_c: 0 is outside 0.5 to 1; 0.5 sent``), or None
+        when the value was in range."""
+        if not isinstance(handle, viser.GuiSliderHandle):
+            return None
+        value = handle.value
+        if handle.min <= value <= handle.max:
+            return None
+        handle.value = _clip_to(handle, value) if value == value else handle.min  # (NaN too)
+        return (
+            f"{handle.label}: {value:g} is outside {handle.min:g} to {handle.max:g}; "
+            f"{handle.value:g} sent"
+        )
 
     @staticmethod
     def _out_of_range(handle: Any) -> bool:
@@ -453,22 +462,30 @@ class Dashboard:
         value)."""
         target = event.target
         with self._later_cond:
-            _, typed = self._later_sends.pop(key, (None, {}))
+            _, typed, _ = self._later_sends.pop(key, (None, {}, None))
             if self._typed(target):
                 typed[id(target)] = target
                 self._changed_at[key] = time.monotonic()
                 self._coalescer.change(key, self._changed_at[key])
-                self._later_sends[key] = (send, typed)
+                self._later_sends[key] = (send, typed, event.client)
                 self._later_cond.notify()
                 return
             self._coalescer.cancel(key)
-        self._send_now(send, [*typed.values(), target])
+        self._send_now(send, [*typed.values(), target], event.client)
 
-    def _send_now(self, send, controls: list) -> None:
+    def _send_now(self, send, controls: list, client: Any = None) -> None:
+        """Bring ``controls`` into their sliders' ranges and ``send()``; the tab that typed a
+        value beyond a slider (``client``) is told what was sent instead."""
         try:
-            for handle in controls:
-                self._into_range(handle)
+            moved = [note for handle in controls if (note := self._into_range(handle))]
             send()
+            if moved and client is not None:
+                client.add_notification(
+                    "Brought into the slider's range",
+                    "; ".join(moved),
+                    color="yellow",
+                    auto_close_seconds=8.0,
+                )
         except Exception:  # never let one bad send stop the controls
             log.exception("sending a control's change failed")
 
@@ -483,7 +500,7 @@ class Dashboard:
                     continue
                 sends = []
                 for k in self._coalescer.due(now):
-                    send, typed = self._later_sends.pop(k)
+                    send, typed, client = self._later_sends.pop(k)
                     if (
                         any(self._out_of_range(h) for h in typed.values())
                         and now - self._changed_at.get(k, 0.0) < OUT_OF_RANGE_WAIT_S
@@ -491,12 +508,12 @@ class Dashboard:
                         # a typed value beyond the slider's range is likely unfinished (the 0
                         # of 0.95, on a page slow to pass keystrokes on): brought into range
                         # and sent only once nothing more is typed for OUT_OF_RANGE_WAIT_S
-                        self._later_sends[k] = (send, typed)
+                        self._later_sends[k] = (send, typed, client)
                         self._coalescer.change(k, now)
                         continue
-                    sends.append((send, typed))
-            for send, typed in sends:
-                self._send_now(send, list(typed.values()))
+                    sends.append((send, typed, client))
+            for send, typed, client in sends:
+                self._send_now(send, list(typed.values()), client)
 
     # ---------------------------------------------------------------- what the controls send
     def _device_for(self, event: viser.GuiEvent | None, what: str) -> str | None:
