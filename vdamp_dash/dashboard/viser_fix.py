@@ -12,8 +12,9 @@ long session with two tabs open::
 
 raised into the dashboard's refresh, which lost that refresh. Worse, ``set`` marks the event set
 before it walks the waiters, so a waiter that the error skipped stays parked while every later
-``set`` is a no-op: that tab's sender waits until another sender happens to clear the event (a
-control change took 16 s to reach the wire once, in the same session).
+``set`` is a no-op: that tab's sender waits until another sender happens to clear the event (in
+the same session a control change once took 16 s to reach the wire, which this would explain;
+not reproduced).
 
 :func:`install` makes every buffer viser creates from then on (the server's broadcast buffer,
 each tab's own) use a :class:`LoopEvent`, whose ``set`` called from another thread is handed to
