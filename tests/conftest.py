@@ -127,12 +127,15 @@ def stop_demo(proc: subprocess.Popen) -> None:
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
-    """One ``vdamp demo`` for the tests of a module."""
-    d = start_demo(tmp_path_factory.mktemp("demo"))
+    """One ``vdamp demo`` for the tests of a module; its output is left in its folder
+    (``demo.log``, under pytest's basetemp) for a failure to be looked into."""
+    tmp = tmp_path_factory.mktemp("demo")
+    d = start_demo(tmp)
     try:
         yield d
     finally:
         stop_demo(d.proc)
+        (tmp / "demo.log").write_text(d.text())
 
 
 @pytest.fixture(scope="session")

@@ -122,3 +122,10 @@ def test_without_a_tab_the_figure_has_the_cpu_alone(tmp_path):
     fig = dash.timeline_figure(dash.Result(cpu=13.0, threads={}, load=(0, 0, 0), timeline=line))
     (ax,) = fig.axes
     assert [list(ln.get_ydata()) for ln in ax.lines][0] == [12.0, 14.0]
+
+
+def test_an_out_that_is_a_file_is_refused_before_the_run(tmp_path, capsys):
+    taken = tmp_path / "taken"
+    taken.write_text("not a folder")
+    assert dash.run_dash(_args(out=str(taken))) == 2
+    assert f"--out {taken}: is a file, not a folder" in capsys.readouterr().out

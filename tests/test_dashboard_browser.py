@@ -17,6 +17,7 @@ import zenoh
 
 from tests.conftest import Demo, open_page, wait_until
 from vdamp_dash import wire
+from vdamp_dash.dashboard.app import CHART_SETTLE_S
 from vdamp_dash.zenoh_conf import test_config
 
 pytestmark = pytest.mark.browser
@@ -353,9 +354,15 @@ def test_a_tab_opened_on_a_running_demo_shows_each_charts_whole_window(browser, 
             lambda: _whole_windows(page), 60, interval=0.5, what="every chart's x range on its data"
         )
         first = page.evaluate(X_RANGES)
-        time.sleep(2.0)  # and the ranges follow the data
+        # and the ranges follow the data (once the charts' hold after a tab connects is over:
+        # the whole windows can be there before it is, CHART_SETTLE_S)
+        wait_until(
+            lambda: all(b[1] > a[1] for a, b in zip(first, page.evaluate(X_RANGES), strict=True)),
+            CHART_SETTLE_S + 10,
+            interval=0.25,
+            what="every chart's data to move on",
+        )
         later = page.evaluate(X_RANGES)
         assert _whole_windows(page), later
-        assert all(b[1] > a[1] for a, b in zip(first, later, strict=True)), (first, later)
     finally:
         page.close()
