@@ -198,8 +198,8 @@ class Dashboard:
         self._coalescer = Coalescer()
         self._changed_at: dict[object, float] = {}  # key -> when a control of it last changed
         self._replay_noted: dict[object, float] = {}  # client id -> its last replay refusal
-        # key -> (what to call when it is due, the typed controls it waits for, by id)
-        #: changes waiting to settle: key -> (send, the typed controls by id, the tab that typed)
+        # changes waiting to settle: key -> (what to call when it is due, the typed controls it
+        # waits for, by id, the tab that typed them)
         self._later_sends: dict[object, tuple[Any, dict[int, Any], Any]] = {}
         self._later_cond = threading.Condition()
         self._later_thread = threading.Thread(
