@@ -185,3 +185,17 @@ def wait_until(predicate, timeout: float = 30.0, interval: float = 0.05, what: s
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
         time.sleep(interval)
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def assert_png(path):
+    """``path`` is a PNG that matplotlib reads back as an image of some size; returns it."""
+    from matplotlib.image import imread
+
+    with open(path, "rb") as fh:
+        assert fh.read(8) == PNG_SIGNATURE, path
+    image = imread(path)
+    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100, image.shape
+    return image

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 
+from tests.conftest import assert_png
 from vdamp_dash.bench import dash
 
 PAGE = """<div class="uplot"><canvas id="chart" width="20" height="20"></canvas></div>
@@ -80,8 +81,6 @@ def test_the_run_is_sampled_each_second_from_the_process_and_the_page(tmp_path):
     import subprocess
     import sys
 
-    from matplotlib.image import imread
-
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     calls = []
 
@@ -112,8 +111,7 @@ def test_the_run_is_sampled_each_second_from_the_process_and_the_page(tmp_path):
     assert drawn[f"demo (mean {cpu:.1f} %)"] == line.cpu
     assert drawn["budget >= 20"] == [20, 20] and drawn["demo budget <= 50 %"] == [50, 50]
     path = dash.plot_timeline(r, str(tmp_path / "out" / "dash.png"))
-    assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
-    assert imread(path).shape[0] > 300
+    assert assert_png(path).shape[0] > 300
 
 
 def test_without_a_tab_the_figure_has_the_cpu_alone(tmp_path):

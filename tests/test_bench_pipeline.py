@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import json
 
-import matplotlib.image
 import numpy as np
 import pytest
 
+from tests.conftest import PNG_SIGNATURE, assert_png
 from vdamp_dash.bench.pipeline import (
     FIGURE,
     LATENCY_EDGES_MS,
@@ -19,8 +19,6 @@ from vdamp_dash.bench.pipeline import (
     plot_results,
 )
 from vdamp_dash.cli import main
-
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def _case(case: str, joints: int, lat_ms: np.ndarray, cpu: tuple[float, float, float], lost=0):
@@ -138,8 +136,7 @@ def test_the_figure_draws_the_measured_latencies_and_cpu(tmp_path):
 
     path = plot_results(results, str(tmp_path / "sub" / "fig.png"), "known numbers")
     assert path == str(tmp_path / "sub" / "fig.png")
-    assert (tmp_path / "sub" / "fig.png").read_bytes()[:8] == PNG_SIGNATURE
-    image = matplotlib.image.imread(path)
+    image = assert_png(path)
     assert image.ndim == 3 and image.shape[2] in (3, 4)
     assert image.shape[0] > 600 and image.shape[1] > 1000  # two rows of two panels
     assert image.shape[0] < image.shape[1] * 2
@@ -193,6 +190,5 @@ def test_a_short_run_writes_the_figure(tmp_path, capsys):
     err = capsys.readouterr().err
     png = out / FIGURE
     assert f"figure: {png}" in err
-    assert png.read_bytes()[:8] == PNG_SIGNATURE
-    image = matplotlib.image.imread(str(png))
+    image = assert_png(png)
     assert image.ndim == 3 and image.shape[0] > 300 and image.shape[1] > 1000

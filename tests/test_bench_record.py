@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from matplotlib.image import imread
 
+from tests.conftest import assert_png
 from vdamp_dash.bench import record
 from vdamp_dash.bench.record import record_figure
 from vdamp_dash.cli import main
 from vdamp_dash.figures import pyplot, save_png
-
-PNG = b"\x89PNG\r\n\x1a\n"
 
 CASES = [
     {"joints": 1, "sent": 80_000, "dropped": 0, "lost": 0, "mb_per_min": 11.1},
@@ -22,13 +20,6 @@ REPLAYS = [
     ("a Zenoh session, nobody subscribed", 64.0),
     ("offline re-estimation only", 337.0),
 ]
-
-
-def _is_png(path) -> None:
-    with open(path, "rb") as fh:
-        assert fh.read(8) == PNG, path
-    image = imread(path)
-    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100, image.shape
 
 
 def test_record_figure_draws_size_losses_and_replay_speed_up(tmp_path):
@@ -69,7 +60,7 @@ def test_record_figure_draws_size_losses_and_replay_speed_up(tmp_path):
     assert colours[0] == colours[2] != colours[1]
     assert replay.get_xlim()[1] > 337.0
 
-    _is_png(save_png(fig, str(tmp_path / "record.png")))
+    assert_png(save_png(fig, str(tmp_path / "record.png")))
 
 
 def test_record_figure_keeps_the_target_in_view_when_every_replay_is_slower():
@@ -93,7 +84,7 @@ def test_bench_record_short_run_writes_its_figure(tmp_path, capsys, monkeypatch)
     assert main([*argv, "--folder", str(tmp_path / "rec"), "--out", str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[-1] == f"figure: {out / 'record.png'}"
-    _is_png(out / "record.png")
+    assert_png(out / "record.png")
     # the tables are as before, and the figure has their numbers
     head = lines.index("| J | rate (Hz) | sent | written | dropped | read back | lost | MB/min |")
     row = lines[head + 2].strip("|").split("|")

@@ -8,21 +8,12 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from matplotlib.collections import LineCollection
-from matplotlib.image import imread
 
+from tests.conftest import assert_png
 from vdamp_dash.bench import speed
 from vdamp_dash.bench.speed import SoakChecks, SpeedRun, soak_figure, speed_figure
 from vdamp_dash.cli import main
 from vdamp_dash.figures import pyplot, save_png
-
-PNG = b"\x89PNG\r\n\x1a\n"
-
-
-def _is_png(path) -> None:
-    with open(path, "rb") as fh:
-        assert fh.read(8) == PNG, path
-    image = imread(path)
-    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100, image.shape
 
 
 @pytest.fixture
@@ -71,7 +62,7 @@ def test_speed_figure_draws_each_run_its_ratio_and_its_target(tmp_path):
     ]
     assert ax.get_title() == "known numbers"
     path = save_png(fig, str(tmp_path / "speed.png"))
-    _is_png(path)
+    assert_png(path)
 
 
 def test_soak_checks_keep_every_check_of_p():
@@ -103,7 +94,7 @@ def test_soak_figure_draws_min_eigenvalue_and_trace_against_hours(tmp_path):
     assert "lowest 1.000e-03" in top.get_title()
     assert "highest 8.000e+01" in bottom.get_title()
     assert bottom.get_xlabel() == "simulated hours"
-    _is_png(save_png(fig, str(tmp_path / "soak.png")))
+    assert_png(save_png(fig, str(tmp_path / "soak.png")))
 
 
 def test_soak_figure_draws_each_blocks_damping_range_when_kept():
@@ -161,7 +152,7 @@ def test_bench_speed_short_run_writes_its_figure(tmp_path, capsys, cores, monkey
     assert lines[5].startswith("vdamp DampingEstimator.run, J=1000")
     assert lines[6].startswith("target: run >= 20x padasip: ")
     assert lines[-1] == f"figure: {out / 'speed.png'}"
-    _is_png(out / "speed.png")
+    assert_png(out / "speed.png")
     # the figure has the runs of the table, with their targets
     (runs,) = drawn
     for run, line in zip(runs, lines[2:6], strict=True):
@@ -194,4 +185,4 @@ def test_bench_soak_short_run_writes_its_figure(tmp_path, capsys, monkeypatch):
         f"{max(checks.damping_hi):.2f}] "
     )
     assert lines[-1] == f"figure: {out / 'soak.png'}"
-    _is_png(out / "soak.png")
+    assert_png(out / "soak.png")

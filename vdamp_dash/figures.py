@@ -15,6 +15,14 @@ from vdamp_dash.output_file import replacing, writing
 DPI = 110
 
 
+def out_folder_problem(folder: str) -> str | None:
+    """What is wrong with ``--out`` ``folder`` for the figures (``--out F: is a file, not a
+    folder``), or None: checked before a long run, not after it."""
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        return f"--out {folder}: is a file, not a folder"
+    return None
+
+
 def pyplot() -> Any:
     """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
     import matplotlib

@@ -374,8 +374,10 @@ def run_dash(args: argparse.Namespace) -> int:
     if not args.no_browser and not os.path.exists(CHROMIUM):
         print(f"vdamp bench dash: {CHROMIUM} is not installed (or use --no-browser)")
         return 2
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        print(f"vdamp bench dash: --out {args.out}: is a file, not a folder")
+    from vdamp_dash.figures import out_folder_problem
+
+    if problem := out_folder_problem(args.out):
+        print(f"vdamp bench dash: {problem}")
         return 2
     probe_before = cpu_probe_ms()
     folder = tempfile.mkdtemp(prefix="vdamp-bench-dash-")

@@ -49,7 +49,7 @@ import zenoh
 
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
-from vdamp_dash.figures import pyplot, save_png
+from vdamp_dash.figures import out_folder_problem, pyplot, save_png
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, make_config
 
 _TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
@@ -629,8 +629,8 @@ def run_pipeline(args: argparse.Namespace) -> int:
     if args.baseline < 0:
         print("vdamp: error: --baseline must be >= 0", file=sys.stderr)
         return 2
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        print(f"vdamp: error: --out {args.out}: is a file, not a folder", file=sys.stderr)
+    if problem := out_folder_problem(args.out):
+        print(f"vdamp: error: {problem}", file=sys.stderr)
         return 2
     conf = args.zenoh_config
     if conf is not None:
