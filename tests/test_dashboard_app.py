@@ -480,10 +480,17 @@ def test_a_replay_seeked_back_keeps_the_recordings_time_on_the_charts(tmp_path):
                 with model.lock:
                     return device().t_end()
 
-            assert x_end() == pytest.approx(rec.controller.position_s, abs=0.5)
+            # paused, the samples on their way reach the model (read while playing at 4x, the
+            # model was once 1.1 s behind the position in a CI run: a fraction of a second of
+            # ingest is seconds of recording)
+            rec.controller.pause()
+            wait_until(
+                lambda: x_end() == pytest.approx(rec.controller.position_s, abs=0.5),
+                10,
+                what="the charts' x at the replay's position",
+            )
             gaps = device().counts["gaps"]
             assert gaps == 100
-            rec.controller.pause()
             rec.controller.seek(2.0)
             rec.controller.speed = 1.0
             rec.controller.play()
