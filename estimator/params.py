@@ -24,43 +24,58 @@ SIGMA0_MAX = 1e12
 class EstimatorParams:
     """Parameters of :class:`estimator.DampingEstimator`.
 
+    The first sentence of each entry below is the help of its ``vdamp`` flag
+    (:mod:`vdamp_dash.estimator_flags`): what the parameter is, its unit and its range.
+
     Parameters
     ----------
     order : int
-        ``n``, the number of odd polynomial terms ``v_j = phidot^(2j-1)`` (eq. 4).
+        Number n of odd polynomial terms of the torque model, 1 to 8. The terms are
+        ``v_j = phidot^(2j-1)`` (eq. 4).
     lambda_min : float
-        Minimum of the variable forgetting factor (eq. 19), in (0, 1].
+        Lowest variable forgetting factor (eq. 19), dimensionless, in (0, 1].
     lambda_c : float
-        Constant forgetting factor of the error energy ``sigma`` (eq. 21), in (0, 1].
+        Forgetting factor of the error energy sigma (eq. 21), dimensionless, in (0, 1].
     rho : float
-        Design parameter of the variable forgetting factor (eq. 20), >= 0.
+        Sensitivity of the variable forgetting factor to the prediction error (eq. 20),
+        dimensionless, >= 0.
     delta : float
-        Correction factor of the Bittanti covariance update (eq. 17), in [0, 0.01].
+        Bittanti correction added to the covariance's diagonal (eq. 17), in [0, 0.01].
     p0 : float
-        Initial covariance ``P(0) = p0 I``, in (0, 1e12].
+        Initial covariance ``P(0) = p0 I`` of the coefficients, in (0, 1e12]. Larger values make
+        the first samples move ``w`` further.
     w0 : float
-        Initial value of every coefficient, ``w(0) = w0 * 1``, in [-1e6, 1e6].
+        Initial value of every coefficient, ``w(0) = w0 * 1``; ``w_1`` in N·m·s/rad, in
+        [-1e6, 1e6].
     sigma0 : float
-        Initial error energy ``sigma(0)``, in (0, 1e12].
+        Initial error energy ``sigma(0)`` (eq. 21), in N²·m², in (0, 1e12].
     variant : str
-        ``"paper"``: eqs. 11-14 and 17-21 as printed. ``"robust"`` (default): the same algorithm with
-        the safeguards below (see :mod:`estimator.rls` for why each exists).
+        Algorithm: "paper" (eqs. 11-14 and 17-21 as printed) or "robust" (with safeguards).
+        ``"robust"`` (default) is the same algorithm with the safeguards below (see
+        :mod:`estimator.rls` for why each exists).
     v_hold : float
-        robust only: below this speed (rad/s) a sample carries no usable information about the
-        slope of the torque-velocity curve (link held, stiction, reversal); ``w`` is left
-        unchanged (the covariance recursion goes on, bounded by ``p_max``). >= 0. The default, 0.15 rad/s, is the CompAct's minimum velocity of
-        eq. 27, ``mu_p / (D_d - C_p)``, at ``D_d = 3`` with Table I's parameters: below it the
-        passive Coulomb friction exceeds the desired torque and the damper cannot produce
-        ``D_d`` anyway.
+        Dead-zone speed in rad/s (robust only): slower samples leave the coefficients unchanged,
+        >= 0. Below this speed a sample carries no usable information about the slope of the
+        torque-velocity curve (link held, stiction, reversal); ``w`` is left unchanged (the
+        covariance recursion goes on, bounded by ``p_max``). The default, 0.15 rad/s, is the
+        CompAct's minimum velocity of eq. 27, ``mu_p / (D_d - C_p)``, at ``D_d = 3`` with
+        Table I's parameters: below it the passive Coulomb friction exceeds the desired torque
+        and the damper cannot produce ``D_d`` anyway.
     p_max : float
-        robust only: bound on ``trace(P)``; above it the covariance update is done without forgetting
-        (``lambda = 1``), which stops covariance wind-up. > 0.
+        Bound on the covariance's trace (robust only), > 0. Above it the covariance update is
+        done without forgetting (``lambda = 1``), which stops covariance wind-up.
     outlier : float
-        robust only: the a-priori error used to update ``w`` and ``sigma`` is clipped to
-        ``outlier`` times its running RMS (a Huber-type bound against sensor spikes); 0 disables.
-    v_max, tau_max : float
-        robust only: samples with ``|velocity| > v_max`` or ``|torque| > tau_max`` are treated like
-        non-finite ones: rejected, the whole state (w, P, sigma) left unchanged.
+        Error clip, in multiples of the error's running RMS (robust only), >= 0; 0 disables.
+        The a-priori error used to update ``w`` and ``sigma`` is clipped to ``outlier`` times its
+        running RMS (a Huber-type bound against sensor spikes).
+    v_max : float
+        Largest plausible speed in rad/s (robust only): a faster sample is rejected, > 0.
+        Samples with ``|velocity| > v_max`` are treated like non-finite ones: rejected, the whole
+        state (w, P, sigma) left unchanged.
+    tau_max : float
+        Largest plausible torque in N·m (robust only): a larger one is rejected, > 0.
+        Samples with ``|torque| > tau_max`` are treated like non-finite ones: rejected, the whole
+        state (w, P, sigma) left unchanged.
     """
 
     order: int = 2
