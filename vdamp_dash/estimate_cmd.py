@@ -14,19 +14,16 @@ import argparse
 import csv
 import os
 import sys
-from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from tqdm import tqdm
 
-from estimator import FIELD_NAMES, DampingEstimator, EstimatorParams
+from estimator import DampingEstimator, EstimatorParams
 from vdamp_dash.csvlog import CsvError, count_lines, number, read_blocks, read_header
 from vdamp_dash.errors import NOT_A_FILE, CliError, os_message, special_file
+from vdamp_dash.estimate_output import SummaryBuilder, estimate_columns, format_summary
 from vdamp_dash.estimator_flags import add_estimator_arguments, params_from_args
 from vdamp_dash.output_file import replacing
-
-if TYPE_CHECKING:
-    from vdamp_dash.mcap_estimate import Reestimator
 
 HELP = "estimate damping offline from a logged CSV (t,velocity,torque) or an MCAP recording"
 
@@ -50,23 +47,11 @@ def output_columns(params: EstimatorParams) -> list[str]:
     return estimate_columns(params.order)
 
 
-def estimate_columns(order: int) -> list[str]:
-    """The estimate's columns of an output CSV (CSV and MCAP input alike), for ``order`` terms."""
-    return [
-        "damping",
-        "torque_est",
-        "forgetting",
-        *[f"w{j + 1}" for j in range(order)],
-        "damping_std",
-        "error",
-        "updated",
-    ]
-
-
 def estimate_csv(
     path: str, output: str, params: EstimatorParams, progress: bool = True
-) -> dict[str, float]:
-    """Estimate ``path`` into ``output``; returns a small summary. Raises CsvError."""
+) -> dict[str, Any]:
+    """Estimate ``path`` into ``output``; returns ``rows`` (written) and ``joints`` (the
+    :class:`vdamp_dash.estimate_output.JointSummary` of its one joint). Raises CsvError."""
     header = read_header(path)
     added = output_columns(params)
     clash = [c for c in added if c in header]
@@ -76,6 +61,7 @@ def estimate_csv(
             "rename it in the input"
         )
     est = DampingEstimator(params, joints=1)
+    summary = SummaryBuilder()
     total = count_lines(path) - 1 if progress else None
     rows_done = 0
     with (
@@ -93,6 +79,7 @@ def estimate_csv(
         writer.writerow(header + added)
         for _, block in read_blocks(path):
             out = est.run(block.velocity, block.torque)
+            summary.add(block.velocity, block.torque, out, params)
             for k, row in enumerate(block.rows):
                 row.extend(
                     (
@@ -110,58 +97,7 @@ def estimate_csv(
             bar.update(len(block.rows))
         if rows_done == 0:
             raise CsvError(f"{path}: no data rows after the header")
-    return {"rows": rows_done}
-
-
-def describe_reproduction(session: Mapping[str, Any], device: str, r: Reestimator) -> str:
-    """How ``r`` re-estimated ``device`` of a recording with ``session`` metadata, for the
-    ``vdamp estimate REC.mcap`` summary: ``"with the recorded parameters and state"``, or what
-    was used instead and why.
-
-    Mirrors how :class:`vdamp_dash.mcap_estimate.Reestimator` takes the recorded state: its
-    ``params`` (invalid ones give the defaults), its ``weights`` (without them, or when they do
-    not fit, a fresh state), its ``seq`` (a sample number, else ignored).
-    """
-    states = session.get("estimator_state")
-    snap = states.get(device) if isinstance(states, Mapping) else None
-    have_params = device in r._recorded_params
-    params_ok = have_params
-    reasons: list[str] = []  # why the recorded state was (partly) ignored
-    state_used = False
-    if snap is not None and not isinstance(snap, Mapping):
-        reasons.append(f"it is a {type(snap).__name__}, not an object")
-    elif snap is not None:
-        p = snap.get("params")
-        if p is None:
-            reasons.append("it has no params")
-        elif not isinstance(p, Mapping):
-            reasons.append("its params are not an object")
-        else:
-            try:
-                EstimatorParams().replace(**{k: v for k, v in p.items() if k in FIELD_NAMES})
-            except (ValueError, TypeError) as exc:
-                reasons.append(f"its params are invalid ({exc})")
-                params_ok = False  # recorded_params() gives the defaults for them
-        seq = snap.get("seq")
-        if not (isinstance(seq, int) and not isinstance(seq, bool) and seq >= 0):
-            reasons.append(f"its seq {seq!r} is not a sample number")
-        unfit = f"{device}: the recorded estimator state does not fit"
-        if snap.get("weights") is None:
-            reasons.append("it has no weights")
-        elif any(w.startswith(unfit) for w in r.warnings):
-            reasons.append("its weights, covariance or sigma do not fit the device's joints")
-        else:
-            state_used = True
-    which = "the recorded parameters" if params_ok else "the default parameters"
-    if state_used:
-        return f"with {which} and state" + (f" (but {'; '.join(reasons)})" if reasons else "")
-    if snap is None:
-        why = "no estimator state was recorded" + ("" if have_params else ", nor parameters")
-        return f"with {which} only, from a fresh state ({why})"
-    return (
-        f"with {which} only, from a fresh state (the recorded estimator state was ignored: "
-        f"{'; '.join(reasons)})"
-    )
+    return {"rows": rows_done, "joints": summary.joints()}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -203,4 +139,5 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CliError(os_message(exc, args.output)) from None
     print(f"wrote {args.output}: {summary['rows']} rows", file=sys.stderr)
+    print(format_summary(summary["joints"], params), file=sys.stderr)
     return 0

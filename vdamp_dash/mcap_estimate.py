@@ -54,6 +54,12 @@ from estimator import Estimate as BlockEstimate
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.csvlog import number
 from vdamp_dash.errors import CliError, os_message, recording_error
+from vdamp_dash.estimate_output import (
+    SummaryBuilder,
+    describe_reproduction,
+    estimate_columns,
+    format_summary,
+)
 from vdamp_dash.estimator_flags import explicit_changes, params_from_args
 from vdamp_dash.service import Seq, SeqTracker
 
@@ -1269,8 +1275,9 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
                 raise CliError(str(exc)) from None
         r = Reestimator.for_recording(rec, params, reproduce=not explicit, devices=[device])
         joint = getattr(args, "joint", None)
+        summary = SummaryBuilder()
         try:
-            rows, left_out = _write_csv(rec, r, device, joint, args.output, progress)
+            rows, left_out = _write_csv(rec, r, device, joint, args.output, progress, summary)
         except OSError as exc:
             raise CliError(os_message(exc, args.output)) from None
         why = f": {load_samples(rec, device).why.reasons()}" if r.rejected else ""
@@ -1284,8 +1291,6 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
             + ("; --joint J writes one joint of every sample that has it" if joint is None else ""),
             file=sys.stderr,
         )
-    from vdamp_dash.estimate_cmd import describe_reproduction
-
     how = (
         describe_reproduction(rec.session, device, r)
         if not explicit
@@ -1296,6 +1301,7 @@ def run(args: argparse.Namespace, params: EstimatorParams) -> int:
         + (f" ({r.rejected} samples rejected{why})" if r.rejected else ""),
         file=sys.stderr,
     )
+    print(format_summary(summary.joints(), r._dev[device].params), file=sys.stderr)
     return 0
 
 
@@ -1306,11 +1312,11 @@ def _write_csv(
     joint: int | None,
     output: str,
     progress: bool,
+    summary: SummaryBuilder | None = None,
 ) -> tuple[int, dict[int, int]]:
     """Write the CSV; returns the rows written and, per other joint count, the samples left
     out because they have another joint count than the columns (a device that restarted with
-    more or fewer joints: one CSV has one set of columns)."""
-    from vdamp_dash.estimate_cmd import estimate_columns
+    more or fewer joints: one CSV has one set of columns). ``summary`` gets the rows written."""
     from vdamp_dash.output_file import replacing
 
     topics = [wire.key(kind, device) for kind in ("sample", "estimate", "config")]
@@ -1346,6 +1352,8 @@ def _write_csv(
                     left_out[J] = left_out.get(J, 0) + len(b)
                     continue
                 o = b.out
+                if summary is not None:
+                    summary.add(b.velocity, b.torque, o, r._dev[device].params, js)
                 for k, s in enumerate(b.samples):
                     row = [number((b.log_time[k] - rec.start_ns) / 1e9), s.seq, s.stamp_ns]
                     for j in js:
