@@ -7,14 +7,19 @@ Each subcommand lives in its own module, which defines
 - ``run(args) -> int``: does the work and returns the exit code.
 
 Modules are imported only when their subcommand runs, so ``vdamp estimate`` does not pay for
-viser or Zenoh. ``bench`` has subcommands of its own (``vdamp bench NAME``, listed by
-:data:`vdamp_dash.bench.cli.BENCHES`).
+viser or Zenoh, and ``vdamp --help`` imports none of the slow ones (viser, Zenoh, matplotlib: 0.3
+to 1.5 s each): it reads their ``HELP`` from the module's source (:func:`summary`), so each
+summary is written once, next to its command's code. ``bench`` has subcommands of its own
+(``vdamp bench NAME``, listed by :data:`vdamp_dash.bench.cli.BENCHES`).
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
+import importlib.util
+import re
 import sys
 
 from vdamp_dash.errors import CliError
@@ -57,31 +62,27 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
             mod.add_arguments(p)
             p.set_defaults(_run=mod.run)
         else:
-            sub.add_parser(name, help=_short_help(name), add_help=False)
+            sub.add_parser(name, help=summary(name), add_help=False)
     return parser
 
 
-#: the summaries of the subcommands whose modules are slow to import (viser, Zenoh, matplotlib)
-_HELP_FALLBACK = {
-    "estimate": "estimate damping offline from a CSV or MCAP log",
-    "sim": "run the simulated actuator rig and publish samples on Zenoh",
-    "estimator": "estimate the damping of every device publishing on Zenoh",
-    "play-csv": "stream a logged CSV on Zenoh as a device, at its recorded rate",
-    "dash": "the live web dashboard",
-    "demo": "simulator, estimator and dashboard in one command",
-    "record": "record vdamp/** to an MCAP file",
-    "replay": "replay an MCAP recording on Zenoh",
-    "report": "figures and a summary table from a recording",
-    "identify": "identify the friction parameters (Tables I, II) from a recording",
-}
-
-
-def _short_help(name: str) -> str:
-    """The summary of a subcommand not asked for: :data:`_HELP_FALLBACK`, or the module's own
-    ``HELP`` for a module that is cheap to import (``bench``: its list of benchmarks is made
-    from the one list of them, so ``vdamp --help`` cannot miss one)."""
-    if name in _HELP_FALLBACK:
-        return _HELP_FALLBACK[name]
+def summary(name: str) -> str:
+    """The ``HELP`` of subcommand ``name``'s module without running the module: the string
+    literal assigned to ``HELP`` at the top level of its source. A module whose ``HELP`` is not
+    a literal (``bench``'s is made from its list of benchmarks) is imported instead, which must
+    then be cheap. Either way the text is the module's own ``HELP`` (``tests/test_cli.py``)."""
+    spec = importlib.util.find_spec(COMMANDS[name])
+    if spec is not None and spec.origin and spec.origin.endswith(".py"):
+        with open(spec.origin, encoding="utf-8") as fh:
+            source = fh.read()
+        m = re.search(r"^HELP = (.+)$", source, re.M)
+        if m:
+            try:
+                value = ast.literal_eval(m.group(1))
+            except (ValueError, SyntaxError):
+                value = None  # an expression, or a literal over several lines
+            if isinstance(value, str):
+                return value
     return _load(name).HELP
 
 
