@@ -48,10 +48,26 @@ SW_WINDOW = 200
 
 
 def add_paper_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--duration", type=float, default=120.0, help="seconds per experiment")
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--out", default="out/bench-paper", help="folder for PNGs and JSON")
-    parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=120.0,
+        help="simulated seconds of each of the two estimation experiments (default %(default)s)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=1,
+        help="seed of the simulated rig's noise and motion (default %(default)s)",
+    )
+    parser.add_argument(
+        "--out",
+        default="out/bench-paper",
+        help="folder for the PNG figures, table.txt and results.json (default %(default)s)",
+    )
+    parser.add_argument(
+        "--no-figures", action="store_true", help="no PNG figures: the table and JSON only"
+    )
 
 
 @dataclass
@@ -114,7 +130,7 @@ def friction_tables(seed: int, seconds: float = 20.0) -> dict:
         parts.append((r.velocity[:, 0], r.normal_force[:, 0], r.torque[:, 0]))
     v, f, tau = (np.concatenate(x) for x in zip(*parts, strict=True))
     fit = identify_friction(v, f, tau, levels=FORCES)
-    return {"fit": fit, "velocity": v, "force": f, "torque": tau}
+    return {"fit": fit, "forces": FORCES, "velocity": v, "force": f, "torque": tau}
 
 
 def print_table(exps: list[dict], fr: dict, file=None) -> None:

@@ -6,7 +6,6 @@ import os
 
 import numpy as np
 
-from vdamp_dash.bench.paper import FORCES
 from vdamp_dash.figures import pyplot, save_png
 
 plt = pyplot()
@@ -121,7 +120,7 @@ def fig_friction(fr: dict, out: str) -> None:
     ax.grid(alpha=0.3)
     _save(fig, out, "fig3_friction_model.png")
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    for level in FORCES:
+    for level in fr["forces"]:
         sel = np.abs(f - level) < 2.5
         span = np.ptp(tau[sel])
         ax.plot(
