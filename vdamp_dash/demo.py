@@ -55,7 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "true_damping, saturated) with each sample, for recordings; the page does not show it",
     )
     parser.add_argument(
-        "--log-level", default="warning", choices=("debug", "info", "warning", "error")
+        "--log-level",
+        default="warning",
+        choices=("debug", "info", "warning", "error"),
+        help="least severe log messages shown, on stderr (default warning)",
     )
     add_web_arguments(parser)
     add_zenoh_arguments(parser)

@@ -623,7 +623,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--device", default="*", help="estimate this device only (default: every device)"
     )
     parser.add_argument(
-        "--log-level", default="info", choices=("debug", "info", "warning", "error")
+        "--log-level",
+        default="info",
+        choices=("debug", "info", "warning", "error"),
+        help="least severe log messages shown, on stderr (default info)",
     )
     add_estimator_arguments(parser)
     add_zenoh_arguments(parser)

@@ -269,7 +269,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "device does, with its timing: vdamp estimate FILE estimates a log as fast as possible",
     )
     parser.add_argument(
-        "--log-level", default="info", choices=("debug", "info", "warning", "error")
+        "--log-level",
+        default="info",
+        choices=("debug", "info", "warning", "error"),
+        help="least severe log messages shown, on stderr (default info)",
     )
     add_zenoh_arguments(parser)
 

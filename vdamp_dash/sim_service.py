@@ -648,32 +648,32 @@ _PROFILE_FLAG_RENAMES = {
 _EXCITATION_FLAG_RENAMES = {"kind": "--excitation", "hold_duration": "--hold"}
 _PROFILE_HELP = {
     "--value": "constant: the damping, N m s/rad (default 3)",
-    "--a0": "eq31: a0 + a1 sin^2(f1 pi t) + a2 sin^2(f2 pi t); default 1",
-    "--a1": "eq31: default 1.4",
-    "--f1": "eq31: default 0.05",
-    "--a2": "eq31: default 1.7",
-    "--f2": "eq31: default 0.1",
+    "--a0": "eq31: D = a0 + a1 sin^2(f1 pi t) + a2 sin^2(f2 pi t); a0 in N m s/rad, default 1",
+    "--a1": "eq31: amplitude of the f1 term, N m s/rad; default 1.4",
+    "--f1": "eq31: frequency of the a1 term, Hz; default 0.05",
+    "--a2": "eq31: amplitude of the f2 term, N m s/rad; default 1.7",
+    "--f2": "eq31: frequency of the a2 term, Hz; default 0.1",
     "--values": "steps: dampings held in turn, N m s/rad, e.g. 2,4,3",
     "--period": "steps: seconds each value is held",
     "--mean": "sine: mean + amplitude sin(2 pi frequency t), N m s/rad",
-    "--sine-amplitude": "sine: N m s/rad",
-    "--sine-frequency": "sine: Hz",
+    "--sine-amplitude": "sine: amplitude of the damping, N m s/rad",
+    "--sine-frequency": "sine: frequency of the damping, Hz",
     "--start": "ramp: from start to end over the duration, then end; N m s/rad",
-    "--end": "ramp: N m s/rad",
-    "--ramp-duration": "ramp: s",
+    "--end": "ramp: final damping, N m s/rad",
+    "--ramp-duration": "ramp: seconds from start to end",
 }
 _EXCITATION_UNITS = {
-    "amplitude": "rad; ",
-    "frequency": "Hz (sine); ",
-    "f_min": "Hz (manual, chirp); ",
-    "f_max": "Hz (manual, chirp); ",
-    "sweep": "s (chirp); ",
+    "amplitude": "rad, amplitude of the strokes (manual) or of the sine or chirp; ",
+    "frequency": "Hz, frequency of the sine; ",
+    "f_min": "Hz, lowest stroke frequency (manual) or start of the sweep (chirp); ",
+    "f_max": "Hz, highest stroke frequency (manual) or end of the sweep (chirp); ",
+    "sweep": "s, chirp: time to sweep from --f-min to --f-max; ",
     "v_max": "rad/s, peak stroke speed (manual); ",
-    "pause_probability": "(manual); ",
-    "offset": "rad; ",
-    "hold_duration": "s held still in every --hold-every; ",
-    "hold_every": "s; ",
-    "blend": "s of smooth transition; ",
+    "pause_probability": "manual: probability of a 0.1-0.5 s pause after a stroke, 0 to 1; ",
+    "offset": "rad, centre of the motion; ",
+    "hold_duration": "s held still in every --hold-every (0: no holds); ",
+    "hold_every": "s, period of the holds of --hold; ",
+    "blend": "s of smooth transition (live changes, stops, restarts); ",
 }
 
 
@@ -712,7 +712,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--profile ramp --start 1 --end 5 --ramp-duration 30",
     )
     ref.add_argument(
-        "--profile", choices=sorted(sim.PROFILES), default="constant", help="default constant"
+        "--profile",
+        choices=sorted(sim.PROFILES),
+        default="constant",
+        help="shape of the damping reference over time, with the flags below; default constant",
     )
     for flag, profiles in _profile_flags().items():
         if flag == "--values":
@@ -732,7 +735,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default = getattr(defaults, f.name)
         if f.name == "kind":
             exc.add_argument(
-                flag, dest="exc_kind", choices=sim.KINDS, default=None, help=f"default {default}"
+                flag,
+                dest="exc_kind",
+                choices=sim.KINDS,
+                default=None,
+                help=f"how the hand moves the link (the flags below); default {default}",
             )
         else:
             unit = _EXCITATION_UNITS.get(f.name, "")
@@ -745,7 +752,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                 help=f"{unit}default {default:g}",
             )
     parser.add_argument(
-        "--log-level", default="info", choices=("debug", "info", "warning", "error")
+        "--log-level",
+        default="info",
+        choices=("debug", "info", "warning", "error"),
+        help="least severe log messages shown, on stderr (default info)",
     )
     add_zenoh_arguments(parser)
 

@@ -40,7 +40,14 @@ HELP = "recording at 1 kHz (J = 1, 100): loss and MB/min; replay with re-estimat
 
 
 def add_record_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--joints", type=int, nargs="+", default=[1, 100], metavar="J")
+    parser.add_argument(
+        "--joints",
+        type=int,
+        nargs="+",
+        default=[1, 100],
+        metavar="J",
+        help="joint counts J to record, one case each (default 1 100)",
+    )
     parser.add_argument(
         "--duration",
         type=float,
@@ -48,7 +55,9 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="seconds of publishing per case (default 20)",
     )
-    parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ")
+    parser.add_argument(
+        "--rate", type=float, default=1000.0, metavar="HZ", help="sample rate, Hz (default 1000)"
+    )
     parser.add_argument(
         "--replay-seconds",
         type=float,

@@ -44,17 +44,25 @@ SOAK_BLOCK = 200_000
 
 
 def add_speed_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--samples", type=int, default=100_000, help="samples for the J=1 runs")
-    parser.add_argument("--joints", type=int, default=1000, help="joints for the vectorised run")
-    parser.add_argument("--repeats", type=int, default=3, help="best of N")
+    parser.add_argument(
+        "--samples", type=int, default=100_000, help="samples for the J=1 runs (default 100000)"
+    )
+    parser.add_argument(
+        "--joints", type=int, default=1000, help="joints for the vectorised run (default 1000)"
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="repeats; the fastest counts (default 3)"
+    )
     parser.add_argument(
         "--out", default="out/bench-speed", metavar="DIR", help="folder for speed.png"
     )
 
 
 def add_soak_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--hours", type=float, default=24.0)
-    parser.add_argument("--rate", type=float, default=1000.0)
+    parser.add_argument(
+        "--hours", type=float, default=24.0, help="simulated hours of samples (default 24)"
+    )
+    parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (default 1000)")
     parser.add_argument(
         "--out", default="out/bench-soak", metavar="DIR", help="folder for soak.png"
     )

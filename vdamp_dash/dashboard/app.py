@@ -1245,7 +1245,7 @@ def add_web_arguments(parser: argparse.ArgumentParser) -> None:
         "--port",
         type=int,
         default=DEFAULT_PORT,
-        help=f"port (default {DEFAULT_PORT}; 0 picks a free one)",
+        help=f"TCP port of the web page (default {DEFAULT_PORT}; 0 picks a free one)",
     )
     g.add_argument(
         "--refresh",
