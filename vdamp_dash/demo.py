@@ -39,7 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--device", default=DEFAULT_DEVICE, help=f"device name D (default {DEFAULT_DEVICE})"
     )
-    parser.add_argument("--joints", type=int, default=1, help="joints J (default 1)")
+    parser.add_argument(
+        "--joints", type=int, default=1, help="number of joints J of the simulated rig (default 1)"
+    )
     parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (default 1000)")
     parser.add_argument("--seed", type=int, default=0, help="the simulator's seed (default 0)")
     parser.add_argument(

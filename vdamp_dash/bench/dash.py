@@ -95,7 +95,7 @@ def add_dash_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="measured seconds (20)")
     parser.add_argument("--warmup", type=float, default=8.0, help="seconds before measuring (8)")
     parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (1000)")
-    parser.add_argument("--joints", type=int, default=1, help="joints (1)")
+    parser.add_argument("--joints", type=int, default=1, help="joints of the simulated rig (1)")
     parser.add_argument("--window", type=float, default=10.0, help="chart window, s (10)")
     parser.add_argument("--refresh", type=float, default=None, help="dashboard refresh, Hz")
     parser.add_argument("--max-points", type=int, default=None, help="points per series")
