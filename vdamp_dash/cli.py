@@ -19,7 +19,6 @@ import argparse
 import ast
 import importlib
 import importlib.util
-import re
 import sys
 
 from vdamp_dash.errors import CliError
@@ -73,16 +72,14 @@ def summary(name: str) -> str:
     then be cheap. Either way the text is the module's own ``HELP`` (``tests/test_cli.py``)."""
     spec = importlib.util.find_spec(COMMANDS[name])
     if spec is not None and spec.origin and spec.origin.endswith(".py"):
-        with open(spec.origin, encoding="utf-8") as fh:
-            source = fh.read()
-        m = re.search(r"^HELP = (.+)$", source, re.M)
-        if m:
-            try:
-                value = ast.literal_eval(m.group(1))
-            except (ValueError, SyntaxError):
-                value = None  # an expression, or a literal over several lines
-            if isinstance(value, str):
-                return value
+        with open(spec.origin, encoding="utf-8") as fh:  # (HELP is near the top: stop there)
+            line = next((x for x in fh if x.startswith("HELP = ")), "")
+        try:
+            value = ast.literal_eval(line[len("HELP = ") :].strip())
+        except (ValueError, SyntaxError):
+            value = None  # not found, an expression, or a literal over several lines
+        if isinstance(value, str):
+            return value
     return _load(name).HELP
 
 
