@@ -24,7 +24,6 @@ from vdamp_dash.errors import CliError
 
 HELP = "simulator, estimator and dashboard in one command, printing the dashboard's URL"
 
-DEFAULT_DEVICE = "rig1"
 #: ``--reference`` names: the paper's two experiments
 REFERENCES = {
     "eq31": {"profile": "eq31"},
@@ -37,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from vdamp_dash.zenoh_conf import add_zenoh_arguments
 
     parser.add_argument(
-        "--device", default=DEFAULT_DEVICE, help=f"device name D (default {DEFAULT_DEVICE})"
+        "--device",
+        default=wire.DEFAULT_DEVICE,
+        help=f"device name D (default {wire.DEFAULT_DEVICE})",
     )
     parser.add_argument("--joints", type=int, default=1, help="joints J (default 1)")
     parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (default 1000)")

@@ -695,7 +695,11 @@ def _profile_flags() -> dict[str, list[str]]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--device", default="sim", help="device name D (default: sim)")
+    parser.add_argument(
+        "--device",
+        default=wire.DEFAULT_DEVICE,
+        help=f"device name D (default {wire.DEFAULT_DEVICE})",
+    )
     parser.add_argument("--joints", type=int, default=1, help="number of joints J (default 1)")
     parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (default 1000)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

@@ -116,6 +116,8 @@ ALL_REFERENCES = "vdamp/*/reference"
 ALL_CONFIGS = "vdamp/*/estimator/config"
 ALL_STATUS = "vdamp/*/status"
 
+#: the device name D of `vdamp sim` and `vdamp demo` when no ``--device`` is given
+DEFAULT_DEVICE = "rig1"
 _DEVICE_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 
 
