@@ -117,17 +117,57 @@ def friction_tables(seed: int, seconds: float = 20.0) -> dict:
     return {"fit": fit, "velocity": v, "force": f, "torque": tau}
 
 
-def print_table(exps: list[dict], fr: dict, file=None) -> None:
-    file = file or sys.stdout
+#: the damping error's median the robust variant must stay under (%, the paper's Sec. III)
+TARGET_MEDIAN = {"constant": 5.0, "eq31": 10.0}
 
-    def p(*a):
-        print(*a, file=file)
 
-    p("vdamp bench paper: the paper's experiments on the simulated CompAct VPDA")
-    p("damping error = |D_est - D_ref| / D_ref where the rig can produce D_ref, after 2 s\n")
+def results_of(exps: list[dict], fr: dict, duration: float, seed: int) -> dict:
+    """The run as ``results.json`` holds it, and :func:`render` reads it."""
+    return {
+        "bench": "paper",
+        "duration_s": duration,
+        "seed": seed,
+        "experiments": [
+            {k: e[k] for k in ("name", "rows", "trend_slope", "trend_nrmse", "producible_fraction")}
+            for e in exps
+        ],
+        "table1": {k: float(getattr(fr["fit"], k)) for k in ("C_p", "C_a", "mu_p", "mu_a")},
+        "table2": {f"{k:g}": float(v) for k, v in fr["fit"].nrmse_by_force.items()},
+    }
+
+
+def _checks(exps: list[dict]) -> list[str]:
+    """The claims the README makes of the table, decided from its figures."""
+    out = []
+    for e in exps:
+        name = e["name"]
+        rows = {r["estimator"]: r for r in e["rows"]}
+        rob, pap = rows["vdamp robust"], rows["vdamp paper"]
+        nrmse_ok = rob["torque_nrmse"] <= PAPER[name]["nrmse"]
+        median_ok = rob["median"] <= TARGET_MEDIAN[name]
+        bulk = rob["median"] <= pap["median"] and rob["p95"] <= pap["p95"]
+        out.append(
+            f"{name}: robust torque NRMSE <= the paper's {PAPER[name]['nrmse']:.2f}%: "
+            f"{'met' if nrmse_ok else 'NOT met'}; median <= {TARGET_MEDIAN[name]:g}%: "
+            f"{'met' if median_ok else 'NOT met'}; robust median and p95 <= paper variant's: "
+            f"{'yes' if bulk else 'no'}; NaN samples: robust {rob['nan_samples']}, "
+            f"paper {pap['nan_samples']}"
+        )
+    return out
+
+
+def render(results: dict) -> str:
+    """The table ``vdamp bench paper`` prints, from its ``results.json`` (the README shows it)."""
+    lines = [
+        "vdamp bench paper: the paper's experiments on the simulated CompAct VPDA",
+        "damping error = |D_est - D_ref| / D_ref where the rig can produce D_ref, after 2 s",
+        "",
+    ]
+    p = lines.append
     head = f"{'experiment':<10} {'estimator':<38} {'torque NRMSE':>12} {'median':>8} {'p95':>8} {'max':>9}"
     p(head)
     p("-" * len(head))
+    exps = results["experiments"]
     for e in exps:
         paper = PAPER[e["name"]]
         for row in e["rows"]:
@@ -147,16 +187,29 @@ def print_table(exps: list[dict], fr: dict, file=None) -> None:
             f"{'':<10} samples where the rig can produce D_ref: {100 * e['producible_fraction']:.0f}%"
         )
         p("")
-    fit = fr["fit"]
+    t1, t2 = results["table1"], results["table2"]
     p("Table I analogue (batch LS of eq. 23 on constant-force runs)")
     p(f"{'':<14} {'C_p Nms/rad':>12} {'C_a ms/rad':>12} {'mu_p Nm':>10} {'mu_a m':>10}")
-    p(f"{'simulated':<14} {fit.C_p:12.4f} {fit.C_a:12.6f} {fit.mu_p:10.4f} {fit.mu_a:10.5f}")
-    t1 = PAPER["table1"]
-    p(f"{'paper':<14} {t1['C_p']:12.4f} {t1['C_a']:12.6f} {t1['mu_p']:10.4f} {t1['mu_a']:10.5f}")
+    p(
+        f"{'simulated':<14} {t1['C_p']:12.4f} {t1['C_a']:12.6f} {t1['mu_p']:10.4f} {t1['mu_a']:10.5f}"
+    )
+    pt1 = PAPER["table1"]
+    p(
+        f"{'paper':<14} {pt1['C_p']:12.4f} {pt1['C_a']:12.6f} {pt1['mu_p']:10.4f} {pt1['mu_a']:10.5f}"
+    )
     p("Table II analogue (model NRMSE, eq. 30)")
     p(f"{'F_n [N]':<14}" + "".join(f"{f:>9.0f}" for f in FORCES))
-    p(f"{'simulated':<14}" + "".join(f"{fit.nrmse_by_force.get(f, np.nan):8.2f}%" for f in FORCES))
+    p(f"{'simulated':<14}" + "".join(f"{t2.get(f'{f:g}', np.nan):8.2f}%" for f in FORCES))
     p(f"{'paper':<14}" + "".join(f"{PAPER['table2'][f]:8.2f}%" for f in FORCES))
+    sim2, paper2 = [t2[f"{f:g}"] for f in FORCES], [PAPER["table2"][f] for f in FORCES]
+    p(
+        f"the simulated rig fits eq. 23 {'better' if max(sim2) < min(paper2) else 'not better'}"
+        f" than the real one did: {min(sim2):.1f}-{max(sim2):.1f}% against "
+        f"{min(paper2):.1f}-{max(paper2):.1f}%"
+    )
+    p("")
+    lines += _checks(exps)
+    return "\n".join(lines)
 
 
 def run_paper(args: argparse.Namespace) -> int:
@@ -177,17 +230,11 @@ def run_paper(args: argparse.Namespace) -> int:
 
             paper_figures.write_all(exps, fr, args.out)
         bar.update()
-    print_table(exps, fr)
+    results = results_of(exps, fr, args.duration, args.seed)
+    text = render(results)
+    print(text)
     with open(os.path.join(args.out, "table.txt"), "w") as fh:
-        print_table(exps, fr, file=fh)
-    results = {
-        "experiments": [
-            {k: e[k] for k in ("name", "rows", "trend_slope", "trend_nrmse", "producible_fraction")}
-            for e in exps
-        ],
-        "table1": {k: getattr(fr["fit"], k) for k in ("C_p", "C_a", "mu_p", "mu_a")},
-        "table2": {str(k): v for k, v in fr["fit"].nrmse_by_force.items()},
-    }
+        print(text, file=fh)
     with open(os.path.join(args.out, "results.json"), "w") as fh:
         json.dump(results, fh, indent=2)
     print(f"\nfigures and results in {args.out}/", file=sys.stderr)

@@ -41,6 +41,7 @@ import threading
 import time
 from array import array
 from dataclasses import asdict, dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -652,37 +653,17 @@ def run_pipeline(args: argparse.Namespace) -> int:
             results.append(
                 run_case(j, args.baseline, args.rate, args.warmup, not args.no_truth, "relay", conf)
             )
-    print(format_table(results))
-    print(
-        f"this machine's timer: a {1e3 / args.rate:g} ms sleep overshoots by p50 "
-        f"{jitter[0]:.3f} ms, p99 {jitter[1]:.3f} ms"
-    )
-    by = {(r.case, r.joints): r for r in results}
-    for j in joints:
-        e, b = by.get(("estimator", j)), by.get(("relay", j))
-        if e is not None and b is not None and b.latency_p50_ms > 0:
-            print(
-                f"J={j}: estimator latency p50 {e.latency_p50_ms / b.latency_p50_ms:.2f}x and "
-                f"p99 {e.latency_p99_ms / b.latency_p99_ms:.2f}x the bare relay's "
-                f"({b.latency_p50_ms:.3f} / {b.latency_p99_ms:.3f} ms)"
-            )
-    print(
-        "lost s/e: samples / estimates missing on the wire; latency: estimate arrival minus "
-        "sample arrival at this process; in est.: the estimator's own processing latency "
-        "(its last status); late: samples published more than half a period after their "
-        "deadline; dropped s/e: skipped by the sim / dropped or missed by the estimator; "
-        "stop: seconds to exit after SIGTERM (sim/estimator)."
-    )
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(
-                {
-                    "cases": [_json_case(r) for r in results],
-                    "sleep_overshoot_ms": {"p50": jitter[0], "p99": jitter[1]},
-                },
-                fh,
-                indent=2,
-            )
+    out = {
+        "bench": "pipeline",
+        "rate_hz": args.rate,
+        "cases": [_json_case(r) for r in results],
+        "sleep_overshoot_ms": {"p50": jitter[0], "p99": jitter[1]},
+    }
+    print(render_pipeline(out))
+    os.makedirs(args.out, exist_ok=True)
+    for path in filter(None, (args.json, os.path.join(args.out, "results.json"))):
+        with open(path, "w") as fh:
+            json.dump(out, fh, indent=2)
     subtitle = (
         f"{args.rate:g} Hz, {os.cpu_count()} CPUs, load average {load0:.1f} at the start, "
         f"{os.getloadavg()[0]:.1f} at the end; "
@@ -693,6 +674,36 @@ def run_pipeline(args: argparse.Namespace) -> int:
     print(f"figure: {figure}", file=sys.stderr)
     ok = all(r.lost_samples == 0 and r.lost_estimates == 0 for r in results)
     return 0 if ok else 1
+
+
+def render_pipeline(results: dict[str, Any]) -> str:
+    """What ``vdamp bench pipeline`` prints, from its ``results.json`` (the README shows it):
+    :func:`format_table` of the cases, the machine's timer and each J's latency against the
+    bare relay's."""
+    cases = [SimpleNamespace(**c) for c in results["cases"]]
+    jitter, rate = results["sleep_overshoot_ms"], results["rate_hz"]
+    lines = [
+        format_table(cases),  # type: ignore[arg-type]  # the fields the table reads
+        f"this machine's timer: a {1e3 / rate:g} ms sleep overshoots by p50 "
+        f"{jitter['p50']:.3f} ms, p99 {jitter['p99']:.3f} ms",
+    ]
+    by = {(c.case, c.joints): c for c in cases}
+    for j in dict.fromkeys(c.joints for c in cases):
+        e, b = by.get(("estimator", j)), by.get(("relay", j))
+        if e is not None and b is not None and b.latency_p50_ms > 0:
+            lines.append(
+                f"J={j}: estimator latency p50 {e.latency_p50_ms / b.latency_p50_ms:.2f}x and "
+                f"p99 {e.latency_p99_ms / b.latency_p99_ms:.2f}x the bare relay's "
+                f"({b.latency_p50_ms:.3f} / {b.latency_p99_ms:.3f} ms)"
+            )
+    lines.append(
+        "lost s/e: samples / estimates missing on the wire; latency: estimate arrival minus "
+        "sample arrival at this process; in est.: the estimator's own processing latency "
+        "(its last status); late: samples published more than half a period after their "
+        "deadline; dropped s/e: skipped by the sim / dropped or missed by the estimator; "
+        "stop: seconds to exit after SIGTERM (sim/estimator)."
+    )
+    return "\n".join(lines)
 
 
 def _json_case(r: CaseResult) -> dict[str, Any]:

@@ -288,56 +288,76 @@ def run_record(args: argparse.Namespace) -> int:
 
     folder = args.folder or tempfile.mkdtemp(prefix="vdamp-bench-record-")
     print(f"vdamp bench record: {os.cpu_count()} CPUs, files in {folder}")
-    print()
-    print(
-        f"Recording at {args.rate:g} Hz (a sample and an estimate per period), {args.duration:g} s per case"
-    )
-    print("| J | rate (Hz) | sent | written | dropped | read back | lost | MB/min |")
-    print("|---|---|---|---|---|---|---|---|")
     cases = []
     for joints in args.joints:
-        r = record_case(joints, args.duration, args.rate, folder)
-        cases.append(r)
-        print(
-            f"| {joints} | {r['rate_hz']:.0f} | {r['sent']:,} | {r['written']:,} | {r['dropped']:,} | "
-            f"{r['read_back']:,} | {r['lost']:,} | {r['mb_per_min']:.2f} |",
-            flush=True,
-        )
-    print()
+        print(f"  recording J={joints} ...", file=sys.stderr, flush=True)
+        cases.append(record_case(joints, args.duration, args.rate, folder))
     path = os.path.join(folder, "replay_1joint.mcap")
     if os.path.exists(path):
         os.unlink(path)
     seconds = make_replay_recording(path, args.replay_seconds)  # also loads the compiled RLS
-    print(
-        f"Replay with re-estimation of a one-joint recording ({seconds:.0f} s, 1 kHz), speed 0, "
-        "best of 3"
-    )
-    print("| where the replay publishes | x real time | messages | re-estimates |")
-    print("|---|---|---|---|")
-    replays: list[tuple[str, float]] = []
+    print("  replaying ...", file=sys.stderr, flush=True)
+    replays: list[dict] = []
     ratio, pub, re = replay_case(path, _NullSession())
-    replays.append(("in-process (publisher discards)", ratio))
-    print(f"| in-process (publisher discards) | {ratio:.0f} | {pub:,} | {re:,} |", flush=True)
+    replays.append({"where": "in-process (publisher discards)", "x_real_time": ratio,
+                    "messages": pub, "reestimates": re})  # fmt: skip
     with zenoh.open(test_config()) as session:
         ratio, pub, re = replay_case(path, session)
-    replays.append(("a Zenoh session, nobody subscribed", ratio))
-    print(f"| a Zenoh session, nobody subscribed | {ratio:.0f} | {pub:,} | {re:,} |", flush=True)
+    replays.append({"where": "a Zenoh session, nobody subscribed", "x_real_time": ratio,
+                    "messages": pub, "reestimates": re})  # fmt: skip
     with mcap_io.open_recording(path) as rec:
         wall = float("inf")
         for _ in range(3):
             t = time.perf_counter()
             out, _ = reestimate(rec)
             wall = min(wall, time.perf_counter() - t)
-    n = out["rig1"].seq.size
-    replays.append(("offline re-estimation only", rec.duration_s / wall))
-    print(f"| offline re-estimation only | {rec.duration_s / wall:.0f} | - | {n:,} |")
+    replays.append({"where": "offline re-estimation only", "x_real_time": rec.duration_s / wall,
+                    "messages": None, "reestimates": int(out["rig1"].seq.size)})  # fmt: skip
+    results = {
+        "bench": "record",
+        "rate_hz": args.rate,
+        "duration_s": args.duration,
+        "replay_s": seconds,
+        "cases": cases,
+        "replays": replays,
+    }
+    print(render_record(results))
     title = (
         f"vdamp bench record: {args.rate:g} Hz, {args.duration:g} s per case; "
         f"replay of {seconds:.0f} s of one joint, best of 3"
     )
-    fig = record_figure(cases, replays, title)
+    fig = record_figure(cases, [(r["where"], r["x_real_time"]) for r in replays], title)
     print(f"figure: {save_png(fig, os.path.join(args.out, 'record.png'))}")
+    with open(os.path.join(args.out, "results.json"), "w") as fh:
+        json.dump(results, fh, indent=2)
     return 0
+
+
+def render_record(results: dict) -> str:
+    """The tables ``vdamp bench record`` prints, from its ``results.json`` (the README shows
+    them)."""
+    lines = [
+        f"Recording at {results['rate_hz']:g} Hz (a sample and an estimate per period), "
+        f"{results['duration_s']:g} s per case",
+        "| J | rate (Hz) | sent | written | dropped | read back | lost | MB/min |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results["cases"]:
+        lines.append(
+            f"| {r['joints']} | {r['rate_hz']:.0f} | {r['sent']:,} | {r['written']:,} | "
+            f"{r['dropped']:,} | {r['read_back']:,} | {r['lost']:,} | {r['mb_per_min']:.2f} |"
+        )
+    lines += [
+        "",
+        f"Replay with re-estimation of a one-joint recording ({results['replay_s']:.0f} s, 1 kHz),"
+        " speed 0, best of 3",
+        "| where the replay publishes | x real time | messages | re-estimates |",
+        "|---|---|---|---|",
+    ]
+    for r in results["replays"]:
+        msgs = "-" if r["messages"] is None else f"{r['messages']:,}"
+        lines.append(f"| {r['where']} | {r['x_real_time']:.0f} | {msgs} | {r['reestimates']:,} |")
+    return "\n".join(lines)
 
 
 def record_figure(

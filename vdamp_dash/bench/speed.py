@@ -23,10 +23,11 @@ Figures (PNG, into ``--out``; the path is printed last):
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,8 @@ TARGET_RATIO = 20.0
 TARGET_JOINT_RATE = 5e6
 #: samples between two checks of P in the soak
 SOAK_BLOCK = 200_000
+#: the damping range (N m s/rad) the soak reports estimates outside of, block by block
+SOAK_RANGE = (0.0, 10.0)
 
 
 def add_speed_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,6 +93,8 @@ class SoakChecks:
     #: the lowest and highest damping estimate of the block (empty if not given)
     damping_lo: list[float] = field(default_factory=list)
     damping_hi: list[float] = field(default_factory=list)
+    #: how many damping estimates of the block lie outside :data:`SOAK_RANGE`
+    outside: list[int] = field(default_factory=list)
 
     def add(self, hours: float, P: np.ndarray, damping: np.ndarray | None = None) -> None:
         self.hours.append(hours)
@@ -99,6 +104,8 @@ class SoakChecks:
         if damping is not None:
             self.damping_lo.append(float(np.min(damping)))
             self.damping_hi.append(float(np.max(damping)))
+            lo, hi = SOAK_RANGE
+            self.outside.append(int(((damping < lo) | (damping > hi)).sum()))
 
 
 def signal(T: int, seed: int, joints: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -184,20 +191,38 @@ def run_speed(args: argparse.Namespace) -> int:
     title = (
         f"vdamp bench speed ({T} samples, variant {params.variant}, order {params.order}, {pinned})"
     )
-    print(title)
-    print(f"{'run':<48} {'samples/s':>14} {'x padasip':>10}")
-    for run in runs:
-        r = f"{run.ratio:10.1f}" if run.ratio is not None else f"{'':>10}"
-        print(f"{run.name:<48} {run.rate:14,.0f} {r}")
-    ok_ratio = t_pad / t_ours >= TARGET_RATIO
-    ok_joints = TJ * J / t_j >= TARGET_JOINT_RATE
-    print(
-        f"target: run >= 20x padasip: {'met' if ok_ratio else 'NOT met'}; "
-        f"J={J} >= 5,000,000 joint-samples/s: {'met' if ok_joints else 'NOT met'}"
-    )
+    results = {"bench": "speed", "title": title, "joints": J, "runs": [asdict(r) for r in runs]}
+    print(render_speed(results))
     path = save_png(speed_figure(runs, title), os.path.join(args.out, "speed.png"))
+    _write_json(results, os.path.join(args.out, "results.json"))
     print(f"figure: {path}")
     return 0
+
+
+def _write_json(results: dict, path: str) -> None:
+    with open(path, "w") as fh:
+        json.dump(results, fh, indent=2)
+
+
+def render_speed(results: dict) -> str:
+    """The table ``vdamp bench speed`` prints, from its ``results.json`` (the README shows it)."""
+    runs = [SpeedRun(**r) for r in results["runs"]]
+    lines = [results["title"], f"{'run':<48} {'samples/s':>14} {'x padasip':>10}"]
+    for run in runs:
+        r = f"{run.ratio:10.1f}" if run.ratio is not None else f"{'':>10}"
+        lines.append(f"{run.name:<48} {run.rate:14,.0f} {r}")
+    verdicts = [
+        f"{run.target_label}: {'met' if run.rate >= run.target else 'NOT met'}"
+        for run in runs
+        if run.target is not None
+    ]
+    lines.append("target: " + "; ".join(verdicts))
+    update = next(r for r in runs if ".update per sample" in r.name)
+    lines.append(
+        f"update() per sample: {1e6 / update.rate:.1f} µs, "
+        f"{1e3 / update.rate:.3f} of the 1 ms a sample at 1 kHz allows"
+    )
+    return "\n".join(lines)
 
 
 def speed_figure(runs: Sequence[SpeedRun], title: str = "vdamp bench speed") -> Any:
@@ -270,25 +295,64 @@ def run_soak(args: argparse.Namespace) -> int:
             done += n
             bar.update(n)
     dt = time.perf_counter() - t0
-    print(
-        f"vdamp bench soak: {done:,} samples ({done / args.rate / 3600:.1f} h at {args.rate:g} Hz) "
-        f"in {dt:.1f} s"
-    )
-    print(
-        f"  min eigenvalue of P {worst_eig:.3e} (must be > 0), max trace {worst_trace:.3e}, "
-        f"max |P - P^T| {worst_asym:.1e}"
-    )
-    print(
-        f"  damping range after the first second: [{d_lo:.2f}, {d_hi:.2f}] N·m·s/rad "
-        f"(true 3.0 plus Coulomb near zero velocity); samples not used: {rejected:,}"
-    )
     title = (
         f"vdamp bench soak: {done:,} samples ({done / args.rate / 3600:.1f} h at {args.rate:g} Hz)"
         f", P checked every {block:,} samples"
     )
+    results = {
+        "bench": "soak",
+        "samples": done,
+        "rate_hz": args.rate,
+        "seconds": dt,
+        "min_eig": worst_eig,
+        "max_trace": worst_trace,
+        "max_asym": worst_asym,
+        "damping_lo": d_lo,
+        "damping_hi": d_hi,
+        "not_used": rejected,
+        "physical_range": list(SOAK_RANGE),
+        "blocks": asdict(checks),
+    }
+    print(render_soak(results))
     path = save_png(soak_figure(checks, title), os.path.join(args.out, "soak.png"))
+    _write_json(results, os.path.join(args.out, "results.json"))
     print(f"figure: {path}")
     return 0 if worst_eig > 0 and worst_asym == 0 else 1
+
+
+def render_soak(results: dict) -> str:
+    """What ``vdamp bench soak`` prints, from its ``results.json`` (the README shows it): the
+    worst of P over every block and the damping range, then the blocks whose damping leaves
+    :data:`SOAK_RANGE`."""
+    n, rate = results["samples"], results["rate_hz"]
+    lo_ok, hi_ok = results["physical_range"]
+    blocks = results["blocks"]
+    lines = [
+        f"vdamp bench soak: {n:,} samples ({n / rate / 3600:.1f} h at {rate:g} Hz) "
+        f"in {results['seconds']:.1f} s",
+        f"  min eigenvalue of P {results['min_eig']:.3e} (must be > 0), max trace "
+        f"{results['max_trace']:.3e}, max |P - P^T| {results['max_asym']:.1e}",
+        f"  damping range after the first second: [{results['damping_lo']:.2f}, "
+        f"{results['damping_hi']:.2f}] N·m·s/rad (true 3.0 plus Coulomb near zero velocity); "
+        f"samples not used: {results['not_used']:,}",
+    ]
+    out = [k for k, c in enumerate(blocks["outside"]) if c]
+    inside = [k for k in range(len(blocks["hours"])) if k not in out]
+    if inside:
+        lo = min(blocks["damping_lo"][k] for k in inside)
+        hi = max(blocks["damping_hi"][k] for k in inside)
+        lines.append(
+            f"  {len(inside)} of {len(blocks['hours'])} blocks of {SOAK_BLOCK:,} samples stay "
+            f"within [{lo:.2f}, {hi:.2f}]; blocks with samples outside [{lo_ok:g}, {hi_ok:g}]: "
+            f"{len(out)}"
+        )
+    for k in out:
+        lines.append(
+            f"  block ending at {blocks['hours'][k]:.1f} h: {blocks['outside'][k]:,} samples "
+            f"outside [{lo_ok:g}, {hi_ok:g}], the block's range [{blocks['damping_lo'][k]:.2f}, "
+            f"{blocks['damping_hi'][k]:.2f}]"
+        )
+    return "\n".join(lines)
 
 
 def soak_figure(checks: SoakChecks, title: str = "vdamp bench soak") -> Any:
