@@ -1,0 +1,102 @@
+"""The README's benchmark blocks are what the benches print: rendered from the committed
+results in docs/bench/ by the benches' own rendering functions, and bench paper (seeded,
+deterministic) still reproduces its committed results."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from vdamp_dash.bench import paper, readme, speed
+
+BLOCKS = {"paper", "speed", "soak", "pipeline", "record", "summary"}
+
+
+def test_every_bench_block_of_the_readme_is_the_rendering_of_its_committed_json():
+    text = readme.README.read_text()
+    assert set(readme.names(text)) == BLOCKS
+    assert readme.rendered(text) == text, (
+        "README.md's benchmark blocks differ from docs/bench/*.json: "
+        "run `python scripts/readme_figures.py`"
+    )
+
+
+def test_a_figure_changed_by_hand_in_a_block_is_caught():
+    text = readme.README.read_text()
+    row = next(ln for ln in text.splitlines() if ln.startswith("constant   vdamp robust"))
+    stale = text.replace(row, row.replace("%", "0%", 1))
+    assert stale != text
+    assert readme.rendered(stale) == text
+
+
+def test_the_script_checks_the_readme():
+    done = subprocess.run(
+        [sys.executable, str(readme.ROOT / "scripts" / "readme_figures.py"), "--check"],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+
+
+def _same(a, b, path="results"):
+    """Equal ints and strings, floats to 1e-9 relative (NaN equal to NaN)."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _same(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for k, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{path}[{k}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=1e-9), path
+    else:
+        assert a == b, path
+
+
+@pytest.mark.slow
+def test_bench_paper_today_reproduces_the_committed_results():
+    """A change to the estimator or the rig that moves the paper's figures fails here until the
+    README is regenerated (`python scripts/readme_figures.py --run paper`)."""
+    committed = readme.load("paper")
+    d, seed = committed["duration_s"], committed["seed"]
+    exps = [paper.experiment(name, d, seed) for name in ("constant", "eq31")]
+    today = paper.results_of(exps, paper.friction_tables(seed), d, seed)
+    today = json.loads(json.dumps(today))
+    committed.pop("run")
+    _same(today, committed)
+    assert paper.render(today) == paper.render(committed)
+
+
+def _bench(tmp_path, *args: str) -> tuple[str, dict]:
+    done = subprocess.run(
+        [sys.executable, "-m", "vdamp_dash.cli", "bench", *args, "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    with open(tmp_path / "results.json") as fh:
+        return done.stdout, json.load(fh)
+
+
+@pytest.mark.slow
+def test_bench_paper_prints_the_rendering_of_its_results_json(tmp_path):
+    out, results = _bench(tmp_path, "paper", "--duration", "5", "--no-figures")
+    assert paper.render(results) + "\n" == out
+    assert "vdamp robust" in out and "Table II analogue" in out
+
+
+@pytest.mark.slow
+def test_bench_speed_and_soak_print_the_rendering_of_their_results_json(tmp_path):
+    out, results = _bench(
+        tmp_path / "speed", "speed", "--samples", "2000", "--joints", "10", "--repeats", "1"
+    )
+    assert out.startswith(speed.render_speed(results) + "\nfigure: ")
+    assert len(results["runs"]) == 4
+    out, results = _bench(tmp_path / "soak", "soak", "--hours", "0.2")
+    assert out.startswith(speed.render_soak(results) + "\nfigure: ")
+    assert len(results["blocks"]["hours"]) == len(results["blocks"]["outside"]) == 4
