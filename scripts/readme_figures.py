@@ -1,4 +1,4 @@
-"""Rewrite the README's benchmark blocks from the committed results in docs/bench/.
+"""Rewrite the benchmark blocks of README.md and docs/*.md from the results in docs/bench/.
 
     python scripts/readme_figures.py                 # render docs/bench/*.json into README.md
     python scripts/readme_figures.py --check         # exit 1 if a block differs (what the test checks)
@@ -55,15 +55,20 @@ def main() -> int:
     args = parser.parse_args()
     if args.run:
         run_bench(args.run, args.note, args.extra)
-    text = readme.README.read_text()
-    new = readme.rendered(text)
-    if args.check:
-        if new != text:
-            print("README.md: benchmark blocks differ from docs/bench/*.json", file=sys.stderr)
-            return 1
-        return 0
-    readme.README.write_text(new)
-    print(f"README.md: blocks {', '.join(readme.names(new))} rendered", file=sys.stderr)
+    stale = []
+    for path in readme.FILES:
+        text = path.read_text()
+        new = readme.rendered(text)
+        if new == text:
+            continue
+        stale.append(path)
+        if not args.check:
+            path.write_text(new)
+            print(f"{path.name}: blocks {', '.join(readme.names(new))} rendered", file=sys.stderr)
+    if args.check and stale:
+        names = ", ".join(p.name for p in stale)
+        print(f"{names}: benchmark blocks differ from docs/bench/*.json", file=sys.stderr)
+        return 1
     return 0
 
 

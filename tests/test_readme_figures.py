@@ -25,6 +25,13 @@ def test_every_bench_block_of_the_readme_is_the_rendering_of_its_committed_json(
     )
 
 
+def test_the_docs_blocks_are_the_rendering_of_the_committed_json_too():
+    docs = {p.name: p.read_text() for p in readme.FILES if p != readme.README}
+    assert "record" in readme.names(docs["recording.md"])
+    for name, text in docs.items():
+        assert readme.rendered(text) == text, f"docs/{name}: run `python scripts/readme_figures.py`"
+
+
 def test_a_figure_changed_by_hand_in_a_block_is_caught():
     text = readme.README.read_text()
     row = next(ln for ln in text.splitlines() if ln.startswith("constant   vdamp robust"))

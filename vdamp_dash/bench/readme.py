@@ -1,6 +1,6 @@
-"""The README's benchmark blocks, rendered from the benches' committed results.
+"""The README's (and docs') benchmark blocks, rendered from the benches' committed results.
 
-Each block of ``README.md`` between ``<!-- bench:NAME -->`` and ``<!-- /bench:NAME -->`` is made
+Each block of ``README.md`` and ``docs/*.md`` between ``<!-- bench:NAME -->`` and ``<!-- /bench:NAME -->`` is made
 from ``docs/bench/NAME.json`` (a run's ``results.json``, with a ``run`` entry saying when and
 where it ran) by the bench's own rendering function, the one its printout uses, so the README
 shows what the command printed. ``scripts/readme_figures.py`` rewrites the blocks (and reruns a
@@ -20,6 +20,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 RESULTS = ROOT / "docs" / "bench"
+#: the files whose marked blocks are rendered: the README and the docs beside it
+FILES = (README, *sorted((ROOT / "docs").glob("*.md")))
 
 #: block name -> (module, rendering function, PNG the bench writes into --out or None)
 BENCHES: dict[str, tuple[str, str, str | None]] = {
