@@ -107,3 +107,43 @@ def test_bench_speed_and_soak_print_the_rendering_of_their_results_json(tmp_path
     out, results = _bench(tmp_path / "soak", "soak", "--hours", "0.2")
     assert out.startswith(speed.render_soak(results) + "\nfigure: ")
     assert len(results["blocks"]["hours"]) == len(results["blocks"]["outside"]) == 4
+
+
+@pytest.mark.slow
+def test_bench_record_prints_the_rendering_of_its_results_json(tmp_path):
+    from vdamp_dash.bench import record
+
+    out, results = _bench(
+        tmp_path / "out", "record", "--joints", "1", "--duration", "1", "--replay-seconds", "2",
+        "--folder", str(tmp_path / "rec"),
+    )  # fmt: skip
+    assert record.render_record(results) + "\n" in out
+    assert [c["joints"] for c in results["cases"]] == [1] and len(results["replays"]) == 3
+
+
+@pytest.mark.slow
+def test_bench_pipeline_prints_the_rendering_of_its_results_json(tmp_path):
+    from vdamp_dash.bench import pipeline
+
+    out, results = _bench(
+        tmp_path, "pipeline", "--joints", "1", "--duration", "2", "--warmup", "3",
+        "--baseline", "1",
+    )  # fmt: skip
+    assert out == pipeline.render_pipeline(results) + "\n"
+    assert [c["case"] for c in results["cases"]] == ["estimator", "relay"]
+
+
+def test_bench_dash_prints_the_rendering_of_its_results_json(capsys):
+    import argparse
+
+    from vdamp_dash.bench import dash
+
+    parser = argparse.ArgumentParser()
+    dash.add_dash_arguments(parser)
+    args = parser.parse_args([])
+    r = dash.Result(cpu=16.0, threads={"sim-rig1": 9.0}, load=(1.0, 0.5, 0.2), shown_hz=19.0,
+                    raf_hz=30.0, probe_ms=(30.0, 31.0), timeline=dash.Timeline.empty())  # fmt: skip
+    assert dash._report(args, r) == 1  # 19 shown < 20
+    results = json.loads(json.dumps(dash.results_of(args, r)))
+    assert capsys.readouterr().out == dash.render_dash(results) + "\n"
+    assert "| NO" in dash.render_dash(results)

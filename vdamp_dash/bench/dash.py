@@ -35,6 +35,7 @@ The loop is one sign of that, not a full one: the demo's own CPU for the same wo
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import re
@@ -48,7 +49,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 CHROMIUM = "/usr/bin/chromium"
@@ -394,6 +395,9 @@ def run_dash(args: argparse.Namespace) -> int:
         shutil.rmtree(folder, ignore_errors=True)
     res.probe_ms = (probe_before, cpu_probe_ms())
     status = _report(args, res)
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "results.json"), "w") as fh:
+        json.dump(results_of(args, res), fh, indent=2)
     if res.timeline is not None and res.timeline.t:
         path = plot_timeline(res, os.path.join(args.out, "dash.png"), _title(args))
         print(f"\nfigure: {path}")
@@ -415,32 +419,49 @@ def _title(args: argparse.Namespace) -> str:
     )
 
 
-def _report(args: argparse.Namespace, r: Result) -> int:
-    ok_cpu = r.cpu <= CPU_BUDGET
-    ok_refresh = args.no_browser or r.shown_hz >= REFRESH_BUDGET
+def results_of(args: argparse.Namespace, r: Result) -> dict[str, Any]:
+    """The run as ``results.json`` holds it, and :func:`render_dash` reads it."""
+    d = asdict(r)
+    d.update(bench="dash", title=_title(args), browser=not args.no_browser, cores=os.cpu_count())
+    return d
+
+
+def render_dash(results: dict[str, Any]) -> str:
+    """The table ``vdamp bench dash`` prints, from its ``results.json``."""
+    ok_cpu = results["cpu"] <= CPU_BUDGET
+    ok_refresh = not results["browser"] or results["shown_hz"] >= REFRESH_BUDGET
+    lines = ["", results["title"]]
 
     def row(name: str, value: str, budget: str = "", verdict: str = "") -> None:
-        print(f"| {name:<44} | {value:>14} | {budget:>8} | {verdict:<4} |")
+        lines.append(f"| {name:<44} | {value:>14} | {budget:>8} | {verdict:<4} |")
 
-    print(f"\n{_title(args)}")
-    print(f"| {'measure':<44} | {'value':>14} | {'budget':>8} | ok   |")
-    print(f"|{'-' * 46}|{'-' * 16}|{'-' * 10}|------|")
-    row("demo CPU (% of one core)", f"{r.cpu:.1f}", f"<= {CPU_BUDGET:g}", "yes" if ok_cpu else "NO")
-    for name, value in sorted(r.threads.items(), key=lambda kv: -kv[1]):
+    lines.append(f"| {'measure':<44} | {'value':>14} | {'budget':>8} | ok   |")
+    lines.append(f"|{'-' * 46}|{'-' * 16}|{'-' * 10}|------|")
+    row("demo CPU (% of one core)", f"{results['cpu']:.1f}", f"<= {CPU_BUDGET:g}",
+        "yes" if ok_cpu else "NO")  # fmt: skip
+    for name, value in sorted(results["threads"].items(), key=lambda kv: -kv[1]):
         if value >= 0.5:
             row(f"  thread {name}", f"{value:.1f}")
-    if not args.no_browser:
-        row("chart refreshes shown by the page (Hz)", f"{r.shown_hz:.1f}",
+    if results["browser"]:
+        row("chart refreshes shown by the page (Hz)", f"{results['shown_hz']:.1f}",
             f">= {REFRESH_BUDGET:g}", "yes" if ok_refresh else "NO")  # fmt: skip
-        row("  page animation frames (Hz)", f"{r.raf_hz:.1f}")
-        row("  uPlot redraws in the page (Hz, per chart)", f"{r.redraws_hz:.1f}")
-        row("  plot updates received by the page (Hz)", f"{r.plot_hz:.1f}")
-        row("  WebSocket frames received (Hz)", f"{r.frames_hz:.1f}")
-        row("  headless Chromium CPU (% of one core)", f"{r.chromium_cpu:.1f}")
-    row("machine load average (1, 5, 15 min)", " ".join(f"{x:.1f}" for x in r.load))
-    row("cores", str(os.cpu_count()))
-    row("machine speed: a fixed loop, ms (before, after)", " ".join(f"{x:.0f}" for x in r.probe_ms))
-    return 0 if ok_cpu and ok_refresh else 1
+        row("  page animation frames (Hz)", f"{results['raf_hz']:.1f}")
+        row("  uPlot redraws in the page (Hz, per chart)", f"{results['redraws_hz']:.1f}")
+        row("  plot updates received by the page (Hz)", f"{results['plot_hz']:.1f}")
+        row("  WebSocket frames received (Hz)", f"{results['frames_hz']:.1f}")
+        row("  headless Chromium CPU (% of one core)", f"{results['chromium_cpu']:.1f}")
+    row("machine load average (1, 5, 15 min)", " ".join(f"{x:.1f}" for x in results["load"]))
+    row("cores", str(results["cores"]))
+    row("machine speed: a fixed loop, ms (before, after)",
+        " ".join(f"{x:.0f}" for x in results["probe_ms"]))  # fmt: skip
+    return "\n".join(lines)
+
+
+def _report(args: argparse.Namespace, r: Result) -> int:
+    """Print the table; 0 if both budgets are met."""
+    print(render_dash(results_of(args, r)))
+    ok_refresh = args.no_browser or r.shown_hz >= REFRESH_BUDGET
+    return 0 if r.cpu <= CPU_BUDGET and ok_refresh else 1
 
 
 def plot_timeline(r: Result, path: str, title: str = "vdamp bench dash") -> str:
