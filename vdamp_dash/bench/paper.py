@@ -2,7 +2,7 @@
 
 1. Constant damping, D_d = 3 Nms/rad (Figs. 5, 7, 8), and time-variant damping, eq. 31
    (Figs. 9, 10), with manual-like motion of the link: the paper's estimator (both variants) and
-   three baselines on identical data. Torque NRMSE (eq. 30) and the damping error against the
+   four baselines on identical data. Torque NRMSE (eq. 30) and the damping error against the
    reference where the rig can physically produce it (the damping controller's normal force is
    not clamped at 0 or F_max, eq. 27), after a 2 s start-up.
 2. A Table I / II analogue: constant normal forces 0, 55, 135, 230 N with harmonic motion,
@@ -159,7 +159,8 @@ def _checks(exps: list[dict]) -> list[str]:
 def render(results: dict) -> str:
     """The table ``vdamp bench paper`` prints, from its ``results.json`` (the README shows it)."""
     lines = [
-        "vdamp bench paper: the paper's experiments on the simulated CompAct VPDA",
+        "vdamp bench paper: the paper's experiments on the simulated CompAct VPDA, "
+        f"{results['duration_s']:g} s each, seed {results['seed']}",
         "damping error = |D_est - D_ref| / D_ref where the rig can produce D_ref, after 2 s",
         "",
     ]
