@@ -107,6 +107,11 @@ def test_bench_speed_and_soak_print_the_rendering_of_their_results_json(tmp_path
     out, results = _bench(tmp_path / "soak", "soak", "--hours", "0.2")
     assert out.startswith(speed.render_soak(results) + "\nfigure: ")
     assert len(results["blocks"]["hours"]) == len(results["blocks"]["outside"]) == 4
+    # seeded: the first three (whole) blocks are those of the README's 24 h run
+    committed = readme.load("soak")["blocks"]
+    _same(
+        {k: v[:3] for k, v in results["blocks"].items()}, {k: v[:3] for k, v in committed.items()}
+    )
 
 
 @pytest.mark.slow
