@@ -315,6 +315,21 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
     return np.isfinite(total), peak
 
 
+def compile_kernel() -> bool:
+    """Compile :func:`_rls_block` for the arguments every caller gives it, or load it from
+    numba's on-disk cache; True if it had to be compiled (no usable cached copy).
+
+    :meth:`DampingEstimator.update` and :meth:`DampingEstimator.run` pass the same types
+    (C-contiguous float64 arrays, a bool array for ``out_u``), so one signature serves every
+    joint count and block length. Compiling takes seconds, once per install (numba caches the
+    machine code on disk); loading takes tens of milliseconds. Either holds the interpreter's
+    lock, so a real-time service calls this before its clock starts, not on its first sample.
+    """
+    misses = sum(_rls_block.stats.cache_misses.values())
+    DampingEstimator(EstimatorParams(), 1).update(0.0, 0.0)
+    return sum(_rls_block.stats.cache_misses.values()) > misses
+
+
 class DampingEstimator:
     """Real-time damping estimator of the paper (module docstring), vectorised over J joints.
 

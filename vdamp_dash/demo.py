@@ -93,9 +93,11 @@ def name_os_threads() -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from estimator.rls import compile_kernel
+    from vdamp_dash.dashboard import model
     from vdamp_dash.dashboard.app import check_port_free, dashboard_from_args, recordings_note
     from vdamp_dash.estimator_service import EstimatorService
-    from vdamp_dash.service import settle, stop_on_signals
+    from vdamp_dash.service import compile_kernels, settle, stop_on_signals
     from vdamp_dash.sim_service import SimService
     from vdamp_dash.zenoh_conf import open_session
 
@@ -104,6 +106,11 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=getattr(logging, args.log_level.upper()),
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    # Before anything runs: compiled on the first sample, they would hold the interpreter's
+    # lock for seconds, and the simulator (in this process) would skip the samples it missed.
+    compile_kernels(
+        "vdamp demo", {"the estimator": compile_kernel, "the charts": model.compile_kernels}
     )
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):

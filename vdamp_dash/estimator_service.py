@@ -41,6 +41,7 @@ import orjson
 import zenoh
 
 from estimator import DampingEstimator, EstimatorParams
+from estimator.rls import compile_kernel
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
 from vdamp_dash.estimator_flags import add_estimator_arguments, params_from_args
@@ -55,6 +56,7 @@ from vdamp_dash.service import (
     Seq,
     SeqTracker,
     change_log,
+    compile_kernels,
     make_status,
     settle,
     setup_logging,
@@ -642,8 +644,8 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(
                 f"--device {args.device!r}: {str(exc).partition(':')[2].strip()}"
             ) from None
-    # Compile the numba kernel before joining the network, so the first sample is not late.
-    DampingEstimator(params, 1).update(0.0, 0.0)
+    # Before joining the network, so that the first sample is not late.
+    compile_kernels("vdamp estimator", {"the estimator": compile_kernel})
     settle()
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):

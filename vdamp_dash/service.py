@@ -12,6 +12,8 @@ Nothing here talks to the network: the services are thin shells that call these 
   ones as one summary line per 10 s.
 - :class:`LatencyStats`, :class:`RateMeter`, :class:`Periodic`: what a status reports.
 - :func:`make_status`: a :class:`vdamp_dash.wire.Status` with the common fields filled in.
+- :func:`compile_kernels`: the numba kernels a service calls live, compiled before its clock
+  starts (a slow first start said in words).
 """
 
 from __future__ import annotations
@@ -23,11 +25,12 @@ import math
 import os
 import secrets
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 import numpy.typing as npt
@@ -43,6 +46,8 @@ RESTART_GAP = 500
 #: live changes (configs, references, excitations) of one kind logged at once per
 #: LOG_SUMMARY_PERIOD; the rest of a flood of them is summarised (:func:`change_log`)
 CHANGES_LOGGED = 10
+
+_startup_log = logging.getLogger("vdamp.startup")
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -121,6 +126,65 @@ def settle() -> None:
     """
     gc.collect()
     gc.freeze()
+
+
+#: a start-up step still running after this long (s) is announced, so that a user knows why
+#: nothing happens yet
+SLOW_START_S = 1.0
+
+
+def compile_kernels(
+    program: str, kernels: Mapping[str, Callable[[], bool]], out: TextIO | None = None
+) -> bool:
+    """Compile (or load from numba's cache) the numba kernels a service calls live, before its
+    clock starts; True if any had to be compiled.
+
+    Parameters
+    ----------
+    program : str
+        What ``out`` names as speaking, e.g. ``"vdamp demo"``.
+    kernels : mapping of str to callable
+        What each kernel serves for a user (``"the estimator"``) to the function that compiles
+        it and returns whether it had to (``estimator.rls.compile_kernel``).
+    out : text stream, optional
+        Where a slow start is announced (default ``sys.stderr``).
+
+    A kernel compiled on a service's first sample would hold the interpreter's lock for the
+    seconds of its compilation, and every other thread of the process (the simulator's 1 kHz
+    loop in ``vdamp demo``) would wait as long. Compiling is slow once per install (numba then
+    keeps the machine code on disk: ``__pycache__`` beside the sources, or ``NUMBA_CACHE_DIR``);
+    when this takes longer than :data:`SLOW_START_S`, ``out`` says once what is going on. The
+    outcome is logged at info level on ``vdamp.startup``.
+    """
+    out = sys.stderr if out is None else out
+    what = _and(list(kernels))
+    note = threading.Timer(
+        SLOW_START_S,
+        lambda: print(
+            f"{program}: compiling {what} for this machine, a few seconds "
+            "(once per install: later starts load them from numba's cache)",
+            file=out,
+            flush=True,
+        ),
+    )
+    note.daemon = True
+    t0 = time.monotonic()
+    note.start()
+    try:
+        compiled = [name for name, compile_ in kernels.items() if compile_()]
+    finally:
+        note.cancel()
+    took = time.monotonic() - t0
+    if compiled:
+        _startup_log.info("compiled %s in %.1f s (numba, cached now)", _and(compiled), took)
+    else:
+        _startup_log.info("loaded %s from numba's cache in %.2f s", what, took)
+    return bool(compiled)
+
+
+def _and(names: list[str]) -> str:
+    """``"a"``, ``"a and b"``, ``"a, b and c"``."""
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
 # --------------------------------------------------------------------------------------------

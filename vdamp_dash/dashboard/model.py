@@ -196,6 +196,16 @@ def _minmax_buckets(x, y, starts, ends, x_out, y_out):  # pragma: no cover - com
                 y_out[2 * b + 1, c] = lo
 
 
+def compile_kernels() -> bool:
+    """Compile :func:`_minmax_buckets` for the arguments :func:`minmax_decimate` and
+    :class:`BucketCache` give it (the same types), or load it from numba's on-disk cache; True if
+    it had to be compiled. A second of work once per install, with the interpreter's lock held:
+    ``vdamp demo`` and ``vdamp dash`` call it before they start, not at a page's first chart."""
+    misses = sum(_minmax_buckets.stats.cache_misses.values())
+    minmax_decimate(np.arange(8.0), np.zeros((8, 2)), 4)
+    return sum(_minmax_buckets.stats.cache_misses.values()) > misses
+
+
 def bucket_size(n: int, max_points: int) -> int:
     """The smallest power of two ``b`` such that ``n`` rows, cut at any alignment into buckets
     of ``b``, make at most ``max_points // 2`` buckets (head and tail may be partial)."""

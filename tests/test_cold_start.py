@@ -1,0 +1,161 @@
+"""``vdamp demo``'s first start on a machine with no JIT cache (an empty ``NUMBA_CACHE_DIR``).
+
+The estimator's and the charts' numba kernels take seconds to compile. Compiled on the first
+sample (the estimator) or at a page's first chart, they held the interpreter's lock that long,
+and the simulator, in the same process, skipped the seconds of samples it had missed
+(``vdamp.sim WARNING 4402 ms behind: skipped 4403 samples``). They are compiled before the
+simulator's clock starts now.
+
+What is checked is the start-up, not the machine's speed: the demo runs at 100 Hz, which a loaded
+2-core machine keeps up with, while a compilation on the clock (seconds) would still be more than
+the simulator's one second of catching up (``MAX_BEHIND``) and make it skip; and the numba cache
+folder shows that nothing was compiled once the clock had started.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from tests.conftest import open_page, stop_demo, wait_until
+from vdamp_dash import wire
+from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
+
+#: at this rate the simulator keeps up on a loaded machine; a compilation on its clock does not
+RATE = 100
+#: the kernels the live paths call (numba names their cache files after the function)
+KERNELS = ("_rls_block", "_minmax_buckets")
+#: how long the services may take to start, compiling (s)
+START_S = 180.0
+
+
+def _cache_files(folder: Path) -> dict[str, tuple[int, int]]:
+    """numba's index (``.nbi``) and code (``.nbc``) files under ``folder``: name -> (size,
+    mtime): a kernel compiled adds a code file and rewrites its index."""
+    return {
+        str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in folder.rglob("*")
+        if p.suffix in (".nbi", ".nbc")
+    }
+
+
+class _Demo:
+    """``vdamp demo`` at :data:`RATE` connected to the test's session, its output collected."""
+
+    def __init__(self, tmp: Path, cache: Path, endpoint: str) -> None:
+        cmd = [
+            sys.executable, "-m", "vdamp_dash.cli", "demo",
+            "--rate", str(RATE),
+            "--max-points", "100",  # the charts decimate (the kernel) from 1 s of samples on
+            "--port", "0",
+            "--no-multicast",
+            "--connect", endpoint,
+            "--listen", free_tcp_endpoint(),
+            "--recordings", str(tmp / "recordings"),
+            "--log-level", "info",
+        ]  # fmt: skip
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONUNBUFFERED": "1"}
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+        )
+        self.lines: list[str] = []
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    def text(self) -> str:
+        return "".join(self.lines)
+
+    def url(self) -> str:
+        line = wait_until(
+            lambda: (
+                next((s for s in self.lines if "dashboard at http" in s), None)
+                or self.proc.poll() is not None
+            ),
+            START_S,
+            what="the demo's URL",
+        )
+        assert isinstance(line, str), f"the demo stopped:\n{self.text()}"
+        return line.split("dashboard at ")[1].split()[0]
+
+    def index(self, fragment: str) -> int:
+        """The number of the first output line that holds ``fragment``."""
+        found = [i for i, s in enumerate(self.lines) if fragment in s]
+        assert found, f"no line with {fragment!r} in:\n{self.text()}"
+        return found[0]
+
+
+@pytest.mark.browser
+def test_a_cold_demo_compiles_before_its_clock_and_skips_no_sample(tmp_path: Path, browser):
+    cache = tmp_path / "numba-cache"
+    cache.mkdir()
+    endpoint = free_tcp_endpoint()
+    seqs: list[int] = []
+    at_first: list[dict[str, tuple[int, int]]] = []
+    lock = threading.Lock()
+
+    def on_sample(s: zenoh.Sample) -> None:
+        _, _, msg = wire.decode_message(str(s.key_expr), s.payload.to_bytes())
+        with lock:
+            if not seqs:  # what numba had on disk when the simulator's clock had started
+                at_first.append(_cache_files(cache))
+            seqs.append(msg.seq)
+
+    # The demo joins this session (--connect) once it has compiled, so this subscriber is
+    # there before the simulator's first sample.
+    with (
+        zenoh.open(test_config(listen=endpoint)) as session,
+        session.declare_subscriber(wire.sample_key("rig1"), on_sample),
+    ):
+        demo = _Demo(tmp_path, cache, endpoint)
+        try:
+            page = open_page(browser, demo.url())
+            try:
+                page.wait_for_function(
+                    "document.querySelectorAll('.uplot canvas').length >= 6", timeout=60_000
+                )
+                # 4 s of samples with the page open: its charts decimate (more than 100 points
+                # in the window), the estimator has long answered
+                wait_until(lambda: len(seqs) >= 4 * RATE, 120, what="4 s of samples")
+                page.wait_for_timeout(1000)
+            finally:
+                page.close()
+        finally:
+            stop_demo(demo.proc)
+    out = demo.text()
+    assert demo.proc.returncode == 0, out
+
+    # the first sample published is seq 0, and none was skipped
+    assert seqs[0] == 0
+    gaps = [(a, b) for a, b in zip(seqs, seqs[1:], strict=False) if b != a + 1]
+    assert gaps == [], f"samples missing after seq {gaps[0][0]}:\n{out}"
+    assert "behind: skipped" not in out, out
+    assert "WARNING" not in out and "ERROR" not in out, out
+
+    # both kernels were on disk when the first sample came, and nothing was compiled after
+    first_files = at_first[0]
+    for kernel in KERNELS:
+        assert any(kernel in name and name.endswith(".nbc") for name in first_files), first_files
+    assert _cache_files(cache) == first_files
+    # compiled (the cache was empty), before the simulator started, and said so once at most
+    compiled = demo.index("vdamp.startup INFO compiled the estimator and the charts in")
+    assert compiled < demo.index("vdamp.sim INFO device rig1: 1 joint(s) at 100 Hz"), out
+    assert out.count("compiling the estimator and the charts for this machine") <= 1, out
+
+    # a second start loads the kernels from the cache: nothing compiled again
+    again = _Demo(tmp_path, cache, free_tcp_endpoint())
+    try:
+        again.url()
+    finally:
+        stop_demo(again.proc)
+    assert "loaded the estimator and the charts from numba's cache" in again.text(), again.text()
+    assert _cache_files(cache) == first_files
