@@ -8,7 +8,8 @@ one next to the simulator and the estimator). Threads:
 - the refresh thread, after each of the feed's rounds (:data:`REFRESH_HZ` times a second at
   most), cuts the selected device and joint's window out of the model, decimates it and
   assigns every chart's data in one ``server.atomic()`` block; it also turns the 3D link, and
-  :data:`SLOW_HZ` times a second rewrites the readouts, the status and the banner;
+  :data:`SLOW_HZ` times a second rewrites the readouts (in the 3D view's batch, with its
+  label: the page shows both from the same sample), the status and the banner;
 - viser's callbacks validate what the controls ask for with :mod:`vdamp_dash.wire` (an invalid
   value is shown to the tab that typed it, in a notification, and never sent) and hand the
   payload to the :class:`~vdamp_dash.dashboard.feed.Outbox`'s sender thread.
@@ -162,7 +163,9 @@ class Dashboard:
         self._scene_at = -math.inf
         #: the 3D view's next (position, normal force), sent apart from the chart data
         self._pose: tuple[float, float] | None = None
-        self._label: tuple[float, float] | None = None
+        #: the next readouts (markdown) and the 3D label's (normal force, damping), of one
+        #: sample: sent in one batch, which the page applies at once (see _refresh_loop)
+        self._label: tuple[str, float, float] | None = None
         self.max_points = int(max_points)
         self.live_model = DashboardModel()
         self.replay_model = DashboardModel()
@@ -767,7 +770,13 @@ class Dashboard:
                         if pose is not None:
                             self.scene.update(*pose)
                         if label is not None:
-                            self.scene.update_label(*label)
+                            # the readouts with the label: a batch that touches the scene
+                            # waits for the page's next 3D frame, and the readouts sent
+                            # apart were drawn at once, beside the label of an older sample
+                            # (F_n 0 N and "normal force 250 N" in one frame)
+                            readouts_md, force, damping = label
+                            self.gui.readouts.content = readouts_md
+                            self.scene.update_label(force, damping)
                 except Exception:
                     log.exception("3D view update failed")
 
@@ -903,9 +912,12 @@ class Dashboard:
             g.excitation_folder.visible = "sim" in statuses
             g.only_joint.visible = info is not None and info["joints"] > 1
             if readouts is not None:
-                g.readouts.content = _readouts_md(readouts, sel, info)
-                # the 3D label goes with the 3D view's batch (see _refresh_loop)
-                self._label = (readouts.normal_force, readouts.damping)
+                # the readouts and the 3D label go in the 3D view's batch (see _refresh_loop)
+                self._label = (
+                    _readouts_md(readouts, sel, info),
+                    readouts.normal_force,
+                    readouts.damping,
+                )
             g.status.content = _status_md(
                 info, statuses, rejected, last_error, now, dropped, feed_period
             )
@@ -1327,7 +1339,8 @@ def dashboard_from_args(session: zenoh.Session, args: argparse.Namespace, title:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdamp_dash.service import settle, stop_on_signals
+    from vdamp_dash.dashboard import model
+    from vdamp_dash.service import compile_kernels, settle, stop_on_signals
     from vdamp_dash.zenoh_conf import open_session
 
     check_web_arguments(args)
@@ -1335,6 +1348,8 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
+    # (compiled at a page's first chart, it would hold up the feed for a second or more)
+    compile_kernels("vdamp dash", {"the charts": model.compile_kernels})
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):
         with dashboard_from_args(session, args) as dash:
