@@ -149,7 +149,7 @@ def test_a_cold_demo_compiles_before_its_clock_and_skips_no_sample(tmp_path: Pat
     # compiled (the cache was empty), before the simulator started, and said so once at most
     compiled = demo.index("vdamp.startup INFO compiled the estimator and the charts in")
     assert compiled < demo.index("vdamp.sim INFO device rig1: 1 joint(s) at 100 Hz"), out
-    assert out.count("compiling the estimator and the charts for this machine") <= 1, out
+    assert out.count("getting the estimator and the charts ready") <= 1, out
 
     # a second start loads the kernels from the cache: nothing compiled again
     again = _Demo(tmp_path, cache, free_tcp_endpoint())

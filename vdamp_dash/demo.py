@@ -107,8 +107,8 @@ def run(args: argparse.Namespace) -> int:
         level=getattr(logging, args.log_level.upper()),
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-    # Before anything runs: compiled on the first sample, they would hold the interpreter's
-    # lock for seconds, and the simulator (in this process) would skip the samples it missed.
+    # Before anything runs: the estimator's, compiled on its first sample, held up the
+    # simulator's thread (which hands it the sample) for seconds, and it skipped what it missed.
     compile_kernels(
         "vdamp demo", {"the estimator": compile_kernel, "the charts": model.compile_kernels}
     )

@@ -149,20 +149,23 @@ def compile_kernels(
     out : text stream, optional
         Where a slow start is announced (default ``sys.stderr``).
 
-    A kernel compiled on a service's first sample would hold the interpreter's lock for the
-    seconds of its compilation, and every other thread of the process (the simulator's 1 kHz
-    loop in ``vdamp demo``) would wait as long. Compiling is slow once per install (numba then
+    A kernel compiled on a service's first sample stalls, for the seconds of its compilation,
+    the thread that delivered the sample: in ``vdamp demo`` the simulator's publishing thread
+    itself (Zenoh hands a sample to a subscriber of the same session on the thread that puts
+    it), which then skipped the seconds of samples it had missed; and the interpreter's lock,
+    held for much of it, slows every other thread. Compiling is slow once per install (numba then
     keeps the machine code on disk: ``__pycache__`` beside the sources, or ``NUMBA_CACHE_DIR``);
     when this takes longer than :data:`SLOW_START_S`, ``out`` says once what is going on. The
     outcome is logged at info level on ``vdamp.startup``.
     """
     out = sys.stderr if out is None else out
     what = _and(list(kernels))
+    them = "it" if len(kernels) == 1 else "them"
     note = threading.Timer(
         SLOW_START_S,
         lambda: print(
-            f"{program}: compiling {what} for this machine, a few seconds "
-            "(once per install: later starts load them from numba's cache)",
+            f"{program}: getting {what} ready: compiling {them} for this machine takes a few "
+            f"seconds, once per install (later starts load {them} from numba's cache)",
             file=out,
             flush=True,
         ),
