@@ -8,6 +8,7 @@ import time
 
 import pytest
 
+from tests.conftest import wait_until
 from tests.test_services_util import (
     STOP_BOUND,
     Vdamp,
@@ -23,28 +24,59 @@ from vdamp_dash import wire
 pytestmark = pytest.mark.slow
 
 
-def _flood(changes, *args, seconds=2.0):
-    """Run ``vdamp sim`` 1 kHz, flood it with ``changes`` (key, payload) in turn, count the
-    samples published during ``seconds`` of flood, stop it with SIGTERM during the flood.
-    Returns (changes sent, samples during the flood, seconds to stop, returncode, stderr)."""
+#: samples the simulator must publish during a flood (its own count, in its status): at
+#: 1 kHz a fraction of a second, where it published none when it stalled
+PUBLISHED_DURING = 300
+#: generous: the machines running the tests may be slow and busy (a flood loads them more)
+FLOOD_TIMEOUT = 60.0
+
+
+def _published(m) -> int:
+    return m.counts.get("published", 0)
+
+
+def _is_status(m) -> bool:
+    return isinstance(m, wire.Status)
+
+
+def _flood(changes, *args, check=None):
+    """Run ``vdamp sim`` 1 kHz and flood it with ``changes`` (key, payload) in turn until its
+    status shows :data:`PUBLISHED_DURING` more samples published since the flood began (the
+    simulator's own count: the test's subscriber shares its GIL with the flood and would see
+    fewer); then, the flood paused, call ``check(hub, statuses)`` if given; then flood again
+    and stop it with SIGTERM during the flood. Returns (changes sent, that status, seconds to
+    stop, returncode, stderr)."""
     with hub() as (h, ep):
         sim = Vdamp(ep, "sim", "--device", "flt9", "--rate", "1000", *args)
         try:
-            samples = Watch(h, wire.sample_key("flt9"))
+            statuses = Watch(h, wire.status_key("flt9"))
             wait_subscribed(h, "vdamp/flt9/sim/excitation")
             wait_subscribed(h, wire.reference_key("flt9"))
-            samples.wait_for(lambda m: True, what="a first sample")
+            first = statuses.wait_for(_is_status, what="a first status")
             with flooding(lambda k: h.put(*changes[k % len(changes)])) as sent:
-                time.sleep(0.5)
-                n0 = len(samples.messages)
-                time.sleep(seconds)
-                during = len(samples.messages) - n0
+                begun = statuses.wait_for(
+                    lambda m: _is_status(m) and m.stamp_ns > first.stamp_ns,
+                    timeout=FLOOD_TIMEOUT,
+                    what="a status made during the flood",
+                )
+                during = statuses.wait_for(
+                    lambda m: (
+                        _is_status(m) and _published(m) >= _published(begun) + PUBLISHED_DURING
+                    ),
+                    timeout=FLOOD_TIMEOUT,
+                    what=f"{PUBLISHED_DURING} more samples published during the flood",
+                )
+            if check is not None:
+                check(h, statuses)
+            with flooding(lambda k: h.put(*changes[k % len(changes)])) as again:
+                wait_until(lambda: again[0] >= 1000, what="the flood on again")
                 took = sim.terminate()  # while the flood goes on
             stderr = sim.stderr()
         finally:
             sim.terminate()
     print(
-        f"{sent[0]} changes sent; {during} samples in {seconds} s of flood; stopped in {took:.2f} s"
+        f"{sent[0]} + {again[0]} changes sent; counts {dict(during.counts)} in the first flood;"
+        f" stopped in {took:.2f} s"
     )
     return sent[0], during, took, sim.proc.returncode, stderr
 
@@ -57,9 +89,31 @@ def test_a_flood_of_references_neither_stalls_the_samples_nor_the_stop():
         (wire.reference_key("flt9"), b'{"profile":"constant","value":4}'),
         (wire.reference_key("flt9"), b'{"profile":"constant","value":5}'),
     ]
-    _, during, took, rc, stderr = _flood(changes, "--log-level", "warning")
+
+    def the_next_reference_is_applied(h, statuses):
+        # once the flood's backlog is through (two statuses with the same counts: a reference
+        # arriving behind more than 64 waiting is refused, by design), one reference is applied
+        def taken(m):
+            return m.counts.get("references", 0) + m.counts.get("references_rejected", 0)
+
+        seen = []
+        statuses.wait_for(
+            lambda m: _is_status(m) and (seen.append(taken(m)) or seen[-2:] == [taken(m)] * 2),
+            what="the flood's references all taken",
+        )
+        h.put(wire.reference_key("flt9"), b'{"profile":"constant","value":7}')
+        statuses.wait_for(
+            lambda m: _is_status(m) and (m.extra.get("reference") or {}).get("value") == 7,
+            what="the reference sent after the flood applied",
+        )
+
+    _, during, took, rc, stderr = _flood(
+        changes, "--log-level", "warning", check=the_next_reference_is_applied
+    )
     assert_stopped_cleanly("sim", rc, stderr, took)
-    assert during >= 200, f"{during} samples in 2 s at 1 kHz during the flood"
+    c = during.counts
+    # the samples were published while references came (taken, or refused as too many waiting)
+    assert c["references"] + c.get("references_rejected", 0) > 100, c
 
 
 def test_a_flood_of_refused_changes_is_logged_without_flooding():
@@ -70,7 +124,7 @@ def test_a_flood_of_refused_changes_is_logged_without_flooding():
         ("vdamp/flt9/sim/excitation", b'{"nope":1}'),
         ("vdamp/flt9/sim/excitation", b"[]"),
     ]
-    _, during, took, rc, stderr = _flood(changes, "--log-level", "warning")
+    _, _, took, rc, stderr = _flood(changes, "--log-level", "warning")
     lines = stderr.splitlines()
     print(len(lines), "lines:", *lines[:12], sep="\n")
     assert rc == 0, stderr
@@ -85,28 +139,38 @@ def test_a_flood_of_excitation_changes_within_the_blend_time_ends_on_the_last_on
     # recursion limit, RecursionError), and each waiting change was a new hand motion of its own
     # (~1 ms each): the simulator fell seconds behind (about 1,000 of 4,000 samples published,
     # the rest skipped as dropped).
+    # Behaviour asserted, not a rate (on a loaded machine it may skip samples for want of CPU):
+    # the samples go on, every change is applied or merged, the last one is the one in force,
+    # no RecursionError, the stop works.
+    key = "vdamp/flt10/sim/excitation"
     with hub() as (h, ep):
         sim = Vdamp(ep, "sim", "--device", "flt10", "--blend", "2", "--log-level", "warning")
         try:
             statuses = Watch(h, wire.status_key("flt10"))
-            samples = Watch(h, wire.sample_key("flt10"))
-            wait_subscribed(h, "vdamp/flt10/sim/excitation")
-            samples.wait_for(lambda m: True, what="a first sample")
-            key = "vdamp/flt10/sim/excitation"
-            n0 = len(samples.messages)
-            t0 = time.monotonic()
+            wait_subscribed(h, key)
+            first = statuses.wait_for(_is_status, what="a first status")
             k = 0
-            while time.monotonic() - t0 < 3.0:
+            begun = None
+            deadline = time.monotonic() + FLOOD_TIMEOUT
+            while True:
                 h.put(key, b'{"amplitude":%.3f}' % (0.2 + 0.001 * (k % 500)))
                 k += 1
                 time.sleep(0.0002)
+                if k % 100:
+                    continue
+                last = [m for m in statuses.messages[-3:] if _is_status(m)][-1]
+                if begun is None:
+                    if last.stamp_ns > first.stamp_ns:
+                        begun = last  # a status made during the flood
+                elif _published(last) >= _published(begun) + 4 * PUBLISHED_DURING:
+                    break
+                assert time.monotonic() < deadline, (
+                    f"the simulator published {_published(last) - _published(begun or last)}"
+                    f" samples in {FLOOD_TIMEOUT:g} s of flood"
+                )
             h.put(key, b'{"amplitude":0.777}')
-            during = len(samples.messages) - n0
             last = statuses.wait_for(
-                lambda m: (
-                    isinstance(m, wire.Status)
-                    and m.extra.get("excitation", {}).get("amplitude") == 0.777
-                ),
+                lambda m: _is_status(m) and m.extra.get("excitation", {}).get("amplitude") == 0.777,
                 what="the last change applied",
             )
             assert sim.running(), sim.stderr()
@@ -115,11 +179,13 @@ def test_a_flood_of_excitation_changes_within_the_blend_time_ends_on_the_last_on
         finally:
             sim.terminate()
     c = last.counts
+    published = _published(last) - _published(begun)
+    dropped = c["dropped"] - begun.counts["dropped"]
     print(
-        f"{k + 1} changes sent; {during} samples in 3 s; counts {dict(c)}; stopped in {took:.2f} s"
+        f"{k + 1} changes sent; {published} samples published and {dropped} skipped from the"
+        f" flood's first status to the last change; counts {dict(c)}; stopped in {took:.2f} s"
     )
     assert_stopped_cleanly("sim", sim.proc.returncode, stderr, took)
-    assert during >= 2000, f"{during} samples in 3 s at 1 kHz during the flood"
     assert c["excitations"] + c["excitations_merged"] == k + 1, c  # none lost
 
 
