@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Install everything the tests need (Debian's chromium for the browser tests, Node.js and the
 # TypeScript MCAP libraries for the second MCAP reader, the package with its test extras) and run
-# the test suite. Used by the README and by .ci/run.
+# the test suite, in parallel. Used by the README and by .ci/run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v chromium >/dev/null 2>&1; then
@@ -20,4 +20,6 @@ if ! command -v npm >/dev/null 2>&1; then
 fi
 (cd tests/js && npm install --no-audit --no-fund --silent)
 python3 -m pip install -q -e ".[test]"
-python3 -m pytest "$@"
+# Two pytest-xdist workers (a 2-core machine's worth; VDAMP_TEST_WORKERS=N for more, 0 for none);
+# --dist loadgroup keeps the tests sharing a module-scoped fixture on one worker (tests/conftest.py)
+python3 -m pytest -n "${VDAMP_TEST_WORKERS:-2}" --dist loadgroup "$@"

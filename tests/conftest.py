@@ -52,6 +52,43 @@ def _restore_vdamp_logging() -> Iterator[None]:
     logger.propagate, logger.level = saved[1], saved[2]
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under pytest-xdist (``-n N --dist loadgroup``, what ``scripts/test.sh`` runs), the tests
+    of a module sharing a module-scoped fixture (a demo process, a recording made once) run on
+    one worker, so that the fixture is made once; the other tests go to whichever worker is
+    free."""
+    for item in items:
+        defs = getattr(item, "_fixtureinfo", None)
+        if defs is None:
+            continue
+        if any(
+            fixturedefs[-1].scope in ("module", "package", "class")
+            for fixturedefs in defs.name2fixturedefs.values()
+        ):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
+def _printable(text: str) -> str:
+    """``text`` with lone surrogates (a JSON ``"\\ud800"`` escape decoded) written as escapes."""
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    """A test's captured output or failure holding a lone surrogate (the tests of refused
+    changes naming ``"\\ud800"`` log it) is kept with the surrogate escaped: pytest-xdist
+    sends reports from its workers as UTF-8, which a lone surrogate breaks (an INTERNALERROR
+    that ends the run)."""
+    report = yield
+    report.sections = [(title, _printable(text)) for title, text in report.sections]
+    if report.longrepr is not None:
+        try:
+            str(report.longrepr).encode("utf-8")
+        except UnicodeEncodeError:
+            report.longrepr = _printable(str(report.longrepr))
+    return report
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port free right now on ``host``."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
