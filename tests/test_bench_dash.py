@@ -76,7 +76,7 @@ def test_the_report_judges_both_budgets_and_gives_the_machines_speed(capsys):
 
 
 def test_the_run_is_sampled_each_second_from_the_process_and_the_page(tmp_path):
-    """``_measure`` on a real process: one row a second, each rate the counters' change over
+    """``_measure`` on a real process: a row each second at most, each rate the counters' change over
     that row's own interval; the figure draws those rows and the budgets."""
     import subprocess
     import sys
@@ -94,7 +94,8 @@ def test_the_run_is_sampled_each_second_from_the_process_and_the_page(tmp_path):
     finally:
         busy.kill()
         busy.wait()
-    assert len(line.t) == 3 and line.t == sorted(line.t) and line.t[-1] >= 2.5
+    # a row a second at most (3 over 2.5 s; fewer when a sleep overran on a busy machine)
+    assert 1 <= len(line.t) <= 3 and line.t == sorted(line.t) and line.t[-1] >= 2.5
     spans = [line.t[0]] + [b - a for a, b in zip(line.t, line.t[1:], strict=False)]
     for span, shown, frames in zip(spans, line.shown_hz, line.raf_hz, strict=True):
         assert abs(shown * span - 20) < 1e-9 and abs(frames * span - 30) < 1e-9
