@@ -37,9 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--device", default=None, help="MCAP input: the device to estimate (if it has several)"
     )
-    parser.add_argument(
-        "--joint", type=int, default=None, help="MCAP input: one joint only (default: all)"
-    )
+    from vdamp_dash.ros.estimate import add_bag_arguments  # issue 23: ROS 2 bags as input
+
+    add_bag_arguments(parser)
     add_estimator_arguments(parser)
 
 
@@ -107,6 +107,22 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     if not os.path.exists(args.input):
         raise CliError(f"{args.input}: no such file")
+    from vdamp_dash.ros import bag
+
+    if bag.is_bag(args.input):  # issue 23: a rosbag2 folder or a ROS 2 MCAP
+        from vdamp_dash.ros import estimate
+
+        return estimate.run(args, params)
+    ros_only = [f for f in ("--topic", "--torque-sign") if getattr(args, f[2:].replace("-", "_"))]
+    if ros_only:
+        raise CliError(f"{', '.join(ros_only)}: for ROS 2 bag input only")
+    if args.joint is not None:  # MCAP input: one joint index
+        if len(args.joint) > 1 or not args.joint[0].lstrip("-").isdigit():
+            raise CliError(
+                f"--joint {' '.join(args.joint)}: one joint index for a vdamp recording "
+                "(names and several joints are for ROS 2 bags)"
+            )
+        args.joint = int(args.joint[0])
     if os.path.isdir(args.input):
         raise CliError(f"{args.input}: is a folder, not a file")
     if special_file(args.input):
