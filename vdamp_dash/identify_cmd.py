@@ -95,6 +95,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "of the samples (a constant-force segment; default 0.05)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from vdamp_dash.ros.estimate import add_bag_arguments  # issue 23: ROS 2 bags
+
+    add_bag_arguments(parser, joint=False)
 
 
 #: what to do with a CSV log, which ``vdamp identify`` does not read
@@ -145,6 +148,12 @@ def _outside(args: argparse.Namespace, device: str, t: np.ndarray) -> str:
 
 def run(args: argparse.Namespace) -> int:
     _check_flags(args)
+    from vdamp_dash.ros import bag
+
+    if bag.is_bag(args.file):  # issue 23: a rosbag2 folder or a ROS 2 MCAP
+        from vdamp_dash.ros import report_bag
+
+        return report_bag.identify(args)
     rec = _open(args.file)
     with rec:
         if rec.problem:

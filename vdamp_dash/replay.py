@@ -998,6 +998,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_zenoh_arguments(parser)
     add_estimator_arguments(parser)
+    from vdamp_dash.ros.estimate import add_bag_arguments  # issue 23: ROS 2 bags
+
+    add_bag_arguments(parser)
 
 
 def parse_remap(items: Iterable[str]) -> dict[str, str]:
@@ -1019,7 +1022,12 @@ def parse_remap(items: Iterable[str]) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vdamp_dash.ros import bag
 
+    if bag.is_bag(args.file):  # issue 23: a ROS 2 bag's JointStates as vdamp samples
+        from vdamp_dash.ros import replay_bag
+
+        return replay_bag.run(args)
     from vdamp_dash.estimator_flags import explicit_changes, params_from_args
     from vdamp_dash.zenoh_conf import open_session
 

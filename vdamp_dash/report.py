@@ -500,10 +500,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="only the summary (and CSV)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_estimator_arguments(parser)
+    from vdamp_dash.ros.estimate import add_bag_arguments  # issue 23: ROS 2 bags
+
+    add_bag_arguments(parser, joint=False)
 
 
 def run(args: argparse.Namespace) -> int:
     progress = not args.no_progress
+    from vdamp_dash.ros import bag
+
+    if bag.is_bag(args.file):  # issue 23: a rosbag2 folder or a ROS 2 MCAP
+        from vdamp_dash.ros import report_bag
+
+        return report_bag.report(args)
     try:
         rec = mcap_io.open_recording(args.file)
     except mcap_io.RecordingError as exc:

@@ -1,0 +1,101 @@
+"""``vdamp report BAG --topic T -o DIR`` and ``vdamp identify BAG --topic T``.
+
+The bag's joint arrays (:func:`vdamp_dash.ros.estimate.load`) become the
+:class:`vdamp_dash.mcap_estimate.SampleArrays` of one "device" named after the topic, and
+their estimate (the estimator run on them as ``vdamp estimate BAG`` runs it) the
+:class:`vdamp_dash.mcap_estimate.EstimateArrays`; the report's own functions
+(:func:`vdamp_dash.report.summarise`, :func:`~vdamp_dash.report.figures`,
+:func:`~vdamp_dash.report.write_summary`) do the rest, as for a recording. A JointState has
+no normal force and no reference damping, so the figures and columns that need them say so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+from estimator import DampingEstimator, EstimatorParams
+from vdamp_dash.errors import CliError, os_message
+from vdamp_dash.estimator_flags import params_from_args
+from vdamp_dash.mcap_estimate import EstimateArrays, SampleArrays
+from vdamp_dash.ros.bag import JointArrays
+from vdamp_dash.ros.estimate import load
+
+
+def device_name(topic: str) -> str:
+    """The name a topic's joints get in the report's files: ``/robot/joint_states`` ->
+    ``robot_joint_states``."""
+    return topic.strip("/").replace("/", "_") or "joint_states"
+
+
+def sample_arrays(a: JointArrays) -> SampleArrays:
+    return SampleArrays(a.t, a.seq, a.stamp_ns, a.position, a.velocity, a.torque, {})
+
+
+def estimate_arrays(a: JointArrays, params: EstimatorParams) -> EstimateArrays:
+    """The estimate of every message of ``a`` (one run of the estimator over all of them)."""
+    out = DampingEstimator(params, joints=a.joints).run(a.velocity, a.torque)
+    return EstimateArrays(
+        a.t,
+        a.seq,
+        a.stamp_ns,
+        out.damping,
+        out.torque_est,
+        out.forgetting,
+        out.weights,
+        out.damping_std,
+        out.updated,
+        np.zeros(a.t.size, dtype=np.int64),
+        out.error,
+    )
+
+
+def report(args: argparse.Namespace) -> int:
+    """``vdamp report BAG --topic T -o DIR``: figures and the summary table per joint."""
+    from vdamp_dash.report import figures, summarise, write_summary
+
+    for flag in ("device", "csv"):
+        if getattr(args, flag, None):
+            raise CliError(f"--{flag}: for vdamp recordings; a ROS 2 bag is read by --topic")
+    try:
+        params = params_from_args(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    a = load(args, args.file, progress=not args.no_progress)
+    if os.path.exists(args.output) and not os.path.isdir(args.output):
+        raise CliError(f"-o {args.output}: is a file; -o names the folder to write to")
+    try:
+        os.makedirs(args.output, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"-o {os_message(exc, args.output)}") from None
+    for note in a.notes():
+        print(f"note: {note}", file=sys.stderr)
+    device = device_name(args.topic)
+    samples, est = sample_arrays(a), estimate_arrays(a, params)
+    rows, written = [], []
+    for j in range(a.joints):
+        s = summarise(device, j, samples, est, "estimated")
+        rows.append(s)
+        if not args.no_figures:
+            written += figures(args.output, device, j, samples, est, s)
+    table = write_summary(rows, args.output)
+    print(table)
+    print("joints: " + ", ".join(f"{j} = {n}" for j, n in enumerate(a.names)), file=sys.stderr)
+    print(
+        f"wrote {len(written)} figures, summary.csv and summary.md to {args.output}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def identify(args: argparse.Namespace) -> int:
+    """``vdamp identify BAG --topic T``: refused with the reason (no normal force)."""
+    a = load(args, args.file, progress=not args.no_progress)
+    raise CliError(
+        f"{args.file}: {args.topic} has {a.t.size:,} JointState messages, but a JointState "
+        "carries no normal force and the identification (eq. 23) needs the damper's normal "
+        "force at constant levels; record the rig as a vdamp recording (vdamp record) instead"
+    )
