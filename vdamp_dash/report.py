@@ -512,7 +512,20 @@ def run(args: argparse.Namespace) -> int:
     if bag.is_bag(args.file):  # issue 23: a rosbag2 folder or a ROS 2 MCAP
         from vdamp_dash.ros import report_bag
 
-        return report_bag.report(args)
+        b = report_bag.prepare(args)
+        rows = [summarise(b.device, j, b.samples, b.est, "estimated") for j in range(len(b.names))]
+        written = (
+            []
+            if args.no_figures
+            else [
+                path
+                for j, s in enumerate(rows)
+                for path in figures(args.output, b.device, j, b.samples, b.est, s)
+            ]
+        )
+        print(write_summary(rows, args.output))
+        print(b.footer(len(written), args.output), file=sys.stderr)
+        return 0
     try:
         rec = mcap_io.open_recording(args.file)
     except mcap_io.RecordingError as exc:

@@ -4,8 +4,8 @@ The bag's joint arrays (:func:`vdamp_dash.ros.estimate.load`) become the
 :class:`vdamp_dash.mcap_estimate.SampleArrays` of one "device" named after the topic, and
 their estimate (the estimator run on them as ``vdamp estimate BAG`` runs it) the
 :class:`vdamp_dash.mcap_estimate.EstimateArrays`; the report's own functions
-(:func:`vdamp_dash.report.summarise`, :func:`~vdamp_dash.report.figures`,
-:func:`~vdamp_dash.report.write_summary`) do the rest, as for a recording. A JointState has
+(``summarise``, ``figures``, ``write_summary``, called by :func:`vdamp_dash.report.run` on
+what :func:`prepare` returns) do the rest, as for a recording. A JointState has
 no normal force and no reference damping, so the figures and columns that need them say so.
 """
 
@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -53,11 +54,27 @@ def estimate_arrays(a: JointArrays, params: EstimatorParams) -> EstimateArrays:
     )
 
 
-def report(args: argparse.Namespace) -> int:
-    """``vdamp report BAG --topic T -o DIR``: figures and the summary table per joint."""
-    from vdamp_dash.report import figures, summarise, write_summary
+@dataclass
+class BagReport:
+    """What ``vdamp report BAG`` reports on: one "device" (the topic) and its joints."""
 
-    for flag in ("device", "csv"):
+    device: str
+    names: list[str]
+    samples: SampleArrays
+    est: EstimateArrays
+
+    def footer(self, figures: int, out_dir: str) -> str:
+        return (
+            "joints: "
+            + ", ".join(f"{j} = {n}" for j, n in enumerate(self.names))
+            + f"\nwrote {figures} figures, summary.csv and summary.md to {out_dir}"
+        )
+
+
+def prepare(args: argparse.Namespace) -> BagReport:
+    """``vdamp report BAG --topic T -o DIR``: the flags checked, the bag read and estimated, the
+    folder made; :func:`vdamp_dash.report.run` then writes the figures and the summary."""
+    for flag in ("device", "csv", "joint"):
         if getattr(args, flag, None):
             raise CliError(f"--{flag}: for vdamp recordings; a ROS 2 bag is read by --topic")
     try:
@@ -73,22 +90,7 @@ def report(args: argparse.Namespace) -> int:
         raise CliError(f"-o {os_message(exc, args.output)}") from None
     for note in a.notes():
         print(f"note: {note}", file=sys.stderr)
-    device = device_name(args.topic)
-    samples, est = sample_arrays(a), estimate_arrays(a, params)
-    rows, written = [], []
-    for j in range(a.joints):
-        s = summarise(device, j, samples, est, "estimated")
-        rows.append(s)
-        if not args.no_figures:
-            written += figures(args.output, device, j, samples, est, s)
-    table = write_summary(rows, args.output)
-    print(table)
-    print("joints: " + ", ".join(f"{j} = {n}" for j, n in enumerate(a.names)), file=sys.stderr)
-    print(
-        f"wrote {len(written)} figures, summary.csv and summary.md to {args.output}",
-        file=sys.stderr,
-    )
-    return 0
+    return BagReport(device_name(args.topic), a.names, sample_arrays(a), estimate_arrays(a, params))
 
 
 def identify(args: argparse.Namespace) -> int:
