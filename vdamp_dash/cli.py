@@ -35,6 +35,7 @@ COMMANDS: dict[str, str] = {
     "replay": "vdamp_dash.replay",
     "report": "vdamp_dash.report",
     "identify": "vdamp_dash.identify_cmd",
+    "ros-bridge": "vdamp_dash.ros.bridge_cmd",
     "bench": "vdamp_dash.bench.cli",
 }
 
