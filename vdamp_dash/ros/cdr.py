@@ -264,10 +264,9 @@ def decode_joint_states(payloads: Sequence[bytes], joints: Sequence[str]) -> Dec
     out = {f: np.full((N, J), np.nan) for f in _FIELDS}
     ok = np.zeros(N, dtype=bool)
     reason: list[str | None] = [None] * N
-    by_size: dict[int, list[int]] = {}
-    for i, p in enumerate(payloads):
-        by_size.setdefault(len(p), []).append(i)
-    for _size, idx in by_size.items():
+    sizes = np.fromiter(map(len, payloads), dtype=np.int64, count=N)
+    for size in np.unique(sizes).tolist():
+        idx = np.flatnonzero(sizes == size)
         rest = _decode_group(payloads, idx, joints, stamp, out, ok, reason)
         for i in rest:
             _decode_one(payloads[i], i, joints, stamp, out, ok, reason)
@@ -286,25 +285,27 @@ def decode_joint_states(payloads: Sequence[bytes], joints: Sequence[str]) -> Dec
 def _decode_group(payloads, idx, joints, stamp, out, ok, reason) -> list[int]:
     """Decode the payloads ``idx`` (one length) that share the first one's layout; returns
     those left to decode one by one."""
-    first = payloads[idx[0]]
+    first = payloads[int(idx[0])]
     try:
         lay = layout_of(first)
     except EncodingRefused:
         raise
     except CdrError:
-        return idx
+        return idx.tolist()
     cols, why, per = _pick(lay, joints)
     if len(idx) < 8 or cols is None:
-        return idx
-    rows = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=np.uint8).reshape(
-        len(idx), lay.size
-    )
-    fixed = np.ones(lay.size, dtype=bool)
-    fixed[4:12] = False  # the stamp
-    for off, n in lay.arrays:
-        fixed[off : off + 8 * n] = False
-    same = (rows[:, fixed] == rows[0, fixed]).all(axis=1)
-    take = np.asarray(idx)[same]
+        return idx.tolist()
+    blob = b"".join(payloads if len(idx) == len(payloads) else [payloads[i] for i in idx.tolist()])
+    rows = np.frombuffer(blob, dtype=np.uint8).reshape(len(idx), lay.size)
+    # the bytes that must equal the first payload's: all but the stamp and the arrays' values
+    varying = sorted([(4, 12), *((off, off + 8 * n) for off, n in lay.arrays if n)])
+    same = np.ones(len(idx), dtype=bool)
+    start = 0
+    for lo, hi in [*varying, (lay.size, lay.size)]:
+        if lo > start:
+            same &= (rows[:, start:lo] == rows[0, start:lo]).all(axis=1)
+        start = max(start, hi)
+    take = idx[same]
     sub = rows[same]
     sec = sub[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
     nsec = sub[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
@@ -318,7 +319,7 @@ def _decode_group(payloads, idx, joints, stamp, out, ok, reason) -> list[int]:
     else:
         for i in take.tolist():
             reason[i] = why
-    return np.asarray(idx)[~same].tolist()
+    return idx[~same].tolist()
 
 
 def _decode_one(data, i, joints, stamp, out, ok, reason) -> None:
