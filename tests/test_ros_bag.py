@@ -52,8 +52,9 @@ def motion():
         lambda p, m: write_bag(p / "sqlite", m, storage="sqlite3"),
         lambda p, m: write_bare_mcap(p / "robot.lz4", m, compression="lz4"),
         lambda p, m: write_bare_mcap(p / "flat.mcap", m, chunked=False),
+        lambda p, m: next(write_bag(p / "sq", m, storage="sqlite3").glob("*.db3")),
     ],
-    ids=["mcap-zstd", "mcap-chunks", "sqlite3", "bare-lz4-no-suffix", "bare-unchunked"],
+    ids=["mcap-zstd", "mcap-chunks", "sqlite3", "bare-lz4-no-suffix", "bare-unchunked", "bare-db3"],
 )
 def test_one_joint_output_is_that_of_the_same_data_as_csv(tmp_path, motion, make, capsys):
     bag = make(tmp_path, motion.msgs)
@@ -201,3 +202,12 @@ def test_flags_for_bags_only_are_refused_elsewhere(tmp_path, capsys):
     assert cli.main(["estimate", str(log), "--topic", "/x", "-o", str(tmp_path / "o")]) == 2
     assert "--topic: for ROS 2 bag input only" in capsys.readouterr().err
     assert not is_bag(str(log)) and not is_bag(str(tmp_path))
+
+
+def test_mcap_with_cdr_channels_of_another_profile_is_named(tmp_path, motion, capsys):
+    bag = write_bare_mcap(tmp_path / "other.mcap", motion.msgs[:20], profile="")
+    assert is_bag(str(bag))  # by its cdr channels
+    assert (
+        cli.main(["estimate", str(bag), "--topic", "/joint_states", "-o", str(tmp_path / "o")]) == 2
+    )
+    assert "an MCAP file with CDR channels but profile ''" in capsys.readouterr().err

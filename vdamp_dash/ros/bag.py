@@ -104,7 +104,7 @@ def open_reader(path: str) -> Any:
         )
     try:
         reader = (
-            Reader(path) if kind == "dir" else _BareReader(path, kind, McapReader, Sqlite3Reader)
+            Reader(path) if kind == "dir" else _bare_reader(path, kind, McapReader, Sqlite3Reader)
         )
         reader.open()
     except (ReaderError, OSError, ValueError, KeyError) as exc:
@@ -112,7 +112,7 @@ def open_reader(path: str) -> Any:
     return reader
 
 
-def _BareReader(path: str, kind: str, mcap_cls: Any, sqlite_cls: Any) -> Any:
+def _bare_reader(path: str, kind: str, mcap_cls: Any, sqlite_cls: Any) -> Any:
     """A ``rosbags`` Reader on one storage file whatever its name (rosbags picks the storage
     plugin by the suffix; a ROS 2 MCAP is recognised here by its profile)."""
     from rosbags.rosbag2 import Reader
