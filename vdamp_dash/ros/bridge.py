@@ -133,7 +133,7 @@ class BridgeCore:
                 "ignored": int(sum(self.ignored.values())),
             },
             "extra": {
-                "joints": self.joints or [],
+                "joint_names": self.joints or [],
                 "ros_distro": self.distro or "unknown",
                 "ignored": dict(self.ignored.most_common(8)),
                 "attachments": dict(self.attachments),
