@@ -235,3 +235,31 @@ def test_float64_multi_array_and_the_command_from_a_fresh_process(router, tmp_pa
     assert arr.layout.dim[0].label == "damping" and arr.layout.dim[0].size == 2
     assert np.allclose(arr.data, DAMPING, rtol=0.05)
     assert proc.returncode in (0, -15)
+
+
+def test_the_one_command_serves_the_dashboard(router, tmp_path):
+    """``vdamp ros-bridge --dash``: the bridge, the estimator and the dashboard in one process."""
+    import re
+    import urllib.request
+
+    from tests.conftest import free_port
+
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vdamp_dash.cli", "ros-bridge", "--device", "arm3", "--dash",
+         "--port", str(port), "--recordings", str(tmp_path), "--connect", router,
+         "--no-multicast", "--listen", free_tcp_endpoint()],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    try:
+        assert _wait(lambda: any("dashboard at" in x for x in lines), 120), "".join(lines)
+        url = re.search(r"dashboard at (\S+)", "".join(lines)).group(1)
+        assert url == f"http://127.0.0.1:{port}"
+        with urllib.request.urlopen(url, timeout=30) as r:
+            assert r.status == 200 and b"<html" in r.read().lower()
+        assert _wait(lambda: any("damping on /vdamp/damping" in x for x in lines), 30)
+    finally:
+        proc.terminate()
+        proc.wait(20)
