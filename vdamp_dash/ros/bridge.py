@@ -182,6 +182,10 @@ class RosBridge:
         namespace: str = "/",
     ) -> None:
         wire.check_device(device)
+        try:
+            import xxhash  # noqa: F401  (rmw_zenoh's GIDs: rmw_zenoh.gid_of)
+        except ImportError:
+            raise ValueError('vdamp ros-bridge needs xxhash: pip install "vdamp[ros]"') from None
         rz.check_topic(joint_states, "--joint-states")
         rz.check_topic(damping_topic, "--damping-topic")
         if msg_type not in MSG_TYPES:
