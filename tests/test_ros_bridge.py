@@ -141,6 +141,8 @@ def test_bridge_forwards_joint_states_and_publishes_the_damping_to_ros(router, d
             robot.pub.put(serialize(TS, msgs[-1]), attachment=b"\x07junk")  # decoded anyway
             assert _wait(lambda: len(samples) >= len(msgs) - 50)
             assert _wait(lambda: len(ros.got) >= len(msgs) - 100)
+            # (the graph as a late-joining ros2 CLI queries it: until the three have answered)
+            assert _wait(lambda: len([t for t in ros.tokens() if t.node == "vdamp_bridge"]) == 3)
             tokens = ros.tokens()
             assert _wait(lambda: bridge.core.ignored)
             core = bridge.core

@@ -19,7 +19,10 @@ import numpy as np
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--messages", type=int, default=200_000, help="JointStates (default 200000)"
+        "--messages",
+        type=int,
+        default=200_000,
+        help="JointState messages to decode (default 200000)",
     )
     parser.add_argument("--joints", type=int, default=6, help="joints per message (default 6)")
     parser.add_argument("--repeats", type=int, default=3, help="best of N runs (default 3)")
