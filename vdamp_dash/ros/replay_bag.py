@@ -95,6 +95,11 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"--{flag}: for vdamp recordings, not for a ROS 2 bag")
     if not args.speed >= 0 or args.speed == float("inf"):
         raise CliError(f"--speed {args.speed}: must be a finite number >= 0")
+    for flag, value in (("--start", args.start), ("--end", args.end)):
+        if value is not None and not value >= 0:
+            raise CliError(f"{flag} {value}: must be >= 0 seconds")
+    if args.start is not None and args.end is not None and args.end <= args.start:
+        raise CliError(f"--end {args.end}: must be after --start {args.start}")
     a = load(args, args.file, progress=not args.no_progress)
     sel = np.ones(a.t.size, dtype=bool)
     if args.start is not None:
