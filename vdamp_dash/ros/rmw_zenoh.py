@@ -90,7 +90,10 @@ def mangle(name: str) -> str:
 
 
 def qos_chunk(
-    reliability: int = RELIABLE, durability: int = VOLATILE, history: int = KEEP_LAST, depth: int = 10
+    reliability: int = RELIABLE,
+    durability: int = VOLATILE,
+    history: int = KEEP_LAST,
+    depth: int = 10,
 ) -> str:
     """The QoS chunk of a token with these values given explicitly and deadline, lifespan and
     liveliness left to rmw_zenoh's defaults (infinite, automatic): explicit values read the
