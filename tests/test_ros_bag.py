@@ -83,7 +83,7 @@ def test_several_joints_by_name_and_index_reordered_names_and_sign(tmp_path, mot
     ]
     bag = write_bag(tmp_path / "b", msgs)
     out = tmp_path / "out.csv"
-    argv = ["estimate", str(bag), "--topic", "/joint_states", "--joint", "j2", "0"]
+    argv = ["estimate", str(bag), "--topic", "/joint_states", "--joint", "j2", "--joint", "0"]
     assert cli.main([*argv, "--torque-sign", "-1", "-o", str(out), "--no-progress"]) == 0
     rows = _rows(out)
     head = rows[0]

@@ -46,11 +46,11 @@ def add_bag_arguments(parser: argparse.ArgumentParser, joint: bool = True) -> No
     if joint:
         parser.add_argument(
             "--joint",
-            action="extend",
-            nargs="+",
+            action="append",
             default=None,
             metavar="NAME|INDEX",
-            help="ROS 2 bag: the joints, by name or index (default all); MCAP: one joint index",
+            help="ROS 2 bag: a joint, by name or index (repeatable; default all); MCAP: one "
+            "joint index",
         )
 
 
