@@ -84,8 +84,10 @@ def _bench(tmp_path, *args: str) -> tuple[str, dict]:
         [sys.executable, "-m", "vdamp_dash.cli", "bench", *args, "--out", str(tmp_path)],
         capture_output=True,
         text=True,
-        check=True,
     )
+    # exit 1 is a bench whose targets were missed (a loaded machine); the rendering is what is
+    # checked here, so that is fine; anything else is a failure of the bench itself
+    assert done.returncode in (0, 1), done.stderr
     with open(tmp_path / "results.json") as fh:
         return done.stdout, json.load(fh)
 
