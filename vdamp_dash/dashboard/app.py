@@ -35,7 +35,15 @@ import zenoh
 
 import sim
 from vdamp_dash import wire
-from vdamp_dash.dashboard import charts, viser_fix
+from vdamp_dash.dashboard import charts, viser_fix, viser_guard
+from vdamp_dash.dashboard.access import (
+    TOKEN_PARAM,
+    Access,
+    check_origin,
+    check_token,
+    is_loopback_host,
+    new_token,
+)
 from vdamp_dash.dashboard.coalesce import Coalescer
 from vdamp_dash.dashboard.feed import BATCH_BYTES, INGEST_PERIOD_S, Feed, Outbox
 from vdamp_dash.dashboard.gui import (
@@ -140,6 +148,11 @@ class Dashboard:
         Shown in the control panel's title.
     recordings : path, optional
         The recordings folder of the Record button and the session browser.
+    token : str, optional
+        Every request must carry it (see ``access.py``); bound to a host that is not loopback,
+        the dashboard makes one when none is given. :attr:`url` carries it.
+    allow_origins : sequence of str
+        WebSocket Origins let in besides the dashboard's own address (``--allow-origin``).
     """
 
     def __init__(
@@ -154,8 +167,13 @@ class Dashboard:
         window_s: float = 10.0,
         title: str = "vdamp",
         recordings: str | None = None,
+        token: str | None = None,
+        allow_origins: tuple[str, ...] = (),
     ) -> None:
         check_port_free(host, port)
+        if token is None and not is_loopback_host(host):
+            token = new_token()  # never served beyond this machine without a credential
+        self.access = Access(token=token, allowed_origins=frozenset(allow_origins))
         self.session = session
         self.refresh_hz = float(refresh_hz)
         self.scene_period = 1.0 / float(scene_hz)
@@ -169,7 +187,8 @@ class Dashboard:
         self._replay_session: zenoh.Session | None = None
         self._replay_feed: Feed | None = None
         viser_fix.install()  # before the server makes its message buffers
-        self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+        with viser_guard.guarding(self.access):
+            self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
         if port and self.server.get_port() != port:  # lost a race for the port
             self.server.stop()
             raise CliError(f"port {port} on {host} was taken while starting; try again")
@@ -233,7 +252,10 @@ class Dashboard:
         host = self.host if self.host not in ("0.0.0.0", "::") else "127.0.0.1"
         if ":" in host:
             host = f"[{host}]"
-        return f"http://{host}:{self.server.get_port()}"
+        url = f"http://{host}:{self.server.get_port()}"
+        if self.access.token is not None:
+            url += f"/?{TOKEN_PARAM}={self.access.token}"
+        return url
 
     def start(self) -> Dashboard:
         self.feed.start()
@@ -1233,13 +1255,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_web_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--host``, ``--port``, ``--refresh``, ``--scene-hz``, ``--max-points``, ``--window``,
-    ``--recordings``."""
+    """``--host``, ``--port``, ``--token``, ``--allow-origin``, ``--refresh``, ``--scene-hz``,
+    ``--max-points``, ``--window``, ``--recordings``."""
     g = parser.add_argument_group("web page")
     g.add_argument(
         "--host",
         default=DEFAULT_HOST,
-        help=f"address to serve on (default {DEFAULT_HOST}; 0.0.0.0 for every interface)",
+        help=f"address to serve on (default {DEFAULT_HOST}, this machine only; 0.0.0.0 serves "
+        "every interface, and then only the URL with the token printed at start opens it: see "
+        "docs/security-dashboard.md)",
+    )
+    g.add_argument(
+        "--token",
+        default=None,
+        metavar="TOKEN",
+        help="the credential every request must carry (default: a random one when --host is "
+        "not loopback, none on loopback); at least 16 of a-z A-Z 0-9 -_.~",
+    )
+    g.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="ORIGIN",
+        help="a WebSocket Origin let in besides the dashboard's own address, e.g. "
+        "https://dash.example.org behind a reverse proxy (repeatable)",
     )
     g.add_argument(
         "--port",
@@ -1300,6 +1339,16 @@ def check_web_arguments(args: argparse.Namespace) -> None:
     from vdamp_dash.recorder import check_folder
 
     check_folder(args.recordings, "--recordings")
+    for origin in args.allow_origin:
+        try:
+            check_origin(origin)
+        except ValueError as exc:
+            raise CliError(f"--allow-origin {exc}") from None
+    if args.token is not None:
+        try:
+            check_token(args.token)
+        except ValueError as exc:
+            raise CliError(f"--token: {exc}") from None
     if not 0 <= args.port <= 65535:
         raise CliError(f"--port {args.port}: must be in 0..65535")
     if not (math.isfinite(args.refresh) and 1.0 <= args.refresh <= 60.0):
@@ -1323,6 +1372,8 @@ def dashboard_from_args(session: zenoh.Session, args: argparse.Namespace, title:
         window_s=args.window,
         title=title,
         recordings=args.recordings,
+        token=args.token,
+        allow_origins=tuple(args.allow_origin),
     )
 
 
