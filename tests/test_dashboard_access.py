@@ -123,9 +123,7 @@ def test_a_foreign_origin_is_refused_by_a_loopback_dashboard(session):
 
 
 def test_an_allowed_origin_is_let_in(session):
-    dash = Dashboard(
-        session, port=0, recordings=None, allow_origins=("https://dash.example.org",)
-    )
+    dash = Dashboard(session, port=0, recordings=None, allow_origins=("https://dash.example.org",))
     try:
         port = dash.server.get_port()
         assert handshake(port, "https://dash.example.org") == 101

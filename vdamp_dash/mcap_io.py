@@ -53,6 +53,8 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from vdamp_dash import wire
 from vdamp_dash.errors import NOT_A_FILE, special_file
+from vdamp_dash.limits import MAX_CHUNK_BYTES, MAX_FILE_BYTES
+from vdamp_dash.mcap_inflate import InflateLimitError, inflate, inflate_cut
 
 MAGIC = b"\x89MCAP0\r\n"
 #: name of the metadata record written when a recording starts
@@ -71,8 +73,6 @@ CHUNK_SIZE = 4 << 20
 PROFILE = ""
 #: key expressions outside the five wire kinds that carry a known payload kind
 EXTRA_TOPIC_KINDS = {"reestimate": "estimate"}
-#: refuse chunks that claim to decompress to more than this (a damaged size field)
-_MAX_CHUNK_BYTES = 1 << 30
 
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
 _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_ATTACHMENT = 0x06, 0x07, 0x08, 0x09
@@ -97,6 +97,10 @@ class RecordingError(ValueError):
     def __init__(self, message: str, *, looks_like_csv: bool = False) -> None:
         super().__init__(message)
         self.looks_like_csv = looks_like_csv
+
+
+class LimitError(RecordingError):
+    """A file refused as a whole: it would decompress to more than a cap of ``limits``."""
 
 
 class RecordedMessage(NamedTuple):
@@ -682,67 +686,43 @@ class Recording:
         )
 
     def _chunk_bytes(self, chunk: ChunkInfo) -> bytes:
+        """A chunk's uncompressed bytes, checked against its header (RecordingError if it is
+        damaged; :class:`LimitError` if it would inflate past ``limits.MAX_CHUNK_BYTES``)."""
         raw = self._mm[chunk.data_offset : chunk.data_offset + chunk.data_length]
+        where = f"{self.name}: chunk at byte {chunk.offset:,}"
         if chunk.found == "cut":
             return self._cut_chunk_bytes(chunk, raw)
         try:
             if chunk.compression == "zstd":
-                if chunk.uncompressed_size > _MAX_CHUNK_BYTES:
-                    raise ValueError(f"claims {chunk.uncompressed_size:,} bytes uncompressed")
                 _check_frame(raw, chunk.uncompressed_size)
-                # a decompressor per call: a Recording may be read from several threads
-                data = zstandard.ZstdDecompressor().decompress(
-                    raw, max_output_size=chunk.uncompressed_size
-                )
-            elif chunk.compression == "":
-                data = bytes(raw)
-            elif chunk.compression == "lz4":
-                try:
-                    import lz4.frame  # type: ignore[import-not-found]
-                except ImportError:
-                    raise ValueError("lz4 compression needs the lz4 package") from None
-                data = lz4.frame.decompress(raw)
-            else:
-                raise ValueError(f"unknown compression {chunk.compression!r}")
-        except zstandard.ZstdError as exc:
-            raise RecordingError(f"{self.name}: chunk at byte {chunk.offset:,}: {exc}") from None
-        except (ValueError, RuntimeError) as exc:
-            raise RecordingError(f"{self.name}: chunk at byte {chunk.offset:,}: {exc}") from None
+            # a decompressor per call: a Recording may be read from several threads
+            data = inflate(raw, chunk.compression, chunk.uncompressed_size)
+        except InflateLimitError as exc:
+            raise LimitError(f"{where}: {exc}") from None
+        except (zstandard.ZstdError, ValueError, RuntimeError) as exc:
+            raise RecordingError(f"{where}: {exc}") from None
         if len(data) != chunk.uncompressed_size:
             raise RecordingError(
-                f"{self.name}: chunk at byte {chunk.offset:,}: {len(data):,} bytes uncompressed, "
-                f"its header says {chunk.uncompressed_size:,}"
+                f"{where}: {len(data):,} bytes uncompressed, its header says "
+                f"{chunk.uncompressed_size:,}"
             )
         if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
-            raise RecordingError(f"{self.name}: chunk at byte {chunk.offset:,}: CRC mismatch")
+            raise RecordingError(f"{where}: CRC mismatch")
         return data
 
     def _cut_chunk_bytes(self, chunk: ChunkInfo, raw) -> bytes:
         """What can be decompressed of a chunk the file ends in: its completed zstd blocks (the
         message records cut at the end are left out by the readers)."""
-        limit = min(chunk.uncompressed_size, _MAX_CHUNK_BYTES)
-        if chunk.compression == "":
-            return bytes(raw[:limit])
-        parts: list[bytes] = []
-        n = 0
-        why = "cut before its first block"
-        try:
-            _check_frame(raw, limit)
-        except (ValueError, zstandard.ZstdError) as exc:
-            raise RecordingError(f"{self.name}: chunk at byte {chunk.offset:,}: {exc}") from None
-        dobj = zstandard.ZstdDecompressor().decompressobj()
-        for i in range(0, len(raw), 1 << 14):  # in pieces: stop at the size it claims
+        limit = min(chunk.uncompressed_size, MAX_CHUNK_BYTES)
+        where = f"{self.name}: chunk at byte {chunk.offset:,}"
+        if chunk.compression == "zstd":
             try:
-                parts.append(dobj.decompress(raw[i : i + (1 << 14)]))
-            except zstandard.ZstdError as exc:  # keep what came before
-                why = str(exc)
-                break
-            n += len(parts[-1])
-            if n >= limit:
-                break
-        data = b"".join(parts)[:limit]
+                _check_frame(raw, limit)
+            except (ValueError, zstandard.ZstdError) as exc:
+                raise RecordingError(f"{where}: {exc}") from None
+        data = inflate_cut(raw, chunk.compression, limit)
         if not data:
-            raise RecordingError(f"{self.name}: chunk at byte {chunk.offset:,}: {why}")
+            raise RecordingError(f"{where}: cut before its first block")
         return data
 
     # -- metadata ------------------------------------------------------------------------------
@@ -980,6 +960,7 @@ class _Scanner:
         self.read_footer()
         stop = self.summary_start if self.footer_ok and self.summary_start else self.size
         self.scan(8, stop)
+        self.check_declared()
         if self.indexed:
             read = sorted((c.offset, c.data_offset + c.data_length) for c in rec.chunks)
             for ic in self.indexed:
@@ -1199,6 +1180,29 @@ class _Scanner:
         self.tail = "cut"
 
     # -- checking chunks -------------------------------------------------------------------------
+    def check_declared(self) -> None:
+        """Refuse the file (:class:`LimitError`) if its chunks (those read and those the summary
+        indexes) declare more than ``limits.MAX_FILE_BYTES`` uncompressed, or one of them more
+        than ``limits.MAX_CHUNK_BYTES``: before any is inflated."""
+        name = self.rec.name
+        sizes = {c.offset: c.uncompressed_size for c in self.indexed}
+        cut = {c.offset for c in self.rec.chunks if c.found == "cut"}  # (its header may be too)
+        sizes.update((c.offset, c.uncompressed_size) for c in self.rec.chunks)
+        for offset in cut:
+            sizes[offset] = min(sizes[offset], MAX_CHUNK_BYTES)
+        for offset, size in sizes.items():
+            if size > MAX_CHUNK_BYTES:
+                raise LimitError(
+                    f"{name}: chunk at byte {offset:,} declares {size:,} bytes uncompressed, "
+                    f"more than the limit of {MAX_CHUNK_BYTES:,} (limits.MAX_CHUNK_BYTES)"
+                )
+        total = sum(sizes.values())
+        if total > MAX_FILE_BYTES:
+            raise LimitError(
+                f"{name}: its chunks declare {total:,} bytes uncompressed, more than the limit "
+                f"of {MAX_FILE_BYTES:,} for a file (limits.MAX_FILE_BYTES)"
+            )
+
     def check_chunks(self) -> None:
         rec = self.rec
         need_parse = self.summary_stats is None or not self.footer_ok
@@ -1217,6 +1221,8 @@ class _Scanner:
                 continue
             try:
                 data = rec._chunk_bytes(chunk)
+            except LimitError:
+                raise
             except RecordingError as exc:
                 chunk.ok = False
                 chunk.error = str(exc).split(": ", 2)[-1]

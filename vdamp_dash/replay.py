@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import datetime as dt
 import json
 import os
@@ -87,6 +88,8 @@ class RecordingInfo:
         Closed properly and undamaged.
     problem : str or None
         What is wrong with it (e.g. a recording still being written, or a crashed one).
+    mtime : float
+        The file's modification time when listed.
     """
 
     name: str
@@ -99,6 +102,7 @@ class RecordingInfo:
     messages: int = 0
     intact: bool = True
     problem: str | None = None
+    mtime: float = 0.0
 
 
 def _info(rec: mcap_io.Recording) -> RecordingInfo:
@@ -123,33 +127,53 @@ def _info(rec: mcap_io.Recording) -> RecordingInfo:
     )
 
 
-def list_recordings(folder: str | os.PathLike[str] | None = None) -> list[RecordingInfo]:
+def list_recordings(
+    folder: str | os.PathLike[str] | None = None,
+    cache: dict[str, tuple[int, int, RecordingInfo]] | None = None,
+) -> list[RecordingInfo]:
     """The ``*.mcap`` files directly in ``folder`` (default :func:`recordings_folder`), newest
     first. Sub-folders and symbolic links are not followed; an unreadable file is listed with its
-    ``problem``."""
+    ``problem``.
+
+    ``cache`` (path -> (size, mtime_ns, info)), kept by the caller from one listing to the next:
+    a file whose size and mtime are those cached is not opened again (a file without a summary
+    is read whole to be listed), and the files gone are dropped from it."""
     folder = recordings_folder(folder)
     out: list[RecordingInfo] = []
     try:
         entries = list(os.scandir(folder))
     except FileNotFoundError:
         return []
+    seen: set[str] = set()
     for entry in entries:
         if not entry.name.lower().endswith(".mcap") or entry.name.startswith("."):
             continue
         if entry.is_symlink() or not entry.is_file(follow_symlinks=False):
             continue
         try:
+            st = entry.stat(follow_symlinks=False)
+        except FileNotFoundError:  # gone meanwhile
+            continue
+        seen.add(entry.path)
+        hit = None if cache is None else cache.get(entry.path)
+        if hit is not None and hit[:2] == (st.st_size, st.st_mtime_ns):
+            out.append(hit[2])
+            continue
+        try:
             with mcap_io.open_recording(entry.path, verify=False) as rec:
-                out.append(_info(rec))
+                info = _info(rec)
         except mcap_io.RecordingError as exc:
-            size = entry.stat(follow_symlinks=False).st_size
-            out.append(
-                RecordingInfo(
-                    entry.name, entry.path, size, None, 0.0, intact=False, problem=str(exc)
-                )
+            info = RecordingInfo(
+                entry.name, entry.path, st.st_size, None, 0.0, intact=False, problem=str(exc)
             )
-    mtime = {i.name: os.stat(i.path, follow_symlinks=False).st_mtime for i in out}
-    out.sort(key=lambda i: i.start.timestamp() if i.start else mtime[i.name], reverse=True)
+        info = dataclasses.replace(info, mtime=st.st_mtime)
+        if cache is not None:
+            cache[entry.path] = (st.st_size, st.st_mtime_ns, info)
+        out.append(info)
+    if cache is not None:
+        for path in set(cache) - seen:
+            del cache[path]
+    out.sort(key=lambda i: i.start.timestamp() if i.start else i.mtime, reverse=True)
     return out
 
 

@@ -96,6 +96,9 @@ class RecordingControls:
         self._list_lock = threading.Lock()  # listing the folder (the refresh, a button)
         self._listed_at = -math.inf
         self._infos: dict[str, Any] = {}
+        #: what the last listing found of each file, by its size and mtime (see list_recordings)
+        self._list_cache: dict[str, Any] = {}
+        self._lister: threading.Thread | None = None  # the listing under way off the refresh
         self._last_saved = ""
         gui = dash.server.gui
         with dash.gui.recording_folder:
@@ -325,9 +328,14 @@ class RecordingControls:
             saved = self._last_saved or "*not recording*"
             self.record_info.content = f"{saved} · folder {md_code(self.folder)}"
         now = time.monotonic()
-        if force or now - self._listed_at > LIST_EVERY_S:
+        if force:  # (a callback's: the list is wanted now)
             self._listed_at = now
             self._list()
+        elif now - self._listed_at > LIST_EVERY_S and not self._listing():
+            # off the refresh thread: a file without a summary is read whole to be listed
+            self._listed_at = now
+            self._lister = threading.Thread(target=self._list, name="vdamp-dash-list", daemon=True)
+            self._lister.start()
         c = self.controller
         if c is not None and self.loaded:
             pos, dur = c.position_s, c.duration_s
@@ -346,13 +354,16 @@ class RecordingControls:
         else:
             self.position.content = ""
 
+    def _listing(self) -> bool:
+        return self._lister is not None and self._lister.is_alive()
+
     def _list(self) -> None:
         with self._list_lock:
             self._list_locked()
 
     def _list_locked(self) -> None:
         try:
-            infos = list_recordings(self.folder)
+            infos = list_recordings(self.folder, self._list_cache)
         except OSError as exc:
             self.session_info.content = f"⚠ cannot read {md_code(self.folder)}: {exc.strerror}"
             return
@@ -393,6 +404,8 @@ class RecordingControls:
         return os.path.abspath(rec.stats.path) == os.path.abspath(path)
 
     def close(self) -> None:
+        if self._lister is not None:
+            self._lister.join(timeout=10.0)
         with self._lock:
             if self.recorder is not None and self.recorder.recording:
                 self._stop_recording()

@@ -1,0 +1,25 @@
+"""The caps on untrusted input that were added for issue 19, in one place (bytes and counts).
+
+Files (uploads, the recordings folder, ``vdamp replay``, ``report``, ``estimate``, ``identify``)
+and whatever arrives on ``vdamp/**`` come from others: each cap below bounds what one of them
+may cost, and its refusal names the file or key and the cap. The caps that were there before
+stay where they are: a payload's size (``wire.MAX_PAYLOAD_BYTES``, checked before parsing or
+copying), the devices the estimator keeps (``estimator_service.MAX_DEVICES``) and the dashboard
+keeps (``dashboard.model.MAX_DEVICES``). docs/security-dashboard.md lists them all.
+"""
+
+from __future__ import annotations
+
+#: an MCAP chunk decompresses to at most this: checked on the size the chunk declares before
+#: it is inflated, and by the streaming decompressor, which stops here if the declared size lies
+#: (the recorder's chunks are 4 MiB; the mcap library's default is 1 MiB)
+MAX_CHUNK_BYTES = 64 << 20
+#: an MCAP file's chunks decompress to at most this, all together (the sum of their declared
+#: sizes, checked when the file is opened, before any is inflated): about 24 h of one device at
+#: 1 kHz with its estimates (see docs/security-dashboard.md for the measure)
+MAX_FILE_BYTES = 64 << 30
+#: the channels (distinct keys) one recording holds at most; MCAP channel ids are 16-bit
+MAX_RECORDED_CHANNELS = 4096
+#: the dashboard's sample and estimate buffers together, all devices: a device that would take
+#: the total past it takes the place of the one heard from longest ago (if silent), or waits
+DASH_BUFFER_BYTES = 1 << 30
