@@ -44,6 +44,7 @@ from typing import IO, Any
 
 from vdamp_dash import mcap_io, wire
 from vdamp_dash.errors import CliError, os_message
+from vdamp_dash.limits import MAX_RECORDED_CHANNELS
 
 HELP = "record vdamp/** (samples, estimates, references, configs, status) to an MCAP file"
 
@@ -61,6 +62,28 @@ QUEUE_BYTES = 32 << 20
 STATE_TIMEOUT_S = 0.5
 #: key expression of an estimator's state queryable
 STATE_KEY = "vdamp/{device}/estimator/state"
+#: what the recorder records besides the wire's five kinds, ``vdamp/<device>/<suffix>``: a
+#: replay's re-estimates and the simulator's excitation changes
+EXTRA_SUFFIXES = ("reestimate", "sim/excitation")
+
+
+def recorded_key(key: str) -> bool:
+    """Whether the recorder records ``key``: one of the wire's key expressions
+    (``wire.parse_key``) or ``vdamp/<device>/<suffix>`` of :data:`EXTRA_SUFFIXES`, the device
+    name valid (``wire.check_device``)."""
+    try:
+        wire.parse_key(key)
+        return True
+    except wire.WireError:
+        pass
+    parts = key.split("/", 2)
+    if len(parts) != 3 or parts[0] != wire.PREFIX or parts[2] not in EXTRA_SUFFIXES:
+        return False
+    try:
+        wire.check_device(parts[1])
+    except wire.WireError:
+        return False
+    return True
 
 
 class RecorderError(RuntimeError):
@@ -111,6 +134,12 @@ class RecorderStats:
         Messages received (written + queued + dropped).
     dropped : int
         Messages lost: the queue was full, or the recording had stopped on an error.
+    ignored : int
+        Messages not recorded for what they are: a key that is not a vdamp key
+        (:func:`recorded_key`), a key beyond ``limits.MAX_RECORDED_CHANNELS`` distinct ones, a
+        payload over ``wire.MAX_PAYLOAD_BYTES``.
+    last_ignored : str or None
+        Why the last of them was not recorded (its key and the limit).
     bytes : int
         Size of the file so far.
     duration_s : float
@@ -127,6 +156,8 @@ class RecorderStats:
     messages: int = 0
     received: int = 0
     dropped: int = 0
+    ignored: int = 0
+    last_ignored: str | None = None
     bytes: int = 0
     duration_s: float = 0.0
     counts: dict[str, int] = field(default_factory=dict)
@@ -206,6 +237,10 @@ class Recorder:
         self._start_mono = 0.0
         self._end_mono: float | None = None
         self._dropped = 0
+        self._ignored = 0
+        self._last_ignored: str | None = None
+        #: the keys taken in so far, each a channel of the file (under self._lock)
+        self._keys: set[str] = set()
         self._bytes = 0
         self._counts: dict[str, int] = {}
         self._error: str | None = None
@@ -242,6 +277,8 @@ class Recorder:
                 messages=messages,
                 received=messages + self._queue.qsize() + self._dropped,
                 dropped=self._dropped,
+                ignored=self._ignored,
+                last_ignored=self._last_ignored,
                 bytes=self._bytes,
                 duration_s=max(0.0, end - self._start_mono) if self._started else 0.0,
                 counts=dict(self._counts),
@@ -337,15 +374,34 @@ class Recorder:
                 with self._lock:
                     self._dropped += 1
             return
+        key = str(sample.key_expr)
         payload = sample.payload
         n = len(payload)  # (before copying it out: a flood's drops cost next to nothing)
+        why = None
+        if key not in self._keys and not recorded_key(key):
+            why = f"{key[:120]}: not recorded: not a vdamp key"
+        elif n > wire.MAX_PAYLOAD_BYTES:
+            why = (
+                f"{key}: not recorded: a payload of {n:,} bytes, more than the limit of "
+                f"{wire.MAX_PAYLOAD_BYTES:,} (wire.MAX_PAYLOAD_BYTES)"
+            )
         with self._lock:
+            if why is None and key not in self._keys and len(self._keys) >= MAX_RECORDED_CHANNELS:
+                why = (
+                    f"{key}: not recorded: the recording has {MAX_RECORDED_CHANNELS} keys "
+                    "already, the most it takes (limits.MAX_RECORDED_CHANNELS)"
+                )
+            if why is not None:
+                self._ignored += 1
+                self._last_ignored = why
+                return
             if self._queued_bytes and self._queued_bytes + n > self._queue_bytes:
                 self._dropped += 1
                 return
+            self._keys.add(key)
             self._queued_bytes += n
         try:
-            self._queue.put_nowait((str(sample.key_expr), payload.to_bytes(), t))
+            self._queue.put_nowait((key, payload.to_bytes(), t))
         except queue.Full:
             with self._lock:
                 self._dropped += 1
@@ -464,7 +520,10 @@ class Recorder:
                     ok = getattr(reply, "ok", None)
                     if ok is None:
                         continue
-                    device = str(ok.key_expr).split("/")[1]
+                    try:  # (the name goes into the file's name and metadata)
+                        device = wire.check_device(str(ok.key_expr).split("/")[1])
+                    except (wire.WireError, IndexError):
+                        continue
                     state = json.loads(ok.payload.to_bytes())
                     if isinstance(state, dict):
                         out[device] = state
