@@ -68,6 +68,9 @@ log = logging.getLogger("vdamp.estimator")
 
 #: the most devices one service estimates (a flood of device names cannot exhaust memory)
 MAX_DEVICES = 256
+#: a device estimated before is forgotten, to make room for a new one, only after this long
+#: without a sample (s): the least recently seen goes, never one still sending
+EVICT_SILENT_S = 1.0
 #: how long a stop waits for the sample being handled (s): one blocked in a put is left behind
 STOP_WAIT_S = 0.25
 
@@ -432,7 +435,11 @@ class EstimatorService(BackgroundService):
             if self._closed:
                 return
             try:
-                self._handle_sample(str(sample.key_expr), sample.payload.to_bytes(), now)
+                key, n = str(sample.key_expr), len(sample.payload)
+                if n > wire.MAX_PAYLOAD_BYTES:  # (before copying it out)
+                    self._too_large(key, n)
+                    return
+                self._handle_sample(key, sample.payload.to_bytes(), now)
             except Exception as exc:  # a bug: say so, keep estimating
                 self._problems.warning("bug: sample not estimated", f"{type(exc).__name__}: {exc}")
 
@@ -441,9 +448,22 @@ class EstimatorService(BackgroundService):
             if self._closed:
                 return
             try:
-                self._handle_config(str(sample.key_expr), sample.payload.to_bytes())
+                key, n = str(sample.key_expr), len(sample.payload)
+                if n > wire.MAX_PAYLOAD_BYTES:  # (before copying it out)
+                    self._too_large(key, n)
+                    return
+                self._handle_config(key, sample.payload.to_bytes())
             except Exception as exc:  # a bug: say so, keep estimating
                 self._problems.warning("bug: config not applied", f"{type(exc).__name__}: {exc}")
+
+    def _too_large(self, key: str, n: int) -> None:
+        why = f"{key}: a payload of {n:,} bytes, more than the limit of {wire.MAX_PAYLOAD_BYTES:,}"
+        self._problems.warning("payload refused", why)
+        name = key.split("/")[1] if key.count("/") >= 2 else ""
+        dev = self.devices.get(name)
+        if dev is not None:
+            dev.counts["rejected"] += 1
+            dev.last_error = f"payload refused: {why}"
 
     def _on_query(self, query: zenoh.Query) -> None:
         with self._lock:
@@ -519,8 +539,12 @@ class EstimatorService(BackgroundService):
             self._problems.warning("ignored key", f"{key}: {exc}")
             return None
         full = len(self.devices) >= MAX_DEVICES
-        if full and not (suffix == "/sample" and self._evict_idle()):
-            self._problems.warning("ignored device", f"{name}: more than {MAX_DEVICES} devices")
+        if full and not (suffix == "/sample" and self._evict()):
+            self._problems.warning(
+                "ignored device",
+                f"{name}: {MAX_DEVICES} devices known, each sent a sample in the last "
+                f"{EVICT_SILENT_S:g} s",
+            )
             return None
         dev = DeviceEstimator(name, self.params, self.restart_gap, self._problems)
         self.devices[name] = dev
@@ -540,21 +564,29 @@ class EstimatorService(BackgroundService):
         log.log(logging.DEBUG if full else logging.INFO, "new device %s", name)
         return dev
 
-    def _evict_idle(self) -> bool:
+    def _evict(self) -> bool:
         """Make room for a device that publishes samples: forget a device that has never had a
         sample estimated (names anyone can make up, junk on them too): one known from configs
         only first, else the one whose last sample is the oldest (a device being debugged,
-        whose samples are all rejected so far, keeps sending and stays). False if every device
-        has had samples estimated."""
+        whose samples are all rejected so far, keeps sending and stays). Else the device least
+        recently seen, if silent for :data:`EVICT_SILENT_S` (fake devices with valid samples
+        must not lock real ones out). False if every device has sent a sample since."""
         idle = [(name, dev) for name, dev in self.devices.items() if dev.last_seq is None]
-        if not idle:
-            return False
-        name, dev = min(idle, key=lambda nd: (nd[1].counts["received"] > 0, nd[1].last_received))
+        if idle:
+            name, dev = min(
+                idle, key=lambda nd: (nd[1].counts["received"] > 0, nd[1].last_received)
+            )
+            n = dev.counts["received"]
+            what = f"{n} sample{'s' * (n != 1)}, none estimated" if n else "configs but no sample"
+        else:
+            name, dev = min(self.devices.items(), key=lambda nd: nd[1].last_received)
+            silent = time.monotonic() - dev.last_received
+            if silent < EVICT_SILENT_S:
+                return False
+            what = f"the least recently seen, silent for {silent:.1f} s"
         del self.devices[name]
         for p in self._publishers.pop(name, ()):
             p.undeclare()
-        n = dev.counts["received"]
-        what = f"{n} sample{'s' * (n != 1)}, none estimated" if n else "configs but no sample"
         self._problems.warning("forgot device", f"{name}: {what}, {MAX_DEVICES} devices known")
         return True
 
