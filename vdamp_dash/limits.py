@@ -22,4 +22,4 @@ MAX_FILE_BYTES = 64 << 30
 MAX_RECORDED_CHANNELS = 4096
 #: the dashboard's sample and estimate buffers together, all devices: a device that would take
 #: the total past it takes the place of the one heard from longest ago (if silent), or waits
-DASH_BUFFER_BYTES = 1 << 30
+DASH_BUFFER_BYTES = 2 << 30

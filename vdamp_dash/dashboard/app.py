@@ -54,7 +54,7 @@ from vdamp_dash.dashboard.gui import (
     md_text,
     panel_label,
 )
-from vdamp_dash.dashboard.model import RATE_WINDOW_S, DashboardModel, clamp_window
+from vdamp_dash.dashboard.model import RATE_WINDOW_S, BufferBudget, DashboardModel, clamp_window
 from vdamp_dash.dashboard.scene import VpdaScene, build_scene
 from vdamp_dash.errors import CliError
 
@@ -182,8 +182,10 @@ class Dashboard:
         self._pose: tuple[float, float] | None = None
         self._label: tuple[float, float] | None = None
         self.max_points = int(max_points)
-        self.live_model = DashboardModel()
-        self.replay_model = DashboardModel()
+        #: the memory of the live and replay views' buffers together (limits.DASH_BUFFER_BYTES)
+        self.budget = BufferBudget()
+        self.live_model = DashboardModel(budget=self.budget)
+        self.replay_model = DashboardModel(budget=self.budget)
         self._replay_session: zenoh.Session | None = None
         self._replay_feed: Feed | None = None
         viser_fix.install()  # before the server makes its message buffers
@@ -301,7 +303,7 @@ class Dashboard:
     def reset_replay_view(self, origin_ns: int | None = None) -> None:
         """Forget what the replay view holds (a new recording is loaded); ``origin_ns`` (the
         recording's start) is then the charts' time 0, after a seek back too."""
-        model = DashboardModel(origin_ns=origin_ns)
+        model = DashboardModel(origin_ns=origin_ns, budget=self.budget)
         self.replay_model = model
         if self._replay_feed is not None:
             self._replay_feed.model = model

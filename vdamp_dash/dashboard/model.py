@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -38,6 +39,7 @@ from vdamp_dash.dashboard.decode import (
     decode_estimates,
     decode_samples,
 )
+from vdamp_dash.limits import DASH_BUFFER_BYTES
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -513,6 +515,13 @@ class DeviceData:
         for name in ("samples", "estimates", "gaps", "unmatched", "rejected", "sessions"):
             self.counts.setdefault(name, 0)
 
+    @property
+    def nbytes(self) -> int:
+        """The bytes its buffers take (once filled: numpy's zeros are given pages as written)."""
+        return (
+            self.samples._data.nbytes + self.estimates._data.nbytes + self.reestimates._data.nbytes
+        )
+
     # ---------------------------------------------------------------- column layout
     def s_col(self, name: str, joint: int) -> int:
         return 2 + SAMPLE_FIELDS.index(name) * self.joints + joint
@@ -846,6 +855,23 @@ def _bounded(table: dict[str, Any], device: str, default: Any) -> Any:
     return table[device]
 
 
+class BufferBudget:
+    """The bytes the device buffers of every model that shares it may take together
+    (``limits.DASH_BUFFER_BYTES``: the dashboard's live and replay views share one). A device
+    that would take the total past it takes the place of a silent one, or is not kept."""
+
+    def __init__(self, limit_bytes: int = DASH_BUFFER_BYTES) -> None:
+        self.limit_bytes = int(limit_bytes)
+        self._models: weakref.WeakSet[DashboardModel] = weakref.WeakSet()
+
+    def add(self, model: DashboardModel) -> None:
+        self._models.add(model)
+
+    def used(self) -> int:
+        """The bytes taken now (a model no longer used gives its bytes back as it goes)."""
+        return sum(d.nbytes for m in list(self._models) for d in list(m.devices.values()))
+
+
 class DashboardModel:
     """Every device heard on ``vdamp/**``; decodes payloads and files them.
 
@@ -853,9 +879,17 @@ class DashboardModel:
     callbacks) hold :attr:`lock`; decoding, the costly part, runs outside it.
     """
 
-    def __init__(self, capacity: int = DEFAULT_CAPACITY, origin_ns: int | None = None) -> None:
+    def __init__(
+        self,
+        capacity: int = DEFAULT_CAPACITY,
+        origin_ns: int | None = None,
+        budget: BufferBudget | None = None,
+    ) -> None:
         self.lock = threading.RLock()
         self.capacity = capacity
+        #: the memory its devices' buffers share with other models' (its own if none given)
+        self.budget = budget if budget is not None else BufferBudget()
+        self.budget.add(self)
         #: every device's session origin (see DeviceData.fixed_origin_ns); None: its own
         self.origin_ns = origin_ns
         self.devices: dict[str, DeviceData] = {}
@@ -929,7 +963,8 @@ class DashboardModel:
                         if dev is None:
                             errors.append(
                                 f"vdamp/{device}/sample: ignored: the dashboard keeps at most "
-                                f"{MAX_DEVICES} devices, none of them silent"
+                                f"{MAX_DEVICES} devices in {self.budget.limit_bytes >> 20} MiB "
+                                "of buffers (limits.DASH_BUFFER_BYTES), none of them silent"
                             )
                             self.rejected += len(block) - 1
                             continue
@@ -963,13 +998,17 @@ class DashboardModel:
 
     def _device(self, name: str, joints: int, now: float | None = None) -> DeviceData | None:
         """The record of device ``name`` with ``joints`` joints (made if needed); None if there
-        is no room for a new device (:data:`MAX_DEVICES`)."""
+        is no room for a new device (:data:`MAX_DEVICES`, :attr:`budget`)."""
         dev = self.devices.get(name)
-        if dev is None and len(self.devices) >= MAX_DEVICES and not self._forget_silent(now):
+        if dev is None and len(self.devices) >= MAX_DEVICES and not self._forget_silent(now, name):
             return None
         if dev is None or dev.joints != joints:
             old = dev
             dev = DeviceData(name, joints, self.capacity, fixed_origin_ns=self.origin_ns)
+            freed = old.nbytes if old is not None else 0
+            while self.budget.used() - freed + dev.nbytes > self.budget.limit_bytes:
+                if not self._forget_silent(now, name):
+                    return None
             if old is not None:
                 dev.status = old.status
                 dev.counts["sessions"] = old.counts["sessions"] + 1
@@ -978,15 +1017,19 @@ class DashboardModel:
             self.devices[name] = dev
         return dev
 
-    def _forget_silent(self, now: float | None) -> bool:
-        """Forget the device heard from longest ago if it has been silent for RATE_WINDOW_S."""
+    def _forget_silent(self, now: float | None, keep: str = "") -> bool:
+        """Forget the device heard from longest ago (but ``keep``) if it has been silent for
+        RATE_WINDOW_S."""
         now = time.monotonic() if now is None else now
 
         def heard(dev: DeviceData) -> float:
             times = [t for t in (dev.last_sample_at, dev.last_estimate_at) if t is not None]
             return max(times, default=-math.inf)
 
-        name, dev = min(self.devices.items(), key=lambda nd: heard(nd[1]))
+        others = [(n, d) for n, d in self.devices.items() if n != keep]
+        if not others:
+            return False
+        name, dev = min(others, key=lambda nd: heard(nd[1]))
         if now - heard(dev) < RATE_WINDOW_S:
             return False
         del self.devices[name]
