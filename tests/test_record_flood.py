@@ -124,3 +124,20 @@ def test_an_oversized_payload_is_named_with_its_key_and_the_limit(peers, tmp_pat
         wait_until(lambda: rec.stats.ignored == 2, 30, what="the second refusal")
     assert rec.stats.last_ignored == "vdamp/rig1/what: not recorded: not a vdamp key"
     assert rec.stats.messages == 0
+
+
+def test_a_device_name_made_up_in_a_files_metadata_is_left_out(tmp_path):
+    path = tmp_path / "made-up.mcap"
+    long_name = "x" * 250
+    with open(path, "wb") as fh:
+        w = mcap_io.RecordingWriter(fh)
+        w.start(
+            {
+                f"estimator_state.{long_name}": json.dumps({"params": {}}),
+                "estimator_state.rig1": json.dumps({"params": {}}),
+            }
+        )
+        w.write(wire.sample_key("rig1"), sample(0), T0, T0)
+        w.finish()
+    with mcap_io.open_recording(path) as r:
+        assert r.session["estimator_state"] == {"rig1": {"params": {}}}

@@ -738,6 +738,10 @@ class Recording:
                     value = v
                 if "." in k:  # "estimator_state.rig1" -> session["estimator_state"]["rig1"]
                     group, _, device = k.partition(".")
+                    try:  # (a name made up in a file is no device of it)
+                        wire.check_device(device)
+                    except wire.WireError:
+                        continue
                     slot = session.setdefault(group, {})
                     if isinstance(slot, dict):
                         slot[device] = value
