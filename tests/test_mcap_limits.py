@@ -19,7 +19,7 @@ from mcap.data_stream import RecordBuilder
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
 
 from vdamp_dash import mcap_io, replay
-from vdamp_dash.limits import MAX_CHUNK_BYTES
+from vdamp_dash.limits import MAX_CHUNK_BYTES, MAX_INFLATE_RATIO
 from vdamp_dash.mcap_inflate import InflateLimitError, inflate
 
 GIB = 1 << 30
@@ -39,9 +39,9 @@ def _zstd_zeros(n: int, content_size: bool) -> bytes:
     return b"".join(out)
 
 
-def bomb(path: Path, inflates_to: int, declares: int, content_size: bool) -> Path:
-    """An MCAP file (no summary, as a killed recorder leaves one) with one vdamp channel and one
-    zstd chunk of ``inflates_to`` zero bytes whose record declares ``declares``."""
+def bomb(path: Path, inflates_to: int, declares: int, content_size: bool, chunks: int = 1) -> Path:
+    """An MCAP file (no summary, as a killed recorder leaves one) with one vdamp channel and
+    ``chunks`` zstd chunks of ``inflates_to`` zero bytes whose records declare ``declares``."""
     b = RecordBuilder()
     Header(profile="", library="test").write(b)
     data = _zstd_zeros(inflates_to, content_size)
@@ -49,14 +49,15 @@ def bomb(path: Path, inflates_to: int, declares: int, content_size: bool) -> Pat
     Channel(
         id=1, schema_id=1, topic="vdamp/rig1/sample", message_encoding="json", metadata={}
     ).write(b)
-    Chunk(
-        compression="zstd",
-        data=data,
-        message_start_time=1,
-        message_end_time=2,
-        uncompressed_crc=0,
-        uncompressed_size=declares,
-    ).write(b)
+    for i in range(chunks):
+        Chunk(
+            compression="zstd",
+            data=data,
+            message_start_time=1 + i,
+            message_end_time=2 + i,
+            uncompressed_crc=0,
+            uncompressed_size=declares,
+        ).write(b)
     DataEnd(data_section_crc=0).write(b)
     Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
     path.write_bytes(mcap_io.MAGIC + b.end() + mcap_io.MAGIC)
@@ -95,7 +96,7 @@ def refuse_in_a_subprocess(path: Path, tmp: Path) -> dict:
     "declares, content_size, said",
     [
         (GIB, True, "declares 1,073,741,824 bytes uncompressed, more than the limit"),
-        (1 << 20, False, "inflates to more than 67,108,864 bytes (it declares 1,048,576)"),
+        (1 << 20, False, "inflates to more than the 1,048,576 bytes it declares"),
     ],
     ids=["declared-honestly", "declared-size-lies"],
 )
@@ -108,12 +109,24 @@ def test_a_chunk_inflating_to_1_gib_is_refused_with_little_memory(
     assert path.stat().st_size < 256 << 10  # a small file
     got = refuse_in_a_subprocess(path, tmp_path)
     for where in ("open", "upload"):
-        assert said in got[where] and "limits.MAX_CHUNK_BYTES" in got[where], got
+        assert said in got[where], got
     assert got["open"].startswith("bomb.mcap: chunk at byte ")
     assert got["upload"].startswith("bomb.mcap: ")
     assert len(got["listed"]) == 1 and said in got["listed"][0]
     assert not list((tmp_path / "uploads").glob("*.mcap"))  # nothing saved
     assert got["peak_kib"] / 1024 < PEAK_RSS_BOUND_MIB, got["peak_kib"]
+
+
+def test_many_chunks_within_the_chunk_cap_are_refused_by_the_files_ratio(tmp_path):
+    size = 8 << 20
+    path = bomb(tmp_path / "many.mcap", size, size, True, chunks=8)  # 64 MiB from a few KB
+    with pytest.raises(mcap_io.LimitError) as err:
+        mcap_io.open_recording(path)
+    assert str(err.value) == (
+        f"many.mcap: its chunks declare {8 * size:,} bytes uncompressed, more than "
+        f"{MAX_INFLATE_RATIO} times the file's {path.stat().st_size:,} bytes "
+        "(limits.MAX_INFLATE_RATIO; recordings inflate 4 to 6 times)"
+    )
 
 
 def test_a_command_names_the_file_and_the_limit(tmp_path):
@@ -136,7 +149,7 @@ def test_inflate_stops_at_the_cap_and_reads_honest_chunks_whole():
     assert inflate(frame, "zstd", len(payload), cap=len(payload)) == payload
     with pytest.raises(InflateLimitError, match="declares"):
         inflate(frame, "zstd", len(payload), cap=len(payload) - 1)
-    with pytest.raises(InflateLimitError, match="inflates to more than 1,000 bytes"):
+    with pytest.raises(InflateLimitError, match="inflates to more than the 10 bytes it declares"):
         inflate(frame, "zstd", 10, cap=1000)  # the declared size lies
     lz4 = pytest.importorskip("lz4.frame")
     assert inflate(lz4.compress(payload), "lz4", len(payload)) == payload

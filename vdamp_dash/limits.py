@@ -11,13 +11,18 @@ keeps (``dashboard.model.MAX_DEVICES``). docs/security-dashboard.md lists them a
 from __future__ import annotations
 
 #: an MCAP chunk decompresses to at most this: checked on the size the chunk declares before
-#: it is inflated, and by the streaming decompressor, which stops here if the declared size lies
+#: it is inflated; the streaming decompressor stops one byte past the declared size if that lies
 #: (the recorder's chunks are 4 MiB; the mcap library's default is 1 MiB)
 MAX_CHUNK_BYTES = 64 << 20
 #: an MCAP file's chunks decompress to at most this, all together (the sum of their declared
 #: sizes, checked when the file is opened, before any is inflated): about 24 h of one device at
 #: 1 kHz with its estimates (see docs/security-dashboard.md for the measure)
 MAX_FILE_BYTES = 64 << 30
+#: ... and to at most this many times the file's own size (or INFLATE_FLOOR_BYTES, if more):
+#: the recorder's chunks inflate 4 to 6 times (measured, docs/security-dashboard.md); a 96 KB
+#: file whose chunks inflate to 3 GiB costs minutes of parsing, not only memory
+MAX_INFLATE_RATIO = 100
+INFLATE_FLOOR_BYTES = 16 << 20
 #: the channels (distinct keys) one recording holds at most; MCAP channel ids are 16-bit
 MAX_RECORDED_CHANNELS = 4096
 #: the dashboard's sample and estimate buffers together, all devices: a device that would take

@@ -6,8 +6,9 @@ file of 96 KB can hold chunks that inflate to gigabytes, and a decompressor give
 chunk at once allocates what it is told and inflates all of it. :func:`inflate` refuses a chunk
 that declares more than the cap before it inflates anything, then reads it through the
 compression's own streaming decompressor (zstandard's ``stream_reader``, lz4's
-``LZ4FrameDecompressor`` with ``max_length``), which never produces more than asked for: at most
-the cap and one byte, so a chunk whose declared size lies is stopped there.
+``LZ4FrameDecompressor`` with ``max_length``), which never produces more than asked for: the
+declared size and one byte, so a chunk whose declared size lies is stopped there (and the file
+checks the declared sizes against its caps before any chunk is inflated: ``mcap_io``).
 """
 
 from __future__ import annotations
@@ -59,14 +60,14 @@ def _reader(raw, compression: str) -> Callable[[int], bytes]:
 def inflate(raw, compression: str, declared: int, cap: int = MAX_CHUNK_BYTES) -> bytes:
     """The uncompressed bytes of a chunk's ``raw`` data, ``declared`` long by its header.
 
-    Returns what it inflates to, up to ``cap`` (callers compare its length with ``declared``:
-    a shorter or longer result than declared, within the cap, is a damaged chunk).
+    Returns what it inflates to, at most ``declared`` bytes (a shorter result than declared is
+    a damaged chunk: the caller compares the lengths).
 
     Raises
     ------
     InflateLimitError
-        If ``declared`` is over ``cap`` (nothing is inflated), or the data inflate past ``cap``
-        (inflating stops one byte past it).
+        If ``declared`` is over ``cap`` (nothing is inflated), or the data inflate past
+        ``declared`` (inflating stops one byte past it).
     ValueError, zstandard.ZstdError, RuntimeError
         If the data cannot be decompressed.
     """
@@ -76,18 +77,18 @@ def inflate(raw, compression: str, declared: int, cap: int = MAX_CHUNK_BYTES) ->
             "(limits.MAX_CHUNK_BYTES)"
         )
     read = _reader(raw, compression)
-    parts = [read(declared)] if declared else []
-    got = len(parts[0]) if parts else 0
-    while got <= cap:  # more than declared (or a short read): on, up to one byte past the cap
-        piece = read(min(1 << 20, cap + 1 - got))
+    parts: list[bytes] = []
+    got = 0
+    while got <= declared:  # (a short read: on; past the declared size: one byte, to know)
+        piece = read(min(1 << 20, declared + 1 - got) if got < declared else 1)
         if not piece:
             break
         parts.append(piece)
         got += len(piece)
-    if got > cap:
+    if got > declared:
         raise InflateLimitError(
-            f"inflates to more than {cap:,} bytes (it declares {declared:,}): more than the "
-            "limit (limits.MAX_CHUNK_BYTES)"
+            f"inflates to more than the {declared:,} bytes it declares (a decompression bomb, or "
+            "a damaged size: not inflated further)"
         )
     return parts[0] if len(parts) == 1 else b"".join(parts)
 

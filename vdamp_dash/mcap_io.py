@@ -53,7 +53,12 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from vdamp_dash import wire
 from vdamp_dash.errors import NOT_A_FILE, special_file
-from vdamp_dash.limits import MAX_CHUNK_BYTES, MAX_FILE_BYTES
+from vdamp_dash.limits import (
+    INFLATE_FLOOR_BYTES,
+    MAX_CHUNK_BYTES,
+    MAX_FILE_BYTES,
+    MAX_INFLATE_RATIO,
+)
 from vdamp_dash.mcap_inflate import InflateLimitError, inflate, inflate_cut
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -1186,8 +1191,9 @@ class _Scanner:
     # -- checking chunks -------------------------------------------------------------------------
     def check_declared(self) -> None:
         """Refuse the file (:class:`LimitError`) if its chunks (those read and those the summary
-        indexes) declare more than ``limits.MAX_FILE_BYTES`` uncompressed, or one of them more
-        than ``limits.MAX_CHUNK_BYTES``: before any is inflated."""
+        indexes) declare more than ``limits.MAX_FILE_BYTES`` uncompressed, or more than
+        ``limits.MAX_INFLATE_RATIO`` times the file's size, or one of them more than
+        ``limits.MAX_CHUNK_BYTES``: before any is inflated."""
         name = self.rec.name
         sizes = {c.offset: c.uncompressed_size for c in self.indexed}
         cut = {c.offset for c in self.rec.chunks if c.found == "cut"}  # (its header may be too)
@@ -1205,6 +1211,12 @@ class _Scanner:
             raise LimitError(
                 f"{name}: its chunks declare {total:,} bytes uncompressed, more than the limit "
                 f"of {MAX_FILE_BYTES:,} for a file (limits.MAX_FILE_BYTES)"
+            )
+        if total > max(MAX_INFLATE_RATIO * self.size, INFLATE_FLOOR_BYTES):
+            raise LimitError(
+                f"{name}: its chunks declare {total:,} bytes uncompressed, more than "
+                f"{MAX_INFLATE_RATIO} times the file's {self.size:,} bytes (limits."
+                f"MAX_INFLATE_RATIO; recordings inflate 4 to 6 times)"
             )
 
     def check_chunks(self) -> None:
