@@ -171,11 +171,14 @@ def test_every_flag_of_the_commands_is_in_the_docs():
 
 
 def test_what_the_recorder_makes_of_keys_outside_the_wires_kinds(tmp_path):
-    """docs/recording.md: other keys under vdamp/** get a json channel with no schema and no
-    metadata, their payloads recorded as they came; the wire's kinds their schema."""
+    """docs/recording.md: sim/excitation gets a json channel with no schema and no metadata, its
+    payloads recorded as they came; the wire's kinds their schema; other keys are not recorded
+    (issue 19: junk keys must not fill the file's channels)."""
     from mcap.reader import make_reader
 
-    assert "with no schema (schema id 0) and no\n  metadata" in RECORDING
+    text = " ".join(RECORDING.split())
+    assert "with no schema (schema id 0) and no metadata; its payloads are recorded as" in text
+    assert "Nothing else is recorded" in text
     ep = free_tcp_endpoint()
     with (
         zenoh.open(test_config(listen=ep)) as a,
@@ -183,23 +186,24 @@ def test_what_the_recorder_makes_of_keys_outside_the_wires_kinds(tmp_path):
         Recorder(b, tmp_path, state_timeout_s=0) as rec,
     ):
         time.sleep(0.5)
-        a.put("vdamp/rig1/sim/excitation", b'{"amplitude":0.3}')
+        a.put("vdamp/rig1/sim/excitation", b"\x00\x01")
         a.put("vdamp/rig1/other", b"\x00\x01")
         a.put("vdamp/rig1/reference", b'{"v":1,"profile":"constant","value":3}')
-        assert wait_until(lambda: rec.stats.messages >= 3)
+        assert wait_until(lambda: rec.stats.messages >= 2 and rec.stats.ignored >= 1)
+    assert rec.stats.last_ignored == "vdamp/rig1/other: not recorded: not a vdamp key"
     with open(rec.path, "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
         channels = {c.topic: c for c in summary.channels.values()}
         data = {ch.topic: m.data for _, ch, m in reader.iter_messages()}
-    for topic in ("vdamp/rig1/sim/excitation", "vdamp/rig1/other"):
-        c = channels[topic]
-        assert (c.message_encoding, c.schema_id, c.metadata) == ("json", 0, {})
+    assert "vdamp/rig1/other" not in channels
+    c = channels["vdamp/rig1/sim/excitation"]
+    assert (c.message_encoding, c.schema_id, c.metadata) == ("json", 0, {})
     ref = channels["vdamp/rig1/reference"]
     assert ref.metadata == {"device": "rig1", "kind": "reference"}
     assert summary.schemas[ref.schema_id].name == "vdamp.v1.reference"
     assert summary.schemas[ref.schema_id].data == wire.schema_bytes("reference")
-    assert data["vdamp/rig1/other"] == b"\x00\x01"
+    assert data["vdamp/rig1/sim/excitation"] == b"\x00\x01"
 
 
 def test_a_device_publishers_status_seq_is_the_next_samples():

@@ -727,7 +727,12 @@ def _publish_status(
             stamp_ns=time.time_ns(),
             pid=os.getpid(),
             rate_hz=max(0.0, rate),
-            counts={"received": s.received, "published": s.messages, "dropped": s.dropped},
+            counts={
+                "received": s.received,
+                "published": s.messages,
+                "dropped": s.dropped,
+                "rejected": s.ignored,
+            },
             uptime_s=time.monotonic() - started,
             last_error=s.error,
             extra={"path": s.path or "", "bytes": s.bytes},
@@ -831,6 +836,11 @@ def run(args: argparse.Namespace) -> int:
         f"{final.dropped:,} dropped, {final.duration_s:.1f} s",
         file=sys.stderr,
     )
+    if final.ignored:
+        print(
+            f"  {final.ignored:,} messages not recorded; the last: {final.last_ignored}",
+            file=sys.stderr,
+        )
     if final.error:
         print(f"vdamp: error: {final.error}", file=sys.stderr)
         if final.path:  # what a reader gets of it (the messages after the last chunk are lost)
