@@ -168,3 +168,22 @@ def test_on_every_interface_only_the_token_url_opens_the_page(session, browser):
             bare.close()
     finally:
         dash.close()
+
+
+def test_the_flags_are_checked_with_a_message_that_names_them():
+    import argparse
+
+    from vdamp_dash.dashboard.app import add_web_arguments, check_web_arguments
+    from vdamp_dash.errors import CliError
+
+    parser = argparse.ArgumentParser()
+    add_web_arguments(parser)
+    args = parser.parse_args(["--allow-origin", "https://a.example", "--allow-origin", "b.example"])
+    with pytest.raises(CliError, match="--allow-origin 'b.example' is not an origin"):
+        check_web_arguments(args)
+    args = parser.parse_args(["--token", "short"])
+    with pytest.raises(CliError, match="--token: a token has at least 16 characters"):
+        check_web_arguments(args)
+    args = parser.parse_args(["--token", TOKEN, "--allow-origin", "https://a.example"])
+    check_web_arguments(args)
+    assert args.allow_origin == ["https://a.example"] and args.token == TOKEN

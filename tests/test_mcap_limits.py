@@ -6,6 +6,7 @@ folder's listing, and named in the message."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -14,13 +15,16 @@ import zlib
 from pathlib import Path
 
 import pytest
+import zenoh
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
 
 from vdamp_dash import mcap_io, replay
+from vdamp_dash.dashboard.app import Dashboard
 from vdamp_dash.limits import MAX_CHUNK_BYTES, MAX_INFLATE_RATIO
 from vdamp_dash.mcap_inflate import InflateLimitError, inflate
+from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
 GIB = 1 << 30
 #: the peak resident memory a refusal may take, MiB: the interpreter with numpy and the
@@ -205,3 +209,22 @@ def test_the_listing_opens_a_file_again_only_when_its_size_or_mtime_changed(tmp_
     assert again[0].problem is not None and "not an MCAP file" in again[0].problem
     path.unlink()
     assert replay.list_recordings(folder, cache) == [] and cache == {}
+
+
+def test_the_folders_listing_is_made_off_the_refresh_thread(tmp_path):
+    folder = tmp_path / "recordings"
+    folder.mkdir()
+    with zenoh.open(test_config(listen=free_tcp_endpoint())) as session:
+        dash = Dashboard(session, port=0, recordings=str(folder))  # not started: refreshed here
+        try:
+            rec = dash.recording
+            bomb(folder / "later.mcap", 1 << 20, 1 << 20, True)
+            rec._listed_at = -math.inf  # due
+            rec.refresh()
+            lister = rec._lister
+            assert lister is not None and lister.name == "vdamp-dash-list"
+            lister.join(30)
+            assert "later.mcap" in rec.sessions.options
+            assert str(folder / "later.mcap") in rec._list_cache
+        finally:
+            dash.close()
