@@ -187,3 +187,16 @@ def test_the_flags_are_checked_with_a_message_that_names_them():
     args = parser.parse_args(["--token", TOKEN, "--allow-origin", "https://a.example"])
     check_web_arguments(args)
     assert args.allow_origin == ["https://a.example"] and args.token == TOKEN
+
+
+def test_behind_a_tls_proxy_as_docs_security_dashboard_says():
+    proxied = ws("https://dash.example.org", "dash.example.org")  # nginx's Host $host
+    rewritten = ws("https://dash.example.org", "127.0.0.1:8080")  # a proxy that rewrites Host
+    assert Access().check("/", proxied, True).status == 403  # not loopback, no token
+    allowed = Access(allowed_origins=frozenset({"https://dash.example.org"}))
+    assert allowed.check("/", proxied, True).allowed
+    assert allowed.check("/", rewritten, True).allowed
+    with_token = Access(token=TOKEN)
+    cookie = {"Cookie": f"{with_token.cookie_name}={TOKEN}"}
+    assert with_token.check("/", {**proxied, **cookie}, True).allowed  # Origin is its own address
+    assert with_token.check("/", {**rewritten, **cookie}, True).status == 403
