@@ -15,8 +15,8 @@ from __future__ import annotations
 #: (the recorder's chunks are 4 MiB; the mcap library's default is 1 MiB)
 MAX_CHUNK_BYTES = 64 << 20
 #: an MCAP file's chunks decompress to at most this, all together (the sum of their declared
-#: sizes, checked when the file is opened, before any is inflated): about 24 h of one device at
-#: 1 kHz with its estimates (see docs/security-dashboard.md for the measure)
+#: sizes, checked when the file is opened, before any is inflated): about 56 h of ``vdamp
+#: demo``'s one device at 1 kHz, whose recording inflates to 0.34 MB/s (docs/security-dashboard.md)
 MAX_FILE_BYTES = 64 << 30
 #: ... and to at most this many times the file's own size (or INFLATE_FLOOR_BYTES, if more):
 #: the recorder's chunks inflate 4 to 6 times (measured, docs/security-dashboard.md); a 96 KB
