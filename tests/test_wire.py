@@ -164,8 +164,10 @@ def test_config_fields_are_the_estimator_parameters():
 
 
 def test_docstring_examples():
-    result = doctest.testmod(wire)
-    assert result.attempted > 0 and result.failed == 0
+    for module in (wire, wire.keys, wire.messages, wire.blocks):
+        result = doctest.testmod(module)
+        assert result.failed == 0, module.__name__
+    assert doctest.testmod(wire).attempted > 0 and doctest.testmod(wire.messages).attempted > 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -633,7 +635,7 @@ def test_the_size_limit_is_checked_before_parsing(monkeypatch):
         def decode(self, text):
             raise AssertionError("parsed")
 
-    monkeypatch.setattr(wire, "_DECODER", NoParse())
+    monkeypatch.setattr(wire.check, "_DECODER", NoParse())
     with pytest.raises(WireError, match=r"^payload: 1048577 bytes, more than the limit"):
         wire.decode_sample(b" " * (wire.MAX_PAYLOAD_BYTES + 1))
 

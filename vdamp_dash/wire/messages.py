@@ -1,0 +1,737 @@
+"""The five message kinds as frozen dataclasses, validated at construction, and their decoders."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
+from typing import Any
+
+from vdamp_dash.wire.bounds import (
+    LIMIT_DAMPING,
+    LIMIT_DURATION,
+    LIMIT_ESTIMATE,
+    LIMIT_FORCE,
+    LIMIT_FREQUENCY,
+    LIMIT_MOTION,
+    MAX_JOINTS,
+    MAX_ORDER,
+    WIRE_VERSION,
+)
+from vdamp_dash.wire.check import (
+    BoolArray,
+    FloatArray,
+    WireError,
+    _as_list,
+    _bools,
+    _check_numbers,
+    _check_version,
+    _dumps,
+    _extra,
+    _fail,
+    _free_json,
+    _got,
+    _integer,
+    _matrix,
+    _member,
+    _messages_equal,
+    _number,
+    _same_length,
+    _show,
+    _split,
+    _text,
+    _typename,
+    _vector,
+    parse_payload,
+    valid_boot,
+)
+from vdamp_dash.wire.keys import KINDS, check_device, parse_key
+
+
+def _check_joints(msg: Sample | Estimate, joints: int | None, first: str) -> None:
+    if joints is not None and msg.joints != joints:
+        _fail(first, f"expected {joints} joints, got {msg.joints}")
+
+
+_M, _F, _D = LIMIT_MOTION, LIMIT_FORCE, LIMIT_DAMPING
+#: the float array fields of a sample: name -> (low, high)
+_SAMPLE_VECTORS: dict[str, tuple[float, float]] = {
+    "position": (-_M, _M),
+    "velocity": (-_M, _M),
+    "torque": (-_M, _M),
+    "normal_force": (-_F, _F),
+    "damping_ref": (0.0, _D),
+    "true_velocity": (-_M, _M),
+    "true_torque": (-_M, _M),
+    "true_damping": (-_M, _M),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Sample:
+    """One sample of a device's joints, on ``vdamp/D/sample``.
+
+    Parameters
+    ----------
+    seq : int
+        Sample counter, >= 0, increasing by one per sample (a gap means lost samples).
+    stamp_ns : int
+        Time of the sample, ns since the Unix epoch (or since the start of a recording), >= 0.
+    position : array_like, shape (J,)
+        Joint angle ``phi``, rad.
+    velocity : array_like, shape (J,)
+        Joint velocity ``phidot``, rad/s.
+    torque : array_like, shape (J,)
+        The dissipation torque ``tau``, N m.
+    normal_force : array_like, shape (J,), optional
+        Normal force of the friction damper, N.
+    damping_ref : array_like, shape (J,), optional
+        Damping the damping controller is tracking, N m s/rad, in [0, 100].
+    true_velocity, true_torque, true_damping : array_like, shape (J,), optional
+        Ground truth, published by the simulator only (rad/s, N m, N m s/rad).
+    saturated : array_like of bool, shape (J,), optional
+        Simulator only: whether the actuator saturated at this sample.
+    extra : mapping, optional
+        Further fields, carried through unchanged.
+    """
+
+    seq: int
+    stamp_ns: int
+    position: FloatArray
+    velocity: FloatArray
+    torque: FloatArray
+    normal_force: FloatArray | None = None
+    damping_ref: FloatArray | None = None
+    true_velocity: FloatArray | None = None
+    true_torque: FloatArray | None = None
+    true_damping: FloatArray | None = None
+    saturated: BoolArray | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    __eq__ = _messages_equal
+    __hash__ = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        put(self, "seq", _integer("seq", self.seq))
+        put(self, "stamp_ns", _integer("stamp_ns", self.stamp_ns))
+        joints = -1
+        for name, lo, hi, required in _SAMPLE_SPEC:
+            value = getattr(self, name)
+            if value is None and not required:
+                continue
+            arr = _vector(name, value, lo, hi)
+            put(self, name, arr)
+            if joints < 0:
+                joints = arr.shape[0]
+            elif arr.shape[0] != joints:
+                _same_length(name, arr, joints, "position")
+        if self.saturated is not None:
+            put(self, "saturated", _bools("saturated", self.saturated))
+            _same_length("saturated", self.saturated, joints, "position")
+        put(self, "extra", _extra(_SAMPLE_FIELDS, self.extra))
+        if "boot" in self.extra:
+            boot = self.extra["boot"]
+            if not valid_boot(boot):
+                _fail(
+                    "boot",
+                    "must be a string of at most 64 characters or a 64-bit integer, got "
+                    + _show(boot),
+                )
+
+    @property
+    def joints(self) -> int:
+        """``J``, the number of joints."""
+        return self.position.shape[0]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of this sample (with ``"v": 1``)."""
+        d: dict[str, Any] = {"v": WIRE_VERSION, "seq": self.seq, "stamp_ns": self.stamp_ns}
+        for name in _SAMPLE_VECTORS:
+            arr = getattr(self, name)
+            if arr is not None:
+                d[name] = arr.tolist()
+        if self.saturated is not None:
+            d["saturated"] = self.saturated.tolist()
+        d.update(self.extra)
+        return d
+
+    def to_json(self) -> bytes:
+        """The payload: compact UTF-8 JSON."""
+        return _dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, obj: Mapping[str, Any], joints: int | None = None) -> Sample:
+        """Validate a decoded JSON object; unknown fields go to ``extra``."""
+        ours, other = _split("sample", obj, _SAMPLE_FIELDS, _SAMPLE_REQUIRED, open_=True)
+        msg = cls(**ours, extra=other)
+        _check_joints(msg, joints, "position")
+        return msg
+
+
+_SAMPLE_FIELDS = frozenset(f.name for f in fields(Sample)) - {"extra"}
+_SAMPLE_REQUIRED = ("seq", "stamp_ns", "position", "velocity", "torque")
+_SAMPLE_SPEC = tuple(
+    (name, lo, hi, name in _SAMPLE_REQUIRED) for name, (lo, hi) in _SAMPLE_VECTORS.items()
+)
+
+_E = LIMIT_ESTIMATE
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    """The estimator's answer to one sample, on ``vdamp/D/estimate``.
+
+    Parameters
+    ----------
+    seq, stamp_ns : int
+        Those of the sample this estimate answers.
+    damping : array_like, shape (J,)
+        Estimated damping, N m s/rad.
+    torque_est : array_like, shape (J,)
+        Torque predicted by the updated model for this sample, N m.
+    forgetting : array_like, shape (J,)
+        Forgetting factor ``lambda`` used at this sample, in (0, 1].
+    weights : array_like, shape (J, n)
+        Polynomial coefficients ``w`` per joint, ``1 <= n <= 8``.
+    damping_std : array_like, shape (J,)
+        1-sigma uncertainty of ``damping``, N m s/rad, >= 0.
+    updated : array_like of bool, shape (J,)
+        Whether the sample updated the estimator (False: held, rejected or outlier).
+    config_rev : int
+        Revision of the estimator configuration, >= 0; increases with every accepted config.
+    error : array_like, shape (J,), optional
+        A-priori prediction error ``tau - v^T w(k-1)``, N m.
+    extra : mapping, optional
+        Further fields, carried through unchanged.
+    """
+
+    seq: int
+    stamp_ns: int
+    damping: FloatArray
+    torque_est: FloatArray
+    forgetting: FloatArray
+    weights: FloatArray
+    damping_std: FloatArray
+    updated: BoolArray
+    config_rev: int
+    error: FloatArray | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    __eq__ = _messages_equal
+    __hash__ = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        put(self, "seq", _integer("seq", self.seq))
+        put(self, "stamp_ns", _integer("stamp_ns", self.stamp_ns))
+        put(self, "config_rev", _integer("config_rev", self.config_rev))
+        damping = _vector("damping", self.damping, -_E, _E)
+        put(self, "damping", damping)
+        joints = damping.shape[0]
+        for name, lo in (("torque_est", -_E), ("damping_std", 0.0), ("error", -_E)):
+            value = getattr(self, name)
+            if value is not None or name != "error":
+                arr = _vector(name, value, lo, _E)
+                _same_length(name, arr, joints, "damping")
+                put(self, name, arr)
+        forgetting = _vector("forgetting", self.forgetting, 0.0, 1.0)
+        for i, lam in enumerate(forgetting.tolist()):
+            if lam <= 0.0:
+                _fail(f"forgetting[{i}]", f"must be in (0, 1], got {lam!r}")
+        _same_length("forgetting", forgetting, joints, "damping")
+        put(self, "forgetting", forgetting)
+        weights = _matrix("weights", self.weights, -_E, _E)
+        _same_length("weights", weights, joints, "damping")
+        put(self, "weights", weights)
+        updated = _bools("updated", self.updated)
+        _same_length("updated", updated, joints, "damping")
+        put(self, "updated", updated)
+        put(self, "extra", _extra(_ESTIMATE_FIELDS, self.extra))
+
+    @property
+    def joints(self) -> int:
+        """``J``, the number of joints."""
+        return self.damping.shape[0]
+
+    @property
+    def order(self) -> int:
+        """``n``, the number of coefficients per joint."""
+        return self.weights.shape[1]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of this estimate (with ``"v": 1``)."""
+        d: dict[str, Any] = {
+            "v": WIRE_VERSION,
+            "seq": self.seq,
+            "stamp_ns": self.stamp_ns,
+            "damping": self.damping.tolist(),
+            "torque_est": self.torque_est.tolist(),
+            "forgetting": self.forgetting.tolist(),
+            "weights": self.weights.tolist(),
+            "damping_std": self.damping_std.tolist(),
+            "updated": self.updated.tolist(),
+            "config_rev": self.config_rev,
+        }
+        if self.error is not None:
+            d["error"] = self.error.tolist()
+        d.update(self.extra)
+        return d
+
+    def to_json(self) -> bytes:
+        """The payload: compact UTF-8 JSON."""
+        return _dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, obj: Mapping[str, Any], joints: int | None = None) -> Estimate:
+        """Validate a decoded JSON object; unknown fields go to ``extra``."""
+        ours, other = _split("estimate", obj, _ESTIMATE_FIELDS, _ESTIMATE_REQUIRED, open_=True)
+        msg = cls(**ours, extra=other)
+        _check_joints(msg, joints, "damping")
+        return msg
+
+
+_ESTIMATE_FIELDS = frozenset(f.name for f in fields(Estimate)) - {"extra"}
+_ESTIMATE_REQUIRED = tuple(f.name for f in fields(Estimate) if f.name not in ("error", "extra"))
+
+#: parameters of each reference profile: name -> (kind of value, required). Kinds: "damping",
+#: a damping in [0, 100] N m s/rad; "signed", an amplitude in [-100, 100]; "frequency", in
+#: [0, 500] Hz; "duration", in (0, 1e6] s; "dampings", a list of 1 to 1000 damping values.
+PROFILES: dict[str, dict[str, tuple[str, bool]]] = {
+    "constant": {"value": ("damping", True)},
+    "eq31": {
+        "a0": ("damping", False),
+        "a1": ("signed", False),
+        "f1": ("frequency", False),
+        "a2": ("signed", False),
+        "f2": ("frequency", False),
+    },
+    "steps": {"values": ("dampings", True), "period": ("duration", True)},
+    "sine": {
+        "mean": ("damping", True),
+        "amplitude": ("signed", True),
+        "frequency": ("frequency", True),
+    },
+    "ramp": {"start": ("damping", True), "end": ("damping", True), "duration": ("duration", True)},
+}
+#: the paper's eq. 31, used by the actuator for the eq31 parameters left out
+EQ31_DEFAULTS: dict[str, float] = {"a0": 1.0, "a1": 1.4, "f1": 0.05, "a2": 1.7, "f2": 0.1}
+MAX_STEPS = 1000
+
+
+def _profile_value(name: str, what: str, x: Any) -> float | tuple[float, ...]:
+    if what == "damping":
+        return _number(name, x, 0.0, LIMIT_DAMPING)
+    if what == "signed":
+        return _number(name, x, -LIMIT_DAMPING, LIMIT_DAMPING)
+    if what == "frequency":
+        return _number(name, x, 0.0, LIMIT_FREQUENCY)
+    if what == "duration":
+        return _number(name, x, 0.0, LIMIT_DURATION, lo_open=True)
+    values = _as_list(name, x, "an array of damping values")
+    if not 0 < len(values) <= MAX_STEPS:
+        _fail(name, f"must have 1 to {MAX_STEPS} entries, got {len(values)}")
+    _check_numbers(name, values, 0.0, LIMIT_DAMPING)
+    return tuple(float(v) for v in values)
+
+
+def _profile_range(profile: str, p: Mapping[str, Any]) -> None:
+    """Check the damping stays within [0, 100] over the whole profile (as ``sim.profiles`` does).
+
+    eq31 is :math:`D_d(t) = a_0 + a_1 \\sin^2(f_1 \\pi t) + a_2 \\sin^2(f_2 \\pi t)`, the sine
+    :math:`D_d(t) = \\bar D + A \\sin(2 \\pi f t)`; the other profiles only take values that
+    were checked one by one.
+    """
+    if profile == "eq31":
+        q = {**EQ31_DEFAULTS, **p}
+        terms = [q[a] if q[f] > 0 else 0.0 for a, f in (("a1", "f1"), ("a2", "f2"))]
+        lo = q["a0"] + sum(min(0.0, t) for t in terms)
+        hi = q["a0"] + sum(max(0.0, t) for t in terms)
+        names = "a0, a1, a2"
+    elif profile == "sine":
+        a = abs(p["amplitude"]) if p["frequency"] > 0 else 0.0
+        lo, hi = p["mean"] - a, p["mean"] + a
+        names = "amplitude"
+    else:
+        return
+    if lo < 0.0 or hi > LIMIT_DAMPING:
+        _fail(
+            names,
+            f"the damping reaches {lo if lo < 0.0 else hi:g} N m s/rad, "
+            f"outside [0, {LIMIT_DAMPING:g}]",
+        )
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A desired damping profile, on ``vdamp/D/reference``; the actuator's controller obeys it.
+
+    Parameters
+    ----------
+    profile : str
+        One of :data:`PROFILES`: ``"constant"``, ``"eq31"``, ``"steps"``, ``"sine"``, ``"ramp"``.
+    params : mapping
+        The profile's parameters (see :data:`PROFILES` and ``docs/wire.md``): damping values in
+        N m s/rad, frequencies in Hz, durations in s. The damping must stay within [0, 100] over
+        the whole profile (eq31: ``a0 + a1 sin^2(f1 pi t) + a2 sin^2(f2 pi t)``; sine:
+        ``mean +- |amplitude|``), which is the rule of ``sim.profiles``.
+    joint : int, optional
+        Apply the profile to this joint only (0-based); None: to every joint.
+
+    Examples
+    --------
+    >>> Reference.from_dict({"profile": "constant", "value": 4.2}).to_json()
+    b'{"v":1,"profile":"constant","value":4.2}'
+    """
+
+    profile: str
+    params: Mapping[str, Any] = field(default_factory=dict)
+    joint: int | None = None
+
+    def __post_init__(self) -> None:
+        spec = PROFILES.get(self.profile) if isinstance(self.profile, str) else None
+        if spec is None:
+            _fail("profile", f"must be one of {tuple(PROFILES)}, got {_show(self.profile)}")
+        if not isinstance(self.params, Mapping):
+            _fail("params", f"must be an object, got {_typename(self.params)}")
+        out: dict[str, Any] = {}
+        for name, value in self.params.items():
+            if name not in spec:
+                _fail(str(name), f"not a parameter of profile {self.profile!r} ({', '.join(spec)})")
+            out[name] = _profile_value(name, spec[name][0], value)
+        for name, (_, required) in spec.items():
+            if required and name not in out:
+                _fail(name, f"required parameter of profile {self.profile!r} is missing")
+        _profile_range(self.profile, out)
+        object.__setattr__(self, "params", MappingProxyType(out))
+        if self.joint is not None:
+            object.__setattr__(self, "joint", _integer("joint", self.joint, 0, MAX_JOINTS - 1))
+
+    def profile_dict(self) -> dict[str, Any]:
+        """The simulator's profile dict, ``{"profile": ..., **params}`` (without ``joint``)."""
+        d: dict[str, Any] = {"profile": self.profile}
+        for name, value in self.params.items():
+            d[name] = list(value) if isinstance(value, tuple) else value
+        return d
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of this reference (with ``"v": 1``)."""
+        d = {"v": WIRE_VERSION, **self.profile_dict()}
+        if self.joint is not None:
+            d["joint"] = self.joint
+        return d
+
+    def to_json(self) -> bytes:
+        """The payload: compact UTF-8 JSON."""
+        return _dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, obj: Mapping[str, Any]) -> Reference:
+        """Validate a decoded JSON object (a profile dict, optionally with ``joint`` and ``v``)."""
+        if not isinstance(obj, Mapping):
+            _fail("payload", f"a reference must be a JSON object, got {_typename(obj)}")
+        _check_version(obj)
+        if "profile" not in obj:
+            _fail("profile", "required field of a reference is missing")
+        params = {k: v for k, v in obj.items() if k not in ("v", "profile", "joint")}
+        joint = obj.get("joint")
+        if "joint" in obj and joint is None:
+            _fail("joint", "must not be null (leave it out to apply the profile to every joint)")
+        return cls(obj["profile"], params, joint)
+
+
+# name -> (type, low, high, low open); type "int", "float" or "variant"
+CONFIG_FIELDS: dict[str, tuple[str, float, float, bool]] = {
+    "order": ("int", 1, MAX_ORDER, False),
+    "lambda_min": ("float", 0.0, 1.0, True),
+    "lambda_c": ("float", 0.0, 1.0, True),
+    "rho": ("float", 0.0, math.inf, False),
+    "delta": ("float", 0.0, 0.01, False),
+    "p0": ("float", 0.0, 1e12, True),  # (estimator.params.P0_MAX and the others: why)
+    "w0": ("float", -1e6, 1e6, False),
+    "sigma0": ("float", 0.0, 1e12, True),
+    "variant": ("variant", 0, 0, False),
+    "v_hold": ("float", 0.0, math.inf, False),
+    "p_max": ("float", 0.0, math.inf, True),
+    "outlier": ("float", 0.0, math.inf, False),
+    "v_max": ("float", 0.0, math.inf, True),
+    "tau_max": ("float", 0.0, math.inf, True),
+}
+#: values of the ``variant`` field (``estimator.params.VARIANTS``)
+VARIANTS = ("paper", "robust")
+
+
+def _config_value(name: str, x: Any) -> int | float | str:
+    what, lo, hi, lo_open = CONFIG_FIELDS[name]
+    if what == "int":
+        return _integer(name, x, int(lo), int(hi))
+    if what == "variant":
+        if x not in VARIANTS or not isinstance(x, str):
+            _fail(name, f"must be one of {VARIANTS}, got {_show(x)}")
+        return x
+    return _number(name, x, lo, hi, lo_open)
+
+
+@dataclass(frozen=True)
+class Config:
+    """A change of the estimator's parameters and/or a reset, on ``vdamp/D/estimator/config``.
+
+    Parameters
+    ----------
+    params : mapping
+        Any subset of the :class:`estimator.EstimatorParams` fields (:data:`CONFIG_FIELDS`),
+        each validated with the same ranges; unknown names are rejected.
+    reset : bool
+        Whether to reset the estimator's state (after applying ``params``).
+
+    Examples
+    --------
+    >>> Config({"lambda_min": 0.9}, reset=True).to_json()
+    b'{"v":1,"lambda_min":0.9,"reset":true}'
+    """
+
+    params: Mapping[str, Any] = field(default_factory=dict)
+    reset: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.params, Mapping):
+            _fail("params", f"must be an object, got {_typename(self.params)}")
+        out: dict[str, Any] = {}
+        for name, value in self.params.items():
+            if name not in CONFIG_FIELDS:
+                _fail(str(name), "not an estimator parameter (see docs/wire.md, config)")
+            out[name] = _config_value(name, value)
+        object.__setattr__(self, "params", MappingProxyType(out))
+        if self.reset is not True and self.reset is not False:
+            _fail("reset", f"must be a boolean, got {_got(self.reset)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of this config (with ``"v": 1``; ``reset`` only when true)."""
+        d: dict[str, Any] = {"v": WIRE_VERSION, **self.params}
+        if self.reset:
+            d["reset"] = True
+        return d
+
+    def to_json(self) -> bytes:
+        """The payload: compact UTF-8 JSON."""
+        return _dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, obj: Mapping[str, Any]) -> Config:
+        """Validate a decoded JSON object."""
+        if not isinstance(obj, Mapping):
+            _fail("payload", f"a config must be a JSON object, got {_typename(obj)}")
+        _check_version(obj)
+        params = {k: v for k, v in obj.items() if k not in ("v", "reset")}
+        return cls(params, obj.get("reset", False))
+
+
+#: well-known values of ``Status.service`` (others are allowed)
+SERVICES = ("sim", "estimator", "recorder", "dashboard", "play-csv", "replay")
+#: well-known keys of ``Status.counts`` (others are allowed)
+COUNTS = ("received", "published", "dropped", "rejected", "duplicate", "out_of_order", "missing")
+#: well-known keys of ``Status.latency_ms`` (others are allowed)
+LATENCIES = ("p50", "p99", "max")
+
+
+def _counts(name: str, value: Any, what: str, limit: float) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        _fail(name, f"must be an object, got {_typename(value)}")
+    out: dict[str, Any] = {}
+    for k, v in value.items():
+        if not isinstance(k, str) or not 0 < len(k) <= 64:
+            _fail(name, f"keys must be strings of 1 to 64 characters, got {_show(k)}")
+        _text(name, k)
+        if what == "int":
+            out[k] = _integer(_member(name, k), v)
+        else:
+            out[k] = _number(_member(name, k), v, 0.0, limit)
+    return MappingProxyType(out)
+
+
+@dataclass(frozen=True, eq=False)
+class Status:
+    """A service's health, on ``vdamp/D/status``, about once a second.
+
+    Parameters
+    ----------
+    service : str
+        Which service: one of :data:`SERVICES` or another non-empty string (at most 64).
+    device : str
+        The device ``D`` of the key expression.
+    stamp_ns : int
+        When this status was made, ns since the Unix epoch.
+    pid : int
+        Process id, >= 0.
+    rate_hz : float
+        Messages handled per second over the last interval, >= 0.
+    counts : mapping of str to int
+        Counters since start, >= 0, e.g. :data:`COUNTS`.
+    uptime_s : float
+        Seconds since the service started, >= 0.
+    latency_ms : mapping of str to float, optional
+        Latency statistics in ms, >= 0, e.g. :data:`LATENCIES`.
+    params : mapping, optional
+        Free-form object, e.g. the estimator's current parameters.
+    last_error : str, optional
+        The last error message, or None.
+    extra : mapping, optional
+        Further fields, carried through unchanged.
+    """
+
+    service: str
+    device: str
+    stamp_ns: int
+    pid: int
+    rate_hz: float
+    counts: Mapping[str, int]
+    uptime_s: float
+    latency_ms: Mapping[str, float] | None = None
+    params: Mapping[str, Any] | None = None
+    last_error: str | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    __eq__ = _messages_equal
+    __hash__ = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        if not isinstance(self.service, str) or not 0 < len(self.service) <= 64:
+            _fail("service", f"must be a string of 1 to 64 characters, got {_show(self.service)}")
+        _text("service", self.service)
+        check_device(self.device)
+        put(self, "stamp_ns", _integer("stamp_ns", self.stamp_ns))
+        put(self, "pid", _integer("pid", self.pid))
+        put(self, "rate_hz", _number("rate_hz", self.rate_hz, 0.0, 1e9))
+        put(self, "uptime_s", _number("uptime_s", self.uptime_s, 0.0, 1e12))
+        put(self, "counts", _counts("counts", self.counts, "int", 0))
+        if self.latency_ms is not None:
+            put(self, "latency_ms", _counts("latency_ms", self.latency_ms, "float", 1e9))
+        if self.params is not None:
+            if not isinstance(self.params, Mapping):
+                _fail("params", f"must be an object, got {_typename(self.params)}")
+            put(self, "params", MappingProxyType(_free_json("params", self.params, 2)))
+        if self.last_error is not None:
+            if not isinstance(self.last_error, str):
+                _fail("last_error", f"must be a string or null, got {_typename(self.last_error)}")
+            _text("last_error", self.last_error)
+        put(self, "extra", _extra(_STATUS_FIELDS, self.extra))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of this status (with ``"v": 1``)."""
+        d: dict[str, Any] = {
+            "v": WIRE_VERSION,
+            "service": self.service,
+            "device": self.device,
+            "stamp_ns": self.stamp_ns,
+            "pid": self.pid,
+            "rate_hz": self.rate_hz,
+            "counts": dict(self.counts),
+            "uptime_s": self.uptime_s,
+            "last_error": self.last_error,
+        }
+        if self.latency_ms is not None:
+            d["latency_ms"] = dict(self.latency_ms)
+        if self.params is not None:
+            d["params"] = dict(self.params)
+        d.update(self.extra)
+        return d
+
+    def to_json(self) -> bytes:
+        """The payload: compact UTF-8 JSON."""
+        return _dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, obj: Mapping[str, Any]) -> Status:
+        """Validate a decoded JSON object; unknown fields go to ``extra``."""
+        ours, other = _split("status", obj, _STATUS_FIELDS, _STATUS_REQUIRED, open_=True)
+        return cls(**ours, extra=other)
+
+
+_STATUS_FIELDS = frozenset(f.name for f in fields(Status)) - {"extra"}
+_STATUS_REQUIRED = ("service", "device", "stamp_ns", "pid", "rate_hz", "counts", "uptime_s")
+
+Message = Sample | Estimate | Reference | Config | Status
+#: message class of each kind
+MESSAGE_TYPES: dict[str, type] = {
+    "sample": Sample,
+    "estimate": Estimate,
+    "reference": Reference,
+    "config": Config,
+    "status": Status,
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Decoding
+# --------------------------------------------------------------------------------------------
+
+
+def decode_sample(payload: Any, joints: int | None = None) -> Sample:
+    """Decode and validate a ``vdamp/D/sample`` payload.
+
+    Parameters
+    ----------
+    payload : bytes or zenoh.ZBytes
+        The received payload.
+    joints : int, optional
+        If given, the number of joints the sample must have.
+
+    Raises
+    ------
+    WireError
+        Naming the field that breaks the contract.
+    """
+    return Sample.from_dict(parse_payload(payload), joints)
+
+
+def decode_estimate(payload: Any, joints: int | None = None) -> Estimate:
+    """Decode and validate a ``vdamp/D/estimate`` payload (see :func:`decode_sample`)."""
+    return Estimate.from_dict(parse_payload(payload), joints)
+
+
+def decode_reference(payload: Any) -> Reference:
+    """Decode and validate a ``vdamp/D/reference`` payload."""
+    return Reference.from_dict(parse_payload(payload))
+
+
+def decode_config(payload: Any) -> Config:
+    """Decode and validate a ``vdamp/D/estimator/config`` payload."""
+    return Config.from_dict(parse_payload(payload))
+
+
+def decode_status(payload: Any) -> Status:
+    """Decode and validate a ``vdamp/D/status`` payload."""
+    return Status.from_dict(parse_payload(payload))
+
+
+def decode(kind: str, payload: Any) -> Message:
+    """Decode and validate a payload of ``kind`` (one of :data:`KINDS`)."""
+    try:
+        cls = MESSAGE_TYPES[kind]
+    except KeyError:
+        raise WireError(f"kind: must be one of {KINDS}, got {_show(kind)}") from None
+    return cls.from_dict(parse_payload(payload))
+
+
+def decode_message(keyexpr: object, payload: Any) -> tuple[str, str, Message]:
+    """Decode a payload received on a vdamp key expression (e.g. by a ``vdamp/**`` subscriber).
+
+    Returns
+    -------
+    device, kind : str
+        From the key expression.
+    message : Sample, Estimate, Reference, Config or Status
+        The decoded message; a status must name the key's device.
+    """
+    device, kind = parse_key(keyexpr)
+    message = decode(kind, payload)
+    if kind == "status" and message.device != device:  # type: ignore[union-attr]
+        _fail("device", f"{message.device!r} does not match the key {str(keyexpr)!r}")  # type: ignore[union-attr]
+    return device, kind, message
+
+
+def encode(message: Message) -> bytes:
+    """The payload of ``message``; the same as ``message.to_json()``."""
+    return message.to_json()
