@@ -76,7 +76,7 @@ _E = wire.LIMIT_ESTIMATE
 
 def state_key(device: str) -> str:
     """``vdamp/<device>/estimator/state``: the queryable of the estimator's state."""
-    return f"{wire.PREFIX}/{wire.check_device(device)}/estimator/state"
+    return wire.state_key(device)
 
 
 class DeviceEstimator:
@@ -464,15 +464,15 @@ class EstimatorService(BackgroundService):
             # Direct callbacks (on Zenoh's receiving thread): a config and the samples after it
             # are handled in the order they arrived.
             s.declare_subscriber(
-                f"{wire.PREFIX}/{d}/sample",
+                wire.key_pattern("sample", d),
                 zenoh.handlers.Callback(self._on_sample, indirect=False),
             ),
             s.declare_subscriber(
-                f"{wire.PREFIX}/{d}/estimator/config",
+                wire.key_pattern("config", d),
                 zenoh.handlers.Callback(self._on_config, indirect=False),
             ),
             s.declare_queryable(
-                f"{wire.PREFIX}/{d}/estimator/state",
+                wire.key_pattern("state", d),
                 zenoh.handlers.Callback(self._on_query, indirect=False),
             ),
         ):

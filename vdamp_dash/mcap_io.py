@@ -70,7 +70,7 @@ CHUNK_SIZE = 4 << 20
 #: MCAP profile string of vdamp recordings (none of the well-known ones applies)
 PROFILE = ""
 #: key expressions outside the five wire kinds that carry a known payload kind
-EXTRA_TOPIC_KINDS = {"reestimate": "estimate"}
+EXTRA_TOPIC_KINDS = {wire.REESTIMATE_SUFFIX: "estimate"}
 #: refuse chunks that claim to decompress to more than this (a damaged size field)
 _MAX_CHUNK_BYTES = 1 << 30
 

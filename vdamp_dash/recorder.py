@@ -60,7 +60,7 @@ QUEUE_BYTES = 32 << 20
 #: how long :meth:`Recorder.start` waits for the estimators' state (s)
 STATE_TIMEOUT_S = 0.5
 #: key expression of an estimator's state queryable
-STATE_KEY = "vdamp/{device}/estimator/state"
+STATE_KEY = wire.STATE_KEY_TEMPLATE
 
 
 class RecorderError(RuntimeError):

@@ -46,7 +46,7 @@ from vdamp_dash.recorder import recordings_folder
 HELP = "replay an MCAP recording on Zenoh with its recorded timing (and re-estimate it)"
 
 #: key of the re-estimates of device D: ``vdamp/D/reestimate``
-REESTIMATE_SUFFIX = "reestimate"
+REESTIMATE_SUFFIX = wire.REESTIMATE_SUFFIX
 #: a checkpoint of the re-estimation every this many chunks (0.5 s each): seeks replay <= 10 s
 CHECKPOINT_EVERY = 20
 #: largest upload :func:`validate_upload` (and the dashboard's upload button) accepts (bytes)
@@ -57,7 +57,7 @@ _SAFE_NAME = re.compile(r"[^\w.-]+")
 
 def reestimate_key(device: str) -> str:
     """``vdamp/<device>/reestimate``: where a replay publishes its re-estimates."""
-    return f"{wire.PREFIX}/{wire.check_device(device)}/{REESTIMATE_SUFFIX}"
+    return wire.reestimate_key(device)
 
 
 # --------------------------------------------------------------------------------------------

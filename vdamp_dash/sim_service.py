@@ -110,7 +110,7 @@ def _sleep_until(deadline_ns: int, stop: threading.Event) -> bool:
 
 def excitation_key(device: str) -> str:
     """``vdamp/<device>/sim/excitation``: where the simulator takes excitation changes."""
-    return f"{wire.PREFIX}/{wire.check_device(device)}/sim/excitation"
+    return wire.excitation_key(device)
 
 
 def decode_excitation(payload: Any, current: sim.Excitation) -> sim.Excitation:

@@ -564,7 +564,7 @@ class Dashboard:
             self._shown.pop(kind, None)  # show the device's settings again
             return False
         if kind == "excitation":
-            key = f"{wire.PREFIX}/{device}/sim/excitation"
+            key = wire.excitation_key(device)
         self.outbox.put(key, payload, None if slot is None else (key, slot))
         self._touched[kind] = time.monotonic()
         self._shown.pop(kind, None)  # show the next report, whether or not the device took it

@@ -898,7 +898,7 @@ class DashboardModel:
                     parsed = wire.parse_key(keyexpr)
                 except wire.WireError:  # another vdamp key: sim/excitation, estimator/state, ...
                     parts = str(keyexpr).split("/")
-                    re_ = len(parts) == 3 and parts[0] == wire.PREFIX and parts[2] == "reestimate"
+                    re_ = (wire.parse_extension_key(keyexpr) or ("", ""))[1] == "reestimate"
                     parsed = (parts[1], "reestimate") if re_ else ("", "")
                 if len(keys) < 10_000:
                     keys[keyexpr] = parsed

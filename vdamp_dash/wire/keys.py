@@ -112,3 +112,59 @@ def device_of(keyexpr: object) -> str:
 def kind_of(keyexpr: object) -> str:
     """The message kind of a vdamp key expression, one of :data:`KINDS`."""
     return parse_key(keyexpr)[1]
+
+
+# Key expressions beside the five kinds: not message kinds of the contract, but spelled here too.
+
+#: the estimator service's queryable of its state (recorded at the start of a recording)
+STATE_SUFFIX = "estimator/state"
+#: the simulator's excitation changes (an extension of the wire for the dashboard)
+EXCITATION_SUFFIX = "sim/excitation"
+#: a replay's re-estimates (the payload of an estimate)
+REESTIMATE_SUFFIX = "reestimate"
+#: the extensions by name: name -> suffix
+EXTENSIONS: dict[str, str] = {
+    "state": STATE_SUFFIX,
+    "excitation": EXCITATION_SUFFIX,
+    "reestimate": REESTIMATE_SUFFIX,
+}
+_EXTENSION_OF_SUFFIX = {v: k for k, v in EXTENSIONS.items()}
+#: ``vdamp/{device}/estimator/state``, for ``str.format(device=...)`` (``"*"`` for every device)
+STATE_KEY_TEMPLATE = f"{PREFIX}/{{device}}/{STATE_SUFFIX}"
+
+
+def key_pattern(kind: str, device: str = "*") -> str:
+    """The key expression of ``kind`` (one of :data:`KINDS` or :data:`EXTENSIONS`) for
+    ``device``, which may also be the wildcard ``"*"`` (every device)."""
+    suffix = _SUFFIX.get(kind) or EXTENSIONS.get(kind)
+    if suffix is None:
+        raise WireError(f"kind: must be one of {KINDS + tuple(EXTENSIONS)}, got {_show(kind)}")
+    return f"{PREFIX}/{device if device == '*' else check_device(device)}/{suffix}"
+
+
+def state_key(device: str) -> str:
+    """``vdamp/<device>/estimator/state``: the queryable of an estimator's state."""
+    return key_pattern("state", check_device(device))
+
+
+def excitation_key(device: str) -> str:
+    """``vdamp/<device>/sim/excitation``: where the simulator takes excitation changes."""
+    return key_pattern("excitation", check_device(device))
+
+
+def reestimate_key(device: str) -> str:
+    """``vdamp/<device>/reestimate``: where a replay publishes its re-estimates."""
+    return key_pattern("reestimate", check_device(device))
+
+
+def parse_extension_key(keyexpr: object) -> tuple[str, str] | None:
+    """``(device, name)`` of a key of :data:`EXTENSIONS` (``name`` one of its keys), or None.
+
+    >>> parse_extension_key("vdamp/rig1/reestimate"), parse_extension_key("vdamp/rig1/sample")
+    (('rig1', 'reestimate'), None)
+    """
+    parts = str(keyexpr).split("/", 2)
+    if len(parts) == 3 and parts[0] == PREFIX and parts[2] in _EXTENSION_OF_SUFFIX:
+        if _DEVICE_RE.fullmatch(parts[1]):
+            return parts[1], _EXTENSION_OF_SUFFIX[parts[2]]
+    return None
