@@ -18,6 +18,28 @@ VARIANTS = ("paper", "robust")
 P0_MAX = 1e12
 W0_MAX = 1e6
 SIGMA0_MAX = 1e12
+#: the most polynomial terms (phidot^15)
+MAX_ORDER = 8
+_INF = math.inf
+#: The bounds of every numeric parameter, stated once: name -> (low, high, low open); ``high``
+#: is closed (``inf``: no upper bound). :class:`EstimatorParams` checks them, the wire's config
+#: takes them (``vdamp_dash.wire.bounds.CONFIG_FIELDS``) and the dashboard's sliders stay
+#: within them. ``order`` is an integer; ``variant`` is one of :data:`VARIANTS`.
+BOUNDS: dict[str, tuple[float, float, bool]] = {
+    "order": (1, MAX_ORDER, False),
+    "lambda_min": (0.0, 1.0, True),
+    "lambda_c": (0.0, 1.0, True),
+    "rho": (0.0, _INF, False),
+    "delta": (0.0, 0.01, False),
+    "p0": (0.0, P0_MAX, True),
+    "w0": (-W0_MAX, W0_MAX, False),
+    "sigma0": (0.0, SIGMA0_MAX, True),
+    "v_hold": (0.0, _INF, False),
+    "p_max": (0.0, _INF, True),
+    "outlier": (0.0, _INF, False),
+    "v_max": (0.0, _INF, True),
+    "tau_max": (0.0, _INF, True),
+}
 
 
 @dataclass(frozen=True)
@@ -88,11 +110,13 @@ class EstimatorParams:
             if f.name == "order":
                 if isinstance(value, bool) or not isinstance(value, int | float):
                     raise ValueError(f"order: must be an integer, got {value!r}")
-                if value != int(value) or value < 1:
-                    raise ValueError(f"order: must be an integer >= 1, got {value!r}")
-                if value > 8:
+                if value != int(value) or value < BOUNDS["order"][0]:
                     raise ValueError(
-                        f"order: at most 8 terms (phidot^15) are supported, got {value}"
+                        f"order: must be an integer >= {BOUNDS['order'][0]}, got {value!r}"
+                    )
+                if value > MAX_ORDER:
+                    raise ValueError(
+                        f"order: at most {MAX_ORDER} terms (phidot^15) are supported, got {value}"
                     )
                 object.__setattr__(self, "order", int(value))
                 continue
@@ -101,24 +125,9 @@ class EstimatorParams:
             if not math.isfinite(value):
                 raise ValueError(f"{f.name}: must be finite, got {value!r}")
             object.__setattr__(self, f.name, float(value))
-        _check(self.lambda_min, 0.0, 1.0, "lambda_min", low_open=True)
-        _check(self.lambda_c, 0.0, 1.0, "lambda_c", low_open=True)
-        _check(self.delta, 0.0, 0.01, "delta")
-        if self.rho < 0:
-            raise ValueError(f"rho: must be >= 0, got {self.rho}")
-        _check(self.p0, 0.0, P0_MAX, "p0", low_open=True)
-        _check(self.w0, -W0_MAX, W0_MAX, "w0")
-        _check(self.sigma0, 0.0, SIGMA0_MAX, "sigma0", low_open=True)
-        if self.v_hold < 0:
-            raise ValueError(f"v_hold: must be >= 0, got {self.v_hold}")
-        if self.p_max <= 0:
-            raise ValueError(f"p_max: must be > 0, got {self.p_max}")
-        if self.outlier < 0:
-            raise ValueError(f"outlier: must be >= 0, got {self.outlier}")
-        if self.v_max <= 0:
-            raise ValueError(f"v_max: must be > 0, got {self.v_max}")
-        if self.tau_max <= 0:
-            raise ValueError(f"tau_max: must be > 0, got {self.tau_max}")
+        for name, (lo, hi, low_open) in BOUNDS.items():
+            if name != "order":
+                _check(getattr(self, name), lo, hi, name, low_open)
 
     def replace(self, **changes: Any) -> EstimatorParams:
         """A copy with ``changes`` applied and validated; unknown names raise ValueError."""
@@ -134,6 +143,8 @@ class EstimatorParams:
 def _check(value: float, lo: float, hi: float, name: str, low_open: bool = False) -> None:
     bad = (value <= lo if low_open else value < lo) or value > hi
     if bad:
+        if hi == _INF:
+            raise ValueError(f"{name}: must be {'>' if low_open else '>='} {lo:g}, got {value}")
         interval = f"({lo}, {hi}]" if low_open else f"[{lo}, {hi}]"
         raise ValueError(f"{name}: must be in {interval}, got {value}")
 

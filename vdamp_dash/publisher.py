@@ -49,17 +49,9 @@ log = logging.getLogger("vdamp.publisher")
 FloatArray = npt.NDArray[np.float64]
 ArrayLike = npt.ArrayLike
 
-_M, _F, _D = wire.LIMIT_MOTION, wire.LIMIT_FORCE, wire.LIMIT_DAMPING
-#: the float array fields of a sample, in wire order, with their ranges (``docs/wire.md``)
-VECTOR_FIELDS: tuple[tuple[str, float, float], ...] = (
-    ("position", -_M, _M),
-    ("velocity", -_M, _M),
-    ("torque", -_M, _M),
-    ("normal_force", -_F, _F),
-    ("damping_ref", 0.0, _D),
-    ("true_velocity", -_M, _M),
-    ("true_torque", -_M, _M),
-    ("true_damping", -_M, _M),
+#: the float array fields of a sample, in wire order, with their ranges (``wire.SAMPLE_BOUNDS``)
+VECTOR_FIELDS: tuple[tuple[str, float, float], ...] = tuple(
+    (name, lo, hi) for name, (lo, hi) in wire.SAMPLE_BOUNDS.items()
 )
 _OPTIONAL_FIELDS = frozenset(name for name, _, _ in VECTOR_FIELDS[3:]) | {"saturated"}
 _SAMPLE_FIELDS = frozenset(name for name, _, _ in VECTOR_FIELDS) | {"saturated", "seq", "stamp_ns"}

@@ -23,7 +23,6 @@ import numpy as np
 import numpy.typing as npt
 
 from vdamp_dash import wire
-from vdamp_dash.publisher import VECTOR_FIELDS
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -34,15 +33,10 @@ ESTIMATE_COLUMNS = ("damping", "damping_std", "torque_est", "forgetting")
 
 _NUMBERS = frozenset({float, int})
 _SCALARS = frozenset({str, int, float, bool, type(None)})
-_S_LIMITS = {name: (lo, hi) for name, lo, hi in VECTOR_FIELDS}
-_E = wire.LIMIT_ESTIMATE
-_E_LIMITS = {
-    "damping": (-_E, _E),
-    "torque_est": (-_E, _E),
-    "damping_std": (0.0, _E),
-    "error": (-_E, _E),
-    "forgetting": (0.0, 1.0),  # and > 0, checked apart
-}
+_S_LIMITS = wire.SAMPLE_BOUNDS
+#: the estimate's (n, J) columns (forgetting's low bound is open: checked apart)
+_E_LIMITS = {name: b for name, b in wire.ESTIMATE_BOUNDS.items() if name != "weights"}
+_W_LO, _W_HI = wire.ESTIMATE_BOUNDS["weights"]
 _S_HEAD = frozenset({"v", "seq", "stamp_ns"})
 _E_HEAD = frozenset({"v", "seq", "stamp_ns", "config_rev", "weights", "updated"})
 
@@ -412,7 +406,7 @@ def decode_estimates(payloads: list[Any]) -> tuple[list[EstimateBlock], list[str
         lo, hi = _bounds(names, _E_LIMITS)
         ok = ((m >= lo) & (m <= hi)).all(axis=(1, 2))
         ok &= (m[:, names.index("forgetting")] > 0.0).all(axis=1)
-        ok &= ((w >= -_E) & (w <= _E)).all(axis=(1, 2))
+        ok &= ((w >= _W_LO) & (w <= _W_HI)).all(axis=(1, 2))
         if len(groups) == 1 and not out and not errors and ok.all():  # the usual batch
             n = m.shape[0]
             fields = {c: m[:, names.index(c)] for c in ESTIMATE_COLUMNS}

@@ -12,11 +12,13 @@ panel on the right.
 from __future__ import annotations
 
 import html
+import math
 import re
 from dataclasses import dataclass, field
 
 import viser
 
+from estimator.params import BOUNDS, EstimatorParams
 from vdamp_dash import wire
 from vdamp_dash.dashboard import charts
 from vdamp_dash.dashboard.model import WINDOW_MAX_S, WINDOW_MIN_S
@@ -50,17 +52,18 @@ PROFILE_HELP = {
     "sine": "D_d(t) = mean + amplitude sin(2π f t)",
     "ramp": "from start to end over duration, then held",
 }
+_B, _P0 = BOUNDS, EstimatorParams()  # (the sliders stay within the parameters' bounds)
 #: estimator parameters on linear sliders: name -> (label, min, max, step, initial)
 ESTIMATOR_SLIDERS: dict[str, tuple[str, float, float, float, float]] = {
-    "order": ("order n", 1, wire.MAX_ORDER, 1, 2),
-    "lambda_min": ("λ_min", 0.5, 1.0, 0.001, 0.95),
-    "lambda_c": ("λ_c", 0.5, 1.0, 0.001, 0.95),
-    "delta": ("δ", 0.0, 0.01, 0.00001, 1e-4),
+    "order": ("order n", _B["order"][0], _B["order"][1], 1, _P0.order),
+    "lambda_min": ("λ_min", 0.5, _B["lambda_min"][1], 0.001, _P0.lambda_min),
+    "lambda_c": ("λ_c", 0.5, _B["lambda_c"][1], 0.001, _P0.lambda_c),
+    "delta": ("δ", _B["delta"][0], _B["delta"][1], 0.00001, _P0.delta),
 }
 #: estimator parameters on log10 sliders: name -> (label, min exp, max exp, step, initial exp)
 ESTIMATOR_LOG_SLIDERS: dict[str, tuple[str, float, float, float, float]] = {
-    "rho": ("log10 ρ", -2.0, 6.0, 0.1, 3.0),
-    "p0": ("log10 P(0)", -2.0, 6.0, 0.1, 3.0),
+    "rho": ("log10 ρ", -2.0, 6.0, 0.1, math.log10(_P0.rho)),
+    "p0": ("log10 P(0)", -2.0, 6.0, 0.1, math.log10(_P0.p0)),
 }
 EXCITATION_KINDS = ("manual", "sine", "chirp")
 

@@ -60,6 +60,9 @@ from vdamp_dash.wire.blocks import (
 )
 from vdamp_dash.wire.bounds import (
     ENCODING,
+    ESTIMATE_BOUNDS,
+    ESTIMATE_OPEN_LOW,
+    ESTIMATOR_BOUNDS,
     INT64_MAX,
     LIMIT_DAMPING,
     LIMIT_DURATION,
@@ -73,6 +76,7 @@ from vdamp_dash.wire.bounds import (
     MAX_PAYLOAD_BYTES,
     MCAP_MESSAGE_ENCODING,
     MCAP_SCHEMA_ENCODING,
+    SAMPLE_BOUNDS,
     WIRE_VERSION,
 )
 from vdamp_dash.wire.check import (
@@ -159,6 +163,10 @@ from vdamp_dash.wire.structs import _estimate_decoder as _estimate_decoder
 from vdamp_dash.wire.structs import _sample_decoder as _sample_decoder
 
 __all__ = [
+    "SAMPLE_BOUNDS",
+    "ESTIMATE_BOUNDS",
+    "ESTIMATE_OPEN_LOW",
+    "ESTIMATOR_BOUNDS",
     "EXCITATION_SUFFIX",
     "EXTENSIONS",
     "REESTIMATE_SUFFIX",

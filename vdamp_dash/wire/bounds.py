@@ -8,6 +8,12 @@ Structs, the publisher's checks of a device's numbers and the dashboard's column
 
 from __future__ import annotations
 
+from dataclasses import fields
+
+from estimator.params import BOUNDS as ESTIMATOR_BOUNDS
+from estimator.params import VARIANTS as VARIANTS
+from estimator.params import EstimatorParams
+
 #: the version of this contract, written as ``"v"`` in every payload
 WIRE_VERSION = 1
 #: the Zenoh encoding of every payload (``zenoh.Encoding.APPLICATION_JSON``)
@@ -23,7 +29,7 @@ MAX_DEPTH = 8
 #: the most joints a device may have (length of every array field)
 MAX_JOINTS = 256
 #: the most coefficients per joint in ``Estimate.weights`` (``EstimatorParams.order``)
-MAX_ORDER = 8
+MAX_ORDER = int(ESTIMATOR_BOUNDS["order"][1])
 #: bound on ``|position|`` (rad), ``|velocity|`` (rad/s), ``|torque|`` (N m) and ground truth
 LIMIT_MOTION = 1e6
 #: bound on ``|normal_force|`` (N)
@@ -38,3 +44,39 @@ LIMIT_FREQUENCY = 500.0
 LIMIT_DURATION = 1e6
 #: ``seq``, ``stamp_ns`` and other integers fit a signed 64-bit integer
 INT64_MAX = 2**63 - 1
+#: the most values of a ``steps`` reference profile
+MAX_STEPS = 1000
+
+_M, _F, _D, _E = LIMIT_MOTION, LIMIT_FORCE, LIMIT_DAMPING, LIMIT_ESTIMATE
+#: the float array fields of a sample, in wire order: name -> (low, high), both closed
+SAMPLE_BOUNDS: dict[str, tuple[float, float]] = {
+    "position": (-_M, _M),
+    "velocity": (-_M, _M),
+    "torque": (-_M, _M),
+    "normal_force": (-_F, _F),
+    "damping_ref": (0.0, _D),
+    "true_velocity": (-_M, _M),
+    "true_torque": (-_M, _M),
+    "true_damping": (-_M, _M),
+}
+#: the float array fields of an estimate (``weights`` per entry): name -> (low, high); all
+#: closed but ``forgetting``, in (0, 1]
+ESTIMATE_BOUNDS: dict[str, tuple[float, float]] = {
+    "damping": (-_E, _E),
+    "torque_est": (-_E, _E),
+    "forgetting": (0.0, 1.0),
+    "weights": (-_E, _E),
+    "damping_std": (0.0, _E),
+    "error": (-_E, _E),
+}
+#: the estimate fields whose low bound is open
+ESTIMATE_OPEN_LOW = frozenset({"forgetting"})
+
+#: the fields of a config, the estimator's parameters with their bounds (``estimator.params.BOUNDS``):
+#: name -> (type, low, high, low open); type "int", "float" or "variant" (one of :data:`VARIANTS`)
+CONFIG_FIELDS: dict[str, tuple[str, float, float, bool]] = {
+    f.name: ("variant", 0, 0, False)
+    if f.name == "variant"
+    else ("int" if f.name == "order" else "float", *ESTIMATOR_BOUNDS[f.name])
+    for f in fields(EstimatorParams)
+}

@@ -2,21 +2,21 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
 from vdamp_dash.wire.bounds import (
+    CONFIG_FIELDS,
+    ESTIMATE_BOUNDS,
     LIMIT_DAMPING,
     LIMIT_DURATION,
-    LIMIT_ESTIMATE,
-    LIMIT_FORCE,
     LIMIT_FREQUENCY,
-    LIMIT_MOTION,
     MAX_JOINTS,
-    MAX_ORDER,
+    MAX_STEPS,
+    SAMPLE_BOUNDS,
+    VARIANTS,
     WIRE_VERSION,
 )
 from vdamp_dash.wire.check import (
@@ -54,18 +54,7 @@ def _check_joints(msg: Sample | Estimate, joints: int | None, first: str) -> Non
         _fail(first, f"expected {joints} joints, got {msg.joints}")
 
 
-_M, _F, _D = LIMIT_MOTION, LIMIT_FORCE, LIMIT_DAMPING
-#: the float array fields of a sample: name -> (low, high)
-_SAMPLE_VECTORS: dict[str, tuple[float, float]] = {
-    "position": (-_M, _M),
-    "velocity": (-_M, _M),
-    "torque": (-_M, _M),
-    "normal_force": (-_F, _F),
-    "damping_ref": (0.0, _D),
-    "true_velocity": (-_M, _M),
-    "true_torque": (-_M, _M),
-    "true_damping": (-_M, _M),
-}
+_SAMPLE_VECTORS = SAMPLE_BOUNDS
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,7 +165,7 @@ _SAMPLE_SPEC = tuple(
     (name, lo, hi, name in _SAMPLE_REQUIRED) for name, (lo, hi) in _SAMPLE_VECTORS.items()
 )
 
-_E = LIMIT_ESTIMATE
+_EB = ESTIMATE_BOUNDS
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,22 +216,22 @@ class Estimate:
         put(self, "seq", _integer("seq", self.seq))
         put(self, "stamp_ns", _integer("stamp_ns", self.stamp_ns))
         put(self, "config_rev", _integer("config_rev", self.config_rev))
-        damping = _vector("damping", self.damping, -_E, _E)
+        damping = _vector("damping", self.damping, *_EB["damping"])
         put(self, "damping", damping)
         joints = damping.shape[0]
-        for name, lo in (("torque_est", -_E), ("damping_std", 0.0), ("error", -_E)):
+        for name in ("torque_est", "damping_std", "error"):
             value = getattr(self, name)
             if value is not None or name != "error":
-                arr = _vector(name, value, lo, _E)
+                arr = _vector(name, value, *_EB[name])
                 _same_length(name, arr, joints, "damping")
                 put(self, name, arr)
-        forgetting = _vector("forgetting", self.forgetting, 0.0, 1.0)
+        forgetting = _vector("forgetting", self.forgetting, *_EB["forgetting"])
         for i, lam in enumerate(forgetting.tolist()):
-            if lam <= 0.0:
+            if lam <= _EB["forgetting"][0]:  # (the low bound is open: ESTIMATE_OPEN_LOW)
                 _fail(f"forgetting[{i}]", f"must be in (0, 1], got {lam!r}")
         _same_length("forgetting", forgetting, joints, "damping")
         put(self, "forgetting", forgetting)
-        weights = _matrix("weights", self.weights, -_E, _E)
+        weights = _matrix("weights", self.weights, *_EB["weights"])
         _same_length("weights", weights, joints, "damping")
         put(self, "weights", weights)
         updated = _bools("updated", self.updated)
@@ -317,7 +306,6 @@ PROFILES: dict[str, dict[str, tuple[str, bool]]] = {
 }
 #: the paper's eq. 31, used by the actuator for the eq31 parameters left out
 EQ31_DEFAULTS: dict[str, float] = {"a0": 1.0, "a1": 1.4, "f1": 0.05, "a2": 1.7, "f2": 0.1}
-MAX_STEPS = 1000
 
 
 def _profile_value(name: str, what: str, x: Any) -> float | tuple[float, ...]:
@@ -439,27 +427,6 @@ class Reference:
         if "joint" in obj and joint is None:
             _fail("joint", "must not be null (leave it out to apply the profile to every joint)")
         return cls(obj["profile"], params, joint)
-
-
-# name -> (type, low, high, low open); type "int", "float" or "variant"
-CONFIG_FIELDS: dict[str, tuple[str, float, float, bool]] = {
-    "order": ("int", 1, MAX_ORDER, False),
-    "lambda_min": ("float", 0.0, 1.0, True),
-    "lambda_c": ("float", 0.0, 1.0, True),
-    "rho": ("float", 0.0, math.inf, False),
-    "delta": ("float", 0.0, 0.01, False),
-    "p0": ("float", 0.0, 1e12, True),  # (estimator.params.P0_MAX and the others: why)
-    "w0": ("float", -1e6, 1e6, False),
-    "sigma0": ("float", 0.0, 1e12, True),
-    "variant": ("variant", 0, 0, False),
-    "v_hold": ("float", 0.0, math.inf, False),
-    "p_max": ("float", 0.0, math.inf, True),
-    "outlier": ("float", 0.0, math.inf, False),
-    "v_max": ("float", 0.0, math.inf, True),
-    "tau_max": ("float", 0.0, math.inf, True),
-}
-#: values of the ``variant`` field (``estimator.params.VARIANTS``)
-VARIANTS = ("paper", "robust")
 
 
 def _config_value(name: str, x: Any) -> int | float | str:

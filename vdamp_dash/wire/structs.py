@@ -7,13 +7,12 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from vdamp_dash.wire.bounds import (
+    ESTIMATE_BOUNDS,
+    ESTIMATE_OPEN_LOW,
     INT64_MAX,
-    LIMIT_DAMPING,
-    LIMIT_ESTIMATE,
-    LIMIT_FORCE,
-    LIMIT_MOTION,
     MAX_JOINTS,
     MAX_ORDER,
+    SAMPLE_BOUNDS,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -35,56 +34,67 @@ _UNSET = msgspec.UNSET
 _Unset = msgspec.UnsetType
 
 
-def _fast_vector(lo: float, hi: float) -> Any:
-    return Annotated[list[Annotated[float, _Meta(ge=lo, le=hi)]], _Jn]
+def _fast_vector(name: str, table: dict[str, tuple[float, float]]) -> Any:
+    """``list[float]`` of 1 to :data:`MAX_JOINTS` entries within ``table[name]``."""
+    lo, hi = table[name]
+    bound = _Meta(gt=lo, le=hi) if name in ESTIMATE_OPEN_LOW else _Meta(ge=lo, le=hi)
+    return Annotated[list[Annotated[float, bound]], _Jn]
 
 
-_Motion = _fast_vector(-LIMIT_MOTION, LIMIT_MOTION)
 _Bools = Annotated[list[bool], _Jn]
+#: the sample's required arrays (the others are optional)
+SAMPLE_REQUIRED_ARRAYS = ("position", "velocity", "torque")
 
-
-class _FastSample(msgspec.Struct, forbid_unknown_fields=True):
-    """The wire's sample with the wire's bounds (checked in C); unknown fields other than
-    ``boot`` make the full decoder decide."""
-
-    seq: _Int
-    stamp_ns: _Int
-    position: _Motion
-    velocity: _Motion
-    torque: _Motion
-    v: Literal[1] = 1
-    normal_force: _fast_vector(-LIMIT_FORCE, LIMIT_FORCE) | _Unset = _UNSET  # type: ignore[valid-type]
-    damping_ref: _fast_vector(0.0, LIMIT_DAMPING) | _Unset = _UNSET  # type: ignore[valid-type]
-    true_velocity: _Motion | _Unset = _UNSET  # type: ignore[valid-type]
-    true_torque: _Motion | _Unset = _UNSET  # type: ignore[valid-type]
-    true_damping: _Motion | _Unset = _UNSET  # type: ignore[valid-type]
-    saturated: _Bools | _Unset = _UNSET  # type: ignore[valid-type]
-    boot: Annotated[str, _Meta(max_length=64)] | _Unset = _UNSET
-
-
-_Est = _fast_vector(-LIMIT_ESTIMATE, LIMIT_ESTIMATE)
-
-
-class _FastEstimate(msgspec.Struct, forbid_unknown_fields=True):
-    seq: _Int
-    stamp_ns: _Int
-    damping: _Est  # type: ignore[valid-type]
-    torque_est: _Est  # type: ignore[valid-type]
-    forgetting: _fast_vector(0.0, 1.0)  # type: ignore[valid-type]
-    weights: Annotated[
-        list[
-            Annotated[
-                list[Annotated[float, _Meta(ge=-LIMIT_ESTIMATE, le=LIMIT_ESTIMATE)]],
-                _Meta(min_length=1, max_length=MAX_ORDER),
-            ]
+#: The wire's sample with the wire's bounds (checked in C); unknown fields other than ``boot``
+#: make the full decoder decide.
+_FastSample = msgspec.defstruct(
+    "_FastSample",
+    [
+        ("seq", _Int),
+        ("stamp_ns", _Int),
+        *[(n, _fast_vector(n, SAMPLE_BOUNDS)) for n in SAMPLE_REQUIRED_ARRAYS],
+        ("v", Literal[1], 1),
+        *[
+            (n, _fast_vector(n, SAMPLE_BOUNDS) | _Unset, _UNSET)
+            for n in SAMPLE_BOUNDS
+            if n not in SAMPLE_REQUIRED_ARRAYS
         ],
-        _Jn,
-    ]
-    damping_std: _fast_vector(0.0, LIMIT_ESTIMATE)  # type: ignore[valid-type]
-    updated: _Bools  # type: ignore[valid-type]
-    config_rev: _Int
-    v: Literal[1] = 1
-    error: _Est | _Unset = _UNSET  # type: ignore[valid-type]
+        ("saturated", _Bools | _Unset, _UNSET),
+        ("boot", Annotated[str, _Meta(max_length=64)] | _Unset, _UNSET),
+    ],
+    forbid_unknown_fields=True,
+    module=__name__,
+)
+
+_weight = ESTIMATE_BOUNDS["weights"]
+#: The wire's estimate with the wire's bounds (checked in C).
+_FastEstimate = msgspec.defstruct(
+    "_FastEstimate",
+    [
+        ("seq", _Int),
+        ("stamp_ns", _Int),
+        *[(n, _fast_vector(n, ESTIMATE_BOUNDS)) for n in ("damping", "torque_est", "forgetting")],
+        (
+            "weights",
+            Annotated[
+                list[
+                    Annotated[
+                        list[Annotated[float, _Meta(ge=_weight[0], le=_weight[1])]],
+                        _Meta(min_length=1, max_length=MAX_ORDER),
+                    ]
+                ],
+                _Jn,
+            ],
+        ),
+        ("damping_std", _fast_vector("damping_std", ESTIMATE_BOUNDS)),
+        ("updated", _Bools),
+        ("config_rev", _Int),
+        ("v", Literal[1], 1),
+        ("error", _fast_vector("error", ESTIMATE_BOUNDS) | _Unset, _UNSET),
+    ],
+    forbid_unknown_fields=True,
+    module=__name__,
+)
 
 
 _sample_decoder = msgspec.json.Decoder(_FastSample)
