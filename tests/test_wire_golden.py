@@ -65,10 +65,16 @@ def test_decode_gives_the_old_value_or_error(i):
     except wire.WireError as exc:
         assert "error" in expected, f"now rejected: {exc}"
         assert str(exc) == expected["error"]
+        with pytest.raises(wire.WireError) as info:
+            getattr(wire, f"decode_{entry['kind']}")(payload)
+        assert str(info.value) == expected["error"]
         return
     assert "ok" in expected, f"now accepted, was: {expected}"
     assert same(plain(m.to_dict()), expected["ok"]["value"])
     assert m.to_json() == unb64(expected["ok"].get("bytes", entry["payload"]))
+    # the kind's own decoder, and the old way (the validators alone), give the same message
+    assert getattr(wire, f"decode_{entry['kind']}")(payload) == m
+    assert wire.MESSAGE_TYPES[entry["kind"]].from_dict(wire.parse_payload(payload)) == m
 
 
 @pytest.mark.parametrize("i", [i for i, m in enumerate(MESSAGES) if "read" in m])

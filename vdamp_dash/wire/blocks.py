@@ -10,9 +10,9 @@ import msgspec
 import numpy as np
 import orjson
 
-from vdamp_dash.wire.bounds import MAX_PAYLOAD_BYTES, WIRE_VERSION
-from vdamp_dash.wire.messages import decode_estimate, decode_sample
-from vdamp_dash.wire.structs import _FAST_ERRORS, _UNSET, _estimate_decoder, _sample_decoder
+from vdamp_dash.wire.bounds import WIRE_VERSION
+from vdamp_dash.wire.messages import _bytes_of, decode_estimate, decode_sample
+from vdamp_dash.wire.structs import _UNSET, estimate_struct, sample_struct
 
 
 @dataclass
@@ -53,14 +53,6 @@ class EstimateFields:
     error: Any = None
 
 
-def _bytes_of(payload: Any) -> Any:
-    if type(payload) is bytes:
-        return payload
-    if hasattr(payload, "to_bytes") and not isinstance(payload, int):  # zenoh.ZBytes
-        return payload.to_bytes()
-    return payload
-
-
 def _boot_of(extra: Mapping[str, Any]) -> str | None:
     boot = extra.get("boot")
     if isinstance(boot, str):
@@ -68,16 +60,6 @@ def _boot_of(extra: Mapping[str, Any]) -> str | None:
     if isinstance(boot, int) and not isinstance(boot, bool):
         return str(boot)
     return None
-
-
-def _typed(decoder: msgspec.json.Decoder, data: Any) -> Any:
-    """The struct of a typed decoder, or None: the payload needs the full decoder."""
-    if type(data) is not bytes or len(data) > MAX_PAYLOAD_BYTES:
-        return None
-    try:
-        return decoder.decode(data)
-    except _FAST_ERRORS:
-        return None
 
 
 def read_sample(payload: Any) -> SampleFields:
@@ -89,34 +71,23 @@ def read_sample(payload: Any) -> SampleFields:
         Whenever :func:`decode_sample` would, with its message.
     """
     data = _bytes_of(payload)
-    s = _typed(_sample_decoder, data)
+    s = sample_struct(data)
     if s is not None:
-        # the struct's lengths and boot, as the full decoder checks them
-        j = len(s.position)
-        ok = len(s.velocity) == j and len(s.torque) == j
-        opt = [
-            s.normal_force,
-            s.damping_ref,
-            s.true_velocity,
-            s.true_torque,
-            s.true_damping,
-            s.saturated,
-        ]
-        for i, x in enumerate(opt):
-            if x is _UNSET:
-                opt[i] = None
-            elif len(x) != j:
-                ok = False
-        boot = s.boot
-        if boot is _UNSET:
-            boot = None
-        elif ok:
-            try:
-                boot.encode("utf-8")
-            except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
-                ok = False
-        if ok:
-            return SampleFields(s.seq, s.stamp_ns, s.position, s.velocity, s.torque, *opt, boot)
+        u = _UNSET
+        return SampleFields(
+            s.seq,
+            s.stamp_ns,
+            s.position,
+            s.velocity,
+            s.torque,
+            None if s.normal_force is u else s.normal_force,
+            None if s.damping_ref is u else s.damping_ref,
+            None if s.true_velocity is u else s.true_velocity,
+            None if s.true_torque is u else s.true_torque,
+            None if s.true_damping is u else s.true_damping,
+            None if s.saturated is u else s.saturated,
+            None if s.boot is u else s.boot,
+        )
     m = decode_sample(data)
     return SampleFields(
         m.seq,
@@ -137,29 +108,20 @@ def read_sample(payload: Any) -> SampleFields:
 def read_estimate(payload: Any) -> EstimateFields:
     """Decode an estimate payload with exactly :func:`decode_estimate`'s verdict, fast."""
     data = _bytes_of(payload)
-    e = _typed(_estimate_decoder, data)
+    e = estimate_struct(data)
     if e is not None:
-        # the struct's lengths, as the full decoder checks them
-        j = len(e.damping)
-        n = len(e.weights[0])
-        ok = all(
-            len(x) == j for x in (e.torque_est, e.forgetting, e.weights, e.damping_std, e.updated)
+        return EstimateFields(
+            e.seq,
+            e.stamp_ns,
+            e.damping,
+            e.torque_est,
+            e.forgetting,
+            e.weights,
+            e.damping_std,
+            e.updated,
+            e.config_rev,
+            None if e.error is _UNSET else e.error,
         )
-        ok = ok and all(len(row) == n for row in e.weights) and min(e.forgetting) > 0.0
-        ok = ok and (e.error is _UNSET or len(e.error) == j)
-        if ok:
-            return EstimateFields(
-                e.seq,
-                e.stamp_ns,
-                e.damping,
-                e.torque_est,
-                e.forgetting,
-                e.weights,
-                e.damping_std,
-                e.updated,
-                e.config_rev,
-                None if e.error is _UNSET else e.error,
-            )
     m = decode_estimate(data)
     return EstimateFields(
         m.seq,

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
+import numpy as np
+
 from vdamp_dash.wire.bounds import (
     CONFIG_FIELDS,
     ESTIMATE_BOUNDS,
@@ -20,6 +22,7 @@ from vdamp_dash.wire.bounds import (
     WIRE_VERSION,
 )
 from vdamp_dash.wire.check import (
+    _EMPTY,
     BoolArray,
     FloatArray,
     WireError,
@@ -31,6 +34,7 @@ from vdamp_dash.wire.check import (
     _extra,
     _fail,
     _free_json,
+    _frozen,
     _got,
     _integer,
     _matrix,
@@ -47,6 +51,7 @@ from vdamp_dash.wire.check import (
     valid_boot,
 )
 from vdamp_dash.wire.keys import KINDS, check_device, parse_key
+from vdamp_dash.wire.structs import UNSET, estimate_struct, sample_struct
 
 
 def _check_joints(msg: Sample | Estimate, joints: int | None, first: str) -> None:
@@ -650,12 +655,50 @@ def decode_sample(payload: Any, joints: int | None = None) -> Sample:
     WireError
         Naming the field that breaks the contract.
     """
-    return Sample.from_dict(parse_payload(payload), joints)
+    s = sample_struct(_bytes_of(payload))
+    if s is None:  # the validators decide, and name the field
+        return Sample.from_dict(parse_payload(payload), joints)
+    msg = object.__new__(Sample)
+    put = object.__setattr__
+    put(msg, "seq", s.seq)
+    put(msg, "stamp_ns", s.stamp_ns)
+    for name in _SAMPLE_VECTORS:
+        x = getattr(s, name)
+        put(msg, name, None if x is UNSET else _frozen(np.array(x, dtype=np.float64)))
+    sat = s.saturated
+    put(msg, "saturated", None if sat is UNSET else _frozen(np.array(sat, dtype=np.bool_)))
+    put(msg, "extra", _EMPTY if s.boot is UNSET else MappingProxyType({"boot": s.boot}))
+    _check_joints(msg, joints, "position")
+    return msg
 
 
 def decode_estimate(payload: Any, joints: int | None = None) -> Estimate:
     """Decode and validate a ``vdamp/D/estimate`` payload (see :func:`decode_sample`)."""
-    return Estimate.from_dict(parse_payload(payload), joints)
+    e = estimate_struct(_bytes_of(payload))
+    if e is None:  # the validators decide, and name the field
+        return Estimate.from_dict(parse_payload(payload), joints)
+    msg = object.__new__(Estimate)
+    put = object.__setattr__
+    put(msg, "seq", e.seq)
+    put(msg, "stamp_ns", e.stamp_ns)
+    put(msg, "config_rev", e.config_rev)
+    for name in ("damping", "torque_est", "forgetting", "damping_std"):
+        put(msg, name, _frozen(np.array(getattr(e, name), dtype=np.float64)))
+    put(msg, "weights", _frozen(np.array(e.weights, dtype=np.float64)))
+    put(msg, "updated", _frozen(np.array(e.updated, dtype=np.bool_)))
+    put(msg, "error", None if e.error is UNSET else _frozen(np.array(e.error, dtype=np.float64)))
+    put(msg, "extra", _EMPTY)
+    _check_joints(msg, joints, "damping")
+    return msg
+
+
+def _bytes_of(payload: Any) -> Any:
+    """bytes for bytes and zenoh.ZBytes; anything else as it is (the full decoder takes it)."""
+    if type(payload) is bytes:
+        return payload
+    if hasattr(payload, "to_bytes") and not isinstance(payload, int):  # zenoh.ZBytes
+        return payload.to_bytes()
+    return payload
 
 
 def decode_reference(payload: Any) -> Reference:
@@ -676,10 +719,19 @@ def decode_status(payload: Any) -> Status:
 def decode(kind: str, payload: Any) -> Message:
     """Decode and validate a payload of ``kind`` (one of :data:`KINDS`)."""
     try:
-        cls = MESSAGE_TYPES[kind]
+        decoder = _DECODERS[kind]
     except KeyError:
         raise WireError(f"kind: must be one of {KINDS}, got {_show(kind)}") from None
-    return cls.from_dict(parse_payload(payload))
+    return decoder(payload)
+
+
+_DECODERS = {
+    "sample": decode_sample,
+    "estimate": decode_estimate,
+    "reference": decode_reference,
+    "config": decode_config,
+    "status": decode_status,
+}
 
 
 def decode_message(keyexpr: object, payload: Any) -> tuple[str, str, Message]:

@@ -12,6 +12,7 @@ from vdamp_dash.wire.bounds import (
     INT64_MAX,
     MAX_JOINTS,
     MAX_ORDER,
+    MAX_PAYLOAD_BYTES,
     SAMPLE_BOUNDS,
 )
 
@@ -117,3 +118,55 @@ def fast_sample_decoder() -> msgspec.json.Decoder:
 def fast_estimate_decoder() -> msgspec.json.Decoder:
     """The typed decoder behind :func:`read_estimate` (see :func:`fast_sample_decoder`)."""
     return _estimate_decoder
+
+
+def typed(decoder: msgspec.json.Decoder, data: Any) -> Any:
+    """The struct of a typed decoder, or None: the payload needs the full decoder."""
+    if type(data) is not bytes or len(data) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        return decoder.decode(data)
+    except _FAST_ERRORS:
+        return None
+
+
+_SAMPLE_OPTIONAL = (*(n for n in SAMPLE_BOUNDS if n not in SAMPLE_REQUIRED_ARRAYS), "saturated")
+
+
+def sample_struct(data: Any) -> Any:
+    """The typed struct of a sample payload, or None when the full decoder must decide (what
+    the struct cannot check: the arrays' lengths, ``boot`` as UTF-8, the payload's size)."""
+    s = typed(_sample_decoder, data)
+    if s is None:
+        return None
+    j = len(s.position)
+    if len(s.velocity) != j or len(s.torque) != j:
+        return None
+    for name in _SAMPLE_OPTIONAL:
+        x = getattr(s, name)
+        if x is not _UNSET and len(x) != j:
+            return None
+    if s.boot is not _UNSET and not s.boot.isascii():
+        try:
+            s.boot.encode("utf-8")
+        except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
+            return None
+    return s
+
+
+def estimate_struct(data: Any) -> Any:
+    """The typed struct of an estimate payload, or None (see :func:`sample_struct`)."""
+    e = typed(_estimate_decoder, data)
+    if e is None:
+        return None
+    j = len(e.damping)
+    n = len(e.weights[0])
+    for x in (e.torque_est, e.forgetting, e.weights, e.damping_std, e.updated):
+        if len(x) != j:
+            return None
+    for row in e.weights:
+        if len(row) != n:
+            return None
+    if e.error is not _UNSET and len(e.error) != j:
+        return None
+    return e
