@@ -11,7 +11,10 @@ profile was applied) and a JSON form that is the wire contract of the reference 
 
 Every form also takes an optional ``"joint"`` (int): the rig then applies the reference to that
 joint only. Only the ``eq31`` keys have defaults (the paper's eq. 31); the other keys are required.
-A profile whose damping leaves ``[0, D_MAX]`` anywhere in its range is rejected.
+A profile whose damping leaves ``[0, D_MAX]`` anywhere in its range is rejected, and so is a
+frequency above ``F_MAX``, a period or duration above ``T_MAX``, an amplitude beyond ``D_MAX``
+or more than ``MAX_STEPS`` steps. These are the rules of the wire too: ``vdamp_dash.wire``
+validates a reference with :data:`PARAMS`, :data:`VALUE_BOUNDS` and :func:`damping_range`.
 
 References
 ----------
@@ -23,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 import numpy as np
@@ -31,6 +34,21 @@ import numpy.typing as npt
 
 #: largest damping a profile may ask for, Nms/rad
 D_MAX = 100.0
+#: largest frequency of a profile (Hz): half the 1 kHz sample rate
+F_MAX = 500.0
+#: longest period or duration of a profile (s)
+T_MAX = 1e6
+#: the most values of a steps profile
+MAX_STEPS = 1000
+#: what each kind of parameter may hold: kind -> (low, high, low open). A "damping" is in
+#: [0, D_MAX] (implied by the range rule), a "signed" amplitude in [-D_MAX, D_MAX]; "dampings"
+#: (the steps' values) is a list of 1 to MAX_STEPS dampings.
+VALUE_BOUNDS: dict[str, tuple[float, float, bool]] = {
+    "damping": (0.0, D_MAX, False),
+    "signed": (-D_MAX, D_MAX, False),
+    "frequency": (0.0, F_MAX, False),
+    "duration": (0.0, T_MAX, True),
+}
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -44,9 +62,17 @@ def _number(value: Any, name: str) -> float:
     return value
 
 
-def _nonneg(value: float, name: str) -> None:
-    if value < 0:
-        raise ValueError(f"{name}: must be >= 0, got {value}")
+def _within(value: float, name: str, kind: str) -> None:
+    """``value`` within :data:`VALUE_BOUNDS` of ``kind`` (a damping: by the range rule)."""
+    if kind == "damping":
+        return
+    lo, hi, low_open = VALUE_BOUNDS[kind]
+    if low_open and value <= lo:
+        raise ValueError(f"{name}: must be > {lo:g}, got {value}")
+    if value < lo:
+        raise ValueError(f"{name}: must be >= {lo:g}, got {value}")
+    if value > hi:
+        raise ValueError(f"{name}: must be <= {hi:g}, got {value}")
 
 
 def _range(lo: float, hi: float, names: str) -> None:
@@ -78,12 +104,15 @@ class _Profile:
     keys: ClassVar[dict[str, str]] = {}
     #: JSON keys that may be omitted
     optional: ClassVar[frozenset[str]] = frozenset()
+    #: JSON key -> kind of value (:data:`VALUE_BOUNDS`, or "dampings")
+    kinds: ClassVar[dict[str, str]] = {}
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "joint", _joint(self.joint))
         for key, attr in self.keys.items():
             if attr != "values":
                 object.__setattr__(self, attr, _number(getattr(self, attr), key))
+                _within(getattr(self, attr), key, self.kinds[key])
         self._validate()
         lo, hi = self.bounds()
         if lo < 0:
@@ -100,6 +129,12 @@ class _Profile:
 
     def bounds(self) -> tuple[float, float]:
         """Smallest and largest damping over the profile's range (Nms/rad)."""
+        return self.span({key: getattr(self, attr) for key, attr in self.keys.items()})
+
+    @staticmethod
+    def span(p: Mapping[str, Any]) -> tuple[float, float]:
+        """Smallest and largest damping over the range of the profile of JSON parameters ``p``
+        (every key given, numbers checked)."""
         raise NotImplementedError
 
     def value(self, t: npt.ArrayLike) -> FloatArray:
@@ -131,9 +166,11 @@ class Constant(_Profile):
 
     name: ClassVar[str] = "constant"
     keys: ClassVar[dict[str, str]] = {"value": "level"}
+    kinds: ClassVar[dict[str, str]] = {"value": "damping"}
 
-    def bounds(self) -> tuple[float, float]:
-        return self.level, self.level
+    @staticmethod
+    def span(p: Mapping[str, Any]) -> tuple[float, float]:
+        return p["value"], p["value"]
 
     def value(self, t: npt.ArrayLike) -> FloatArray:
         return np.full(np.shape(t), self.level)
@@ -158,10 +195,13 @@ class Eq31(_Profile):
     name: ClassVar[str] = "eq31"
     keys: ClassVar[dict[str, str]] = {k: k for k in ("a0", "a1", "f1", "a2", "f2")}
     optional: ClassVar[frozenset[str]] = frozenset(keys)
-
-    def _validate(self) -> None:
-        _nonneg(self.f1, "f1")
-        _nonneg(self.f2, "f2")
+    kinds: ClassVar[dict[str, str]] = {
+        "a0": "damping",
+        "a1": "signed",
+        "f1": "frequency",
+        "a2": "signed",
+        "f2": "frequency",
+    }
 
     def _range_fields(self, bad: float) -> str:
         if bad < 0:
@@ -170,11 +210,12 @@ class Eq31(_Profile):
             names = [k for k in ("a0", "a1", "a2") if getattr(self, k) > 0]
         return ", ".join(names)
 
-    def bounds(self) -> tuple[float, float]:
+    @staticmethod
+    def span(p: Mapping[str, Any]) -> tuple[float, float]:
         # sin^2 spans [0, 1]; the bound is attained or approached for f1, f2 > 0
-        a1 = (0.0, self.a1) if self.f1 > 0 else (0.0, 0.0)
-        a2 = (0.0, self.a2) if self.f2 > 0 else (0.0, 0.0)
-        return self.a0 + min(a1) + min(a2), self.a0 + max(a1) + max(a2)
+        a1 = (0.0, p["a1"]) if p["f1"] > 0 else (0.0, 0.0)
+        a2 = (0.0, p["a2"]) if p["f2"] > 0 else (0.0, 0.0)
+        return p["a0"] + min(a1) + min(a2), p["a0"] + max(a1) + max(a2)
 
     def value(self, t: npt.ArrayLike) -> FloatArray:
         t = np.asarray(t, dtype=np.float64)
@@ -195,6 +236,7 @@ class Steps(_Profile):
 
     name: ClassVar[str] = "steps"
     keys: ClassVar[dict[str, str]] = {"values": "values", "period": "period"}
+    kinds: ClassVar[dict[str, str]] = {"values": "dampings", "period": "duration"}
 
     def _validate(self) -> None:
         raw = self.values
@@ -203,14 +245,15 @@ class Steps(_Profile):
         vals = tuple(_number(v, f"values[{i}]") for i, v in enumerate(raw))
         if not vals:
             raise ValueError("values: must not be empty")
+        if len(vals) > MAX_STEPS:
+            raise ValueError(f"values: at most {MAX_STEPS} steps, got {len(vals)}")
         for i, v in enumerate(vals):
             _range(v, v, f"values[{i}]")
         object.__setattr__(self, "values", vals)
-        if self.period <= 0:
-            raise ValueError(f"period: must be > 0, got {self.period}")
 
-    def bounds(self) -> tuple[float, float]:
-        return min(self.values), max(self.values)
+    @staticmethod
+    def span(p: Mapping[str, Any]) -> tuple[float, float]:
+        return min(p["values"]), max(p["values"])
 
     def value(self, t: npt.ArrayLike) -> FloatArray:
         t = np.asarray(t, dtype=np.float64)
@@ -228,16 +271,19 @@ class Sine(_Profile):
 
     name: ClassVar[str] = "sine"
     keys: ClassVar[dict[str, str]] = {k: k for k in ("mean", "amplitude", "frequency")}
-
-    def _validate(self) -> None:
-        _nonneg(self.frequency, "frequency")
+    kinds: ClassVar[dict[str, str]] = {
+        "mean": "damping",
+        "amplitude": "signed",
+        "frequency": "frequency",
+    }
 
     def _range_fields(self, bad: float) -> str:
         return "mean" if (self.mean < 0 or self.mean > D_MAX) else "amplitude"
 
-    def bounds(self) -> tuple[float, float]:
-        a = abs(self.amplitude) if self.frequency > 0 else 0.0
-        return self.mean - a, self.mean + a
+    @staticmethod
+    def span(p: Mapping[str, Any]) -> tuple[float, float]:
+        a = abs(p["amplitude"]) if p["frequency"] > 0 else 0.0
+        return p["mean"] - a, p["mean"] + a
 
     def value(self, t: npt.ArrayLike) -> FloatArray:
         t = np.asarray(t, dtype=np.float64)
@@ -254,16 +300,14 @@ class Ramp(_Profile):
 
     name: ClassVar[str] = "ramp"
     keys: ClassVar[dict[str, str]] = {k: k for k in ("start", "end", "duration")}
-
-    def _validate(self) -> None:
-        if self.duration <= 0:
-            raise ValueError(f"duration: must be > 0, got {self.duration}")
+    kinds: ClassVar[dict[str, str]] = {"start": "damping", "end": "damping", "duration": "duration"}
 
     def _range_fields(self, bad: float) -> str:
         return "start" if bad == self.start else "end"
 
-    def bounds(self) -> tuple[float, float]:
-        return min(self.start, self.end), max(self.start, self.end)
+    @staticmethod
+    def span(p: Mapping[str, Any]) -> tuple[float, float]:
+        return min(p["start"], p["end"]), max(p["start"], p["end"])
 
     def value(self, t: npt.ArrayLike) -> FloatArray:
         t = np.asarray(t, dtype=np.float64)
@@ -275,6 +319,23 @@ Profile = Constant | Eq31 | Steps | Sine | Ramp
 
 #: "profile" name -> class
 PROFILES: dict[str, type[_Profile]] = {c.name: c for c in (Constant, Eq31, Steps, Sine, Ramp)}
+#: the parameters of each profile: name -> JSON key -> (kind of value, required)
+PARAMS: dict[str, dict[str, tuple[str, bool]]] = {
+    name: {key: (c.kinds[key], key not in c.optional) for key in c.keys}
+    for name, c in PROFILES.items()
+}
+#: the defaults of the keys that have one (the paper's eq. 31)
+DEFAULTS: dict[str, dict[str, float]] = {
+    name: {f.name: f.default for f in fields(c) if f.name in c.optional}
+    for name, c in PROFILES.items()
+}
+
+
+def damping_range(name: str, params: Mapping[str, Any]) -> tuple[float, float]:
+    """Smallest and largest damping of profile ``name`` with JSON parameters ``params`` (checked
+    numbers; defaults for those left out) over its whole range: the range rule of the simulator
+    and of the wire."""
+    return PROFILES[name].span({**DEFAULTS[name], **params})
 
 
 def profile_from_dict(d: Mapping[str, Any]) -> Profile:

@@ -107,6 +107,13 @@ def test_value_is_vectorised_and_keeps_shape():
         ({"profile": "constant", "value": 3.0, "joint": -1}, "joint"),
         ({"profile": "constant", "value": 3.0, "joint": 1.5}, "joint"),
         ({"profile": "constant", "value": 3.0, "joint": True}, "joint"),
+        # the wire's bounds (one rule set: vdamp_dash.wire validates with these definitions)
+        ({"profile": "sine", "mean": 3.0, "amplitude": 1.0, "frequency": 1e4}, "frequency"),
+        ({"profile": "eq31", "f1": 501.0}, "f1"),
+        ({"profile": "eq31", "a0": 50.0, "a1": 101.0, "a2": -60.0}, "a1"),
+        ({"profile": "steps", "values": [1.0] * 1001, "period": 1.0}, "values"),
+        ({"profile": "steps", "values": [1.0], "period": 2e6}, "period"),
+        ({"profile": "ramp", "start": 1.0, "end": 5.0, "duration": 1e7}, "duration"),
     ],
 )
 def test_validation_names_the_field(d, field):

@@ -112,9 +112,14 @@ def test_profiles_as_the_simulator_reads_them(case):
     try:
         p = profiles.profile_from_dict(case["dict"])
     except ValueError as exc:
-        assert "error" in case, f"now rejected: {exc}"
+        field = str(exc).split(":")[0]
+        if "error" not in case:  # the simulator takes the wire's rules now: the wire refused it
+            with pytest.raises(wire.WireError) as info:
+                wire.Reference.from_dict(case["dict"])
+            assert str(info.value).split(":")[0] == field, (str(exc), str(info.value))
+            return
         # the same field first (the wording may be the wire's now)
-        assert str(exc).split(":")[0] == case["error"].split(":")[0], (str(exc), case["error"])
+        assert field == case["error"].split(":")[0], (str(exc), case["error"])
         return
     assert "error" not in case, f"now accepted, was: {case['error']}"
     assert p.to_dict() == case["to_dict"]

@@ -4,6 +4,8 @@ Everything that checks a payload takes its bounds from here: the msgspec Structs
 :mod:`vdamp_dash.wire.structs` (checked in C), the validators of
 :mod:`vdamp_dash.wire.messages` (which name the field), the JSON Schemas generated from the
 Structs, the publisher's checks of a device's numbers and the dashboard's column decoding.
+The bounds that belong to a core are stated there and taken from there: the estimator's
+parameters (``estimator.params.BOUNDS``) and the reference profiles' (``sim.profiles``).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import fields
 from estimator.params import BOUNDS as ESTIMATOR_BOUNDS
 from estimator.params import VARIANTS as VARIANTS
 from estimator.params import EstimatorParams
+from sim import profiles as sim_profiles
 
 #: the version of this contract, written as ``"v"`` in every payload
 WIRE_VERSION = 1
@@ -35,17 +38,17 @@ LIMIT_MOTION = 1e6
 #: bound on ``|normal_force|`` (N)
 LIMIT_FORCE = 1e5
 #: damping references and ``damping_ref`` are in ``[0, LIMIT_DAMPING]`` (N m s/rad)
-LIMIT_DAMPING = 100.0
+LIMIT_DAMPING = sim_profiles.D_MAX
 #: bound on every number of an estimate (a diverging estimator is shown, not hidden)
 LIMIT_ESTIMATE = 1e12
 #: bound on frequencies of reference profiles (Hz): half the 1 kHz sample rate
-LIMIT_FREQUENCY = 500.0
+LIMIT_FREQUENCY = sim_profiles.F_MAX
 #: bound on periods and durations of reference profiles (s)
-LIMIT_DURATION = 1e6
+LIMIT_DURATION = sim_profiles.T_MAX
 #: ``seq``, ``stamp_ns`` and other integers fit a signed 64-bit integer
 INT64_MAX = 2**63 - 1
 #: the most values of a ``steps`` reference profile
-MAX_STEPS = 1000
+MAX_STEPS = sim_profiles.MAX_STEPS
 
 _M, _F, _D, _E = LIMIT_MOTION, LIMIT_FORCE, LIMIT_DAMPING, LIMIT_ESTIMATE
 #: the float array fields of a sample, in wire order: name -> (low, high), both closed

@@ -9,12 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from sim import profiles as sim_profiles
 from vdamp_dash.wire.bounds import (
     CONFIG_FIELDS,
     ESTIMATE_BOUNDS,
     LIMIT_DAMPING,
-    LIMIT_DURATION,
-    LIMIT_FREQUENCY,
     MAX_JOINTS,
     MAX_STEPS,
     SAMPLE_BOUNDS,
@@ -289,65 +288,42 @@ class Estimate:
 _ESTIMATE_FIELDS = frozenset(f.name for f in fields(Estimate)) - {"extra"}
 _ESTIMATE_REQUIRED = tuple(f.name for f in fields(Estimate) if f.name not in ("error", "extra"))
 
-#: parameters of each reference profile: name -> (kind of value, required). Kinds: "damping",
-#: a damping in [0, 100] N m s/rad; "signed", an amplitude in [-100, 100]; "frequency", in
-#: [0, 500] Hz; "duration", in (0, 1e6] s; "dampings", a list of 1 to 1000 damping values.
-PROFILES: dict[str, dict[str, tuple[str, bool]]] = {
-    "constant": {"value": ("damping", True)},
-    "eq31": {
-        "a0": ("damping", False),
-        "a1": ("signed", False),
-        "f1": ("frequency", False),
-        "a2": ("signed", False),
-        "f2": ("frequency", False),
-    },
-    "steps": {"values": ("dampings", True), "period": ("duration", True)},
-    "sine": {
-        "mean": ("damping", True),
-        "amplitude": ("signed", True),
-        "frequency": ("frequency", True),
-    },
-    "ramp": {"start": ("damping", True), "end": ("damping", True), "duration": ("duration", True)},
-}
+#: parameters of each reference profile: name -> (kind of value, required), the simulator's
+#: (``sim.profiles.PARAMS``). Kinds: "damping", a damping in [0, 100] N m s/rad; "signed", an
+#: amplitude in [-100, 100]; "frequency", in [0, 500] Hz; "duration", in (0, 1e6] s;
+#: "dampings", a list of 1 to 1000 damping values (``sim.profiles.VALUE_BOUNDS``).
+PROFILES: dict[str, dict[str, tuple[str, bool]]] = sim_profiles.PARAMS
 #: the paper's eq. 31, used by the actuator for the eq31 parameters left out
-EQ31_DEFAULTS: dict[str, float] = {"a0": 1.0, "a1": 1.4, "f1": 0.05, "a2": 1.7, "f2": 0.1}
+EQ31_DEFAULTS: dict[str, float] = sim_profiles.DEFAULTS["eq31"]
 
 
 def _profile_value(name: str, what: str, x: Any) -> float | tuple[float, ...]:
-    if what == "damping":
-        return _number(name, x, 0.0, LIMIT_DAMPING)
-    if what == "signed":
-        return _number(name, x, -LIMIT_DAMPING, LIMIT_DAMPING)
-    if what == "frequency":
-        return _number(name, x, 0.0, LIMIT_FREQUENCY)
-    if what == "duration":
-        return _number(name, x, 0.0, LIMIT_DURATION, lo_open=True)
+    if what != "dampings":
+        lo, hi, lo_open = sim_profiles.VALUE_BOUNDS[what]
+        return _number(name, x, lo, hi, lo_open)
     values = _as_list(name, x, "an array of damping values")
     if not 0 < len(values) <= MAX_STEPS:
         _fail(name, f"must have 1 to {MAX_STEPS} entries, got {len(values)}")
-    _check_numbers(name, values, 0.0, LIMIT_DAMPING)
+    _check_numbers(name, values, *sim_profiles.VALUE_BOUNDS["damping"][:2])
     return tuple(float(v) for v in values)
 
 
+#: the parameters named when a profile's damping leaves [0, 100] (the others take only values
+#: checked one by one, which cannot)
+_RANGE_NAMES = {"eq31": "a0, a1, a2", "sine": "amplitude"}
+
+
 def _profile_range(profile: str, p: Mapping[str, Any]) -> None:
-    """Check the damping stays within [0, 100] over the whole profile (as ``sim.profiles`` does).
+    """Check the damping stays within [0, 100] over the whole profile, by the simulator's rule
+    (``sim.profiles.damping_range``).
 
     eq31 is :math:`D_d(t) = a_0 + a_1 \\sin^2(f_1 \\pi t) + a_2 \\sin^2(f_2 \\pi t)`, the sine
-    :math:`D_d(t) = \\bar D + A \\sin(2 \\pi f t)`; the other profiles only take values that
-    were checked one by one.
+    :math:`D_d(t) = \\bar D + A \\sin(2 \\pi f t)`.
     """
-    if profile == "eq31":
-        q = {**EQ31_DEFAULTS, **p}
-        terms = [q[a] if q[f] > 0 else 0.0 for a, f in (("a1", "f1"), ("a2", "f2"))]
-        lo = q["a0"] + sum(min(0.0, t) for t in terms)
-        hi = q["a0"] + sum(max(0.0, t) for t in terms)
-        names = "a0, a1, a2"
-    elif profile == "sine":
-        a = abs(p["amplitude"]) if p["frequency"] > 0 else 0.0
-        lo, hi = p["mean"] - a, p["mean"] + a
-        names = "amplitude"
-    else:
+    names = _RANGE_NAMES.get(profile)
+    if names is None:
         return
+    lo, hi = sim_profiles.damping_range(profile, p)
     if lo < 0.0 or hi > LIMIT_DAMPING:
         _fail(
             names,
