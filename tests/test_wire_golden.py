@@ -172,3 +172,33 @@ def test_block_encoders_give_the_old_bytes(case):
             payload
         )
         assert wire.estimate_payload_arrays(*head, *row, 5, arrays["error"][i]) == payload
+
+
+# --------------------------------------------------------------------------------------------
+# The shipped JSON Schemas: their bounds are the Structs' and the tables'
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", wire.KINDS)
+def test_the_shipped_schemas_are_what_the_definitions_generate(kind):
+    assert wire.schema_bytes(kind) == wire.schemas.generate(kind), (
+        f"vdamp_dash/schemas/{kind}.json differs from the definitions: "
+        "run python scripts/write_wire_schemas.py"
+    )
+
+
+def test_a_wrong_bound_in_a_template_is_overwritten():
+    sample = json.loads(wire.schema_bytes("sample"))
+    sample["properties"]["velocity"]["items"]["maximum"] = 5.0
+    sample["properties"]["position"]["maxItems"] = 3
+    filled = wire.schemas.fill("sample", sample)
+    assert filled["properties"]["velocity"]["items"]["maximum"] == wire.LIMIT_MOTION
+    assert filled["properties"]["position"]["maxItems"] == wire.MAX_JOINTS
+    config = json.loads(wire.schema_bytes("config"))
+    config["properties"]["lambda_min"]["minimum"] = 0.5  # (the bound is an exclusive 0)
+    filled = wire.schemas.fill("config", config)["properties"]["lambda_min"]
+    assert "minimum" not in filled and filled["exclusiveMinimum"] == 0
+    reference = json.loads(wire.schema_bytes("reference"))
+    reference["oneOf"][1]["properties"]["f1"]["maximum"] = 1
+    filled = wire.schemas.fill("reference", reference)
+    assert filled["oneOf"][1]["properties"]["f1"]["maximum"] == wire.LIMIT_FREQUENCY

@@ -74,6 +74,14 @@ ESTIMATE_BOUNDS: dict[str, tuple[float, float]] = {
 }
 #: the estimate fields whose low bound is open
 ESTIMATE_OPEN_LOW = frozenset({"forgetting"})
+#: the longest names: ``boot``, ``Status.service`` and the keys of its counters
+MAX_NAME = 64
+#: a status's numbers: name -> (low, high), both closed (``latency_ms``: each of its values)
+STATUS_BOUNDS: dict[str, tuple[float, float]] = {
+    "rate_hz": (0.0, 1e9),
+    "uptime_s": (0.0, 1e12),
+    "latency_ms": (0.0, 1e9),
+}
 
 #: the fields of a config, the estimator's parameters with their bounds (``estimator.params.BOUNDS``):
 #: name -> (type, low, high, low open); type "int", "float" or "variant" (one of :data:`VARIANTS`)

@@ -15,8 +15,10 @@ from vdamp_dash.wire.bounds import (
     ESTIMATE_BOUNDS,
     LIMIT_DAMPING,
     MAX_JOINTS,
+    MAX_NAME,
     MAX_STEPS,
     SAMPLE_BOUNDS,
+    STATUS_BOUNDS,
     VARIANTS,
     WIRE_VERSION,
 )
@@ -488,8 +490,8 @@ def _counts(name: str, value: Any, what: str, limit: float) -> Mapping[str, Any]
         _fail(name, f"must be an object, got {_typename(value)}")
     out: dict[str, Any] = {}
     for k, v in value.items():
-        if not isinstance(k, str) or not 0 < len(k) <= 64:
-            _fail(name, f"keys must be strings of 1 to 64 characters, got {_show(k)}")
+        if not isinstance(k, str) or not 0 < len(k) <= MAX_NAME:
+            _fail(name, f"keys must be strings of 1 to {MAX_NAME} characters, got {_show(k)}")
         _text(name, k)
         if what == "int":
             out[k] = _integer(_member(name, k), v)
@@ -545,17 +547,21 @@ class Status:
 
     def __post_init__(self) -> None:
         put = object.__setattr__
-        if not isinstance(self.service, str) or not 0 < len(self.service) <= 64:
+        if not isinstance(self.service, str) or not 0 < len(self.service) <= MAX_NAME:
             _fail("service", f"must be a string of 1 to 64 characters, got {_show(self.service)}")
         _text("service", self.service)
         check_device(self.device)
         put(self, "stamp_ns", _integer("stamp_ns", self.stamp_ns))
         put(self, "pid", _integer("pid", self.pid))
-        put(self, "rate_hz", _number("rate_hz", self.rate_hz, 0.0, 1e9))
-        put(self, "uptime_s", _number("uptime_s", self.uptime_s, 0.0, 1e12))
+        put(self, "rate_hz", _number("rate_hz", self.rate_hz, *STATUS_BOUNDS["rate_hz"]))
+        put(self, "uptime_s", _number("uptime_s", self.uptime_s, *STATUS_BOUNDS["uptime_s"]))
         put(self, "counts", _counts("counts", self.counts, "int", 0))
         if self.latency_ms is not None:
-            put(self, "latency_ms", _counts("latency_ms", self.latency_ms, "float", 1e9))
+            put(
+                self,
+                "latency_ms",
+                _counts("latency_ms", self.latency_ms, "float", STATUS_BOUNDS["latency_ms"][1]),
+            )
         if self.params is not None:
             if not isinstance(self.params, Mapping):
                 _fail("params", f"must be an object, got {_typename(self.params)}")
