@@ -8,9 +8,8 @@ the best of ``--repeats`` loops of ``--number`` calls, per message, of:
 - decode, old path: ``Cls.from_dict(parse_payload(p))``, the hand-written validators alone (what
   ``decode_<kind>`` was before issue 18);
 - decode, new path: ``wire.decode_<kind>(p)``, the msgspec Struct first (the validators only for
-  what the Struct refuses), a message with numpy arrays;
-  (the reference, the config and the status have no Struct path yet: their one decoder is
-  shown as ``decode (unchanged)``);
+  what the Struct refuses), a message (with numpy arrays for the sample and the estimate);
+  (the status has no Struct path yet: its one decoder is shown as ``decode (unchanged)``);
 - read: ``wire.read_sample`` / ``wire.read_estimate``, the services' validating decoder (the same
   Struct, plain lists);
 - encode, old path: ``message.to_json()`` (a dict through Python's ``json``);
@@ -194,9 +193,9 @@ def measure(number: int, repeats: int) -> list[Timing]:
             ("decode, old path", lambda: c.from_dict(wire.parse_payload(p))),  # noqa: B023
             ("decode, new path", lambda: new(p)),  # noqa: B023
         ]
-        if kind not in ("sample", "estimate"):  # (no Struct path yet: the validators alone)
+        if kind == "status":  # (no Struct path yet: the validators alone)
             decoders = [("decode (unchanged)", decoders[1][1])]
-        else:
+        elif kind in ("sample", "estimate"):
             read = wire.read_sample if kind == "sample" else wire.read_estimate
             decoders.append(("read (lists)", lambda r=read: r(p)))  # noqa: B023
         out.append(Timing(case, "json.loads", t_loads, 1.0, "json.loads"))

@@ -52,7 +52,15 @@ from vdamp_dash.wire.check import (
     valid_boot,
 )
 from vdamp_dash.wire.keys import KINDS, check_device, parse_key
-from vdamp_dash.wire.structs import UNSET, estimate_struct, sample_struct
+from vdamp_dash.wire.structs import (
+    UNSET,
+    ConfigStruct,
+    ReferenceStruct,
+    converted,
+    estimate_struct,
+    sample_struct,
+    untyped,
+)
 
 
 def _check_joints(msg: Sample | Estimate, joints: int | None, first: str) -> None:
@@ -685,12 +693,38 @@ def _bytes_of(payload: Any) -> Any:
 
 def decode_reference(payload: Any) -> Reference:
     """Decode and validate a ``vdamp/D/reference`` payload."""
-    return Reference.from_dict(parse_payload(payload))
+    obj = untyped(_bytes_of(payload))
+    s = None if type(obj) is not dict else converted(obj, ReferenceStruct)
+    if s is not None:
+        params = {}
+        for k in obj:
+            if k != "v" and k != "profile" and k != "joint":
+                x = getattr(s, k)
+                params[k] = tuple(x) if type(x) is list else x
+        try:
+            _profile_range(obj["profile"], params)
+        except WireError:
+            pass  # (the validators say it, below)
+        else:
+            msg = object.__new__(Reference)
+            object.__setattr__(msg, "profile", obj["profile"])
+            object.__setattr__(msg, "params", MappingProxyType(params))
+            object.__setattr__(msg, "joint", None if s.joint is UNSET else s.joint)
+            return msg
+    return Reference.from_dict(parse_payload(payload))  # the validators decide, naming the field
 
 
 def decode_config(payload: Any) -> Config:
     """Decode and validate a ``vdamp/D/estimator/config`` payload."""
-    return Config.from_dict(parse_payload(payload))
+    obj = untyped(_bytes_of(payload))
+    s = None if type(obj) is not dict else converted(obj, ConfigStruct)
+    if s is None:  # the validators decide, and name the field
+        return Config.from_dict(parse_payload(payload))
+    msg = object.__new__(Config)
+    params = {k: getattr(s, k) for k in obj if k != "v" and k != "reset"}
+    object.__setattr__(msg, "params", MappingProxyType(params))
+    object.__setattr__(msg, "reset", s.reset)
+    return msg
 
 
 def decode_status(payload: Any) -> Status:

@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+import math
+from typing import Annotated, Any, Literal, Union
 
 import msgspec
 
+from sim import profiles as sim_profiles
 from vdamp_dash.wire.bounds import (
+    CONFIG_FIELDS,
     ESTIMATE_BOUNDS,
     ESTIMATE_OPEN_LOW,
     INT64_MAX,
     MAX_JOINTS,
     MAX_ORDER,
     MAX_PAYLOAD_BYTES,
+    MAX_STEPS,
     SAMPLE_BOUNDS,
+    VARIANTS,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -170,3 +175,88 @@ def estimate_struct(data: Any) -> Any:
     if e.error is not _UNSET and len(e.error) != j:
         return None
     return e
+
+
+def untyped(data: Any) -> Any:
+    """The JSON value of ``data`` (bytes within the size limit), or None: the full decoder must
+    decide (a non-standard literal, a lone surrogate, bad JSON: it names the problem)."""
+    if type(data) is not bytes or len(data) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        return _untyped_decoder.decode(data)
+    except _FAST_ERRORS:
+        return None
+
+
+_untyped_decoder = msgspec.json.Decoder()
+
+
+def _bounded(lo: float, hi: float, lo_open: bool) -> Any:
+    low = {"gt": lo} if lo_open else {"ge": lo}
+    return Annotated[float, _Meta(**low, **({} if hi == math.inf else {"le": hi}))]
+
+
+def _profile_type(kind: str) -> Any:
+    if kind == "dampings":
+        value = _bounded(*sim_profiles.VALUE_BOUNDS["damping"])
+        return Annotated[list[value], _Meta(min_length=1, max_length=MAX_STEPS)]
+    return _bounded(*sim_profiles.VALUE_BOUNDS[kind])
+
+
+_Joint = Annotated[int, _Meta(ge=0, le=MAX_JOINTS - 1)]
+#: one Struct per reference profile, tagged by ``"profile"`` (the parameters of
+#: ``sim.profiles.PARAMS`` with its bounds); the damping's range over the whole profile is the
+#: validators' (``sim.profiles.damping_range``)
+REFERENCE_STRUCTS: dict[str, type] = {
+    name: msgspec.defstruct(
+        f"_Reference_{name}",
+        [
+            ("v", Literal[1], 1),
+            ("joint", _Joint | _Unset, _UNSET),
+            *[
+                (key, _profile_type(kind))
+                if required
+                else (key, _profile_type(kind) | _Unset, _UNSET)
+                for key, (kind, required) in spec.items()
+            ],
+        ],
+        tag_field="profile",
+        tag=name,
+        kw_only=True,
+        forbid_unknown_fields=True,
+        module=__name__,
+    )
+    for name, spec in sim_profiles.PARAMS.items()
+}
+#: a reference: the tagged union of :data:`REFERENCE_STRUCTS`
+ReferenceStruct = Union[tuple(REFERENCE_STRUCTS.values())]  # noqa: UP007
+
+
+def _config_type(what: str, lo: float, hi: float, lo_open: bool) -> Any:
+    if what == "variant":
+        return Literal[VARIANTS]  # type: ignore[valid-type]
+    if what == "int":
+        return Annotated[int, _Meta(ge=int(lo), le=int(hi))]
+    return _bounded(lo, hi, lo_open)
+
+
+#: a config: any of the estimator's parameters (``estimator.params.BOUNDS``) and ``reset``
+ConfigStruct = msgspec.defstruct(
+    "_Config",
+    [
+        ("v", Literal[1], 1),
+        ("reset", bool, False),
+        *[(name, _config_type(*spec) | _Unset, _UNSET) for name, spec in CONFIG_FIELDS.items()],
+    ],
+    kw_only=True,
+    forbid_unknown_fields=True,
+    module=__name__,
+)
+
+
+def converted(obj: Any, struct: Any) -> Any:
+    """``obj`` (a decoded JSON value) as ``struct``, or None: the validators must decide."""
+    try:
+        return msgspec.convert(obj, struct)
+    except msgspec.ValidationError:
+        return None
