@@ -34,8 +34,10 @@ key expression                  kind         published by
 
 Payloads are UTF-8 JSON objects (Zenoh encoding ``application/json``). Array fields hold one entry
 per joint. Encoders always write ``"v": 1``; decoders accept its absence and reject other
-versions. Decoding is hand-written validation (no ``jsonschema`` at run time: it runs at 1 kHz)
-and raises :class:`WireError`, whose message starts with the offending field.
+versions. Decoding goes through the msgspec Structs of :mod:`vdamp_dash.wire.structs` first (no
+``jsonschema`` at run time: it runs at 1 kHz); what a Struct refuses goes to the validators of
+:mod:`vdamp_dash.wire.messages`, which raise :class:`WireError`, whose message starts with the
+offending field. ``docs/architecture.md`` says where each rule is stated.
 
 Examples
 --------
