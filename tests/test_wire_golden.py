@@ -202,3 +202,33 @@ def test_a_wrong_bound_in_a_template_is_overwritten():
     reference["oneOf"][1]["properties"]["f1"]["maximum"] = 1
     filled = wire.schemas.fill("reference", reference)
     assert filled["oneOf"][1]["properties"]["f1"]["maximum"] == wire.LIMIT_FREQUENCY
+
+
+EDGES = [
+    ("sample", b'{"seq":1,"stamp_ns":2,"position":[1],"velocity":[2],"torque":[3],"position":[5]}'),
+    ("sample", b'{"v":1.0,"seq":1,"stamp_ns":2,"position":[1],"velocity":[2],"torque":[3]}'),
+    ("config", b'{"v":1.0,"order":2}'),
+    ("config", b'{"order":2,"order":3}'),
+    ("reference", b'{"profile":"constant","value":1,"value":2}'),
+    ("reference", b'{"profile":"constant","profile":"sine","mean":1,"amplitude":0,"frequency":1}'),
+    ("config", b'{"order":2, "w0": 1e999}'),
+    ("reference", b'{"profile":"constant","value":1e400}'),
+    ("config", b'{"p0": 123456789012345678901234567890}'),
+    ("config", b'{"variant": "paper", "reset": true, "lambda_c": 1}'),
+    ("reference", b'{"profile":"steps","values":[1, 2.5, 0],"period":3,"joint":2}'),
+]
+
+
+@pytest.mark.parametrize(("kind", "payload"), EDGES)
+def test_the_struct_path_agrees_with_the_validators_on_edge_cases(kind, payload):
+    """Duplicate keys, a float version, non-finite and huge numbers: the Struct path gives what
+    the validators alone give (the old path)."""
+
+    def outcome(decoder):
+        try:
+            return decoder(payload).to_json()
+        except wire.WireError as exc:
+            return f"error {exc}"
+
+    old = outcome(lambda p: wire.MESSAGE_TYPES[kind].from_dict(wire.parse_payload(p)))
+    assert outcome(lambda p: wire.decode(kind, p)) == old
