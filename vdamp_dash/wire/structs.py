@@ -1,4 +1,10 @@
-"""The msgspec Structs of the sample and the estimate: the wire's bounds, checked in C."""
+"""The msgspec Structs of the messages: the wire's bounds, checked in C.
+
+The sample, the estimate, the reference (one Struct per profile, a tagged union on
+``"profile"``) and the config, each built from the bounds tables (:mod:`vdamp_dash.wire.bounds`,
+``estimator.params.BOUNDS``, ``sim.profiles``). The decoders of :mod:`vdamp_dash.wire.messages`
+try a payload's Struct first; the JSON Schemas take their bounds from them.
+"""
 
 from __future__ import annotations
 
@@ -21,17 +27,12 @@ from vdamp_dash.wire.bounds import (
     VARIANTS,
 )
 
-# --------------------------------------------------------------------------------------------
-# Fast paths: the services' 1 kHz decoding and encoding, with exactly the rules above
-# --------------------------------------------------------------------------------------------
-#
 # ``Sample.from_dict`` builds numpy arrays and checks every field in Python: about 40 µs for
-# one joint, a millisecond for a hundred. The estimator service, the re-estimator and the
-# reports decode with typed msgspec decoders instead, whose constraints (types, bounds, array
-# lengths) are the ones above and run in C. Whatever such a decoder does not accept at once
-# (an extra field other than ``boot``, a length mismatch, a value out of range, bad JSON) goes
-# to the full decoder, which has the last word and names the offending field, so the verdict is
-# always the wire's (``tests/test_replay_decode.py`` checks this on generated payloads).
+# one joint, a millisecond for a hundred. The Structs' constraints (types, bounds, array lengths)
+# are the same rules and run in C. Whatever a Struct does not accept at once (an extra field
+# other than ``boot``, a length mismatch, a value out of range, bad JSON) goes to the
+# validators, which have the last word and name the offending field, so the verdict is always
+# the wire's (``tests/test_replay_decode.py`` and ``tests/test_wire_golden.py`` check this).
 
 _Meta = msgspec.Meta
 _Int = Annotated[int, _Meta(ge=0, le=INT64_MAX)]
