@@ -216,6 +216,11 @@ EDGES = [
     ("config", b'{"p0": 123456789012345678901234567890}'),
     ("config", b'{"variant": "paper", "reset": true, "lambda_c": 1}'),
     ("reference", b'{"profile":"steps","values":[1, 2.5, 0],"period":3,"joint":2}'),
+    ("reference", b'{"profile":["x"]}'),
+    ("reference", b'{"profile":{}}'),
+    ("reference", b'{"profile":null}'),
+    ("reference", b'{"profile":"sine","mean":3,"amplitude":2,"frequency":0}'),
+    ("config", b'{"variant":["paper"]}'),
 ]
 
 

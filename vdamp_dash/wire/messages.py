@@ -53,9 +53,9 @@ from vdamp_dash.wire.check import (
 )
 from vdamp_dash.wire.keys import KINDS, check_device, parse_key
 from vdamp_dash.wire.structs import (
+    REFERENCE_STRUCTS,
     UNSET,
     ConfigStruct,
-    ReferenceStruct,
     converted,
     estimate_struct,
     sample_struct,
@@ -694,7 +694,10 @@ def _bytes_of(payload: Any) -> Any:
 def decode_reference(payload: Any) -> Reference:
     """Decode and validate a ``vdamp/D/reference`` payload."""
     obj = untyped(_bytes_of(payload))
-    s = None if type(obj) is not dict else converted(obj, ReferenceStruct)
+    profile = obj.get("profile") if type(obj) is dict else None
+    struct = REFERENCE_STRUCTS.get(profile) if type(profile) is str else None
+    # (converted to the profile's Struct: the tagged union's, ReferenceStruct, is slower to use)
+    s = None if struct is None else converted(obj, struct)
     if s is not None:
         params = {}
         for k in obj:
