@@ -260,7 +260,7 @@ def wire_figure(timings: Sequence[Timing], title: str = "vdamp bench wire") -> A
     per message), the baselines at 1 as a dashed line."""
     plt = pyplot()
     rows = [t for t in timings if t.op not in ("json.loads", "json.dumps")]
-    fig, ax = plt.subplots(figsize=(10, 1.5 + 0.28 * len(rows)))
+    fig, ax = plt.subplots(figsize=(12, 1.5 + 0.28 * len(rows)))
     ys = np.arange(len(rows))[::-1]
     ops = sorted({t.op for t in rows}, key=[t.op for t in rows].index)
     colors = dict(zip(ops, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
@@ -276,7 +276,8 @@ def wire_figure(timings: Sequence[Timing], title: str = "vdamp bench wire") -> A
     ax.set_xlabel("time per message as a ratio to json.loads (decoding) or json.dumps (encoding)")
     handles, labels = ax.get_legend_handles_labels()
     unique = dict(zip(labels, handles, strict=True))
-    ax.legend(unique.values(), unique.keys(), loc="lower right", fontsize=7)
+    outside = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0)}  # (it hides no bar)
+    ax.legend(unique.values(), unique.keys(), fontsize=7, **outside)
     ax.grid(axis="x", which="both", alpha=0.3)
     ax.set_title(title, fontsize=9)
     return fig
