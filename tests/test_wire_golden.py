@@ -221,6 +221,26 @@ EDGES = [
     ("reference", b'{"profile":null}'),
     ("reference", b'{"profile":"sine","mean":3,"amplitude":2,"frequency":0}'),
     ("config", b'{"variant":["paper"]}'),
+    (
+        "status",
+        b'{"service":"sim","device":"rig1","stamp_ns":1,"pid":2,"rate_hz":3,'
+        b'"counts":{"a":1},"uptime_s":4,"params":{"a":{"b":{"c":{"d":{"e":{"f":{"g":{}}}}}}}}}',
+    ),
+    (
+        "status",
+        b'{"service":"sim","device":"a b","stamp_ns":1,"pid":2,"rate_hz":3,'
+        b'"counts":{},"uptime_s":4}',
+    ),
+    (
+        "status",
+        b'{"service":"sim","device":"rig1","stamp_ns":1,"pid":2,"rate_hz":3,'
+        b'"counts":{"":1},"uptime_s":4,"host":"x"}',
+    ),
+    (
+        "status",
+        b'{"service":"sim","device":"rig1","stamp_ns":1,"pid":2,"rate_hz":3,'
+        b'"counts":{"a":1},"uptime_s":4,"last_error":null,"latency_ms":{"p99":2}}',
+    ),
 ]
 
 

@@ -9,7 +9,6 @@ the best of ``--repeats`` loops of ``--number`` calls, per message, of:
   ``decode_<kind>`` was before issue 18);
 - decode, new path: ``wire.decode_<kind>(p)``, the msgspec Struct first (the validators only for
   what the Struct refuses), a message (with numpy arrays for the sample and the estimate);
-  (the status has no Struct path yet: its one decoder is shown as ``decode (unchanged)``);
 - read: ``wire.read_sample`` / ``wire.read_estimate``, the services' validating decoder (the same
   Struct, plain lists);
 - encode, old path: ``message.to_json()`` (a dict through Python's ``json``);
@@ -43,7 +42,7 @@ from vdamp_dash.figures import out_folder_problem, pyplot, save_png
 from vdamp_dash.output_file import replacing
 
 #: operations whose ratio to json.loads must be <= 1
-VALIDATING = ("decode, new path", "read (lists)", "decode (unchanged)")
+VALIDATING = ("decode, new path", "read (lists)")
 #: messages in a block of the block encoders
 BLOCK = 1000
 
@@ -193,9 +192,7 @@ def measure(number: int, repeats: int) -> list[Timing]:
             ("decode, old path", lambda: c.from_dict(wire.parse_payload(p))),  # noqa: B023
             ("decode, new path", lambda: new(p)),  # noqa: B023
         ]
-        if kind == "status":  # (no Struct path yet: the validators alone)
-            decoders = [("decode (unchanged)", decoders[1][1])]
-        elif kind in ("sample", "estimate"):
+        if kind in ("sample", "estimate"):
             read = wire.read_sample if kind == "sample" else wire.read_estimate
             decoders.append(("read (lists)", lambda r=read: r(p)))  # noqa: B023
         out.append(Timing(case, "json.loads", t_loads, 1.0, "json.loads"))

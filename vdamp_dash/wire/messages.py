@@ -56,6 +56,7 @@ from vdamp_dash.wire.structs import (
     REFERENCE_STRUCTS,
     UNSET,
     ConfigStruct,
+    StatusStruct,
     converted,
     estimate_struct,
     sample_struct,
@@ -732,7 +733,24 @@ def decode_config(payload: Any) -> Config:
 
 def decode_status(payload: Any) -> Status:
     """Decode and validate a ``vdamp/D/status`` payload."""
-    return Status.from_dict(parse_payload(payload))
+    obj = untyped(_bytes_of(payload))
+    s = None if type(obj) is not dict else converted(obj, StatusStruct)
+    if s is not None:
+        try:  # (free-form: any JSON value, at most MAX_DEPTH deep, valid Unicode)
+            params = None if s.params is UNSET else _free_json("params", s.params, 2)
+        except WireError:
+            s = None
+    if s is None:  # the validators decide, and name the field
+        return Status.from_dict(parse_payload(payload))
+    msg = object.__new__(Status)
+    put = object.__setattr__
+    for name in ("service", "device", "stamp_ns", "pid", "rate_hz", "uptime_s", "last_error"):
+        put(msg, name, getattr(s, name))
+    put(msg, "counts", MappingProxyType(s.counts))
+    put(msg, "latency_ms", None if s.latency_ms is UNSET else MappingProxyType(s.latency_ms))
+    put(msg, "params", None if params is None else MappingProxyType(params))
+    put(msg, "extra", _EMPTY)
+    return msg
 
 
 def decode(kind: str, payload: Any) -> Message:

@@ -1,7 +1,7 @@
 """The msgspec Structs of the messages: the wire's bounds, checked in C.
 
 The sample, the estimate, the reference (one Struct per profile, a tagged union on
-``"profile"``) and the config, each built from the bounds tables (:mod:`vdamp_dash.wire.bounds`,
+``"profile"``), the config and the status, each built from the bounds tables (:mod:`vdamp_dash.wire.bounds`,
 ``estimator.params.BOUNDS``, ``sim.profiles``). The decoders of :mod:`vdamp_dash.wire.messages`
 try a payload's Struct first; the JSON Schemas take their bounds from them.
 """
@@ -20,12 +20,15 @@ from vdamp_dash.wire.bounds import (
     ESTIMATE_OPEN_LOW,
     INT64_MAX,
     MAX_JOINTS,
+    MAX_NAME,
     MAX_ORDER,
     MAX_PAYLOAD_BYTES,
     MAX_STEPS,
     SAMPLE_BOUNDS,
+    STATUS_BOUNDS,
     VARIANTS,
 )
+from vdamp_dash.wire.keys import _DEVICE_RE
 
 # ``Sample.from_dict`` builds numpy arrays and checks every field in Python: about 40 µs for
 # one joint, a millisecond for a hundred. The Structs' constraints (types, bounds, array lengths)
@@ -261,3 +264,27 @@ def converted(obj: Any, struct: Any) -> Any:
         return msgspec.convert(obj, struct)
     except msgspec.ValidationError:
         return None
+
+
+_Name = Annotated[str, _Meta(min_length=1, max_length=MAX_NAME)]
+#: a status: a service's health (free-form ``params``; extra fields make the validators decide,
+#: which carry them through)
+StatusStruct = msgspec.defstruct(
+    "_Status",
+    [
+        ("v", Literal[1], 1),
+        ("service", _Name),
+        ("device", Annotated[str, _Meta(pattern=f"^{_DEVICE_RE.pattern}$")]),
+        ("stamp_ns", _Int),
+        ("pid", _Int),
+        ("rate_hz", _bounded(*STATUS_BOUNDS["rate_hz"], False)),
+        ("counts", dict[_Name, _Int]),
+        ("uptime_s", _bounded(*STATUS_BOUNDS["uptime_s"], False)),
+        ("latency_ms", dict[_Name, _bounded(*STATUS_BOUNDS["latency_ms"], False)] | _Unset, _UNSET),
+        ("params", dict[str, Any] | _Unset, _UNSET),
+        ("last_error", str | None, None),
+    ],
+    kw_only=True,
+    forbid_unknown_fields=True,
+    module=__name__,
+)
