@@ -67,12 +67,9 @@ def _within(value: float, name: str, kind: str) -> None:
     if kind == "damping":
         return
     lo, hi, low_open = VALUE_BOUNDS[kind]
-    if low_open and value <= lo:
-        raise ValueError(f"{name}: must be > {lo:g}, got {value}")
-    if value < lo:
-        raise ValueError(f"{name}: must be >= {lo:g}, got {value}")
-    if value > hi:
-        raise ValueError(f"{name}: must be <= {hi:g}, got {value}")
+    if (value <= lo if low_open else value < lo) or value > hi:
+        interval = f"({lo:g}, {hi:g}]" if low_open else f"[{lo:g}, {hi:g}]"  # (the wire's words)
+        raise ValueError(f"{name}: must be in {interval}, got {value!r}")
 
 
 def _range(lo: float, hi: float, names: str) -> None:

@@ -221,6 +221,8 @@ EDGES = [
     ("reference", b'{"profile":null}'),
     ("reference", b'{"profile":"sine","mean":3,"amplitude":2,"frequency":0}'),
     ("config", b'{"variant":["paper"]}'),
+    ("status", b'{"service":"sim","params":' + b"[" * 5000 + b"]" * 5000 + b"}"),
+    ("config", b'{"order":' + b"[" * 5000 + b"]" * 5000 + b"}"),
     (
         "status",
         b'{"service":"sim","device":"rig1","stamp_ns":1,"pid":2,"rate_hz":3,'

@@ -135,7 +135,7 @@ def typed(decoder: msgspec.json.Decoder, data: Any) -> Any:
         return None
     try:
         return decoder.decode(data)
-    except _FAST_ERRORS:
+    except (*_FAST_ERRORS, RecursionError):
         return None
 
 
@@ -188,7 +188,7 @@ def untyped(data: Any) -> Any:
         return None
     try:
         return _untyped_decoder.decode(data)
-    except _FAST_ERRORS:
+    except (*_FAST_ERRORS, RecursionError):  # (nested too deep: the validators say so)
         return None
 
 
