@@ -6,10 +6,34 @@
 - :func:`nrmse`: eq. 30.
 """
 
+from typing import Any
+
 from estimator.friction import FrictionFit, identify_friction
 from estimator.metrics import damping_error_stats, nrmse
 from estimator.params import FIELD_NAMES, VARIANTS, EstimatorParams
-from estimator.rls import DampingEstimator, Estimate, EstimatorState
+
+#: imported on first use: the RLS kernel imports numba (seconds), which a process that only
+#: needs the parameters (the wire, the dashboard) should not pay
+_LAZY = {
+    "DampingEstimator": "estimator.rls",
+    "Estimate": "estimator.rls",
+    "EstimatorState": "estimator.rls",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'estimator' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "FIELD_NAMES",
