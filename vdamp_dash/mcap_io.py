@@ -77,7 +77,7 @@ CHUNK_SIZE = 4 << 20
 #: MCAP profile string of vdamp recordings (none of the well-known ones applies)
 PROFILE = ""
 #: key expressions outside the five wire kinds that carry a known payload kind
-EXTRA_TOPIC_KINDS = {"reestimate": "estimate"}
+EXTRA_TOPIC_KINDS = {wire.REESTIMATE_SUFFIX: "estimate"}
 
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
 _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_ATTACHMENT = 0x06, 0x07, 0x08, 0x09

@@ -61,10 +61,10 @@ QUEUE_BYTES = 32 << 20
 #: how long :meth:`Recorder.start` waits for the estimators' state (s)
 STATE_TIMEOUT_S = 0.5
 #: key expression of an estimator's state queryable
-STATE_KEY = "vdamp/{device}/estimator/state"
+STATE_KEY = wire.STATE_KEY_TEMPLATE
 #: what the recorder records besides the wire's five kinds, ``vdamp/<device>/<suffix>``: a
 #: replay's re-estimates and the simulator's excitation changes
-EXTRA_SUFFIXES = ("reestimate", "sim/excitation")
+EXTRA_SUFFIXES = (wire.REESTIMATE_SUFFIX, wire.EXCITATION_SUFFIX)
 
 
 def recorded_key(key: str) -> bool:

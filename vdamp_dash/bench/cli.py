@@ -13,6 +13,7 @@ BENCHES = {
     "dash": ("vdamp_dash.bench.dash", "the demo with one browser tab: CPU and refresh rate"),
     "record": ("vdamp_dash.bench.record", "recording at 1 kHz and replay with re-estimation"),
     "ros": ("vdamp_dash.bench.ros", "ROS 2 JointState decoding: rosbags, vdamp, vectorised"),
+    "wire": ("vdamp_dash.bench.wire", "decode and encode one message of each kind, old vs new"),
 }
 
 #: the one-line summary of ``vdamp --help`` and ``vdamp bench --help``, from :data:`BENCHES`
