@@ -21,7 +21,15 @@ def test_top_help_lists_every_command_and_every_bench(capsys):
     out = _help(capsys)
     for name in COMMANDS:
         assert re.search(rf"^\s+{re.escape(name)}\s", out, re.M), (name, out)
-    line = next(x for x in out.splitlines() if x.split()[:1] == ["bench"])
+    # the bench line and its wrapped continuation (lines indented past the command names)
+    lines = out.splitlines()
+    at = next(i for i, x in enumerate(lines) if x.split()[:1] == ["bench"])
+    indent = lines[at].index("benchmarks:")
+    line = lines[at]
+    for x in lines[at + 1 :]:
+        if len(x) - len(x.lstrip()) < indent or not x.strip():
+            break
+        line += " " + x.strip()
     assert re.findall(r"\w+", line.split("benchmarks:", 1)[1]) == list(BENCHES), line
 
 
