@@ -28,7 +28,21 @@ with :math:`c = 1/(\beta^{-1} + r)`. Substituting eq. 18,
 .. math::
 
     c = \frac{\lambda (1 + r) - 1}{\lambda\, r\, (1 + r)} \quad (r > 0), \qquad
-    c = \frac{1}{1 + r} = 1 \quad (r = 0,\ \beta = 1).
+    c = \frac{1}{1 + r} \quad (r \le 0,\ \beta = 1).
+
+Eq. 18's second case is every :math:`r \le 0`, not only :math:`r = 0`: once :math:`P` is
+indefinite (which the printed recursion reaches after winding up) :math:`r < 0`, and
+:math:`c = 1/(1+r)` lets it recover, where :math:`c = 1` squared :math:`|r|` at every sample
+(trace P 1e14 -> inf -> NaN within 8 samples).
+
+The kernel computes the update with the regressor scaled by :math:`m = \max_q |v_q|`,
+:math:`s = v/m`: :math:`c\,(Pv)(Pv)^T = c\,m^2\,(Ps)(Ps)^T` with
+:math:`c\,m^2 = (1 - 1/(\lambda(1+r))) / (s^T P s)` for :math:`r > 0`. The same numbers in
+exact arithmetic; in float64 it keeps :math:`r` from being subnormal: for
+:math:`10^{-162} \lesssim |\dot\phi| \lesssim 10^{-154}` rad/s, :math:`r` of eq. 12 is subnormal
+and the unscaled :math:`c` overflows to :math:`-\infty` (every variant turned NaN). Eq. 20 takes
+:math:`L = 0` where :math:`\epsilon = 0` (the quotient is 0 for any :math:`\sigma > 0`; it is its
+limit where :math:`\sigma` has underflowed to 0).
 
 The order of eqs. 19-21 follows the paper: :math:`\sigma(i)` is updated with
 :math:`\epsilon(i)` before it normalises :math:`\epsilon^2(i)` in eq. 20. ``round`` rounds half to
@@ -192,6 +206,7 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
     v = np.empty(n)
     vp = np.empty(n)
     pv = np.empty(n)
+    sv = np.empty(n)
     peak = 0.0  # the largest |output| (damping, torque_est, weights, error, damping_std)
     outputs = 0.0  # their sum (with the forgetting factors): not finite if one of them is not
     for i in range(T):
@@ -231,39 +246,49 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
                         e_u = bound
                     elif e_u < -bound:
                         e_u = -bound
-                # Eqs. 21, 20, 19.
+                # Eqs. 21, 20, 19 (rho * 0 / sigma is 0 for any sigma: L = 0 at eps = 0,
+                # also where sigma has underflowed to 0 and the quotient would be 0 / 0).
                 sig = lambda_c * sigma[j] + e_u * e_u
                 if robust and sig < _SIGMA_FLOOR:
                     sig = _SIGMA_FLOOR
                 sigma[j] = sig
-                L = -np.rint(rho * e_u * e_u / sig)
+                L = -np.rint(rho * e_u * e_u / sig) if e_u != 0.0 else 0.0
                 lam = lambda_min + (1.0 - lambda_min) * 2.0**L
-                # Eqs. 12-14.
-                r = 0.0
+                # Eqs. 12-14 with the regressor scaled by m = max_q |v_q|: s = v / m,
+                # P s and s^T P s keep full precision when r = m^2 s^T P s is subnormal
+                # or underflows (|phidot| < 1e-154), and r > 0 exactly when s^T P s > 0.
+                m = 0.0
+                for q in range(n):
+                    if abs(v[q]) > m:
+                        m = abs(v[q])
+                for q in range(n):
+                    sv[q] = v[q] / m if m > 0.0 else 0.0  # (1 / m overflows for subnormal m)
+                rs = 0.0
                 for a in range(n):
                     acc = 0.0
                     for b in range(n):
-                        acc += P[j, a, b] * v[b]
-                    pv[a] = acc
-                    r += v[a] * acc
+                        acc += P[j, a, b] * sv[b]
+                    pv[a] = acc  # P s
+                    rs += sv[a] * acc
+                r = rs * m * m
                 if not hold:
                     for a in range(n):
-                        w[j, a] += pv[a] / (1.0 + r) * e_u
-                # Eqs. 17-18 without beta^-1 (module docstring).
-                if r > 0.0:
-                    c = (lam * (1.0 + r) - 1.0) / (lam * r * (1.0 + r))
-                else:
-                    c = 1.0
-                if robust:
+                        w[j, a] += pv[a] * m / (1.0 + r) * e_u
+                # Eqs. 17-18 without beta^-1 (module docstring): P -= g (P s)(P s)^T
+                if robust and lam < 1.0 and rs > 0.0:
                     trace = 0.0
                     for a in range(n):
                         trace += P[j, a, a]
-                    if trace > p_max and c < 1.0 / (1.0 + r):
-                        c = 1.0 / (1.0 + r)
-                        lam = 1.0
+                    if trace > p_max:
+                        lam = 1.0  # safeguard 3: no forgetting while tr P > p_max
+                if rs > 0.0:
+                    g = (1.0 - 1.0 / (lam * (1.0 + r))) / rs  # c m^2, c of eq. 18, r > 0
+                else:
+                    g = m * m / (1.0 + r)  # c m^2 with beta = 1 (r <= 0): c = 1 / (1 + r)
+                if robust:
                     for a in range(n):
                         for b in range(a, n):
-                            val = P[j, a, b] - c * pv[a] * pv[b]
+                            val = P[j, a, b] - g * pv[a] * pv[b]
                             if a == b:
                                 val += delta
                             P[j, a, b] = val
@@ -271,7 +296,7 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
                 else:
                     for a in range(n):
                         for b in range(n):
-                            P[j, a, b] -= c * pv[a] * pv[b]
+                            P[j, a, b] -= g * pv[a] * pv[b]
                         P[j, a, a] += delta
             # Outputs: eq. 5, the a-posteriori torque, the uncertainty.
             d = 0.0

@@ -38,26 +38,41 @@ def _sample(seq: int, v: float, tau: float) -> bytes:
 def test_a_link_held_exactly_still_never_makes_the_kernel_raise():
     # The paper's recursion divides by sigma (eq. 20), which decays to exactly 0 when the
     # error is exactly 0 and lambda_c < 0.5 (a held link read without noise): 0/0 is NaN by
-    # IEEE, numba's default Python error model raises ZeroDivisionError instead (from the
-    # 800th sample or so here), and every later sample raised again.
+    # IEEE, numba's default Python error model raised ZeroDivisionError instead (from the
+    # 800th sample or so here), and every later sample raised again. Eq. 20 now takes L = 0 at
+    # eps = 0 (issue 21), so the hold leaves every output finite.
     est = DampingEstimator(EstimatorParams(variant="paper", lambda_c=0.4), 1)
     peaks = []
     for _ in range(2000):
         out = est.update(0.0, 0.0)
         peaks.append(est.last_peak)
-    # the paper's recursion does break down (lambda is 0/0): NaN, reported, never an exception
-    assert np.isnan(out.forgetting).all() and peaks[-1] == np.inf
+    assert est.sigma[0] == 0.0  # the 0 / 0 case is reached
+    assert np.isfinite(out.forgetting).all() and np.isfinite(peaks).all()
+    out = est.update(1.0, 3.0)
+    assert np.isfinite(out.damping).all() and est.state_is_finite()
+
+
+def test_an_overflowing_error_is_reported_not_raised():
+    # A finite torque of 1e200 squares to inf in eq. 21 and the printed recursion (which has no
+    # input bounds) turns NaN: reported by the peak and the finiteness check, never an exception.
+    est = DampingEstimator(EstimatorParams(variant="paper"), 1)
+    est.update(1.0, 3.0)
+    out = est.update(1.0, 1e200)
+    assert np.isnan(out.forgetting).all() and est.last_peak == np.inf
+    assert not est.state_is_finite()
     est.reset()
     out = est.update(1.0, 3.0)
     assert np.isfinite(out.damping).all() and est.state_is_finite()
 
 
-def test_a_held_link_is_counted_as_diverged_and_the_next_sample_estimated(caplog):
+def test_a_diverged_estimate_is_counted_and_the_next_sample_estimated(caplog):
     caplog.set_level(logging.WARNING, logger="vdamp")
     with hub() as (h, ep), peer(ep) as s:
         estimates = Watch(h, "vdamp/flt1/estimate")
         statuses = Watch(h, "vdamp/flt1/status")
-        params = EstimatorParams(variant="paper", lambda_c=0.4)
+        # order 8: phidot^15 of the largest velocity the wire takes (1e6) is 1e90, and the
+        # printed recursion (no input bounds) gives an infinite damping_std
+        params = EstimatorParams(variant="paper", order=8)
         with EstimatorService(s, params, status_period=0.2) as svc:
             wait_subscribed(h, wire.sample_key("flt1"))
             pub = h.declare_publisher(wire.sample_key("flt1"))
@@ -65,7 +80,8 @@ def test_a_held_link_is_counted_as_diverged_and_the_next_sample_estimated(caplog
             estimates.wait_for(lambda m: m.seq == 0, what="the first estimate")
             n = 2000
             for seq in range(1, n):
-                pub.put(_sample(seq, 0.0, 0.0))  # the link held still, read exactly
+                # the link held still, read exactly, and one absurd but valid velocity
+                pub.put(_sample(seq, 1e6 if seq == n // 2 else 0.0, 0.0))
             pub.put(_sample(n, 1.0, 3.0))
             last = estimates.wait_for(lambda m: m.seq == n, what="the estimate after the hold")
             assert np.isfinite(last.damping).all()
