@@ -61,9 +61,17 @@ class EstimatorParams:
     v_max, tau_max : float
         robust only: samples with ``|velocity| > v_max`` or ``|torque| > tau_max`` are treated like
         non-finite ones: rejected, the whole state (w, P, sigma) left unchanged.
+    band_offset : float
+        robust only: weight ``k`` of the model-error term ``k |a| / max(|v|, band_v_min)`` of
+        ``damping_std``, ``a`` the Coulomb-like offset of the rendered characteristic that the band
+        monitor tracks (:mod:`estimator.rls`, "Uncertainty"); >= 0, 0 leaves it out.
+    band_floor : float
+        robust only: relative floor of ``damping_std``, a fraction of the damping, in [0, 1].
+    band_v_min : float
+        robust only: the band monitor learns from samples above this speed (rad/s), > 0.
     """
 
-    order: int = 2
+    order: int = 1
     lambda_min: float = 0.95
     lambda_c: float = 0.95
     rho: float = 1e3
@@ -77,6 +85,9 @@ class EstimatorParams:
     outlier: float = 8.0
     v_max: float = 1e3
     tau_max: float = 1e4
+    band_offset: float = 2.0
+    band_floor: float = 0.01
+    band_v_min: float = 0.3
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -119,6 +130,11 @@ class EstimatorParams:
             raise ValueError(f"v_max: must be > 0, got {self.v_max}")
         if self.tau_max <= 0:
             raise ValueError(f"tau_max: must be > 0, got {self.tau_max}")
+        if self.band_offset < 0:
+            raise ValueError(f"band_offset: must be >= 0, got {self.band_offset}")
+        _check(self.band_floor, 0.0, 1.0, "band_floor")
+        if self.band_v_min <= 0:
+            raise ValueError(f"band_v_min: must be > 0, got {self.band_v_min}")
 
     def replace(self, **changes: Any) -> EstimatorParams:
         """A copy with ``changes`` applied and validated; unknown names raise ValueError."""

@@ -158,12 +158,25 @@ class EstimatorState:
     covariance: FloatArray
     sigma: FloatArray
     last_v: FloatArray
+    #: the band monitor's state (module docstring, "Uncertainty"), shape (J, 6): slope, offset,
+    #: their covariance P11, P10, P00, the innovation variance; None: start it afresh
+    band: FloatArray | None = None
 
     def to_dict(self) -> dict[str, list]:
-        return {name: getattr(self, name).tolist() for name in _STATE_FIELDS}
+        out = {name: getattr(self, name).tolist() for name in _STATE_FIELDS}
+        if self.band is not None:
+            out["band"] = self.band.tolist()
+        return out
 
 
 _STATE_FIELDS = ("weights", "covariance", "sigma", "last_v")
+#: the band monitor's initial state: slope 0 (P11 = 10), offset 0 (P00 = 1 N^2 m^2), R = 1
+_BAND0 = (0.0, 0.0, 10.0, 0.0, 1.0, 1.0)
+#: its random walks per sample: slope (N m s/rad)^2 and offset (N m)^2, and the forgetting
+#: factor of its innovation variance
+_BAND_Q_SLOPE = 1e-5
+_BAND_Q_OFFSET = 1e-8
+_BAND_LAMBDA_R = 0.999
 
 
 #: the order of the kernel's parameter array (``DampingEstimator._kernel_params``)
@@ -178,6 +191,9 @@ _KERNEL_PARAMS = (
     "outlier",
     "v_max",
     "tau_max",
+    "band_offset",
+    "band_floor",
+    "band_v_min",
 )
 
 
@@ -187,8 +203,8 @@ _KERNEL_PARAMS = (
 # ("python") raises ZeroDivisionError from the middle of the block, leaving the state half
 # updated, and again at every later sample.
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
-    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v).
+def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
+    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v, band).
 
     ``prm`` holds the parameters in the order of :data:`_KERNEL_PARAMS` (``robust`` as 1.0 or
     0.0); the outputs go to ``out`` (5, T, J: damping, torque_est, forgetting, error,
@@ -200,6 +216,7 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
     robust = prm[0] != 0.0
     lambda_min, lambda_c, rho, delta, v_hold = prm[1], prm[2], prm[3], prm[4], prm[5]
     p_max, outlier, v_max, tau_max = prm[6], prm[7], prm[8], prm[9]
+    band_offset, band_floor, band_v_min = prm[10], prm[11], prm[12]
     out_d, out_t, out_l, out_e, out_s = out[0], out[1], out[2], out[3], out[4]
     T, J = vel.shape
     n = w.shape[1]
@@ -298,6 +315,44 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
                         for b in range(n):
                             P[j, a, b] -= g * pv[a] * pv[b]
                         P[j, a, a] += delta
+            # The band monitor (robust; module docstring, "Uncertainty"): a Kalman filter of
+            # tau = b v + a sign(v) with random walks on b and a, updated above band_v_min.
+            if robust:
+                b0, b1, b2 = band[j, 0], band[j, 1], band[j, 2]
+                b3, b4, b5 = band[j, 3], band[j, 4], band[j, 5]
+                b2 += _BAND_Q_SLOPE
+                b4 += _BAND_Q_OFFSET
+                if use and abs(x) >= band_v_min:
+                    sg = 1.0 if x > 0.0 else -1.0
+                    e_b = y - (b0 * x + b1 * sg)
+                    if outlier > 0.0:
+                        lim = outlier * np.sqrt(b5)
+                        if e_b > lim:
+                            e_b = lim
+                        elif e_b < -lim:
+                            e_b = -lim
+                    ga = b2 * x + b3 * sg
+                    gb = b3 * x + b4 * sg
+                    S = x * ga + sg * gb + b5
+                    b0 += ga / S * e_b
+                    b1 += gb / S * e_b
+                    b2 -= ga * ga / S
+                    b3 -= ga * gb / S
+                    b4 -= gb * gb / S
+                    if b2 < 0.0:
+                        b2 = 0.0
+                    if b4 < 0.0:
+                        b4 = 0.0
+                    lim = np.sqrt(b2 * b4)
+                    if b3 > lim:
+                        b3 = lim
+                    elif b3 < -lim:
+                        b3 = -lim
+                    b5 = _BAND_LAMBDA_R * b5 + (1.0 - _BAND_LAMBDA_R) * e_b * e_b
+                    if b5 < _SIGMA_FLOOR:
+                        b5 = _SIGMA_FLOOR
+                band[j, 0], band[j, 1], band[j, 2] = b0, b1, b2
+                band[j, 3], band[j, 4], band[j, 5] = b3, b4, b5
             # Outputs: eq. 5, the a-posteriori torque, the uncertainty.
             d = 0.0
             t_est = 0.0
@@ -316,7 +371,12 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
                 quad += vp[a] * acc
             s2 = (1.0 - lambda_c) * sigma[j]
             e_out = eps if np.isfinite(y) else 0.0
-            s_out = np.sqrt(s2 * quad) if quad > 0.0 else 0.0
+            var = s2 * quad if quad > 0.0 else 0.0
+            if robust:
+                bias = band_offset * band[j, 1] / max(abs(x), band_v_min)
+                rel = band_floor * d
+                var += bias * bias + rel * rel
+            s_out = np.sqrt(var)
             out_d[i, j] = d
             out_t[i, j] = t_est
             out_l[i, j] = lam
@@ -333,6 +393,8 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
     total = 0.0
     for j in range(J):
         total += sigma[j]
+        for q in range(6):
+            total += band[j, q]
         for a in range(n):
             total += w[j, a]
             for b in range(n):
@@ -395,6 +457,7 @@ class DampingEstimator:
         self._P = np.tile(np.eye(n) * p.p0, (J, 1, 1))
         self._sigma = np.full(J, p.sigma0, dtype=np.float64)
         self._last_v = np.zeros(J, dtype=np.float64)
+        self._band = np.tile(np.array(_BAND0), (J, 1))
         #: whether w, P and sigma are all finite; None: not known (state_is_finite computes it)
         self._finite: bool | None = None
         #: the largest magnitude among the outputs of the last update or run (damping,
@@ -406,13 +469,18 @@ class DampingEstimator:
         """True if every number of w, P and sigma is finite (known from the last run: free)."""
         finite = self._finite
         if finite is None:
-            finite = self._finite = math.isfinite(self._w.sum() + self._P.sum() + self._sigma.sum())
+            total = self._w.sum() + self._P.sum() + self._sigma.sum() + self._band.sum()
+            finite = self._finite = math.isfinite(total)
         return finite
 
     def get_state(self) -> EstimatorState:
-        """A copy of the state (w, P, sigma, last velocity)."""
+        """A copy of the state (w, P, sigma, last velocity, band monitor)."""
         return EstimatorState(
-            self._w.copy(), self._P.copy(), self._sigma.copy(), self._last_v.copy()
+            self._w.copy(),
+            self._P.copy(),
+            self._sigma.copy(),
+            self._last_v.copy(),
+            self._band.copy(),
         )
 
     def set_state(self, state: EstimatorState | None = None, **arrays: npt.ArrayLike) -> None:
@@ -420,11 +488,16 @@ class DampingEstimator:
 
         Shapes must fit this estimator's joints and order and every value must be finite, with
         ``sigma > 0``; otherwise ValueError names the field and the state is left as it was.
+        ``band`` (the band monitor, shape (J, 6)) may be left out: it then starts afresh.
         """
         if state is not None:
             arrays = {name: getattr(state, name) for name in _STATE_FIELDS}
+            if state.band is not None:
+                arrays["band"] = state.band
         J, n = self.joints, self._params.order
         shapes = {"weights": (J, n), "covariance": (J, n, n), "sigma": (J,), "last_v": (J,)}
+        if "band" in arrays:
+            shapes["band"] = (J, 6)
         unknown = set(arrays) - set(shapes)
         if unknown:
             raise ValueError(f"{sorted(unknown)[0]}: not an estimator state field")
@@ -442,6 +515,7 @@ class DampingEstimator:
             raise ValueError("sigma: must be > 0")
         self._w, self._P = new["weights"], new["covariance"]
         self._sigma, self._last_v = new["sigma"], new["last_v"]
+        self._band = new["band"] if "band" in new else np.tile(np.array(_BAND0), (J, 1))
         self._finite = True
 
     def set_params(self, params: EstimatorParams | None = None, **changes: object) -> bool:
@@ -527,6 +601,7 @@ class DampingEstimator:
             self._P,
             self._sigma,
             self._last_v,
+            self._band,
             self._kernel_params[1],
             out,
             out_w,

@@ -42,6 +42,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sim import friction
+from sim.control import FRICTION_NAMES, ControllerParams, DampingController
 from sim.excitation import Blend, Excitation, Trajectory, as_excitation, start_motion
 from sim.profiles import Profile, as_profile
 from sim.sensors import Differentiator, DiffState, lag_coefficient, quantise
@@ -129,6 +130,11 @@ class RigParams:
         Size of a spike, Nm (random sign), >= 0.
     velocity_tau : float
         Time constant of the velocity differentiator, s, >= 0; 0 = the true velocity is measured.
+    model_error_C_p, model_error_C_a, model_error_mu_p, model_error_mu_a : float
+        Relative errors of the damping controller's friction model, each > -1: the controller
+        inverts eq. 23 (eq. 25) with ``C_p (1 + model_error_C_p)`` etc. while the plant has
+        ``C_p``. 0 (default): the controller's model is exact (:mod:`sim.control`; the damping the
+        rig then renders is :func:`sim.control.rendered_damping`, not the reference).
 
     Notes
     -----
@@ -157,6 +163,10 @@ class RigParams:
     spike_rate: float = 0.0
     spike_amplitude: float = 2.0
     velocity_tau: float = 0.01
+    model_error_C_p: float = 0.0
+    model_error_C_a: float = 0.0
+    model_error_mu_p: float = 0.0
+    model_error_mu_a: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -171,8 +181,9 @@ class RigParams:
                 object.__setattr__(self, f.name, int(value))
             else:
                 object.__setattr__(self, f.name, float(value))
-        if self.spring_error <= -1:
-            raise ValueError(f"spring_error: must be > -1, got {self.spring_error}")
+        for name in ("spring_error", *(f"model_error_{n}" for n in FRICTION_NAMES)):
+            if getattr(self, name) <= -1:
+                raise ValueError(f"{name}: must be > -1, got {getattr(self, name)}")
         for name in ("mu_a", "v_stribeck", "relax_time", "F_max"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
@@ -359,6 +370,7 @@ class Rig:
         p = self.params
         self._diff = Differentiator(p.velocity_tau, self.dt) if p.velocity_tau > 0 else None
         self._lag = lag_coefficient(p.force_lag, self.dt)
+        self._controller = DampingController(ControllerParams.of_rig(p))
         j = self.joints
         self._noise_rngs = [
             np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(i, 0)))
@@ -601,7 +613,6 @@ class Rig:
         return d
 
     def _command(self, k0: int, n: int, d: FloatArray, v_meas: FloatArray) -> FloatArray:
-        p = self.params
         raw = np.empty((n, self.joints))
         starts = [k for k, _ in self._forces]
         for e, (k_start, f) in enumerate(self._forces):
@@ -610,9 +621,7 @@ class Rig:
             if hi <= lo:
                 continue
             if f is None:
-                raw[lo:hi] = friction.desired_force(
-                    d[lo:hi], v_meas[lo:hi], p.C_p, p.C_a, p.mu_p, p.mu_a
-                )
+                raw[lo:hi] = self._controller.raw(d[lo:hi], v_meas[lo:hi])
             else:
                 raw[lo:hi] = f
         return raw

@@ -9,7 +9,9 @@ from estimator import EstimatorParams
 
 def test_paper_defaults():
     p = EstimatorParams()
-    assert (p.order, p.lambda_min, p.lambda_c, p.rho, p.delta) == (2, 0.95, 0.95, 1e3, 1e-4)
+    # the paper's n = 2 is order=2; the default is 1 since issue 21 (estimator/rls.py)
+    assert p.order == 1
+    assert (p.lambda_min, p.lambda_c, p.rho, p.delta) == (0.95, 0.95, 1e3, 1e-4)
     assert (p.p0, p.w0, p.sigma0, p.variant) == (1e3, 1.0, 1.0, "robust")
 
 

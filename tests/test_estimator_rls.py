@@ -77,7 +77,9 @@ def test_damping_is_slope_of_the_polynomial():
 def test_no_forgetting_approaches_batch_least_squares(variant):
     """lambda_min = 1, delta = 0: plain RLS, whose solution tends to eq. 10 as P(0) grows."""
     vel, tau = excitation(20000, seed=5)
-    p = EstimatorParams(variant=variant, lambda_min=1.0, delta=0.0, p0=1e8, outlier=0.0, v_hold=0)
+    p = EstimatorParams(
+        variant=variant, order=2, lambda_min=1.0, delta=0.0, p0=1e8, outlier=0.0, v_hold=0
+    )
     out = DampingEstimator(p).run(vel, tau)
     V = np.column_stack([vel, vel**3])
     w_ls = np.linalg.solve(V.T @ V, V.T @ tau)  # eq. 10
@@ -203,7 +205,7 @@ def test_uncertainty_shrinks_with_information_and_is_finite():
 
 
 def test_shapes_and_input_errors():
-    est = DampingEstimator(joints=3)
+    est = DampingEstimator(EstimatorParams(order=2), joints=3)
     out = est.run(np.zeros((5, 3)) + 1.0, np.ones((5, 3)))
     assert out.damping.shape == (5, 3) and out.weights.shape == (5, 3, 2)
     one = est.update(np.ones(3), np.ones(3))
