@@ -73,9 +73,10 @@ def ef_rls(
     """Exponential-forgetting RLS; returns ``(damping, weights)`` for a single joint.
 
     ``lam`` is the constant factor (default ``params.lambda_min``); with ``variable`` the factor
-    follows eqs. 19-21 with ``params``' lambda_min, lambda_c, rho and sigma0.
+    follows eqs. 19-21 with ``params``' lambda_min, lambda_c, rho and sigma0. ``params``
+    defaults to the paper's settings with its ``n = 2`` (``EstimatorParams(order=2)``).
     """
-    p = params or EstimatorParams()
+    p = params or EstimatorParams(order=2)
     vel = np.asarray(velocity, dtype=np.float64)
     tau = np.asarray(torque, dtype=np.float64)
     V, Vp = _regressors(vel, p.order)
