@@ -48,10 +48,12 @@ class EstimatorParams:
     v_hold : float
         robust only: below this speed (rad/s) a sample carries no usable information about the
         slope of the torque-velocity curve (link held, stiction, reversal); ``w`` is left
-        unchanged (the covariance recursion goes on, bounded by ``p_max``). >= 0. The default, 0.15 rad/s, is the CompAct's minimum velocity of
-        eq. 27, ``mu_p / (D_d - C_p)``, at ``D_d = 3`` with Table I's parameters: below it the
-        passive Coulomb friction exceeds the desired torque and the damper cannot produce
-        ``D_d`` anyway.
+        unchanged (the covariance recursion goes on, bounded by ``p_max``). >= 0. The default,
+        0.06 rad/s, is just above the largest speed one encoder count reports through the
+        differentiator, ``q / (e tau)`` = 0.056 rad/s for 12 bits and ``tau`` = 0.01 s: a link at
+        rest whose encoder flickers by a count stays in the dead zone. (It was 0.15 rad/s, eq. 27's
+        minimum velocity at ``D_d = 3``; the damping scored above 0.3 rad/s is the same with either,
+        and 0.06 leaves the torque fit below 0.15 rad/s to the estimator: issue 21.)
     p_max : float
         robust only: bound on ``trace(P)``; above it the covariance update is done without forgetting
         (``lambda = 1``), which stops covariance wind-up. > 0.
@@ -80,7 +82,7 @@ class EstimatorParams:
     w0: float = 1.0
     sigma0: float = 1.0
     variant: str = "robust"
-    v_hold: float = 0.15
+    v_hold: float = 0.06
     p_max: float = 1e4
     outlier: float = 8.0
     v_max: float = 1e3

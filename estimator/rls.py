@@ -50,7 +50,9 @@ even (numpy's ``rint``).
 
 Variants
 --------
-``"paper"`` is the recursion above and nothing else. ``"robust"`` (the default) adds:
+``"paper"`` is the recursion above and nothing else (with the paper's ``order=2`` it is the
+printed algorithm; ``tests/test_estimator_rls.py`` holds it against a plain numpy transcription of
+eqs. 11-21). ``"robust"`` (the default) adds:
 
 1. **Rejected samples.** A non-finite velocity or torque, or one beyond ``v_max``/``tau_max``
    (a sensor spike or a broken cable), leaves ``w``, ``P`` and ``sigma`` untouched. The paper's
@@ -83,10 +85,53 @@ Variants
 
 Uncertainty
 -----------
-``damping_std`` is :math:`\sqrt{s^2\, v'^T P v'}` with :math:`s^2 = (1-\lambda_c)\,\sigma`, the
-running mean square of the a-priori error: :math:`s^2 P` approximates the covariance of
-:math:`\hat w` (Ljung, *System Identification*, 2nd ed., Sec. 11.2), so this is an approximate
-1-sigma band of the damping estimate.
+``damping_std`` of the paper variant is :math:`\sqrt{s^2\, v'^T P v'}` with
+:math:`s^2 = (1-\lambda_c)\,\sigma`, the running mean square of the a-priori error: :math:`s^2 P`
+approximates the covariance of :math:`\hat w` (Ljung, *System Identification*, 2nd ed.,
+Sec. 11.2). That is the noise part only, and the error of the damping is mostly bias (the
+rendered characteristic is not the model's: issue 21 measured the true damping within
+:math:`\pm 2\sigma` on 23-27 % of the samples). The robust variant adds two terms in quadrature:
+
+.. math::
+
+    \sigma_D^2 = s^2\, v'^T P v' + \Big(k\,\frac{|a|}{\max(|\dot\phi|, v_b)}\Big)^2
+        + (f\,D)^2
+
+- **model error** (``band_offset`` :math:`k`, ``band_v_min`` :math:`v_b`): a *band monitor*, a
+  Kalman filter of :math:`\tau_d = b\,\dot\phi + a\,\mathrm{sign}(\dot\phi)` with random walks on
+  the slope :math:`b` (variance 1e-5 per sample) and on the offset :math:`a` (1e-8 per sample, so
+  :math:`a` is learned over tens of seconds) and an innovation variance forgotten with 0.999,
+  updated on samples above :math:`v_b`. Where the controller's friction model is wrong, the
+  rendered characteristic has a Coulomb-like offset :math:`a` (the friction the controller does
+  not cancel), and the slope through the origin that the order-1 estimate follows differs from
+  the local slope by about :math:`a/|\dot\phi|`. The monitor only widens the band; it does not
+  correct the estimate: subtracting :math:`a/|\dot\phi|` reduced the error on the rigs it was
+  tuned on (p95 26 % -> 9 % under controller mismatch) but *raised* it on rigs it was not tuned
+  on (p95 18 % -> 35 %), where the offset is not the main curvature of the characteristic.
+- **floor** (``band_floor`` :math:`f`): a relative 1 %, the scale of what lags (piezo, velocity
+  filter) do to the static slope.
+
+Defaults (issue 21)
+-------------------
+Chosen on the project's rig and two variants of it (``vdamp_dash.bench.accuracy``'s
+``TUNE_RIGS``, seeds 1-2), reported by ``vdamp bench paper`` on other rigs and seeds:
+
+- ``order = 1`` (the paper: :math:`n = 2`). With :math:`n = 2`, :math:`D = w_1 + 3 w_2
+  \dot\phi^2`: :math:`w_2` soaks up the low-speed Coulomb plateau and :math:`3\dot\phi^2`
+  magnifies its error at speed (median 3.6 %, p95 19 % on eq. 31; bias about -2 % in every
+  scenario). With :math:`n = 1` the estimate is the slope through the origin of the last tens of
+  milliseconds, which is the rendered damping wherever the controller's model is exact (eq. 31:
+  median 0.6 %, p95 1.6 %). Where it is not exact (15-30 % errors) it is the chord, not the local
+  slope, of the rendered characteristic: median 4-5 %, p95 18-26 %; :math:`n = 2` does not do
+  better (p95 25-30 %). A ``sign`` regressor for the Coulomb offset, as a third term of this
+  recursion (fast forgetting cannot tell the offset from the slope within one stroke) or in a
+  Kalman filter with a slow offset (the offset is contaminated by the samples where the piezo
+  saturates, where the characteristic is :math:`(C_p + C_a F_{max}) \dot\phi + (\mu_p + \mu_a
+  F_{max}) \mathrm{sign}\,\dot\phi`: -5 % bias with an exact controller), was worse.
+- ``v_hold = 0.06`` rad/s (was 0.15): :mod:`estimator.params`.
+- ``band_offset = 2``, ``band_floor = 0.01``, ``band_v_min = 0.3`` rad/s: the smallest terms that
+  put the rendered damping within :math:`\pm 2\sigma_D` on >= 80 % of the scored samples of every
+  tuned scenario (with :math:`k = 1, f = 0.005`: 71 % on a rig not tuned on).
 
 References
 ----------

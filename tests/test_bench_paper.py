@@ -70,7 +70,11 @@ def test_friction_table_analogue_recovers_table_one_order_of_magnitude():
 
 
 def test_bench_paper_command_writes_table_and_figures(tmp_path, capsys):
-    assert main(["bench", "paper", "--duration", "20", "--out", str(tmp_path)]) == 0
+    out_dir = str(tmp_path)
+    assert (
+        main(["bench", "paper", "--duration", "20", "--out", out_dir, "--accuracy-duration", "0"])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "vdamp robust" in out and "Table II analogue" in out
     names = {p.name for p in tmp_path.iterdir()}

@@ -975,6 +975,9 @@ CONFIG_FIELDS: dict[str, tuple[str, float, float, bool]] = {
     "outlier": ("float", 0.0, math.inf, False),
     "v_max": ("float", 0.0, math.inf, True),
     "tau_max": ("float", 0.0, math.inf, True),
+    "band_offset": ("float", 0.0, math.inf, False),
+    "band_floor": ("float", 0.0, 1.0, False),
+    "band_v_min": ("float", 0.0, math.inf, True),
 }
 #: values of the ``variant`` field (``estimator.params.VARIANTS``)
 VARIANTS = ("paper", "robust")

@@ -52,6 +52,12 @@ def add_paper_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--out", default="out/bench-paper", help="folder for PNGs and JSON")
     parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument(
+        "--accuracy-duration",
+        type=float,
+        default=60.0,
+        help="seconds per run of the accuracy tables against the rendered damping (0: skip)",
+    )
 
 
 @dataclass
@@ -65,7 +71,11 @@ class Run:
 def run_estimators(vel: np.ndarray, tau: np.ndarray) -> list[Run]:
     runs = []
     for variant in ("robust", "paper"):
-        out = DampingEstimator(EstimatorParams(variant=variant)).run(vel, tau)
+        # the robust variant with the defaults; the paper's algorithm with the paper's n = 2
+        params = (
+            EstimatorParams() if variant == "robust" else EstimatorParams(variant="paper", order=2)
+        )
+        out = DampingEstimator(params).run(vel, tau)
         runs.append(Run(f"vdamp {variant}", out.damping, out.torque_est, out.weights))
     V = np.column_stack([vel, vel**3])
     for label, (d, w) in (
@@ -178,8 +188,15 @@ def run_paper(args: argparse.Namespace) -> int:
             paper_figures.write_all(exps, fr, args.out)
         bar.update()
     print_table(exps, fr)
+    acc = None
+    if args.accuracy_duration > 0:
+        from vdamp_dash.bench import accuracy
+
+        acc = accuracy.run_accuracy(args.accuracy_duration, args.out, not args.no_figures)
     with open(os.path.join(args.out, "table.txt"), "w") as fh:
         print_table(exps, fr, file=fh)
+        if acc is not None:
+            accuracy.print_accuracy(acc, file=fh)
     results = {
         "experiments": [
             {k: e[k] for k in ("name", "rows", "trend_slope", "trend_nrmse", "producible_fraction")}
@@ -187,6 +204,7 @@ def run_paper(args: argparse.Namespace) -> int:
         ],
         "table1": {k: getattr(fr["fit"], k) for k in ("C_p", "C_a", "mu_p", "mu_a")},
         "table2": {str(k): v for k, v in fr["fit"].nrmse_by_force.items()},
+        "accuracy": acc,
     }
     with open(os.path.join(args.out, "results.json"), "w") as fh:
         json.dump(results, fh, indent=2)

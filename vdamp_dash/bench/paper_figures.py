@@ -68,8 +68,8 @@ def fig_damping(e: dict, out: str, name: str, title: str) -> None:
     robust, paper = e["runs"][0], e["runs"][1]
     ok = ~r.saturated[:, 0]
     fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
-    axes[0].plot(t, robust.weights[:, 0], "-", lw=0.7, label="w1")
-    axes[0].plot(t, robust.weights[:, 1], "--", lw=0.7, label="w2")
+    for q in range(robust.weights.shape[1]):
+        axes[0].plot(t, robust.weights[:, q], ("-", "--", ":")[q % 3], lw=0.7, label=f"w{q + 1}")
     axes[0].set_ylabel("coefficients")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[1].plot(t, ref, "k-", lw=1.0, label="reference")
