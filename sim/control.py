@@ -143,3 +143,38 @@ def rendered_damping(
 def rendered_damping_of(result: SimResult) -> FloatArray:
     """:func:`rendered_damping` of a run, at its measured velocity, shape ``(T, J)``."""
     return rendered_damping(result.params, result.damping_ref, result.velocity)
+
+
+def parse_model_error(spec: str) -> dict[str, float]:
+    """``RigParams`` changes from the text of ``vdamp sim --model-error``.
+
+    ``"0.2"`` puts a relative error of +20 % on all four of the controller's friction
+    parameters; ``"C_p=0.2,mu_a=-0.15"`` on the ones named (the others exact). Each error must be
+    a finite number > -1; ValueError names what is wrong.
+    """
+    text = spec.strip()
+    if not text:
+        raise ValueError("model error: empty (give E or C_p=E,C_a=E,mu_p=E,mu_a=E)")
+    if "=" not in text:
+        pairs = [(name, text) for name in FRICTION_NAMES]
+    else:
+        pairs = []
+        for part in text.split(","):
+            name, sep, value = part.partition("=")
+            name = name.strip()
+            if not sep or name not in FRICTION_NAMES:
+                raise ValueError(
+                    f"model error: {part.strip()!r} is not NAME=E with NAME one of "
+                    f"{', '.join(FRICTION_NAMES)}"
+                )
+            pairs.append((name, value))
+    out = {}
+    for name, value in pairs:
+        try:
+            x = float(value)
+        except ValueError:
+            raise ValueError(f"model error: {name}: {value.strip()!r} is not a number") from None
+        if not math.isfinite(x) or x <= -1:
+            raise ValueError(f"model error: {name}: must be a finite number > -1, got {x:g}")
+        out[f"model_error_{name}"] = x
+    return out

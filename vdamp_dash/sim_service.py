@@ -705,6 +705,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-truth", action="store_true", help="do not publish the ground truth with the samples"
     )
+    parser.add_argument(
+        "--model-error",
+        default=None,
+        metavar="E|NAME=E,...",
+        help="the damping controller's friction model wrong by a relative E: on all of C_p, C_a, "
+        "mu_p, mu_a (0.2 = +20 %%) or on those named (C_p=0.2,mu_a=-0.15); default exact",
+    )
     ref = parser.add_argument_group(
         "damping reference (changed live on vdamp/D/reference)",
         "e.g. --profile constant --value 3; --profile eq31; --profile steps --values 2,4,3 "
@@ -821,6 +828,14 @@ def run(args: argparse.Namespace) -> int:
     reference = reference_from_args(args)
     excitation = excitation_from_args(args)
     params = sim.RigParams.ideal() if args.ideal else None
+    if getattr(args, "model_error", None) is not None:
+        from sim.control import parse_model_error
+
+        try:
+            changes = parse_model_error(args.model_error)
+        except ValueError as exc:
+            raise CliError(f"--model-error {args.model_error}: {exc}") from None
+        params = (params or sim.RigParams()).replace(**changes)
     settle()
     stop = threading.Event()
     with open_session(args) as session, stop_on_signals(stop):
