@@ -30,9 +30,7 @@ def _coverage(sc, rig, seed, params):
 
 @pytest.mark.parametrize("name", ["eq31", "steps", "holds", "mismatch 1 steps"])
 def test_two_sigma_band_holds_the_rendered_damping(name):
-    cover, n = _coverage(
-        SCENARIOS[name], accuracy.HELDOUT_RIGS["default"], 21, EstimatorParams()
-    )
+    cover, n = _coverage(SCENARIOS[name], accuracy.HELDOUT_RIGS["default"], 21, EstimatorParams())
     assert n > 5000
     assert cover >= 0.80, f"{name}: {100 * cover:.1f} % inside +-2 sigma"
 
