@@ -419,7 +419,8 @@ def test_replay_seek_and_settings(tmp_path):
                 callback(from_tab(rec.seek))
             wait_until(lambda: rec.controller.position_s >= 6.0, 10, what="the seek to 6 s")
             dash._refresh_slow(time.monotonic())
-            assert dash.gui.estimator["order"].value == 2  # the live default, not the recorded 4
+            live = EstimatorParams().order  # the live default, not the recorded 4
+            assert dash.gui.estimator["order"].value == live
             assert dash.gui.variant.value == "robust"
         finally:
             dash.close()

@@ -6,7 +6,11 @@ ratio; then ``run`` over 1,000 joints in joint-samples per second on one core.
 
 soak: 24 h of 1 kHz samples (86.4 million) of manual-like motion with holds, spikes and NaN
 through the robust estimator in blocks, checking that P stays symmetric positive definite and
-the damping stays in the physical range.
+the damping stays in the physical range. The input also has holds with exactly zero velocity
+(and exactly zero or stiction torque), bursts of subnormal and near-subnormal velocities
+(1e-162 to 5e-324 rad/s, where r of eq. 12 is subnormal) and velocities decaying towards zero;
+the same stream, with its NaN replaced by 0 (finite input only), also goes through the paper
+variant (n = 2), and every non-finite output of either variant is counted (issue 21: none).
 
 Figures (PNG, into ``--out``; the path is printed last):
 
@@ -239,6 +243,9 @@ def run_soak(args: argparse.Namespace) -> int:
     total = int(args.hours * 3600 * args.rate)
     block = SOAK_BLOCK
     est = DampingEstimator(EstimatorParams())
+    paper = DampingEstimator(EstimatorParams(variant="paper", order=2))
+    nonfinite = {"robust": 0, "paper": 0}
+    paper_resets = 0
     rng = np.random.default_rng(7)
     worst_eig, worst_trace, worst_asym = np.inf, 0.0, 0.0
     d_lo, d_hi, rejected = np.inf, -np.inf, 0
@@ -256,10 +263,17 @@ def run_soak(args: argparse.Namespace) -> int:
                 b = a + int(rng.integers(2000, 10_000))
                 vel[a:b] = rng.normal(0, 1e-4, b - a)
                 tau[a:b] = 0.2 + rng.normal(0, 0.01, b - a)
+            _edge_input(vel, tau, rng)
             spikes = rng.random(n) < 1e-4
             tau[spikes] += rng.normal(0, 50, spikes.sum())
             tau[rng.random(n) < 1e-5] = np.nan
             out = est.run(vel, tau)
+            nonfinite["robust"] += _count_nonfinite(out)
+            out_p = paper.run(vel, np.where(np.isfinite(tau), tau, 0.0))
+            nonfinite["paper"] += _count_nonfinite(out_p)
+            if not paper.state_is_finite():
+                paper_resets += 1
+                paper.reset()
             steady = out.damping[1000:] if done == 0 else out.damping
             checks.add((done + n) / args.rate / 3600, est.covariance[0], steady)
             worst_eig = min(worst_eig, checks.min_eig[-1])
@@ -282,13 +296,49 @@ def run_soak(args: argparse.Namespace) -> int:
         f"  damping range after the first second: [{d_lo:.2f}, {d_hi:.2f}] N·m·s/rad "
         f"(true 3.0 plus Coulomb near zero velocity); samples not used: {rejected:,}"
     )
+    print(
+        f"  non-finite outputs (damping, torque_est, weights, error, damping_std): robust "
+        f"{nonfinite['robust']:,}, paper variant {nonfinite['paper']:,} (its state reset "
+        f"{paper_resets} times)"
+    )
     title = (
         f"vdamp bench soak: {done:,} samples ({done / args.rate / 3600:.1f} h at {args.rate:g} Hz)"
         f", P checked every {block:,} samples"
     )
     path = save_png(soak_figure(checks, title), os.path.join(args.out, "soak.png"))
     print(f"figure: {path}")
-    return 0 if worst_eig > 0 and worst_asym == 0 else 1
+    ok = worst_eig > 0 and worst_asym == 0 and not any(nonfinite.values())
+    return 0 if ok else 1
+
+
+def _edge_input(vel: np.ndarray, tau: np.ndarray, rng: np.random.Generator) -> None:
+    """Put the soak's edge cases into a block in place: holds with exactly zero velocity (and
+    exactly zero or stiction torque), bursts of (near-)subnormal velocities, and a velocity
+    decaying geometrically towards zero (a differentiator's output after the link stops)."""
+    n = vel.size
+    for _ in range(rng.integers(1, 4)):
+        a = int(rng.integers(0, max(1, n - 20_000)))
+        b = a + int(rng.integers(5000, 20_000))
+        vel[a:b] = 0.0
+        tau[a:b] = 0.0 if rng.random() < 0.5 else 0.2
+    for _ in range(rng.integers(1, 4)):
+        a = int(rng.integers(0, max(1, n - 500)))
+        b = a + int(rng.integers(10, 500))
+        tiny = rng.choice(np.array([1e-162, 1e-158, 1e-155, 1e-310, 5e-324]))
+        vel[a:b] = tiny * np.where(rng.random(b - a) < 0.5, -1.0, 1.0)
+        tau[a:b] = rng.normal(0.1, 0.01, b - a)
+    a = int(rng.integers(0, max(1, n - 3000)))
+    vel[a : a + 3000] = 0.5 * 0.8 ** np.arange(3000.0)  # reaches the subnormals, then 0
+    tau[a : a + 3000] = 0.2
+
+
+def _count_nonfinite(out: Any) -> int:
+    return int(
+        sum(
+            (~np.isfinite(a)).sum()
+            for a in (out.damping, out.torque_est, out.weights, out.error, out.damping_std)
+        )
+    )
 
 
 def soak_figure(checks: SoakChecks, title: str = "vdamp bench soak") -> Any:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import viser
 
+from estimator import EstimatorParams
 from vdamp_dash import wire
 from vdamp_dash.dashboard import charts
 from vdamp_dash.dashboard.model import WINDOW_MAX_S, WINDOW_MIN_S
@@ -50,12 +51,18 @@ PROFILE_HELP = {
     "sine": "D_d(t) = mean + amplitude sin(2π f t)",
     "ramp": "from start to end over duration, then held",
 }
-#: estimator parameters on linear sliders: name -> (label, min, max, step, initial)
+_DEFAULTS = EstimatorParams()
+#: estimator parameters on linear sliders: name -> (label, min, max, step, initial); the
+#: initial values are EstimatorParams' defaults
 ESTIMATOR_SLIDERS: dict[str, tuple[str, float, float, float, float]] = {
-    "order": ("order n", 1, wire.MAX_ORDER, 1, 2),
+    "order": ("order n", 1, wire.MAX_ORDER, 1, _DEFAULTS.order),
     "lambda_min": ("λ_min", 0.5, 1.0, 0.001, 0.95),
     "lambda_c": ("λ_c", 0.5, 1.0, 0.001, 0.95),
     "delta": ("δ", 0.0, 0.01, 0.00001, 1e-4),
+    # robust only: the dead zone, and the two terms of the damping band (estimator.rls)
+    "v_hold": ("dead zone (rad/s)", 0.0, 0.5, 0.01, _DEFAULTS.v_hold),
+    "band_offset": ("band: model error ×", 0.0, 5.0, 0.1, _DEFAULTS.band_offset),
+    "band_floor": ("band: floor (of D)", 0.0, 0.1, 0.001, _DEFAULTS.band_floor),
 }
 #: estimator parameters on log10 sliders: name -> (label, min exp, max exp, step, initial exp)
 ESTIMATOR_LOG_SLIDERS: dict[str, tuple[str, float, float, float, float]] = {
