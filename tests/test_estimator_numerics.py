@@ -70,3 +70,31 @@ def test_long_exactly_zero_error_stays_finite(variant, lambda_c):
     assert _finite(out) and np.isfinite(out.forgetting).all()
     again = est.run(vel, tau)
     assert _finite(again) and est.state_is_finite()
+
+
+def test_paper_variant_from_an_indefinite_covariance_follows_the_printed_equations():
+    """Eqs. 11-21 transcribed with beta^-1 (eq. 18: beta = 1 where r <= 0), from a state with
+    an indefinite P, against the kernel: the same numbers sample by sample."""
+    p = EstimatorParams(variant="paper", order=2)
+    P = np.array([[-0.3, 0.05], [0.05, 0.2]])
+    w = np.array([2.0, 0.1])
+    sigma = 0.5
+    est = DampingEstimator(p)
+    est.set_state(weights=w[None], covariance=P[None], sigma=[sigma], last_v=[0.0])
+    vel, tau = _moving(400, seed=3)
+    out = est.run(vel, tau)
+    rs = []
+    for i, (x, y) in enumerate(zip(vel, tau, strict=True)):
+        v = np.array([x, x**3])  # eq. 4
+        eps = y - v @ w  # eq. 11
+        sigma = p.lambda_c * sigma + eps**2  # eq. 21
+        lam = p.lambda_min + (1 - p.lambda_min) * 2.0 ** -np.round(p.rho * eps**2 / sigma)
+        r = v @ P @ v  # eq. 12
+        rs.append(r)
+        w = w + P @ v / (1 + r) * eps  # eqs. 13-14
+        beta = lam - (1 - lam) / r if r > 0 else 1.0  # eq. 18
+        P = (np.eye(2) - np.outer(P @ v, v) / (1 / beta + r)) @ P + p.delta * np.eye(2)  # eq. 17
+        np.testing.assert_allclose(out.weights[i], w, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(out.damping[i], w[0] + 3 * w[1] * x**2, rtol=1e-8)  # eq. 5
+    assert min(rs) < 0  # the r <= 0 branch was taken
+    np.testing.assert_allclose(est.covariance[0], P, rtol=1e-8, atol=1e-10)
