@@ -49,11 +49,13 @@ class EstimatorParams:
         robust only: below this speed (rad/s) a sample carries no usable information about the
         slope of the torque-velocity curve (link held, stiction, reversal); ``w`` is left
         unchanged (the covariance recursion goes on, bounded by ``p_max``). >= 0. The default,
-        0.06 rad/s, is just above the largest speed one encoder count reports through the
-        differentiator, ``q / (e tau)`` = 0.056 rad/s for 12 bits and ``tau`` = 0.01 s: a link at
-        rest whose encoder flickers by a count stays in the dead zone. (It was 0.15 rad/s, eq. 27's
-        minimum velocity at ``D_d = 3``; the damping scored above 0.3 rad/s is the same with either,
-        and 0.06 leaves the torque fit below 0.15 rad/s to the estimator: issue 21.)
+        0.15 rad/s, is the CompAct's minimum velocity of eq. 27, ``mu_p / (D_d - C_p)``, at
+        ``D_d = 3`` with Table I's parameters: below it the passive Coulomb friction exceeds the
+        desired torque and the damper cannot produce ``D_d`` anyway. (Issue 21 measured 0.06, just
+        above what one encoder count reports through the differentiator: the torque NRMSE falls
+        by about 0.1-0.2 points, the damping above 0.3 rad/s is unchanged, but with ``order = 1``
+        the damping shown while the link reverses is then the chord of the Coulomb plateau, up to
+        3.4 times the reference: 0.15 was kept.)
     p_max : float
         robust only: bound on ``trace(P)``; above it the covariance update is done without forgetting
         (``lambda = 1``), which stops covariance wind-up. > 0.
@@ -64,9 +66,10 @@ class EstimatorParams:
         robust only: samples with ``|velocity| > v_max`` or ``|torque| > tau_max`` are treated like
         non-finite ones: rejected, the whole state (w, P, sigma) left unchanged.
     band_offset : float
-        robust only: weight ``k`` of the model-error term ``k |a| / max(|v|, band_v_min)`` of
-        ``damping_std``, ``a`` the Coulomb-like offset of the rendered characteristic that the band
-        monitor tracks (:mod:`estimator.rls`, "Uncertainty"); >= 0, 0 leaves it out.
+        robust only: weight ``k`` of the model-error term of ``damping_std``,
+        ``k |e vb - a / vb|`` with ``vb = max(|v|, band_v_min)``, ``a`` and ``e`` the offset and
+        curvature of the rendered characteristic that the band monitor tracks
+        (:mod:`estimator.rls`, "Uncertainty"); >= 0, 0 leaves it out.
     band_floor : float
         robust only: relative floor of ``damping_std``, a fraction of the damping, in [0, 1].
     band_v_min : float
@@ -82,7 +85,7 @@ class EstimatorParams:
     w0: float = 1.0
     sigma0: float = 1.0
     variant: str = "robust"
-    v_hold: float = 0.06
+    v_hold: float = 0.15
     p_max: float = 1e4
     outlier: float = 8.0
     v_max: float = 1e3

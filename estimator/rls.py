@@ -92,22 +92,25 @@ Sec. 11.2). That is the noise part only, and the error of the damping is mostly 
 rendered characteristic is not the model's: issue 21 measured the true damping within
 :math:`\pm 2\sigma` on 23-27 % of the samples). The robust variant adds two terms in quadrature:
 
-.. math::
-
-    \sigma_D^2 = s^2\, v'^T P v' + \Big(k\,\frac{|a|}{\max(|\dot\phi|, v_b)}\Big)^2
-        + (f\,D)^2
-
 - **model error** (``band_offset`` :math:`k`, ``band_v_min`` :math:`v_b`): a *band monitor*, a
-  Kalman filter of :math:`\tau_d = b\,\dot\phi + a\,\mathrm{sign}(\dot\phi)` with random walks on
-  the slope :math:`b` (variance 1e-5 per sample) and on the offset :math:`a` (1e-8 per sample, so
-  :math:`a` is learned over tens of seconds) and an innovation variance forgotten with 0.999,
-  updated on samples above :math:`v_b`. Where the controller's friction model is wrong, the
-  rendered characteristic has a Coulomb-like offset :math:`a` (the friction the controller does
-  not cancel), and the slope through the origin that the order-1 estimate follows differs from
-  the local slope by about :math:`a/|\dot\phi|`. The monitor only widens the band; it does not
-  correct the estimate: subtracting :math:`a/|\dot\phi|` reduced the error on the rigs it was
-  tuned on (p95 26 % -> 9 % under controller mismatch) but *raised* it on rigs it was not tuned
-  on (p95 18 % -> 35 %), where the offset is not the main curvature of the characteristic.
+  Kalman filter of :math:`\tau_d = b\,\dot\phi + a\,\mathrm{sign}(\dot\phi) + e\,\dot\phi|\dot\phi|`
+  with random walks on the slope :math:`b` (variance 1e-5 per sample), the offset :math:`a` and
+  the curvature :math:`e` (1e-8 per sample each, so they are learned over tens of seconds) and an
+  innovation variance forgotten with 0.999, updated on samples above :math:`v_b`. Where the
+  controller's friction model is wrong, the rendered characteristic :math:`\tau(\dot\phi)` is not
+  a line through the origin, and the order-1 estimate, its chord :math:`c = \tau/\dot\phi`,
+  differs from its local slope by :math:`\dot\phi\,dc/d\dot\phi`; for the monitor's model that is
+  :math:`e|\dot\phi| - a/|\dot\phi|`, the term of the band:
+
+  .. math::
+
+      \sigma_D^2 = s^2\, v'^T P v' + k^2\Big(e\,\bar v - \frac{a}{\bar v}\Big)^2 + (f\,D)^2,
+          \qquad \bar v = \max(|\dot\phi|, v_b)
+
+  The monitor only widens the band; it does not correct the estimate: subtracting the offset
+  term reduced the error on the rigs it was tuned on (p95 26 % -> 9 % under controller mismatch)
+  but *raised* it on rigs it was not tuned on (p95 18 % -> 35 %). With the offset alone (no
+  curvature) the band held the rendered damping on only 52 % of the samples of one such rig.
 - **floor** (``band_floor`` :math:`f`): a relative 1 %, the scale of what lags (piezo, velocity
   filter) do to the static slope.
 
@@ -128,10 +131,11 @@ Chosen on the project's rig and two variants of it (``vdamp_dash.bench.accuracy`
   Kalman filter with a slow offset (the offset is contaminated by the samples where the piezo
   saturates, where the characteristic is :math:`(C_p + C_a F_{max}) \dot\phi + (\mu_p + \mu_a
   F_{max}) \mathrm{sign}\,\dot\phi`: -5 % bias with an exact controller), was worse.
-- ``v_hold = 0.06`` rad/s (was 0.15): :mod:`estimator.params`.
-- ``band_offset = 2``, ``band_floor = 0.01``, ``band_v_min = 0.3`` rad/s: the smallest terms that
-  put the rendered damping within :math:`\pm 2\sigma_D` on >= 80 % of the scored samples of every
-  tuned scenario (with :math:`k = 1, f = 0.005`: 71 % on a rig not tuned on).
+- ``v_hold = 0.15`` rad/s, unchanged (:mod:`estimator.params` says why 0.06 was not taken).
+- ``band_offset = 2``, ``band_floor = 0.01``, ``band_v_min = 0.3`` rad/s: on the tuned scenarios
+  :math:`k = 1, f = 0.005` already puts the rendered damping within :math:`\pm 2\sigma_D` on
+  >= 82 % of the scored samples of each; :math:`k = 2, f = 0.01` (>= 92 %) leaves a margin for
+  rigs not tuned on.
 
 References
 ----------
@@ -203,7 +207,8 @@ class EstimatorState:
     covariance: FloatArray
     sigma: FloatArray
     last_v: FloatArray
-    #: the band monitor's state (module docstring, "Uncertainty"), shape (J, 6): slope, offset,
+    #: the band monitor's state (module docstring, "Uncertainty"), shape (J, 10): slope, offset,
+    #: curvature, the upper triangle of their covariance, the innovation variance;
     #: their covariance P11, P10, P00, the innovation variance; None: start it afresh
     band: FloatArray | None = None
 
@@ -215,12 +220,14 @@ class EstimatorState:
 
 
 _STATE_FIELDS = ("weights", "covariance", "sigma", "last_v")
-#: the band monitor's initial state: slope 0 (P11 = 10), offset 0 (P00 = 1 N^2 m^2), R = 1
-_BAND0 = (0.0, 0.0, 10.0, 0.0, 1.0, 1.0)
-#: its random walks per sample: slope (N m s/rad)^2 and offset (N m)^2, and the forgetting
-#: factor of its innovation variance
-_BAND_Q_SLOPE = 1e-5
-_BAND_Q_OFFSET = 1e-8
+#: the band monitor's initial state: theta = 0, covariance diag(10, 1, 1), innovation variance 1
+_BAND0 = (0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0)
+_BAND_SIZE = len(_BAND0)
+#: where element (a, b) of the band monitor's covariance is in its state
+_BAND_IDX = np.array([[3, 4, 5], [4, 6, 7], [5, 7, 8]])
+#: its random walks per sample: slope (N m s/rad)^2, offset (N m)^2, curvature
+#: (N m s^2/rad^2)^2; and the forgetting factor of its innovation variance
+_BAND_Q = np.array([1e-5, 1e-8, 1e-8])
 _BAND_LAMBDA_R = 0.999
 
 
@@ -269,6 +276,8 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
     vp = np.empty(n)
     pv = np.empty(n)
     sv = np.empty(n)
+    hb = np.empty(3)
+    gb = np.empty(3)
     peak = 0.0  # the largest |output| (damping, torque_est, weights, error, damping_std)
     outputs = 0.0  # their sum (with the forgetting factors): not finite if one of them is not
     for i in range(T):
@@ -363,41 +372,38 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
             # The band monitor (robust; module docstring, "Uncertainty"): a Kalman filter of
             # tau = b v + a sign(v) with random walks on b and a, updated above band_v_min.
             if robust:
-                b0, b1, b2 = band[j, 0], band[j, 1], band[j, 2]
-                b3, b4, b5 = band[j, 3], band[j, 4], band[j, 5]
-                b2 += _BAND_Q_SLOPE
-                b4 += _BAND_Q_OFFSET
+                # state band[j]: theta = (b, a, e) at 0..2, the upper triangle of its
+                # covariance (00, 01, 02, 11, 12, 22) at 3..8, the innovation variance at 9
+                band[j, 3] += _BAND_Q[0]
+                band[j, 6] += _BAND_Q[1]
+                band[j, 8] += _BAND_Q[2]
                 if use and abs(x) >= band_v_min:
                     sg = 1.0 if x > 0.0 else -1.0
-                    e_b = y - (b0 * x + b1 * sg)
+                    hb[0], hb[1], hb[2] = x, sg, x * abs(x)
+                    e_b = y - (hb[0] * band[j, 0] + hb[1] * band[j, 1] + hb[2] * band[j, 2])
                     if outlier > 0.0:
-                        lim = outlier * np.sqrt(b5)
+                        lim = outlier * np.sqrt(band[j, 9])
                         if e_b > lim:
                             e_b = lim
                         elif e_b < -lim:
                             e_b = -lim
-                    ga = b2 * x + b3 * sg
-                    gb = b3 * x + b4 * sg
-                    S = x * ga + sg * gb + b5
-                    b0 += ga / S * e_b
-                    b1 += gb / S * e_b
-                    b2 -= ga * ga / S
-                    b3 -= ga * gb / S
-                    b4 -= gb * gb / S
-                    if b2 < 0.0:
-                        b2 = 0.0
-                    if b4 < 0.0:
-                        b4 = 0.0
-                    lim = np.sqrt(b2 * b4)
-                    if b3 > lim:
-                        b3 = lim
-                    elif b3 < -lim:
-                        b3 = -lim
-                    b5 = _BAND_LAMBDA_R * b5 + (1.0 - _BAND_LAMBDA_R) * e_b * e_b
-                    if b5 < _SIGMA_FLOOR:
-                        b5 = _SIGMA_FLOOR
-                band[j, 0], band[j, 1], band[j, 2] = b0, b1, b2
-                band[j, 3], band[j, 4], band[j, 5] = b3, b4, b5
+                    S = band[j, 9]
+                    for a in range(3):
+                        acc = 0.0
+                        for b in range(3):
+                            acc += band[j, _BAND_IDX[a, b]] * hb[b]
+                        gb[a] = acc
+                        S += hb[a] * acc
+                    for a in range(3):
+                        band[j, a] += gb[a] / S * e_b
+                    for a in range(3):
+                        for b in range(a, 3):
+                            band[j, _BAND_IDX[a, b]] -= gb[a] * gb[b] / S
+                    for a in range(3):  # keep the diagonal >= 0 (rounding)
+                        if band[j, _BAND_IDX[a, a]] < 0.0:
+                            band[j, _BAND_IDX[a, a]] = 0.0
+                    r_b = _BAND_LAMBDA_R * band[j, 9] + (1.0 - _BAND_LAMBDA_R) * e_b * e_b
+                    band[j, 9] = r_b if r_b > _SIGMA_FLOOR else _SIGMA_FLOOR
             # Outputs: eq. 5, the a-posteriori torque, the uncertainty.
             d = 0.0
             t_est = 0.0
@@ -418,7 +424,8 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
             e_out = eps if np.isfinite(y) else 0.0
             var = s2 * quad if quad > 0.0 else 0.0
             if robust:
-                bias = band_offset * band[j, 1] / max(abs(x), band_v_min)
+                ax_b = max(abs(x), band_v_min)
+                bias = band_offset * (band[j, 2] * ax_b - band[j, 1] / ax_b)
                 rel = band_floor * d
                 var += bias * bias + rel * rel
             s_out = np.sqrt(var)
@@ -438,7 +445,7 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
     total = 0.0
     for j in range(J):
         total += sigma[j]
-        for q in range(6):
+        for q in range(_BAND_SIZE):
             total += band[j, q]
         for a in range(n):
             total += w[j, a]
@@ -533,7 +540,7 @@ class DampingEstimator:
 
         Shapes must fit this estimator's joints and order and every value must be finite, with
         ``sigma > 0``; otherwise ValueError names the field and the state is left as it was.
-        ``band`` (the band monitor, shape (J, 6)) may be left out: it then starts afresh.
+        ``band`` (the band monitor, shape (J, 10)) may be left out: it then starts afresh.
         """
         if state is not None:
             arrays = {name: getattr(state, name) for name in _STATE_FIELDS}
@@ -542,7 +549,7 @@ class DampingEstimator:
         J, n = self.joints, self._params.order
         shapes = {"weights": (J, n), "covariance": (J, n, n), "sigma": (J,), "last_v": (J,)}
         if "band" in arrays:
-            shapes["band"] = (J, 6)
+            shapes["band"] = (J, _BAND_SIZE)
         unknown = set(arrays) - set(shapes)
         if unknown:
             raise ValueError(f"{sorted(unknown)[0]}: not an estimator state field")

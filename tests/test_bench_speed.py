@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from matplotlib.collections import LineCollection
 
+from estimator import EstimatorParams
 from tests.conftest import assert_png
 from vdamp_dash.bench import speed
 from vdamp_dash.bench.speed import SoakChecks, SpeedRun, soak_figure, speed_figure
@@ -146,7 +147,8 @@ def test_bench_speed_short_run_writes_its_figure(tmp_path, capsys, cores, monkey
     assert main(argv) == 0
     text = capsys.readouterr().out
     lines = text.splitlines()
-    assert lines[0].startswith("vdamp bench speed (2000 samples, variant robust, order 2")
+    order = EstimatorParams().order
+    assert lines[0].startswith(f"vdamp bench speed (2000 samples, variant robust, order {order}")
     assert lines[1].split() == ["run", "samples/s", "x", "padasip"]
     assert lines[2].startswith("padasip FilterRLS.run, J=1 (baseline)")
     assert lines[5].startswith("vdamp DampingEstimator.run, J=1000")
