@@ -55,8 +55,7 @@ def test_estimate_writes_estimator_output_with_columns_carried_through(tmp_path)
         "damping",
         "torque_est",
         "forgetting",
-        "w1",
-        "w2",
+        *(f"w{q + 1}" for q in range(EstimatorParams().order)),
         "damping_std",
         "error",
         "updated",
@@ -64,7 +63,8 @@ def test_estimate_writes_estimator_output_with_columns_carried_through(tmp_path)
     assert len(rows) == len(v) and rows[10][4] == "ok"
     expected = DampingEstimator(EstimatorParams()).run(v, tau)
     # every number exactly as computed (they were written to 10 significant digits)
-    got = np.array([[float(x) for x in r[5:12]] for r in rows])
+    n_out = 5 + EstimatorParams().order  # the numbers before "updated"
+    got = np.array([[float(x) for x in r[5 : 5 + n_out]] for r in rows])
     want = np.column_stack(
         [
             expected.damping,

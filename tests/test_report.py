@@ -244,7 +244,7 @@ def test_estimate_of_a_recording_reproduces_its_estimates(recording, tmp_path, c
         "velocity_0",
         "torque_1",
         "normal_force_0",
-        "w2_1",
+        "w1_1",
         "updated_0",
     } <= set(rows[0])
 

@@ -446,7 +446,7 @@ def test_device_estimator_configs_refused_or_applied_with_revision():
     assert dev.params.lambda_min == 0.9 and dev.estimator.params.lambda_min == 0.9
     assert wire.decode_estimate(dev.on_sample(_payload(2, 1.0, 3.0))).config_rev == 1
     assert dev.on_config(b'{"reset": true}')
-    np.testing.assert_array_equal(dev.estimator.weights, np.ones((1, 2)))
+    np.testing.assert_array_equal(dev.estimator.weights, np.ones((1, EstimatorParams().order)))
     assert dev.on_config(b'{"order": 3}')
     assert wire.decode_estimate(dev.on_sample(_payload(3, 1.0, 3.0))).order == 3
     assert dev.config_rev == 3
@@ -455,13 +455,14 @@ def test_device_estimator_configs_refused_or_applied_with_revision():
 @pytest.mark.parametrize("variant", ["paper", "robust"])
 def test_device_estimator_never_keeps_a_non_finite_state(variant):
     # a covariance of 1e300 I (no config sets one: p0 <= 1e12; set here as a state restored from
-    # elsewhere could be): with phidot = 1000 rad/s, r = v^T P v overflows
-    dev = DeviceEstimator("rig1", EstimatorParams(variant=variant))
+    # elsewhere could be): with phidot = 1000 rad/s and order 2, r = v^T P v overflows (with
+    # order 1 the kernel's scaled regressor keeps it finite since issue 21)
+    dev = DeviceEstimator("rig1", EstimatorParams(variant=variant, order=2))
     assert dev.on_sample(_payload(0, 0.5, 1.5)) is not None
     state = dev.estimator.get_state()
     dev.estimator.set_state(
         weights=state.weights,
-        covariance=np.full_like(state.covariance, 0.0) + 1e300 * np.eye(2),
+        covariance=np.full_like(state.covariance, 0.0) + 1e300 * np.eye(state.covariance.shape[-1]),
         sigma=state.sigma,
         last_v=state.last_v,
     )

@@ -99,7 +99,8 @@ def test_sim_and_estimator_sharing_one_session():
             (state,) = _get_state(h, "vdamp/*/estimator/state")
             assert state["device"] == "sim1" and state["seq"] >= e1.seq
             assert state["params"]["lambda_min"] == 0.9 and state["config_rev"] == 1
-            assert np.array(state["covariance"]).shape == (2, 2, 2)
+            n = EstimatorParams().order
+            assert np.array(state["covariance"]).shape == (2, n, n)
             assert len(state["weights"]) == len(state["sigma"]) == len(state["last_v"]) == 2
             assert _get_state(h, state_key("other")) == []
             h.put(wire.config_key("sim1"), b'{"reset": true}')
