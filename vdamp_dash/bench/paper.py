@@ -8,7 +8,11 @@
 2. A Table I / II analogue: constant normal forces 0, 55, 135, 230 N with harmonic motion,
    eq. 23 identified by batch least squares (eqs. 10, 28-29).
 
-Prints one table, writes PNG figures and ``results.json`` into ``--out``.
+3. Accuracy against the damping the rig renders, on rigs and seeds the defaults were not tuned
+   on, exact and wrong controller models (:mod:`vdamp_dash.bench.accuracy`, issue 21), after the
+   table of 1-2; ``--accuracy-duration 0`` skips it.
+
+Prints the tables, writes PNG figures and ``results.json`` (key ``"accuracy"``) into ``--out``.
 """
 
 from __future__ import annotations
