@@ -39,6 +39,9 @@ BOUNDS: dict[str, tuple[float, float, bool]] = {
     "outlier": (0.0, _INF, False),
     "v_max": (0.0, _INF, True),
     "tau_max": (0.0, _INF, True),
+    "band_offset": (0.0, _INF, False),
+    "band_floor": (0.0, 1.0, False),
+    "band_v_min": (0.0, _INF, True),
 }
 
 
@@ -83,6 +86,10 @@ class EstimatorParams:
         CompAct's minimum velocity of eq. 27, ``mu_p / (D_d - C_p)``, at ``D_d = 3`` with
         Table I's parameters: below it the passive Coulomb friction exceeds the desired torque
         and the damper cannot produce ``D_d`` anyway.
+        (Issue 21 measured 0.06, just above what one encoder count reports through the
+        differentiator: the torque NRMSE falls by about 0.1-0.2 points, the damping above
+        0.3 rad/s is unchanged, but with ``order = 1`` the damping shown while the link reverses
+        is then the chord of the Coulomb plateau, up to 3.4 times the reference: 0.15 was kept.)
     p_max : float
         Bound on the covariance's trace (robust only), > 0. Above it the covariance update is
         done without forgetting (``lambda = 1``), which stops covariance wind-up.
@@ -98,9 +105,19 @@ class EstimatorParams:
         Largest plausible torque in N·m (robust only): a larger one is rejected, > 0.
         Samples with ``|torque| > tau_max`` are treated like non-finite ones: rejected, the whole
         state (w, P, sigma) left unchanged.
+    band_offset : float
+        Weight k of the model-error term of the damping band (robust only), dimensionless, >= 0;
+        0 leaves it out. The term is ``k |e vb - a / vb|`` with ``vb = max(|v|, band_v_min)``,
+        ``a`` and ``e`` the offset and curvature of the rendered characteristic that the band
+        monitor tracks (:mod:`estimator.rls`, "Uncertainty"), added to ``damping_std`` in
+        quadrature.
+    band_floor : float
+        Relative floor of the damping band (robust only), a fraction of the damping, in [0, 1].
+    band_v_min : float
+        Lowest speed in rad/s from which the band monitor learns (robust only), > 0.
     """
 
-    order: int = 2
+    order: int = 1
     lambda_min: float = 0.95
     lambda_c: float = 0.95
     rho: float = 1e3
@@ -114,6 +131,9 @@ class EstimatorParams:
     outlier: float = 8.0
     v_max: float = 1e3
     tau_max: float = 1e4
+    band_offset: float = 2.0
+    band_floor: float = 0.01
+    band_v_min: float = 0.3
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -28,7 +28,21 @@ with :math:`c = 1/(\beta^{-1} + r)`. Substituting eq. 18,
 .. math::
 
     c = \frac{\lambda (1 + r) - 1}{\lambda\, r\, (1 + r)} \quad (r > 0), \qquad
-    c = \frac{1}{1 + r} = 1 \quad (r = 0,\ \beta = 1).
+    c = \frac{1}{1 + r} \quad (r \le 0,\ \beta = 1).
+
+Eq. 18's second case is every :math:`r \le 0`, not only :math:`r = 0`: once :math:`P` is
+indefinite (which the printed recursion reaches after winding up) :math:`r < 0`, and
+:math:`c = 1/(1+r)` lets it recover, where :math:`c = 1` squared :math:`|r|` at every sample
+(trace P 1e14 -> inf -> NaN within 8 samples).
+
+The kernel computes the update with the regressor scaled by :math:`m = \max_q |v_q|`,
+:math:`s = v/m`: :math:`c\,(Pv)(Pv)^T = c\,m^2\,(Ps)(Ps)^T` with
+:math:`c\,m^2 = (1 - 1/(\lambda(1+r))) / (s^T P s)` for :math:`r > 0`. The same numbers in
+exact arithmetic; in float64 it keeps :math:`r` from being subnormal: for
+:math:`10^{-162} \lesssim |\dot\phi| \lesssim 10^{-154}` rad/s, :math:`r` of eq. 12 is subnormal
+and the unscaled :math:`c` overflows to :math:`-\infty` (every variant turned NaN). Eq. 20 takes
+:math:`L = 0` where :math:`\epsilon = 0` (the quotient is 0 for any :math:`\sigma > 0`; it is its
+limit where :math:`\sigma` has underflowed to 0).
 
 The order of eqs. 19-21 follows the paper: :math:`\sigma(i)` is updated with
 :math:`\epsilon(i)` before it normalises :math:`\epsilon^2(i)` in eq. 20. ``round`` rounds half to
@@ -36,7 +50,9 @@ even (numpy's ``rint``).
 
 Variants
 --------
-``"paper"`` is the recursion above and nothing else. ``"robust"`` (the default) adds:
+``"paper"`` is the recursion above and nothing else (with the paper's ``order=2`` it is the
+printed algorithm; ``tests/test_estimator_rls.py`` holds it against a plain numpy transcription of
+eqs. 11-21). ``"robust"`` (the default) adds:
 
 1. **Rejected samples.** A non-finite velocity or torque, or one beyond ``v_max``/``tau_max``
    (a sensor spike or a broken cable), leaves ``w``, ``P`` and ``sigma`` untouched. The paper's
@@ -69,10 +85,57 @@ Variants
 
 Uncertainty
 -----------
-``damping_std`` is :math:`\sqrt{s^2\, v'^T P v'}` with :math:`s^2 = (1-\lambda_c)\,\sigma`, the
-running mean square of the a-priori error: :math:`s^2 P` approximates the covariance of
-:math:`\hat w` (Ljung, *System Identification*, 2nd ed., Sec. 11.2), so this is an approximate
-1-sigma band of the damping estimate.
+``damping_std`` of the paper variant is :math:`\sqrt{s^2\, v'^T P v'}` with
+:math:`s^2 = (1-\lambda_c)\,\sigma`, the running mean square of the a-priori error: :math:`s^2 P`
+approximates the covariance of :math:`\hat w` (Ljung, *System Identification*, 2nd ed.,
+Sec. 11.2). That is the noise part only, and the error of the damping is mostly bias (the
+rendered characteristic is not the model's: issue 21 measured the true damping within
+:math:`\pm 2\sigma` on 23-27 % of the samples). The robust variant adds two terms in quadrature:
+
+- **model error** (``band_offset`` :math:`k`, ``band_v_min`` :math:`v_b`): a *band monitor*, a
+  Kalman filter of :math:`\tau_d = b\,\dot\phi + a\,\mathrm{sign}(\dot\phi) + e\,\dot\phi|\dot\phi|`
+  with random walks on the slope :math:`b` (variance 1e-5 per sample), the offset :math:`a` and
+  the curvature :math:`e` (1e-8 per sample each, so they are learned over tens of seconds) and an
+  innovation variance forgotten with 0.999, updated on samples above :math:`v_b`. Where the
+  controller's friction model is wrong, the rendered characteristic :math:`\tau(\dot\phi)` is not
+  a line through the origin, and the order-1 estimate, its chord :math:`c = \tau/\dot\phi`,
+  differs from its local slope by :math:`\dot\phi\,dc/d\dot\phi`; for the monitor's model that is
+  :math:`e|\dot\phi| - a/|\dot\phi|`, the term of the band:
+
+  .. math::
+
+      \sigma_D^2 = s^2\, v'^T P v' + k^2\Big(e\,\bar v - \frac{a}{\bar v}\Big)^2 + (f\,D)^2,
+          \qquad \bar v = \max(|\dot\phi|, v_b)
+
+  The monitor only widens the band; it does not correct the estimate: subtracting the offset
+  term reduced the error on the rigs it was tuned on (p95 26 % -> 9 % under controller mismatch)
+  but *raised* it on rigs it was not tuned on (p95 18 % -> 35 %). With the offset alone (no
+  curvature) the band held the rendered damping on only 52 % of the samples of one such rig.
+- **floor** (``band_floor`` :math:`f`): a relative 1 %, the scale of what lags (piezo, velocity
+  filter) do to the static slope.
+
+Defaults (issue 21)
+-------------------
+Chosen on the project's rig and two variants of it (``vdamp_dash.bench.accuracy``'s
+``TUNE_RIGS``, seeds 1-2), reported by ``vdamp bench paper`` on other rigs and seeds:
+
+- ``order = 1`` (the paper: :math:`n = 2`). With :math:`n = 2`, :math:`D = w_1 + 3 w_2
+  \dot\phi^2`: :math:`w_2` soaks up the low-speed Coulomb plateau and :math:`3\dot\phi^2`
+  magnifies its error at speed (median 3.6 %, p95 19 % on eq. 31; bias about -2 % in every
+  scenario). With :math:`n = 1` the estimate is the slope through the origin of the last tens of
+  milliseconds, which is the rendered damping wherever the controller's model is exact (eq. 31:
+  median 0.6 %, p95 1.6 %). Where it is not exact (15-30 % errors) it is the chord, not the local
+  slope, of the rendered characteristic: median 4-5 %, p95 18-26 %; :math:`n = 2` does not do
+  better (p95 25-30 %). A ``sign`` regressor for the Coulomb offset, as a third term of this
+  recursion (fast forgetting cannot tell the offset from the slope within one stroke) or in a
+  Kalman filter with a slow offset (the offset is contaminated by the samples where the piezo
+  saturates, where the characteristic is :math:`(C_p + C_a F_{max}) \dot\phi + (\mu_p + \mu_a
+  F_{max}) \mathrm{sign}\,\dot\phi`: -5 % bias with an exact controller), was worse.
+- ``v_hold = 0.15`` rad/s, unchanged (:mod:`estimator.params` says why 0.06 was not taken).
+- ``band_offset = 2``, ``band_floor = 0.01``, ``band_v_min = 0.3`` rad/s: on the tuned scenarios
+  :math:`k = 1, f = 0.005` already puts the rendered damping within :math:`\pm 2\sigma_D` on
+  >= 82 % of the scored samples of each; :math:`k = 2, f = 0.01` (>= 92 %) leaves a margin for
+  rigs not tuned on.
 
 References
 ----------
@@ -144,12 +207,28 @@ class EstimatorState:
     covariance: FloatArray
     sigma: FloatArray
     last_v: FloatArray
+    #: the band monitor's state (module docstring, "Uncertainty"), shape (J, 10): slope, offset,
+    #: curvature, the upper triangle of their covariance, the innovation variance;
+    #: their covariance P11, P10, P00, the innovation variance; None: start it afresh
+    band: FloatArray | None = None
 
     def to_dict(self) -> dict[str, list]:
-        return {name: getattr(self, name).tolist() for name in _STATE_FIELDS}
+        out = {name: getattr(self, name).tolist() for name in _STATE_FIELDS}
+        if self.band is not None:
+            out["band"] = self.band.tolist()
+        return out
 
 
 _STATE_FIELDS = ("weights", "covariance", "sigma", "last_v")
+#: the band monitor's initial state: theta = 0, covariance diag(10, 1, 1), innovation variance 1
+_BAND0 = (0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0)
+_BAND_SIZE = len(_BAND0)
+#: where element (a, b) of the band monitor's covariance is in its state
+_BAND_IDX = np.array([[3, 4, 5], [4, 6, 7], [5, 7, 8]])
+#: its random walks per sample: slope (N m s/rad)^2, offset (N m)^2, curvature
+#: (N m s^2/rad^2)^2; and the forgetting factor of its innovation variance
+_BAND_Q = np.array([1e-5, 1e-8, 1e-8])
+_BAND_LAMBDA_R = 0.999
 
 
 #: the order of the kernel's parameter array (``DampingEstimator._kernel_params``)
@@ -164,6 +243,9 @@ _KERNEL_PARAMS = (
     "outlier",
     "v_max",
     "tau_max",
+    "band_offset",
+    "band_floor",
+    "band_v_min",
 )
 
 
@@ -173,8 +255,8 @@ _KERNEL_PARAMS = (
 # ("python") raises ZeroDivisionError from the middle of the block, leaving the state half
 # updated, and again at every later sample.
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
-    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v).
+def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
+    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v, band).
 
     ``prm`` holds the parameters in the order of :data:`_KERNEL_PARAMS` (``robust`` as 1.0 or
     0.0); the outputs go to ``out`` (5, T, J: damping, torque_est, forgetting, error,
@@ -186,12 +268,16 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
     robust = prm[0] != 0.0
     lambda_min, lambda_c, rho, delta, v_hold = prm[1], prm[2], prm[3], prm[4], prm[5]
     p_max, outlier, v_max, tau_max = prm[6], prm[7], prm[8], prm[9]
+    band_offset, band_floor, band_v_min = prm[10], prm[11], prm[12]
     out_d, out_t, out_l, out_e, out_s = out[0], out[1], out[2], out[3], out[4]
     T, J = vel.shape
     n = w.shape[1]
     v = np.empty(n)
     vp = np.empty(n)
     pv = np.empty(n)
+    sv = np.empty(n)
+    hb = np.empty(3)
+    gb = np.empty(3)
     peak = 0.0  # the largest |output| (damping, torque_est, weights, error, damping_std)
     outputs = 0.0  # their sum (with the forgetting factors): not finite if one of them is not
     for i in range(T):
@@ -231,39 +317,49 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
                         e_u = bound
                     elif e_u < -bound:
                         e_u = -bound
-                # Eqs. 21, 20, 19.
+                # Eqs. 21, 20, 19 (rho * 0 / sigma is 0 for any sigma: L = 0 at eps = 0,
+                # also where sigma has underflowed to 0 and the quotient would be 0 / 0).
                 sig = lambda_c * sigma[j] + e_u * e_u
                 if robust and sig < _SIGMA_FLOOR:
                     sig = _SIGMA_FLOOR
                 sigma[j] = sig
-                L = -np.rint(rho * e_u * e_u / sig)
+                L = -np.rint(rho * e_u * e_u / sig) if e_u != 0.0 else 0.0
                 lam = lambda_min + (1.0 - lambda_min) * 2.0**L
-                # Eqs. 12-14.
-                r = 0.0
+                # Eqs. 12-14 with the regressor scaled by m = max_q |v_q|: s = v / m,
+                # P s and s^T P s keep full precision when r = m^2 s^T P s is subnormal
+                # or underflows (|phidot| < 1e-154), and r > 0 exactly when s^T P s > 0.
+                m = 0.0
+                for q in range(n):
+                    if abs(v[q]) > m:
+                        m = abs(v[q])
+                for q in range(n):
+                    sv[q] = v[q] / m if m > 0.0 else 0.0  # (1 / m overflows for subnormal m)
+                rs = 0.0
                 for a in range(n):
                     acc = 0.0
                     for b in range(n):
-                        acc += P[j, a, b] * v[b]
-                    pv[a] = acc
-                    r += v[a] * acc
+                        acc += P[j, a, b] * sv[b]
+                    pv[a] = acc  # P s
+                    rs += sv[a] * acc
+                r = rs * m * m
                 if not hold:
                     for a in range(n):
-                        w[j, a] += pv[a] / (1.0 + r) * e_u
-                # Eqs. 17-18 without beta^-1 (module docstring).
-                if r > 0.0:
-                    c = (lam * (1.0 + r) - 1.0) / (lam * r * (1.0 + r))
-                else:
-                    c = 1.0
-                if robust:
+                        w[j, a] += pv[a] * m / (1.0 + r) * e_u
+                # Eqs. 17-18 without beta^-1 (module docstring): P -= g (P s)(P s)^T
+                if robust and lam < 1.0 and rs > 0.0:
                     trace = 0.0
                     for a in range(n):
                         trace += P[j, a, a]
-                    if trace > p_max and c < 1.0 / (1.0 + r):
-                        c = 1.0 / (1.0 + r)
-                        lam = 1.0
+                    if trace > p_max:
+                        lam = 1.0  # safeguard 3: no forgetting while tr P > p_max
+                if rs > 0.0:
+                    g = (1.0 - 1.0 / (lam * (1.0 + r))) / rs  # c m^2, c of eq. 18, r > 0
+                else:
+                    g = m * m / (1.0 + r)  # c m^2 with beta = 1 (r <= 0): c = 1 / (1 + r)
+                if robust:
                     for a in range(n):
                         for b in range(a, n):
-                            val = P[j, a, b] - c * pv[a] * pv[b]
+                            val = P[j, a, b] - g * pv[a] * pv[b]
                             if a == b:
                                 val += delta
                             P[j, a, b] = val
@@ -271,8 +367,43 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
                 else:
                     for a in range(n):
                         for b in range(n):
-                            P[j, a, b] -= c * pv[a] * pv[b]
+                            P[j, a, b] -= g * pv[a] * pv[b]
                         P[j, a, a] += delta
+            # The band monitor (robust; module docstring, "Uncertainty"): a Kalman filter of
+            # tau = b v + a sign(v) with random walks on b and a, updated above band_v_min.
+            if robust:
+                # state band[j]: theta = (b, a, e) at 0..2, the upper triangle of its
+                # covariance (00, 01, 02, 11, 12, 22) at 3..8, the innovation variance at 9
+                band[j, 3] += _BAND_Q[0]
+                band[j, 6] += _BAND_Q[1]
+                band[j, 8] += _BAND_Q[2]
+                if use and abs(x) >= band_v_min:
+                    sg = 1.0 if x > 0.0 else -1.0
+                    hb[0], hb[1], hb[2] = x, sg, x * abs(x)
+                    e_b = y - (hb[0] * band[j, 0] + hb[1] * band[j, 1] + hb[2] * band[j, 2])
+                    if outlier > 0.0:
+                        lim = outlier * np.sqrt(band[j, 9])
+                        if e_b > lim:
+                            e_b = lim
+                        elif e_b < -lim:
+                            e_b = -lim
+                    S = band[j, 9]
+                    for a in range(3):
+                        acc = 0.0
+                        for b in range(3):
+                            acc += band[j, _BAND_IDX[a, b]] * hb[b]
+                        gb[a] = acc
+                        S += hb[a] * acc
+                    for a in range(3):
+                        band[j, a] += gb[a] / S * e_b
+                    for a in range(3):
+                        for b in range(a, 3):
+                            band[j, _BAND_IDX[a, b]] -= gb[a] * gb[b] / S
+                    for a in range(3):  # keep the diagonal >= 0 (rounding)
+                        if band[j, _BAND_IDX[a, a]] < 0.0:
+                            band[j, _BAND_IDX[a, a]] = 0.0
+                    r_b = _BAND_LAMBDA_R * band[j, 9] + (1.0 - _BAND_LAMBDA_R) * e_b * e_b
+                    band[j, 9] = r_b if r_b > _SIGMA_FLOOR else _SIGMA_FLOOR
             # Outputs: eq. 5, the a-posteriori torque, the uncertainty.
             d = 0.0
             t_est = 0.0
@@ -291,7 +422,13 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
                 quad += vp[a] * acc
             s2 = (1.0 - lambda_c) * sigma[j]
             e_out = eps if np.isfinite(y) else 0.0
-            s_out = np.sqrt(s2 * quad) if quad > 0.0 else 0.0
+            var = s2 * quad if quad > 0.0 else 0.0
+            if robust:
+                ax_b = max(abs(x), band_v_min)
+                bias = band_offset * (band[j, 2] * ax_b - band[j, 1] / ax_b)
+                rel = band_floor * d
+                var += bias * bias + rel * rel
+            s_out = np.sqrt(var)
             out_d[i, j] = d
             out_t[i, j] = t_est
             out_l[i, j] = lam
@@ -308,6 +445,8 @@ def _rls_block(vel, tau, w, P, sigma, last_v, prm, out, out_w, out_u):
     total = 0.0
     for j in range(J):
         total += sigma[j]
+        for q in range(_BAND_SIZE):
+            total += band[j, q]
         for a in range(n):
             total += w[j, a]
             for b in range(n):
@@ -385,6 +524,7 @@ class DampingEstimator:
         self._P = np.tile(np.eye(n) * p.p0, (J, 1, 1))
         self._sigma = np.full(J, p.sigma0, dtype=np.float64)
         self._last_v = np.zeros(J, dtype=np.float64)
+        self._band = np.tile(np.array(_BAND0), (J, 1))
         #: whether w, P and sigma are all finite; None: not known (state_is_finite computes it)
         self._finite: bool | None = None
         #: the largest magnitude among the outputs of the last update or run (damping,
@@ -396,13 +536,18 @@ class DampingEstimator:
         """True if every number of w, P and sigma is finite (known from the last run: free)."""
         finite = self._finite
         if finite is None:
-            finite = self._finite = math.isfinite(self._w.sum() + self._P.sum() + self._sigma.sum())
+            total = self._w.sum() + self._P.sum() + self._sigma.sum() + self._band.sum()
+            finite = self._finite = math.isfinite(total)
         return finite
 
     def get_state(self) -> EstimatorState:
-        """A copy of the state (w, P, sigma, last velocity)."""
+        """A copy of the state (w, P, sigma, last velocity, band monitor)."""
         return EstimatorState(
-            self._w.copy(), self._P.copy(), self._sigma.copy(), self._last_v.copy()
+            self._w.copy(),
+            self._P.copy(),
+            self._sigma.copy(),
+            self._last_v.copy(),
+            self._band.copy(),
         )
 
     def set_state(self, state: EstimatorState | None = None, **arrays: npt.ArrayLike) -> None:
@@ -410,11 +555,16 @@ class DampingEstimator:
 
         Shapes must fit this estimator's joints and order and every value must be finite, with
         ``sigma > 0``; otherwise ValueError names the field and the state is left as it was.
+        ``band`` (the band monitor, shape (J, 10)) may be left out: it then starts afresh.
         """
         if state is not None:
             arrays = {name: getattr(state, name) for name in _STATE_FIELDS}
+            if state.band is not None:
+                arrays["band"] = state.band
         J, n = self.joints, self._params.order
         shapes = {"weights": (J, n), "covariance": (J, n, n), "sigma": (J,), "last_v": (J,)}
+        if "band" in arrays:
+            shapes["band"] = (J, _BAND_SIZE)
         unknown = set(arrays) - set(shapes)
         if unknown:
             raise ValueError(f"{sorted(unknown)[0]}: not an estimator state field")
@@ -432,6 +582,7 @@ class DampingEstimator:
             raise ValueError("sigma: must be > 0")
         self._w, self._P = new["weights"], new["covariance"]
         self._sigma, self._last_v = new["sigma"], new["last_v"]
+        self._band = new["band"] if "band" in new else np.tile(np.array(_BAND0), (J, 1))
         self._finite = True
 
     def set_params(self, params: EstimatorParams | None = None, **changes: object) -> bool:
@@ -517,6 +668,7 @@ class DampingEstimator:
             self._P,
             self._sigma,
             self._last_v,
+            self._band,
             self._kernel_params[1],
             out,
             out_w,

@@ -8,12 +8,17 @@
 2. A Table I / II analogue: constant normal forces 0, 55, 135, 230 N with harmonic motion,
    eq. 23 identified by batch least squares (eqs. 10, 28-29).
 
-Prints one table, writes PNG figures and ``results.json`` into ``--out``.
+3. Accuracy against the damping the rig renders, on rigs and seeds the defaults were not tuned
+   on, exact and wrong controller models (:mod:`vdamp_dash.bench.accuracy`, issue 21), after the
+   table of 1-2; ``--accuracy-duration 0`` skips it.
+
+Prints the tables, writes PNG figures and ``results.json`` (key ``"accuracy"``) into ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import sys
@@ -68,6 +73,13 @@ def add_paper_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-figures", action="store_true", help="no PNG figures: the table and JSON only"
     )
+    parser.add_argument(
+        "--accuracy-duration",
+        type=float,
+        default=60.0,
+        help="simulated seconds of each run of the accuracy tables against the rendered damping "
+        "(0: skip them; default %(default)s)",
+    )
 
 
 @dataclass
@@ -81,7 +93,11 @@ class Run:
 def run_estimators(vel: np.ndarray, tau: np.ndarray) -> list[Run]:
     runs = []
     for variant in ("robust", "paper"):
-        out = DampingEstimator(EstimatorParams(variant=variant)).run(vel, tau)
+        # the robust variant with the defaults; the paper's algorithm with the paper's n = 2
+        params = (
+            EstimatorParams() if variant == "robust" else EstimatorParams(variant="paper", order=2)
+        )
+        out = DampingEstimator(params).run(vel, tau)
         runs.append(Run(f"vdamp {variant}", out.damping, out.torque_est, out.weights))
     V = np.column_stack([vel, vel**3])
     for label, (d, w) in (
@@ -226,6 +242,12 @@ def render(results: dict) -> str:
     )
     p("")
     lines += _checks(exps)
+    if results.get("accuracy"):
+        from vdamp_dash.bench import accuracy
+
+        buf = io.StringIO()
+        accuracy.print_accuracy(results["accuracy"], file=buf)
+        lines += ["", buf.getvalue().rstrip("\n")]
     return "\n".join(lines)
 
 
@@ -248,6 +270,12 @@ def run_paper(args: argparse.Namespace) -> int:
             paper_figures.write_all(exps, fr, args.out)
         bar.update()
     results = results_of(exps, fr, args.duration, args.seed)
+    if args.accuracy_duration > 0:
+        from vdamp_dash.bench import accuracy
+
+        results["accuracy"] = accuracy.run_accuracy(
+            args.accuracy_duration, args.out, not args.no_figures, file=io.StringIO()
+        )
     text = render(results)
     print(text)
     with open(os.path.join(args.out, "table.txt"), "w") as fh:

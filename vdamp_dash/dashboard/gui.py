@@ -59,6 +59,10 @@ ESTIMATOR_SLIDERS: dict[str, tuple[str, float, float, float, float]] = {
     "lambda_min": ("λ_min", 0.5, _B["lambda_min"][1], 0.001, _P0.lambda_min),
     "lambda_c": ("λ_c", 0.5, _B["lambda_c"][1], 0.001, _P0.lambda_c),
     "delta": ("δ", _B["delta"][0], _B["delta"][1], 0.00001, _P0.delta),
+    # robust only: the dead zone, and the two terms of the damping band (estimator.rls)
+    "v_hold": ("dead zone (rad/s)", _B["v_hold"][0], 0.5, 0.01, _P0.v_hold),
+    "band_offset": ("band: model error ×", _B["band_offset"][0], 5.0, 0.1, _P0.band_offset),
+    "band_floor": ("band: floor (of D)", _B["band_floor"][0], 0.1, 0.001, _P0.band_floor),
 }
 #: estimator parameters on log10 sliders: name -> (label, min exp, max exp, step, initial exp)
 ESTIMATOR_LOG_SLIDERS: dict[str, tuple[str, float, float, float, float]] = {
