@@ -150,7 +150,7 @@ def test_schema_fields_match_the_python_messages():
     branches = {b["properties"]["profile"]["const"]: b for b in ref["oneOf"]}
     assert set(branches) == set(wire.PROFILES)
     for name, spec in wire.PROFILES.items():
-        props = set(branches[name]["properties"]) - {"v", "profile", "joint"}
+        props = set(branches[name]["properties"]) - wire.messages._REFERENCE_FIELDS
         assert props == set(spec)
         required = {p for p, (_, req) in spec.items() if req}
         assert set(branches[name]["required"]) == required | {"profile"}

@@ -46,6 +46,10 @@ LIMIT_DURATION = 1e6
 INT64_MAX = 2**63 - 1
 #: the most values of a ``steps`` reference profile
 MAX_STEPS = 1000
+#: a reference's ``lease_s`` is in ``(0, LIMIT_LEASE]`` s (a device may allow less: ``--max-lease``)
+LIMIT_LEASE = 3600.0
+#: a reference's ``owner`` has 1 to ``MAX_OWNER`` characters
+MAX_OWNER = 64
 
 _M, _F, _D, _E = LIMIT_MOTION, LIMIT_FORCE, LIMIT_DAMPING, LIMIT_ESTIMATE
 #: the float array fields of a sample, in wire order: name -> (low, high), both closed

@@ -13,7 +13,9 @@ from vdamp_dash.wire.bounds import (
     LIMIT_DAMPING,
     LIMIT_DURATION,
     LIMIT_FREQUENCY,
+    LIMIT_LEASE,
     MAX_JOINTS,
+    MAX_OWNER,
     MAX_STEPS,
     SAMPLE_BOUNDS,
     VARIANTS,
@@ -366,16 +368,32 @@ class Reference:
         ``mean +- |amplitude|``), which is the rule of ``sim.profiles``.
     joint : int, optional
         Apply the profile to this joint only (0-based); None: to every joint.
+    lease_s : float, optional
+        Seconds the reference holds unless renewed by another reference of the same ``owner``,
+        in (0, :data:`LIMIT_LEASE`]; then the device returns to its start profile
+        (``docs/safety.md``). None: no lease (a device with ``--require-lease`` refuses it).
+    owner : str, optional
+        Who sends it, 1 to :data:`MAX_OWNER` characters: while one owner's lease runs, the
+        device refuses references from any other.
+    take : bool
+        Take control from the owner whose lease runs (the device reports it in its status).
 
     Examples
     --------
     >>> Reference.from_dict({"profile": "constant", "value": 4.2}).to_json()
     b'{"v":1,"profile":"constant","value":4.2}'
+    >>> Reference.from_dict(
+    ...     {"profile": "constant", "value": 4.2, "lease_s": 2.0, "owner": "dash-1f3a"}
+    ... ).to_json()
+    b'{"v":1,"profile":"constant","value":4.2,"lease_s":2.0,"owner":"dash-1f3a"}'
     """
 
     profile: str
     params: Mapping[str, Any] = field(default_factory=dict)
     joint: int | None = None
+    lease_s: float | None = None
+    owner: str | None = None
+    take: bool = False
 
     def __post_init__(self) -> None:
         spec = PROFILES.get(self.profile) if isinstance(self.profile, str) else None
@@ -395,6 +413,19 @@ class Reference:
         object.__setattr__(self, "params", MappingProxyType(out))
         if self.joint is not None:
             object.__setattr__(self, "joint", _integer("joint", self.joint, 0, MAX_JOINTS - 1))
+        if self.lease_s is not None:
+            object.__setattr__(
+                self, "lease_s", _number("lease_s", self.lease_s, 0.0, LIMIT_LEASE, lo_open=True)
+            )
+        if self.owner is not None:
+            if not isinstance(self.owner, str) or not 0 < len(self.owner) <= MAX_OWNER:
+                _fail(
+                    "owner",
+                    f"must be a string of 1 to {MAX_OWNER} characters, got {_show(self.owner)}",
+                )
+            _text("owner", self.owner)
+        if not isinstance(self.take, bool):
+            _fail("take", f"must be true or false, got {_typename(self.take)}")
 
     def profile_dict(self) -> dict[str, Any]:
         """The simulator's profile dict, ``{"profile": ..., **params}`` (without ``joint``)."""
@@ -408,6 +439,12 @@ class Reference:
         d = {"v": WIRE_VERSION, **self.profile_dict()}
         if self.joint is not None:
             d["joint"] = self.joint
+        if self.lease_s is not None:
+            d["lease_s"] = self.lease_s
+        if self.owner is not None:
+            d["owner"] = self.owner
+        if self.take:
+            d["take"] = True
         return d
 
     def to_json(self) -> bytes:
@@ -416,17 +453,32 @@ class Reference:
 
     @classmethod
     def from_dict(cls, obj: Mapping[str, Any]) -> Reference:
-        """Validate a decoded JSON object (a profile dict, optionally with ``joint`` and ``v``)."""
+        """Validate a decoded JSON object (a profile dict, optionally with ``joint``,
+        ``lease_s``, ``owner``, ``take`` and ``v``)."""
         if not isinstance(obj, Mapping):
             _fail("payload", f"a reference must be a JSON object, got {_typename(obj)}")
         _check_version(obj)
         if "profile" not in obj:
             _fail("profile", "required field of a reference is missing")
-        params = {k: v for k, v in obj.items() if k not in ("v", "profile", "joint")}
+        params = {k: v for k, v in obj.items() if k not in _REFERENCE_FIELDS}
         joint = obj.get("joint")
         if "joint" in obj and joint is None:
             _fail("joint", "must not be null (leave it out to apply the profile to every joint)")
-        return cls(obj["profile"], params, joint)
+        for name in ("lease_s", "owner", "take"):
+            if name in obj and obj[name] is None:
+                _fail(name, "must not be null (leave it out)")
+        return cls(
+            obj["profile"],
+            params,
+            joint,
+            obj.get("lease_s"),
+            obj.get("owner"),
+            obj.get("take", False),
+        )
+
+
+#: the fields of a reference that are not the profile's parameters
+_REFERENCE_FIELDS = frozenset({"v", "profile", "joint", "lease_s", "owner", "take"})
 
 
 def _config_value(name: str, x: Any) -> int | float | str:
