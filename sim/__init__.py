@@ -27,6 +27,7 @@ from sim.profiles import (
     Steps,
     as_profile,
     profile_from_dict,
+    slew_limit,
 )
 from sim.rig import TRUE_DAMPING_V_MIN, Rig, RigParams, RigSample, SimResult, simulate
 from sim.sensors import Differentiator, encoder_step, quantise
@@ -56,4 +57,5 @@ __all__ = [
     "profile_from_dict",
     "quantise",
     "simulate",
+    "slew_limit",
 ]

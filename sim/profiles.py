@@ -310,3 +310,47 @@ def as_profile(p: Profile | Mapping[str, Any]) -> Profile:
     if isinstance(p, _Profile):
         return p  # type: ignore[return-value]
     return profile_from_dict(p)
+
+
+def slew_limit(previous: npt.ArrayLike, target: npt.ArrayLike, max_step: float) -> FloatArray:
+    """The damping followed when it may move at most ``max_step`` per sample towards ``target``.
+
+    .. math::
+
+        d_k = \\begin{cases} r_k & |r_k - d_{k-1}| \\le s \\\\
+                             d_{k-1} + s\\,\\mathrm{sign}(r_k - d_{k-1}) & \\text{otherwise}
+              \\end{cases}
+
+    with :math:`r_k` the profile's value (``target[k]``), :math:`d_{-1}` = ``previous`` and
+    :math:`s` = ``max_step`` (the device's ``--max-slew`` times the sample period). A step
+    becomes a ramp of slope :math:`s` per sample; a profile that moves no faster than that is
+    followed exactly (bit for bit: where the bound does not bind the value is the target's).
+
+    Parameters
+    ----------
+    previous : array_like, shape (J,)
+        The damping followed at the sample before the first of ``target``.
+    target : array_like, shape (n, J)
+        The profile's values at the next ``n`` samples.
+    max_step : float
+        Largest change per sample, >= 0 (``inf``: no limit, the target itself).
+
+    Returns
+    -------
+    ndarray, shape (n, J)
+    """
+    r = np.asarray(target, dtype=np.float64)
+    d = np.asarray(previous, dtype=np.float64)
+    if not max_step >= 0:
+        raise ValueError(f"max_step: must be >= 0, got {max_step}")
+    if r.shape[0] == 0 or math.isinf(max_step):
+        return r.copy()
+    first_ok = np.all(np.abs(r[0] - d) <= max_step)
+    if first_ok and (r.shape[0] == 1 or np.all(np.abs(np.diff(r, axis=0)) <= max_step)):
+        return r.copy()  # the bound never binds
+    out = np.empty_like(r)
+    for k in range(r.shape[0]):
+        step = r[k] - d
+        d = np.where(np.abs(step) <= max_step, r[k], d + np.copysign(max_step, step))
+        out[k] = d
+    return out

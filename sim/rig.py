@@ -43,7 +43,7 @@ import numpy.typing as npt
 
 from sim import friction
 from sim.excitation import Blend, Excitation, Trajectory, as_excitation, start_motion
-from sim.profiles import Profile, as_profile
+from sim.profiles import Profile, as_profile, slew_limit
 from sim.sensors import Differentiator, DiffState, lag_coefficient, quantise
 
 FloatArray = npt.NDArray[np.float64]
@@ -279,6 +279,8 @@ class _State(NamedTuple):
     diff: DiffState
     force: FloatArray
     z: FloatArray
+    #: the damping reference followed at the sample before (None at power-up)
+    damping: FloatArray | None = None
 
 
 @dataclass
@@ -304,7 +306,7 @@ class _Block:
             diff = DiffState(
                 r["position"][i], r["position"][i - 1], r["velocity"][i], r["velocity"][i - 1]
             )
-        return _State(diff, r["normal_force"][i], r["_z"][i])
+        return _State(diff, r["normal_force"][i], r["_z"][i], r["damping_ref"][i])
 
 
 class Rig:
@@ -327,6 +329,10 @@ class Rig:
         then get the default, constant 3 Nms/rad).
     force : float or array_like, optional
         Start in constant-force mode (see :meth:`set_force`).
+    max_slew : float
+        Fastest change of the damping reference followed, Nms/rad per second (``inf``: none):
+        a new profile is approached through :func:`sim.profiles.slew_limit`, so a step becomes
+        a ramp (the device's ``--max-slew``, ``docs/safety.md``).
     """
 
     def __init__(
@@ -338,6 +344,8 @@ class Rig:
         excitation: Excitation | Mapping[str, Any] | None = None,
         reference: Profile | Mapping[str, Any] | None = None,
         force: npt.ArrayLike | None = None,
+        *,
+        max_slew: float = math.inf,
     ) -> None:
         self.params = params if params is not None else RigParams()
         if not isinstance(self.params, RigParams):
@@ -356,6 +364,9 @@ class Rig:
         self.seed = int(seed)
         self.rate = float(rate)
         self.dt = 1.0 / self.rate
+        if isinstance(max_slew, bool) or not isinstance(max_slew, int | float) or not max_slew > 0:
+            raise ValueError(f"max_slew: must be a number > 0 (inf: no limit), got {max_slew!r}")
+        self.max_slew = float(max_slew)
         p = self.params
         self._diff = Differentiator(p.velocity_tau, self.dt) if p.velocity_tau > 0 else None
         self._lag = lag_coefficient(p.force_lag, self.dt)
@@ -692,6 +703,9 @@ class Rig:
             diff_end = DiffState(enc[-1].copy(), u2.copy(), v_meas[-1].copy(), y2.copy())
         # damping controller (eq. 25) or constant force, clamped; piezo lag
         d_ref = self._reference(k0, n)
+        if not math.isinf(self.max_slew):
+            prev = d_ref[0] if state.damping is None else state.damping
+            d_ref = slew_limit(prev, d_ref, self.max_slew * self.dt)
         raw = self._command(k0, n, d_ref, v_meas)
         saturated = (raw < 0.0) | (raw > p.F_max)
         cmd = np.minimum(np.maximum(raw, 0.0), p.F_max)
@@ -736,7 +750,7 @@ class Rig:
             saturated=saturated,
             _z=z,
         )
-        end = _State(diff_end, force[-1].copy(), z[-1].copy())
+        end = _State(diff_end, force[-1].copy(), z[-1].copy(), d_ref[-1].copy())
         return _Block(k0, rows, state, end)
 
 
