@@ -11,6 +11,7 @@ import pytest
 from tests.test_services_util import TIMEOUT, Watch, hub, peer, status_of
 from vdamp_dash import wire
 from vdamp_dash.publisher import DevicePublisher
+from vdamp_dash.safety import SafetyLimits
 
 
 def _until_received(pub: DevicePublisher, watch: Watch) -> int:
@@ -90,7 +91,8 @@ def test_references_are_validated_then_given_to_the_driver_and_status_reports():
 
     with hub() as (h, ep), peer(ep) as s:
         statuses = Watch(h, "vdamp/drv4/status")
-        with DevicePublisher(s, "drv4", joints=2, status_period=0.2) as pub:
+        no_lease = SafetyLimits(require_lease=False)  # (leases: tests/test_device_safety.py)
+        with DevicePublisher(s, "drv4", joints=2, status_period=0.2, limits=no_lease) as pub:
             pub.on_reference(obey)
             statuses.wait_for(status_of("device"))  # the status reached the hub
             key = wire.reference_key("drv4")

@@ -9,8 +9,10 @@ damping references it is given through :meth:`~DevicePublisher.on_reference`::
     from vdamp_dash.zenoh_conf import make_config
 
     with zenoh.open(make_config()) as session, DevicePublisher(session, "rig1", joints=2) as pub:
-        pub.on_reference(lambda ref: controller.set_profile(ref.profile_dict(), ref.joint))
+        pub.on_reference(lambda ref: None)             # start following references
         while running:
+            d_ref = pub.damping_reference()            # (2,): profile, limits, slew, leases
+            controller.set_damping(d_ref)
             phi, phidot, tau = read_sensors()          # arrays of 2 joints
             pub.publish(phi, phidot, tau, normal_force=fn, damping_ref=d_ref)
 
@@ -18,13 +20,18 @@ The publisher counts ``seq`` itself, stamps each sample (``time.time_ns()`` unle
 a ``boot`` id that changes every time the driver starts (so the estimator recognises a restart)
 and publishes a status on ``vdamp/D/status`` once a second. Drivers in other languages write the
 same JSON (``docs/wire.md``).
+
+Every reference goes through the device's safety envelope (:mod:`vdamp_dash.safety`,
+``docs/safety.md``) before a callback sees it: the device's damping range, a lease (required by
+default), one owner at a time, a rate limit; the damping followed
+(:meth:`~DevicePublisher.damping_reference`) moves no faster than the slew limit and returns to
+the start profile when a lease runs out.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -34,7 +41,14 @@ import numpy as np
 import numpy.typing as npt
 import zenoh
 
+from sim import profiles as sim_profiles
 from vdamp_dash import wire
+from vdamp_dash.safety import (
+    ReferenceFollower,
+    ReferenceGate,
+    SafetyLimits,
+    start_profiles,
+)
 from vdamp_dash.service import (
     STATUS_PERIOD,
     RateLimitedLog,
@@ -55,7 +69,6 @@ VECTOR_FIELDS: tuple[tuple[str, float, float], ...] = tuple(
 )
 _OPTIONAL_FIELDS = frozenset(name for name, _, _ in VECTOR_FIELDS[3:]) | {"saturated"}
 _SAMPLE_FIELDS = frozenset(name for name, _, _ in VECTOR_FIELDS) | {"saturated", "seq", "stamp_ns"}
-_REFERENCE_QUEUE = 64
 
 
 _VECTOR_NAMES = tuple(name for name, _, _ in VECTOR_FIELDS)
@@ -165,9 +178,17 @@ class DevicePublisher:
     seq : int
         The ``seq`` of the first sample.
     congestion_control : zenoh.CongestionControl
-        ``BLOCK`` (default): when Zenoh's transmission queue is full (the machine or the link
-        is overloaded) :meth:`publish` waits rather than losing the sample; ``DROP``: it never
-        waits, and the sample may be lost.
+        ``DROP`` (default): when Zenoh's transmission queue is full (the machine or the link
+        is overloaded, a subscriber stopped reading) :meth:`publish` never waits and the sample
+        may be lost (the estimator counts the gap in ``seq`` as ``missing``); ``BLOCK``: it
+        waits, up to Zenoh's 5 s, rather than lose it (a file player, not a device loop).
+    limits : SafetyLimits, optional
+        The device's envelope (``docs/safety.md``); default :class:`SafetyLimits()`, a bench
+        actuator's, which requires leases.
+    start_profile : wire.Reference, dict or sequence of them, optional
+        The profile the device starts with and returns to when a lease runs out (one for every
+        joint, or one per joint with ``joint``); default constant 3 N m s/rad. It must lie
+        within ``limits.damping_range``.
     strict : bool
         If True, :meth:`publish` raises :class:`vdamp_dash.wire.WireError` for a sample that
         breaks the contract; if False (default) it counts and logs it and returns None, so a
@@ -197,7 +218,9 @@ class DevicePublisher:
         boot: str | None = None,
         strict: bool = False,
         seq: int = 0,
-        congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+        congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.DROP,
+        limits: SafetyLimits | None = None,
+        start_profile: Any = None,
     ) -> None:
         wire.check_device(device)
         if isinstance(joints, bool) or not isinstance(joints, int) or not 0 < joints:
@@ -213,12 +236,21 @@ class DevicePublisher:
         self.status_fields = status_fields
         self._encoder = SampleEncoder(joints, self.boot)
         self._seq = int(seq)
+        self.limits = limits if limits is not None else SafetyLimits()
+        self.start_profile = start_profiles(start_profile, joints, self.limits)
         self.counts: dict[str, int] = {
             "published": 0,
             "rejected": 0,
             "references": 0,
             "references_rejected": 0,
+            "leases_expired": 0,
+            "controls_taken": 0,
         }
+        now = time.monotonic()
+        self._gate = ReferenceGate(self.limits, joints, now)
+        self._follower = ReferenceFollower(joints, self.start_profile, self.limits.max_slew, now)
+        #: the last change of control ("control taken by ...", "lease of ... ran out"), or None
+        self.control: str | None = None
         self.last_error: str | None = None
         self.source: str | None = None
         self.reference: dict[str, Any] | None = None
@@ -239,9 +271,12 @@ class DevicePublisher:
             wire.status_key(device), encoding=zenoh.Encoding.APPLICATION_JSON
         )
         self._ref_sub: zenoh.Subscriber | None = None
-        self._ref_queue: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        #: accepted references not delivered yet, the newest per joint (None: every joint)
+        self._ref_pending: dict[int | None, wire.Reference] = {}
+        self._ref_cv = threading.Condition()
         self._ref_callbacks: list[Callable[[wire.Reference], object]] = []
         self._threads: list[threading.Thread] = []
+        self._status_period = status_period
         if status_period is not None:
             self._start_thread(self._status_loop, float(status_period), name="status")
 
@@ -401,13 +436,18 @@ class DevicePublisher:
     # -- references ------------------------------------------------------------------------------
 
     def on_reference(self, callback: Callable[[wire.Reference], object]) -> None:
-        """Call ``callback(reference)`` for every valid reference on ``vdamp/D/reference``.
+        """Follow ``vdamp/D/reference``; call ``callback(reference)`` for each one accepted.
+
+        Each reference goes through the safety envelope first (:class:`ReferenceGate`, in the
+        Zenoh callback: nothing is queued, so a refused flood never delays the next accepted
+        one); the accepted ones wait, the newest per joint, for the publisher's reference
+        thread, which calls the callbacks and sets :meth:`damping_reference`'s profile. When a
+        lease runs out, the callbacks get the start profile (one reference per start profile).
 
         ``reference`` is a :class:`vdamp_dash.wire.Reference`: ``reference.profile_dict()`` is
         the profile (``{"profile": "constant", "value": 3.0}``), ``reference.joint`` the joint
-        it is for (None: every joint). The callback runs in the publisher's reference thread.
-        If it raises :class:`ValueError` the reference is counted as refused, with the message
-        as the status' ``last_error``. Invalid payloads never reach it.
+        it is for (None: every joint). If the callback raises :class:`ValueError` the reference
+        is counted as refused, with the message as the status' ``last_error``.
         """
         with self._lock:
             self._ref_callbacks.append(callback)
@@ -418,47 +458,107 @@ class DevicePublisher:
                     zenoh.handlers.Callback(self._on_reference_sample, indirect=False),
                 )
 
+    def damping_reference(self, now: float | None = None) -> npt.NDArray[np.float64]:
+        """The damping to follow now, (J,) N m s/rad: each joint's accepted profile (or the
+        start profile) evaluated since it was set and slew-limited (``limits.max_slew``).
+        Call it once per control step; ``now`` is ``time.monotonic()`` unless given."""
+        with self._ref_cv:
+            return self._follower.value(time.monotonic() if now is None else now)
+
+    @property
+    def owner(self) -> str | None:
+        """Who holds control (a running lease), None if nobody."""
+        return self._gate.owner
+
+    def lease_left(self) -> float | None:
+        """Seconds left of the running lease, None if none runs."""
+        return self._gate.lease_left(time.monotonic())
+
+    def _refuse(self, reason: str) -> None:
+        self.counts["references_rejected"] += 1
+        self.last_error = f"reference refused: {reason}"
+        self._log.warning("reference refused", reason)
+
     def _on_reference_sample(self, sample: zenoh.Sample) -> None:
-        # a Zenoh thread: only enqueue
-        if self._ref_queue.qsize() < _REFERENCE_QUEUE:
-            self._ref_queue.put(sample.payload.to_bytes())
-        else:
-            self.counts["references_rejected"] += 1
-            self._log.warning("reference dropped", "more than 64 references waiting")
+        # a Zenoh thread: decode and decide (tens of microseconds), never queue what is refused
+        now = time.monotonic()
+        try:
+            ref = wire.decode_reference(sample.payload.to_bytes())
+        except wire.WireError as exc:
+            with self._ref_cv:
+                self._refuse(str(exc))
+            return
+        with self._ref_cv:
+            verdict = self._gate.decide(now, ref)
+            if not verdict.accepted:
+                self._refuse(verdict.reason or "refused")
+                return
+            if verdict.taken_from is not None:
+                self.counts["controls_taken"] += 1
+                self.control = f"control taken by {ref.owner!r} from {verdict.taken_from}"
+                log.warning("%s", self.control)
+            if ref.joint is None:
+                self._ref_pending.clear()
+            self._ref_pending[ref.joint] = ref
+            self._ref_cv.notify()
 
     def _reference_loop(self) -> None:
+        cv = self._ref_cv
         while True:
-            payload = self._ref_queue.get()
-            if payload is None:
-                return
-            self._apply_reference(payload)
+            with cv:
+                while not self._closed:
+                    now = time.monotonic()
+                    expired = self._gate.expire(now)
+                    if expired or self._ref_pending:
+                        break
+                    cv.wait(self._gate.lease_left(now))  # None: until notified
+                if self._closed:
+                    return
+                refs = list(self._ref_pending.values())
+                self._ref_pending.clear()
+                if expired:
+                    self.counts["leases_expired"] += 1
+                    self.control = "lease ran out: back to the start profile"
+                    log.warning("%s", self.control)
+            if expired:
+                for profile in self.start_profile:
+                    self._apply_reference(wire.Reference.from_dict(profile.to_dict()), start=True)
+                self._publish_status_now()
+            for ref in refs:
+                self._apply_reference(ref)
 
-    def _apply_reference(self, payload: bytes) -> None:
+    def _apply_reference(self, ref: wire.Reference, start: bool = False) -> None:
         try:
-            ref = wire.decode_reference(payload)
-            if ref.joint is not None and ref.joint >= self.joints:
-                raise ValueError(
-                    f"joint: must be in [0, {self.joints - 1}] ({self.joints} joints), "
-                    f"got {ref.joint}"
-                )
             for callback in list(self._ref_callbacks):
                 callback(ref)
         except ValueError as exc:  # WireError is a ValueError
-            self.counts["references_rejected"] += 1
-            self.last_error = f"reference refused: {exc}"
-            self._log.warning("reference refused", str(exc))
+            with self._ref_cv:
+                self._refuse(str(exc))
             return
         except Exception as exc:  # a bug in the driver's callback must not kill the thread
-            self.counts["references_rejected"] += 1
-            self.last_error = f"reference callback failed: {type(exc).__name__}: {exc}"
+            with self._ref_cv:
+                self.counts["references_rejected"] += 1
+                self.last_error = f"reference callback failed: {type(exc).__name__}: {exc}"
             log.exception("reference callback failed")
             return
-        self.counts["references"] += 1
         d = ref.profile_dict()
         if ref.joint is not None:
             d["joint"] = ref.joint
-        self.reference = d
+        profile = sim_profiles.profile_from_dict(d)
+        with self._ref_cv:
+            self._follower.set(time.monotonic(), profile)
+            if not start:
+                self.counts["references"] += 1
+            self.reference = d
         self._changes.report("reference", json_compact(d))
+
+    def _publish_status_now(self) -> None:
+        if self._status_period is None or self._closed:
+            return
+        try:
+            self.publish_status()
+        except zenoh.ZError as exc:
+            self._log.warning("status not published", str(exc))
 
     # -- status ------------------------------------------------------------------------------------
 
@@ -472,6 +572,10 @@ class DevicePublisher:
             "seq": self._seq,
             "reference": self.reference,
             **more.get("extra", {}),
+            "owner": self._gate.owner,
+            "lease_left_s": self.lease_left(),
+            "control": self.control,
+            "limits": self.limits.to_dict(),
         }
         self._log.flush()
         self._changes.flush()
@@ -519,7 +623,8 @@ class DevicePublisher:
         self._stop.set()
         if self._ref_sub is not None:
             self._ref_sub.undeclare()
-        self._ref_queue.put(None)
+        with self._ref_cv:
+            self._ref_cv.notify_all()
         for t in self._threads:
             t.join(timeout=2.0)
         self._pub.undeclare()

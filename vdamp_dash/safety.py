@@ -45,7 +45,8 @@ def _positive(name: str, value: Any, hi: float = math.inf, inf_ok: bool = False)
         raise ValueError(f"{name}: must be a number, got {value!r}")
     value = float(value)
     if math.isnan(value) or not value > 0 or (math.isinf(value) and not inf_ok):
-        raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+        what = "a number > 0 (inf: no limit)" if inf_ok else "a finite number > 0"
+        raise ValueError(f"{name}: must be {what}, got {value!r}")
     if value > hi:
         raise ValueError(f"{name}: must be at most {hi:g}, got {value:g}")
     return value

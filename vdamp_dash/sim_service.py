@@ -6,8 +6,10 @@ Publishes one sample per period on ``vdamp/D/sample`` in real time, on absolute 
 ``reference``). It obeys
 
 - ``vdamp/D/reference`` (wire :class:`~vdamp_dash.wire.Reference`): the new damping profile is
-  applied from the next sample on; an invalid one is refused (reason in the status'
-  ``last_error``) and the current one kept;
+  applied from the next sample on, through the device's safety envelope (``docs/safety.md``:
+  ``--damping-range``, ``--max-slew``, ``--max-reference-rate``, leases and one owner at a
+  time); a refused one is counted (reason in the status' ``last_error``) and the current one
+  kept; when a lease runs out the rig returns to its ``--profile``;
 - ``vdamp/D/sim/excitation`` (an extension of the wire for the dashboard): a JSON object of
   :class:`sim.Excitation` fields (``Excitation.to_dict()``); fields left out keep their current
   values, so ``{"amplitude": 0.3}`` changes the amplitude only.
@@ -45,6 +47,7 @@ from sim.rig import ExcitationBusy
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
 from vdamp_dash.publisher import DevicePublisher, json_compact
+from vdamp_dash.safety import SafetyLimits
 from vdamp_dash.service import (
     STATUS_PERIOD,
     BackgroundService,
@@ -246,6 +249,11 @@ class SimService(BackgroundService):
         ``saturated``) with each sample.
     status_period : float
         Seconds between statuses.
+    limits : SafetyLimits, optional
+        The device's safety envelope; default :meth:`SafetyLimits.wire_only` (no limits beyond
+        the wire's; ``vdamp sim`` passes its flags', a bench actuator's by default). The rig's
+        damping reference follows ``limits.max_slew``; a lease that runs out returns it to
+        ``reference``.
 
     Use :meth:`run` in a thread of your own (it returns when ``stop`` is set), or
     :meth:`start` / :meth:`stop` (or ``with``) to run it in a background thread.
@@ -264,11 +272,17 @@ class SimService(BackgroundService):
         params: sim.RigParams | None = None,
         truth: bool = True,
         status_period: float = STATUS_PERIOD,
+        limits: SafetyLimits | None = None,
     ) -> None:
         wire.check_device(device)
         self.session = session
         self.device = device
-        self.rig = sim.Rig(params, joints, seed, rate, excitation, reference)
+        self.limits = limits if limits is not None else SafetyLimits.wire_only()
+        self.rig = sim.Rig(
+            params, joints, seed, rate, excitation, reference, max_slew=self.limits.max_slew
+        )
+        #: the profiles the rig starts with, which a lease that runs out returns it to
+        self.start_profile = [p.to_dict() for p in self._distinct(self.rig.references)]
         self.joints, self.rate, self.seed = self.rig.joints, self.rig.rate, self.rig.seed
         self.truth = truth
         self.status_period = status_period
@@ -304,6 +318,16 @@ class SimService(BackgroundService):
             d["joint"] = ref.joint
         profile = sim.profile_from_dict(d)  # ValueError: refused, reason in the status
         self._pending.put(("reference", profile))
+
+    @staticmethod
+    def _distinct(profiles: tuple[sim.Profile, ...]) -> list[sim.Profile]:
+        """One profile for every joint if they all follow the same, else one per joint."""
+        plain = [p.to_dict() for p in profiles]
+        for d in plain:
+            d.pop("joint", None)
+        if all(d == plain[0] for d in plain):
+            return [sim.profile_from_dict(plain[0])]
+        return [sim.profile_from_dict({**d, "joint": j}) for j, d in enumerate(plain)]
 
     def _on_excitation(self, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
@@ -461,6 +485,8 @@ class SimService(BackgroundService):
                 status_fields=self._status_fields,
                 boot=self.boot,
                 seq=self.rig.seq,
+                limits=self.limits,
+                start_profile=self.start_profile,
             ) as pub,
             self.session.declare_subscriber(
                 excitation_key(self.device),
@@ -751,6 +777,48 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                 metavar="X",
                 help=f"{unit}default {default:g}",
             )
+    safety = parser.add_argument_group(
+        "safety envelope (docs/safety.md)",
+        "what the device does with any reference, from anyone, at any rate",
+    )
+    lim = SafetyLimits()
+    safety.add_argument(
+        "--damping-range",
+        nargs=2,
+        type=float,
+        metavar=("LO", "HI"),
+        default=list(lim.damping_range),
+        help="dampings a reference may ask for, N m s/rad: a profile that leaves [LO, HI] "
+        f"anywhere is refused whole (default {lim.damping_range[0]:g} {lim.damping_range[1]:g})",
+    )
+    safety.add_argument(
+        "--max-slew",
+        type=float,
+        default=lim.max_slew,
+        metavar="X",
+        help="fastest change of the damping reference followed, N m s/rad per second (a step "
+        f"becomes a ramp; inf: none; default {lim.max_slew:g})",
+    )
+    safety.add_argument(
+        "--max-reference-rate",
+        type=float,
+        default=lim.max_reference_rate,
+        metavar="HZ",
+        help="references accepted per second, the excess refused and counted (inf: no limit; "
+        f"default {lim.max_reference_rate:g})",
+    )
+    safety.add_argument(
+        "--max-lease",
+        type=float,
+        default=lim.max_lease,
+        metavar="S",
+        help=f"longest lease_s a reference may carry, s (default {lim.max_lease:g})",
+    )
+    safety.add_argument(
+        "--require-lease",
+        action="store_true",
+        help="refuse references without lease_s (default: accept them; they hold until the next)",
+    )
     parser.add_argument(
         "--log-level",
         default="info",
@@ -798,6 +866,35 @@ def reference_from_args(args: argparse.Namespace) -> dict[str, Any]:
     return d
 
 
+_LIMIT_FLAGS = {
+    "damping_range": "--damping-range",
+    "max_slew": "--max-slew",
+    "max_reference_rate": "--max-reference-rate",
+    "max_lease": "--max-lease",
+}
+
+
+def limits_from_args(args: argparse.Namespace, reference: Mapping[str, Any]) -> SafetyLimits:
+    """The safety flags as :class:`SafetyLimits`, with the ``--profile`` within them;
+    :class:`CliError` names a bad flag."""
+    try:
+        limits = SafetyLimits(
+            tuple(args.damping_range),
+            args.max_slew,
+            args.max_reference_rate,
+            args.max_lease,
+            args.require_lease,
+        )
+    except ValueError as exc:
+        key, _, reason = str(exc).partition(":")
+        raise CliError(f"{_LIMIT_FLAGS.get(key, key)}: {reason.strip()}") from None
+    try:
+        limits.check_profile(sim.profile_from_dict(reference))
+    except ValueError as exc:
+        raise CliError(f"--profile: {str(exc).partition(':')[2].strip()}") from None
+    return limits
+
+
 def excitation_from_args(args: argparse.Namespace) -> sim.Excitation:
     d: dict[str, Any] = {}
     for f in fields(sim.Excitation):
@@ -829,6 +926,7 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise CliError(f"--seed {args.seed}: must be >= 0")
     reference = reference_from_args(args)
+    limits = limits_from_args(args, reference)
     excitation = excitation_from_args(args)
     params = sim.RigParams.ideal() if args.ideal else None
     settle()
@@ -844,6 +942,7 @@ def run(args: argparse.Namespace) -> int:
             reference,
             params=params,
             truth=not args.no_truth,
+            limits=limits,
         )
         # The loop runs in a thread of its own, so that a stop does not wait for a put that
         # blocks (BLOCK congestion control: a subscriber that does not read, a process stopped
