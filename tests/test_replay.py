@@ -115,7 +115,7 @@ def test_replay_gives_back_the_recorded_bytes_in_order(peers, tmp_path):
         assert wait_until(lambda: rec.stats.messages >= len(sent))
     sub, got = capture(b)
     time.sleep(0.3)
-    with ReplayController(a) as ctl:
+    with ReplayController(a, with_control=True) as ctl:  # (every kind)
         ctl.load(rec.path)
         ctl.speed = 0
         ctl.play()
@@ -211,7 +211,7 @@ def test_without_following_config_rev_the_estimates_differ(configs_session):
 def test_controller_publishes_reestimates_that_match_the_recorded(configs_session):
     path, s = configs_session
     fake = FakeSession()
-    with ReplayController(fake, reestimate=True) as ctl:
+    with ReplayController(fake, reestimate=True, with_control=True) as ctl:
         ctl.load(path)
         ctl.speed = 0
         ctl.play()
@@ -552,7 +552,7 @@ def test_topics_that_cannot_be_published_are_named_and_left_out(tmp_path, capsys
     with ReplayController(fake) as ctl:
         ctl.load(path)
         assert set(ctl.unplayable) == {"/joint_states", wire.sample_key("p")}
-        assert "not a Zenoh key expression" in ctl.unplayable["/joint_states"]
+        assert "not under vdamp/**" in ctl.unplayable["/joint_states"]
         assert "protobuf, not JSON" in ctl.unplayable[wire.sample_key("p")]
         ctl.speed = 0
         ctl.play()
@@ -577,7 +577,8 @@ def test_remap_publishes_a_device_under_another_name(configs_session):
     statuses' device (which the wire requires to match the key)."""
     path, s = configs_session
     fake = FakeSession()
-    with ReplayController(fake, reestimate=True, remap={"rig1": "rig1-replay"}) as ctl:
+    remap = {"rig1": "rig1-replay"}
+    with ReplayController(fake, reestimate=True, remap=remap, with_control=True) as ctl:
         ctl.load(path)
         ctl.speed = 0
         ctl.play()

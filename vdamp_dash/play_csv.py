@@ -185,7 +185,12 @@ def play(
     late_ns = LATE_FRACTION * info.interval / speed * 1e9
     behind_ns = MAX_BEHIND * 1e9
     with DevicePublisher(
-        session, device, 1, service="play-csv", status_fields=status_fields
+        session,
+        device,
+        1,
+        service="play-csv",
+        status_fields=status_fields,
+        congestion_control=zenoh.CongestionControl.BLOCK,  # a file: lose nothing
     ) as pub:
         log.info(
             "%s: %s%s (x%g) as device %s%s",

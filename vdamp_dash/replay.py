@@ -3,7 +3,9 @@
 A replay publishes every recorded message on its key expression (the MCAP topic), payload bytes
 unchanged and in the recorded order, encoding ``application/json``, with the recorded timing
 (``log_time`` deltas divided by the speed; speed 0 is as fast as possible). The dashboard then
-shows it as it would a live session.
+shows it as it would a live session. It publishes only keys under ``vdamp/**``, and no control
+messages (references, estimator configs, the simulator's excitation: :data:`CONTROL_SUFFIXES`)
+unless asked (``--with-control``), so that a recording never drives a live device.
 
 Re-estimation: the controller can also run the estimator on the replayed samples
 (:class:`vdamp_dash.mcap_estimate.Reestimator`) and publish its estimates on
@@ -388,8 +390,19 @@ class _StatusRenamer:
         self._pub.undeclare()
 
 
-def _unplayable(channel: mcap_io.ChannelInfo, remap: Mapping[str, str]) -> str | None:
-    """Why a recorded channel cannot be replayed on Zenoh as vdamp publishes, or None."""
+#: the key suffixes of control messages (``vdamp/D/<suffix>``), replayed only with control
+CONTROL_SUFFIXES = ("/reference", "/estimator/config", "/" + wire.EXCITATION_SUFFIX)
+
+
+def _unplayable(
+    channel: mcap_io.ChannelInfo, remap: Mapping[str, str], with_control: bool = False
+) -> str | None:
+    """Why a recorded channel cannot (or may not) be replayed on Zenoh as vdamp publishes, or
+    None."""
+    if not channel.topic.startswith(wire.PREFIX + "/"):
+        return f"not under {wire.PREFIX}/** (a replay publishes vdamp's keys only)"
+    if not with_control and channel.topic.endswith(CONTROL_SUFFIXES):
+        return "a control message (it could drive a live device); replayed with --with-control"
     if channel.message_encoding != "json":
         return f"its messages are {channel.message_encoding or 'of no stated encoding'}, not JSON"
     key = remap_topic(channel.topic, remap)[0]
@@ -426,6 +439,9 @@ class ReplayController:
         name. Payloads are unchanged except the ``device`` of statuses, which names the new one.
     on_end : callable, optional
         Called (from the replay thread) when the end of the range is reached without ``loop``.
+    with_control : bool
+        Also publish the recorded control messages (references, estimator configs, excitation:
+        :data:`CONTROL_SUFFIXES`); default False, so a recording cannot drive a live device.
 
     Attributes
     ----------
@@ -442,7 +458,9 @@ class ReplayController:
         devices: Iterable[str] | None = None,
         remap: Mapping[str, str] | None = None,
         on_end: Callable[[], None] | None = None,
+        with_control: bool = False,
     ) -> None:
+        self._with_control = bool(with_control)
         self._remap = dict(remap or {})
         for old, new in self._remap.items():
             wire.check_device(old)
@@ -573,7 +591,7 @@ class ReplayController:
         recorded = recorded_params(rec)
         unplayable = {}
         for ch in rec.channels.values():
-            why = _unplayable(ch, self._remap)
+            why = _unplayable(ch, self._remap, self._with_control)
             if why is not None:
                 unplayable[ch.topic] = why
         with self._cv:
@@ -995,6 +1013,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="publish only this kind of message (repeatable; default all; the re-estimates "
         "of --reestimate are the kind reestimate)",
     )
+    parser.add_argument(
+        "--with-control",
+        action="store_true",
+        help="also publish the recorded references, estimator configs and excitation (default: "
+        "none, so that a recording never drives a live device)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_zenoh_arguments(parser)
     add_estimator_arguments(parser)
@@ -1102,7 +1126,12 @@ def run(args: argparse.Namespace) -> int:
 
     with stop_on_signals(stop), open_session(args) as session:
         with ReplayController(
-            session, reestimate=reest, kinds=args.kind, devices=args.device, remap=remap
+            session,
+            reestimate=reest,
+            kinds=args.kind,
+            devices=args.device,
+            remap=remap,
+            with_control=args.with_control,
         ) as ctl:
             ctl.load(args.file)
             for topic, why in ctl.unplayable.items():
