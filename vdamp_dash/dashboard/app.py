@@ -37,6 +37,7 @@ import sim
 from vdamp_dash import wire
 from vdamp_dash.dashboard import charts, viser_fix
 from vdamp_dash.dashboard.coalesce import Coalescer
+from vdamp_dash.dashboard.control import ControlLease, device_safety
 from vdamp_dash.dashboard.feed import BATCH_BYTES, INGEST_PERIOD_S, Feed, Outbox
 from vdamp_dash.dashboard.gui import (
     PROFILE_HELP,
@@ -206,6 +207,8 @@ class Dashboard:
             target=self._later_loop, name="vdamp-dash-controls", daemon=True
         )
         self.outbox = Outbox(session).start()
+        #: this dashboard's owner id and its leased references (renewed while a tab is open)
+        self.lease = ControlLease()
         #: the feeds' ingest period: a round for each chart refresh
         self._feed_period = min(INGEST_PERIOD_S, 1.0 / self.refresh_hz)
         self.feed = Feed(session, self.live_model, period_s=self._feed_period)
@@ -396,6 +399,32 @@ class Dashboard:
         def _(event: viser.GuiEvent) -> None:
             self._send(event, "config", "Reset not sent", lambda: wire.Config({}, reset=True))
 
+        g.take_control.on_click(self._confirm_take_control)
+
+    def _confirm_take_control(self, event: viser.GuiEvent) -> None:
+        """Ask the tab that clicked whether to take control; if so send the controls' reference
+        with ``"take": true``."""
+        client = event.client
+        if client is None:
+            return
+        device = self.selection().device or "the device"
+        with client.gui.add_modal("Take control?") as modal:
+            client.gui.add_markdown(
+                f"Another controller holds **{md_text(device)}**. Taking control makes it follow "
+                "this page's reference; the other controller is told so in the device's status."
+            )
+            yes = client.gui.add_button("Take control", color="red")
+            no = client.gui.add_button("Cancel")
+
+            @yes.on_click
+            def _(e: viser.GuiEvent) -> None:
+                modal.close()
+                self.send_reference(e, take=True)
+
+            @no.on_click
+            def _(e: viser.GuiEvent) -> None:
+                modal.close()
+
     def _show_profile(self, profile: str) -> None:
         g = self.gui
         with self.server.atomic():
@@ -570,8 +599,9 @@ class Dashboard:
         self._shown.pop(kind, None)  # show the next report, whether or not the device took it
         return True
 
-    def reference_from_controls(self) -> wire.Reference:
-        """The reference the controls describe (raises WireError / ValueError if invalid)."""
+    def reference_from_controls(self, take: bool = False) -> wire.Reference:
+        """The reference the controls describe, leased under this dashboard's owner id
+        (raises WireError / ValueError if invalid)."""
         g = self.gui
         profile = g.profile.value
         params: dict[str, Any] = {}
@@ -584,10 +614,19 @@ class Dashboard:
         dev = self.model.devices.get(self.selection().device or "")
         if g.only_joint.value and dev is not None and dev.joints > 1:
             joint = self.selection().joint
-        return wire.Reference(profile, params, joint)
+        return self.lease.lease(wire.Reference(profile, params, joint), take)
 
-    def send_reference(self, event: viser.GuiEvent | None = None) -> bool:
-        ok = self._send(event, "reference", "Reference not sent", self.reference_from_controls)
+    def send_reference(self, event: viser.GuiEvent | None = None, take: bool = False) -> bool:
+        sent: list[wire.Reference] = []
+
+        def make() -> wire.Reference:
+            sent.append(self.reference_from_controls(take))
+            return sent[-1]
+
+        ok = self._send(event, "reference", "Reference not sent", make)
+        device = self.selection().device
+        if ok and sent and device is not None:
+            self.lease.sent(device, sent[-1], time.monotonic())
         g = self.gui
         params = [h for p in g.profile_params.values() for h in p.values()]
         if ok:
@@ -911,8 +950,28 @@ class Dashboard:
             )
         if sel.source == "live":  # (a replay's recorded settings are not the live devices')
             self._sync_controls(statuses, now)
+            self._show_control(sel.device, statuses)
+        self._renew_leases(now)
         if self.recording is not None:
             self.recording.refresh()
+
+    def _show_control(self, device: str | None, statuses: dict) -> None:
+        """Who controls the device shown, its lease and limits; the Take control button when
+        another controller holds it."""
+        g = self.gui
+        extra = device_safety(statuses) if device is not None else None
+        if extra is None or device is None:
+            g.control.content, g.take_control.visible = "", False
+            return
+        self.lease.observe(device, extra)
+        with self.server.atomic():
+            g.control.content = self.lease.describe(device, extra)
+            g.take_control.visible = self.lease.held_by_other(extra) is not None
+
+    def _renew_leases(self, now: float) -> None:
+        """Renew this dashboard's leased references while a tab is open."""
+        for device, ref in self.lease.due(now, tab_open=bool(self.server.get_clients())):
+            self.outbox.put(wire.reference_key(device), ref.to_json())
 
     def _update_banner(self, sel: Selection, info: dict | None, statuses: dict) -> None:
         g = self.gui

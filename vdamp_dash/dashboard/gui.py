@@ -88,6 +88,8 @@ class Gui:
     profile_params: dict[str, dict[str, viser.GuiInputHandle]]
     steps_values: viser.GuiTextHandle
     only_joint: viser.GuiCheckboxHandle
+    control: viser.GuiMarkdownHandle
+    take_control: viser.GuiButtonHandle
     # simulator excitation
     excitation_folder: viser.GuiFolderHandle
     hold: viser.GuiCheckboxHandle
@@ -158,6 +160,14 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
         only_joint = gui.add_checkbox(
             "selected joint only", False, visible=False, hint="else every joint of the device"
         )
+        control = gui.add_markdown("")
+        take_control = gui.add_button(
+            "Take control",
+            icon=viser.Icon.HAND_STOP,
+            color="red",
+            visible=False,
+            hint="another controller holds the device: take it over (asks first)",
+        )
 
     with gui.add_folder("Simulator excitation") as excitation_folder:
         hold = gui.add_checkbox("hold the link still", False)
@@ -207,6 +217,8 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
         profile_params=profile_params,
         steps_values=steps_values,
         only_joint=only_joint,
+        control=control,
+        take_control=take_control,
         excitation_folder=excitation_folder,
         hold=hold,
         excitation_kind=excitation_kind,
