@@ -113,6 +113,16 @@ def test_a_lease_that_ran_out_lets_another_owner_in_without_take():
     assert g.decide(0.0, ref(lease_s=1.0, owner="a")).accepted
     v = g.decide(1.0, ref(lease_s=1.0, owner="b"))
     assert v.accepted and v.taken_from is None
+    assert g.expire(1.0)  # the end of a's lease is still reported (back to the start first)
+    assert not g.expire(1.5) and g.owner == "b"
+
+
+def test_the_end_of_a_lease_is_reported_even_when_a_refused_reference_saw_it_first():
+    g = gate(max_reference_rate=1.0)
+    assert g.decide(0.0, ref(lease_s=0.2, owner="a")).accepted
+    v = g.decide(0.5, ref(owner="b"))  # past a's lease, refused by the rate
+    assert not v.accepted and v.reason.startswith("rate: ")
+    assert g.expire(0.6) and g.owner is None
 
 
 def test_refused_references_change_nothing():

@@ -167,6 +167,8 @@ class ReferenceGate:
         self._capacity = max(1.0, rate) if not math.isinf(rate) else math.inf
         self._tokens = self._capacity
         self._refilled = now
+        #: a lease ran out that :meth:`expire` has not reported yet
+        self._ran_out = False
 
     def lease_left(self, now: float) -> float | None:
         """Seconds of the running lease left, None if none runs."""
@@ -193,7 +195,7 @@ class ReferenceGate:
                 f"lease_s: at most {lim.max_lease:g} s on this device (--max-lease), "
                 f"got {ref.lease_s:g}",
             )
-        self.expire(now)
+        self._lapse(now)
         taken_from = None
         if self.lease_until is not None and ref.owner != self.owner:
             if not ref.take:
@@ -216,12 +218,17 @@ class ReferenceGate:
         return Verdict(True, None, profile, taken_from)
 
     def expire(self, now: float) -> bool:
-        """True once, when the running lease has run out at ``now`` (then nobody holds
-        control, and the device returns to its start profile)."""
+        """True once for each lease that has run out by ``now`` (then nobody holds control,
+        and the device returns to its start profile), also one that :meth:`decide` found
+        run out first: the return to the start profile is never lost."""
+        self._lapse(now)
+        ran_out, self._ran_out = self._ran_out, False
+        return ran_out
+
+    def _lapse(self, now: float) -> None:
         if self.lease_until is not None and now >= self.lease_until:
             self.owner, self.lease_until = None, None
-            return True
-        return False
+            self._ran_out = True
 
     def _take_token(self, now: float) -> bool:
         if math.isinf(self._capacity):
