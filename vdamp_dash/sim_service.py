@@ -254,6 +254,10 @@ class SimService(BackgroundService):
         the wire's; ``vdamp sim`` passes its flags', a bench actuator's by default). The rig's
         damping reference follows ``limits.max_slew``; a lease that runs out returns it to
         ``reference``.
+    congestion_control : zenoh.CongestionControl
+        Of the samples: ``BLOCK`` (default in-process, so that a test sees every sample) or
+        ``DROP`` (``vdamp sim``: the device loop never waits for a subscriber that stopped
+        reading).
 
     Use :meth:`run` in a thread of your own (it returns when ``stop`` is set), or
     :meth:`start` / :meth:`stop` (or ``with``) to run it in a background thread.
@@ -273,8 +277,10 @@ class SimService(BackgroundService):
         truth: bool = True,
         status_period: float = STATUS_PERIOD,
         limits: SafetyLimits | None = None,
+        congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
     ) -> None:
         wire.check_device(device)
+        self.congestion_control = congestion_control
         self.session = session
         self.device = device
         self.limits = limits if limits is not None else SafetyLimits.wire_only()
@@ -487,6 +493,7 @@ class SimService(BackgroundService):
                 seq=self.rig.seq,
                 limits=self.limits,
                 start_profile=self.start_profile,
+                congestion_control=self.congestion_control,
             ) as pub,
             self.session.declare_subscriber(
                 excitation_key(self.device),
@@ -943,10 +950,11 @@ def run(args: argparse.Namespace) -> int:
             params=params,
             truth=not args.no_truth,
             limits=limits,
+            congestion_control=zenoh.CongestionControl.DROP,
         )
-        # The loop runs in a thread of its own, so that a stop does not wait for a put that
-        # blocks (BLOCK congestion control: a subscriber that does not read, a process stopped
-        # with SIGSTOP, holds it up to Zenoh's wait_before_close, 5 s).
+        # The loop runs in a thread of its own, so that a stop never waits for a put (with
+        # DROP none blocks; a put of BLOCK congestion control, in-process, can wait for a
+        # subscriber that does not read up to Zenoh's wait_before_close, 5 s).
         service.start()
         while service.running and not stop.wait(0.05):
             pass
