@@ -120,7 +120,7 @@ def test_a_lease_that_ran_out_lets_another_owner_in_without_take():
 def test_the_end_of_a_lease_is_reported_even_when_a_refused_reference_saw_it_first():
     g = gate(max_reference_rate=1.0)
     assert g.decide(0.0, ref(lease_s=0.2, owner="a")).accepted
-    v = g.decide(0.5, ref(owner="b"))  # past a's lease, refused by the rate
+    v = g.decide(0.5, ref(owner="a"))  # past a's lease, refused by the rate
     assert not v.accepted and v.reason.startswith("rate: ")
     assert g.expire(0.6) and g.owner is None
 
@@ -140,8 +140,30 @@ def test_rate_limit_is_a_token_bucket_of_one_second():
     accepted = sum(g.decide(float(now), ref()).accepted for now in t)
     assert 10 <= accepted <= 21  # the full bucket, then 10 per second
     refused = g.decide(1.0, ref())
-    assert refused.reason == "rate: more than 10 references per second (--max-reference-rate)"
+    assert refused.reason == (
+        "rate: more than 10 references per second from an anonymous sender (--max-reference-rate)"
+    )
     assert g.decide(1.2, ref()).accepted  # refilled: the next one after the flood passes
+
+
+def test_a_flood_spends_only_its_own_senders_budget():
+    g = gate(max_reference_rate=10.0)
+    for k in range(1000):  # a flood of 1000 a second, anonymous and from "junk"
+        g.decide(k / 1000, ref())
+        g.decide(k / 1000, ref(owner="junk"))
+    assert not g.decide(1.0, ref()).accepted and not g.decide(1.0, ref(owner="junk")).accepted
+    assert g.decide(1.0, ref(owner="operator")).accepted  # in the midst of the flood
+
+
+def test_at_most_max_senders_budgets_at_once():
+    from vdamp_dash.safety import MAX_SENDERS
+
+    g = gate(max_reference_rate=1.0)
+    for i in range(MAX_SENDERS):  # each spends its one token: busy
+        assert g.decide(0.0, ref(owner=f"s{i}")).accepted
+    v = g.decide(0.0, ref(owner="one-more"))
+    assert v.reason == f"rate: more than {MAX_SENDERS} senders at once"
+    assert g.decide(1.0, ref(owner="one-more")).accepted  # the idle ones were forgotten
 
 
 # -- the slew limiter --------------------------------------------------------------------------

@@ -15,10 +15,13 @@ another language copies line by line (``docs/safety.md``):
 - :class:`ReferenceFollower`: the damping a device follows, each joint's profile evaluated
   (``sim.profiles``) and slew-limited (:func:`sim.profiles.slew_limit`) on the device's clock.
 
-The rate limit is a token bucket: it holds at most ``max_reference_rate`` tokens (one second's
-worth, at least one), refilled at ``max_reference_rate`` per second; an accepted reference takes
-one. A flood is refused beyond that, and because nothing is queued, the next reference that
-passes is the newest: an operator's reference is never stuck behind a flood.
+The rate limit is a token bucket per sender (its ``owner``; every reference without one is the
+same, anonymous, sender), at most :data:`MAX_SENDERS` of them at once: each holds at most
+``max_reference_rate`` tokens (one second's worth, at least one), refilled at
+``max_reference_rate`` per second; an accepted reference takes one. A flood is refused beyond
+that and spends only its own sender's budget, so an operator's reference is never refused
+because of another sender's flood; and because nothing is queued, the reference that passes is
+the newest. The whole device accepts at most ``MAX_SENDERS * max_reference_rate`` a second.
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ from vdamp_dash import wire
 
 FloatArray = npt.NDArray[np.float64]
 
+#: the most senders (owners, the anonymous one included) with a rate budget at once
+MAX_SENDERS = 16
 #: the start profile of a device that names none: constant 3 N m s/rad (the simulator's default)
 DEFAULT_START = {"profile": "constant", "value": 3.0}
 
@@ -65,8 +70,8 @@ class SafetyLimits:
         Fastest change of the damping followed, N m s/rad per second (``inf``: none). Default 20
         (a step from 3 to 8 takes 0.25 s).
     max_reference_rate : float
-        References accepted per second, on average (``inf``: no limit); the excess is refused.
-        Default 20.
+        References accepted per second from each sender (``owner``; those without one are one
+        sender), on average (``inf``: no limit); the excess is refused. Default 20.
     max_lease : float
         Longest ``lease_s`` accepted, s, at most the wire's 3600. Default 10.
     require_lease : bool
@@ -165,8 +170,8 @@ class ReferenceGate:
         self.lease_until: float | None = None
         rate = limits.max_reference_rate
         self._capacity = max(1.0, rate) if not math.isinf(rate) else math.inf
-        self._tokens = self._capacity
-        self._refilled = now
+        #: sender -> (tokens, when they were counted); a sender not in it has a full bucket
+        self._buckets: dict[str | None, tuple[float, float]] = {}
         #: a lease ran out that :meth:`expire` has not reported yet
         self._ran_out = False
 
@@ -205,12 +210,9 @@ class ReferenceGate:
                     f'{self.lease_until - now:.1f} s (send "take": true to take it)',
                 )
             taken_from = _name(self.owner)
-        if not self._take_token(now):
-            return Verdict(
-                False,
-                f"rate: more than {lim.max_reference_rate:g} references per second "
-                "(--max-reference-rate)",
-            )
+        refused = self._take_token(now, ref.owner)
+        if refused is not None:
+            return Verdict(False, refused)
         if ref.lease_s is not None:
             self.owner, self.lease_until = ref.owner, now + ref.lease_s
         else:  # holds until the next one: nobody holds control
@@ -230,16 +232,29 @@ class ReferenceGate:
             self.owner, self.lease_until = None, None
             self._ran_out = True
 
-    def _take_token(self, now: float) -> bool:
-        if math.isinf(self._capacity):
-            return True
+    def _take_token(self, now: float, sender: str | None) -> str | None:
+        """Take one token of ``sender``'s bucket; the reason of a refusal, or None."""
+        cap = self._capacity
+        if math.isinf(cap):
+            return None
         rate = self.limits.max_reference_rate
-        self._tokens = min(self._capacity, self._tokens + (now - self._refilled) * rate)
-        self._refilled = now
-        if self._tokens >= 1.0:
-            self._tokens -= 1.0
-            return True
-        return False
+        buckets = self._buckets
+        if sender not in buckets and len(buckets) >= MAX_SENDERS:
+            for key, (tokens, at) in list(buckets.items()):
+                if tokens + (now - at) * rate >= cap:  # idle: it would start full anyway
+                    del buckets[key]
+            if len(buckets) >= MAX_SENDERS:
+                return f"rate: more than {MAX_SENDERS} senders at once"
+        tokens, at = buckets.get(sender, (cap, now))
+        tokens = min(cap, tokens + (now - at) * rate)
+        if tokens < 1.0:
+            buckets[sender] = (tokens, now)
+            return (
+                f"rate: more than {rate:g} references per second from {_name(sender)} "
+                "(--max-reference-rate)"
+            )
+        buckets[sender] = (tokens - 1.0, now)
+        return None
 
 
 def _name(owner: str | None) -> str:

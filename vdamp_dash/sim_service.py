@@ -811,8 +811,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=lim.max_reference_rate,
         metavar="HZ",
-        help="references accepted per second, the excess refused and counted (inf: no limit; "
-        f"default {lim.max_reference_rate:g})",
+        help="references accepted per second from each sender (owner), the excess refused and "
+        f"counted (inf: no limit; default {lim.max_reference_rate:g})",
     )
     safety.add_argument(
         "--max-lease",
