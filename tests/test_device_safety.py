@@ -94,6 +94,9 @@ def test_a_step_is_followed_no_faster_than_max_slew():
 
 
 def test_a_flood_is_refused_the_samples_go_on_and_the_operator_is_followed():
+    """500 anonymous references in about a second; halfway, the operator's, leased: it passes
+    (the flood spends only its own budget), then holds control, so the rest of the flood is
+    refused and the device follows the operator to the end."""
     with hub() as (h, ep), start_sim(ep, "sf3", "--max-reference-rate", "10") as sim:
         samples = Watch(h, wire.sample_key("sf3"))
         statuses = Watch(h, wire.status_key("sf3"))
@@ -102,18 +105,19 @@ def test_a_flood_is_refused_the_samples_go_on_and_the_operator_is_followed():
         seq0 = samples.messages[-1].seq
         for k in range(500):  # about a second of 0 and 20 in turn
             h.put(key, ref(20.0 * (k % 2)))
+            if k == 250:
+                h.put(key, ref(7.0, lease_s=10.0, owner="operator"))
             time.sleep(0.002)
         seq1 = samples.messages[-1].seq
-        time.sleep(0.5)  # (the rate budget refills: a reference after the flood passes)
-        h.put(key, ref(7.0, owner="operator"))
-        samples.wait_for(
-            lambda m: m.seq > seq1 and m.damping_ref[0] == 7.0, what="the operator's 7"
-        )
+        at7 = samples.wait_for(lambda m: m.damping_ref[0] == 7.0, what="the operator's 7")
         st = statuses.wait_for(status_of("sim", references_rejected=250), what="the refusals")
+        until = samples.messages[-1].seq + 50
+        samples.wait_for(lambda m: m.seq > until, what="50 samples more")
         assert sim.running()
     assert st.counts["references"] < 250  # mostly refused
+    assert st.extra["owner"] == "operator"
     assert seq1 > seq0  # samples kept coming during the flood
-    assert samples.messages[-1].damping_ref[0] == 7.0
+    assert set(damping_after(samples, at7.seq)) == {7.0}  # nothing of the flood after it
 
 
 def test_an_unrenewed_lease_returns_the_device_to_its_start_profile():
