@@ -94,6 +94,8 @@ def test_a_flood_of_excitation_changes_within_the_blend_time_ends_on_the_last_on
             samples.wait_for(lambda m: True, what="a first sample")
             key = "vdamp/flt10/sim/excitation"
             n0 = len(samples.messages)
+            statuses.wait_for(lambda m: isinstance(m, wire.Status), what="a status")
+            before = [m for m in statuses.messages if isinstance(m, wire.Status)][-1]
             t0 = time.monotonic()
             k = 0
             while time.monotonic() - t0 < 3.0:
@@ -119,7 +121,13 @@ def test_a_flood_of_excitation_changes_within_the_blend_time_ends_on_the_last_on
         f"{k + 1} changes sent; {during} samples in 3 s; counts {dict(c)}; stopped in {took:.2f} s"
     )
     assert_stopped_cleanly("sim", sim.proc.returncode, stderr, took)
-    assert during >= 2000, f"{during} samples in 3 s at 1 kHz during the flood"
+    # what the simulator published, by its own counts (it publishes with DROP, so a hub as busy
+    # as this test's, flooding, may not take every sample: those are the network's losses, not
+    # the simulator falling behind); the bug published about a quarter, skipping the rest
+    span = (last.stamp_ns - before.stamp_ns) / 1e9
+    published = c["published"] - before.counts["published"]
+    assert published >= 2 / 3 * 1000 * span, f"{published} samples published in {span:.1f} s"
+    assert during > 0
     assert c["excitations"] + c["excitations_merged"] == k + 1, c  # none lost
 
 
