@@ -75,6 +75,9 @@ def test_bench_paper_today_reproduces_the_committed_results():
     today = paper.results_of(exps, paper.friction_tables(seed), d, seed)
     today = json.loads(json.dumps(today))
     committed.pop("run")
+    # the accuracy tables (127 runs on other rigs and seeds) are not rerun here: their block in
+    # the README is checked against this JSON's rendering, and bench accuracy has its own tests
+    committed.pop("accuracy", None)
     _same(today, committed)
     assert paper.render(today) == paper.render(committed)
 
@@ -94,7 +97,9 @@ def _bench(tmp_path, *args: str) -> tuple[str, dict]:
 
 @pytest.mark.slow
 def test_bench_paper_prints_the_rendering_of_its_results_json(tmp_path):
-    out, results = _bench(tmp_path, "paper", "--duration", "5", "--no-figures")
+    out, results = _bench(
+        tmp_path, "paper", "--duration", "5", "--no-figures", "--accuracy-duration", "4"
+    )
     assert paper.render(results) + "\n" == out
     assert "vdamp robust" in out and "Table II analogue" in out
 
