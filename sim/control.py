@@ -38,9 +38,10 @@ References
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, fields, replace
+from typing import TYPE_CHECKING, Any
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -75,43 +76,419 @@ class ControllerParams:
     mu_p: float = friction.MU_P
     mu_a: float = friction.MU_A
     F_max: float = 250.0
+    closed_loop: bool = False
+    rate: float = 1000.0
+    memory: float = 2.0
+    delay: float = 0.02
+    v_min: float = 0.2
+    noise: float = 0.03
+    prior: float = 0.5
+    bound: float = 0.6
+    reject: float = 6.0
+    warmup: float = 0.5
 
     def __post_init__(self) -> None:
+        if not isinstance(self.closed_loop, bool | np.bool_):
+            raise ValueError(f"closed_loop: must be True or False, got {self.closed_loop!r}")
+        object.__setattr__(self, "closed_loop", bool(self.closed_loop))
         for f in fields(self):
+            if f.name == "closed_loop":
+                continue
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"{f.name}: must be a number, got {value!r}")
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"{f.name}: must be finite and >= 0, got {value!r}")
             object.__setattr__(self, f.name, float(value))
-        for name in ("mu_a", "F_max"):
+        for name in ("mu_a", "F_max", "rate", "memory", "v_min", "noise", "prior", "reject"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+        if not 0 < self.bound < 1:
+            raise ValueError(f"bound: must be in (0, 1), got {self.bound}")
+        if self.memory * self.rate < 2:
+            raise ValueError(
+                f"memory: must be at least 2 samples (2 / rate = {2 / self.rate:g} s), "
+                f"got {self.memory:g} s"
+            )
 
     @classmethod
-    def of_rig(cls, p: RigParams) -> ControllerParams:
-        """The controller of a rig: the plant's parameters times ``1 + model_error_*``."""
+    def of_rig(cls, p: RigParams, **changes: Any) -> ControllerParams:
+        """The controller of a rig: the plant's parameters times ``1 + model_error_*``
+        (``changes``: other fields, e.g. ``closed_loop=True, rate=...``)."""
         return cls(
             **{name: getattr(p, name) * (1.0 + getattr(p, f"model_error_{name}"))
                for name in FRICTION_NAMES},
             F_max=p.F_max,
+            **changes,
         )  # fmt: skip
+
+    @property
+    def nominal(self) -> FloatArray:
+        """The model's friction parameters as an array, in the order of :data:`FRICTION_NAMES`."""
+        return np.array([getattr(self, name) for name in FRICTION_NAMES])
 
 
 class DampingController:
-    """Open-loop damping control: eq. 25 with the controller's model, clamped to [0, F_max]."""
+    r"""Damping control by eq. 25, open loop or with friction parameters identified online.
 
-    def __init__(self, params: ControllerParams | None = None) -> None:
+    Sans-IO and vectorised over ``joints``: a driver calls :meth:`update` once per tick with
+    that tick's measurements and sends the returned normal force; :meth:`law` is what it would
+    command at a velocity without learning anything.
+
+    **Open loop** (``closed_loop=False``): eq. 25 with the parameters given, clamped to
+    ``[0, F_max]``. The controller still identifies the parameters in the background (so that a
+    switch to closed loop starts from what it has learned), but does not use them.
+
+    **Closed loop** (``closed_loop=True``): eq. 25 with the parameters identified from the
+    measured velocity, torque and normal force, wherever that identification is trusted, the
+    given (nominal) parameters otherwise. Eq. 23 is linear in the parameters; written as
+    relative deviations :math:`x` from the nominal :math:`\theta_0`,
+
+    .. math::
+
+        \tau - \theta_0^T\varphi = (\theta_0 \circ \varphi)^T x + e, \qquad
+        \varphi = [\dot\phi,\ F_n\dot\phi,\ \mathrm{sign}\,\dot\phi,\
+        F_n\,\mathrm{sign}\,\dot\phi]^T \quad (23)
+
+    and :math:`x` is the exponentially weighted least-squares fit with a prior at 0 (the
+    nominal), in information form (forgetting towards the prior, so the information matrix
+    stays between the prior's and the data's and cannot wind up):
+
+    .. math::
+
+        A \leftarrow \lambda A + (1 - \lambda) A_0 + \psi\psi^T / \sigma^2, \quad
+        b \leftarrow \lambda b + \psi y / \sigma^2, \quad x = A^{-1} b,
+
+    with :math:`\psi = \theta_0 \circ \varphi`, :math:`y = \tau - \theta_0^T\varphi`,
+    :math:`A_0 = I / \text{prior}^2`, :math:`\lambda = 1 - 1/(\text{memory}\cdot\text{rate})`,
+    :math:`\sigma` = ``noise``. The velocity a rig measures lags the true one (the paper's
+    second-order differentiator: about :math:`2\tau_v`), so the torque and force of ``delay``
+    s ago are paired with the velocity measured now. A sample updates :math:`A, b` only when it
+    carries information: both velocities of the pair above ``v_min`` with one sign (no hold, no
+    reversal), the force strictly inside ``(0, F_max)`` (not saturated), every value finite, and a
+    prediction error within ``reject`` times its running RMS (not a spike). Otherwise the
+    learning holds still.
+
+    The identified parameters are used only while *trusted*: at least ``warmup`` s of
+    informative samples in memory, every deviation within ``bound`` (``|x_i| < bound``, so
+    :math:`\hat C_a + \hat\mu_a\gamma > 0` and eq. 25 stays finite), and the identified
+    model's running prediction error no larger than the nominal's. Otherwise the law is open loop
+    and :attr:`status` says why. A run of rejected samples longer than ``memory`` (the plant
+    changed under it) restarts the learning from the prior.
+
+    Parameters
+    ----------
+    params : ControllerParams, optional
+    joints : int
+        Number of joints J, >= 1.
+    """
+
+    def __init__(self, params: ControllerParams | None = None, joints: int = 1) -> None:
         self.params = params if params is not None else ControllerParams()
+        if not isinstance(self.params, ControllerParams):
+            raise ValueError(f"params: expected ControllerParams, got {type(params).__name__}")
+        if isinstance(joints, bool) or not isinstance(joints, int | np.integer) or joints < 1:
+            raise ValueError(f"joints: must be an integer >= 1, got {joints!r}")
+        self.joints = int(joints)
+        c = self.params
+        self._theta0 = c.nominal
+        self._lam = 1.0 - 1.0 / (c.memory * c.rate)
+        self._a0 = np.eye(4) / c.prior**2
+        self._d = round(c.delay * c.rate)
+        self._warmup = c.warmup * c.rate
+        self.reset()
+
+    # ---------------------------------------------------------------- state
+
+    def reset(self) -> None:
+        """Forget everything learned (every joint back to the prior: open loop)."""
+        j, n = self.joints, self._d + 1
+        self._state = {
+            "A": np.broadcast_to(self._a0, (j, 4, 4)).copy(),
+            "b": np.zeros((j, 4)),
+            "x": np.zeros((j, 4)),
+            "count": np.zeros(j),  # informative samples in memory (forgetting-weighted)
+            "e2": np.full(j, self.params.noise**2),  # identified model's mean square error
+            "e2_nom": np.full(j, self.params.noise**2),  # nominal model's
+            "rejected": np.zeros(j),  # consecutive rejected samples
+            "buf": np.full((n, 3, j), np.nan),  # ring of (velocity, torque, force)
+            "pos": np.zeros(1, dtype=np.int64),
+            "command": np.zeros(j),
+            "law": np.broadcast_to(self._theta0, (j, 4)).copy(),  # trusted ones, else nominal
+        }
+
+    def get_state(self) -> dict[str, FloatArray]:
+        """A copy of the learning state (for :meth:`set_state`)."""
+        return {k: v.copy() for k, v in self._state.items()}
+
+    def set_state(self, state: dict[str, FloatArray]) -> None:
+        self._state = {k: np.array(v, copy=True) for k, v in state.items()}
+
+    def with_loop(self, closed_loop: bool) -> None:
+        """Switch the law between open and closed loop (the learning is kept)."""
+        self.params = replace(self.params, closed_loop=bool(closed_loop))
+
+    @property
+    def deviation(self) -> FloatArray:
+        """The identified parameters' relative deviations from the nominal, shape ``(J, 4)``."""
+        return self._state["x"].copy()
+
+    @property
+    def identified(self) -> FloatArray:
+        """The identified friction parameters, shape ``(J, 4)`` (order of FRICTION_NAMES)."""
+        return self._theta0 * (1.0 + self._state["x"])
+
+    @property
+    def trusted(self) -> npt.NDArray[np.bool_]:
+        """Where the identified parameters pass the trust test, shape ``(J,)``."""
+        s = self._state
+        return _trusted(s["x"], s["count"], s["e2"], s["e2_nom"], self.params.bound, self._warmup)
+
+    @property
+    def law_params(self) -> FloatArray:
+        """The parameters eq. 25 uses now, shape ``(J, 4)``: the identified ones where closed
+        loop and trusted, the nominal ones elsewhere."""
+        if not self.params.closed_loop:
+            return np.broadcast_to(self._theta0, (self.joints, 4)).copy()
+        return self._state["law"].copy()
+
+    @property
+    def status(self) -> list[str]:
+        """Per joint: ``open loop``, ``closed loop`` or ``fall-back to open loop: WHY``."""
+        if not self.params.closed_loop:
+            return ["open loop"] * self.joints
+        s, out = self._state, []
+        for j in range(self.joints):
+            x = s["x"][j]
+            if not np.all(np.isfinite(x)):
+                why = "identified parameters not finite"
+            elif np.max(np.abs(x)) >= self.params.bound:
+                i = int(np.argmax(np.abs(x)))
+                why = f"{FRICTION_NAMES[i]} {x[i]:+.0%} off nominal (bound {self.params.bound:.0%})"
+            elif s["count"][j] < self._warmup:
+                why = (
+                    f"learning ({s['count'][j] / self.params.rate:.2f} of "
+                    f"{self.params.warmup:g} s of motion)"
+                )
+            elif s["e2"][j] > s["e2_nom"][j]:
+                why = "identified model predicts worse than the nominal"
+            else:
+                out.append("closed loop")
+                continue
+            out.append(f"fall-back to open loop: {why}")
+        return out
+
+    # ---------------------------------------------------------------- the law
 
     def raw(self, damping_ref: npt.ArrayLike, velocity: npt.ArrayLike) -> FloatArray:
-        """Eq. 25 not clamped (negative where eq. 27 fails)."""
+        """Eq. 25 not clamped (negative where eq. 27 fails), with :attr:`law_params` (the
+        parameters given when open loop). Shapes broadcast against ``(J,)``; the parameters
+        are per joint, on the last axis."""
+        if self.params.closed_loop:
+            th = self._state["law"]
+            return friction.desired_force(damping_ref, velocity, th[:, 0], th[:, 1],
+                                          th[:, 2], th[:, 3])  # fmt: skip
         c = self.params
         return friction.desired_force(damping_ref, velocity, c.C_p, c.C_a, c.mu_p, c.mu_a)
 
     def law(self, damping_ref: npt.ArrayLike, velocity: npt.ArrayLike) -> FloatArray:
-        """The commanded normal force, N: eq. 25 clamped to ``[0, F_max]``."""
-        return np.clip(self.raw(damping_ref, velocity), 0.0, self.params.F_max)
+        """The commanded normal force, N: eq. 25 clamped to ``[0, F_max]``; 0 where the
+        reference or the velocity is not finite."""
+        with np.errstate(invalid="ignore", over="ignore"):
+            raw = self.raw(damping_ref, velocity)
+        if not np.isfinite(raw).all():
+            raw = np.where(np.isfinite(raw), raw, 0.0)
+        return np.minimum(np.maximum(raw, 0.0), self.params.F_max)
+
+    # ---------------------------------------------------------------- learning
+
+    def learn(
+        self, velocity: npt.ArrayLike, torque: npt.ArrayLike, normal_force: npt.ArrayLike
+    ) -> npt.NDArray[np.bool_]:
+        """Take one tick's measurements (each shape ``(J,)``) into the identification.
+
+        Returns where the sample updated it (True) or was held (False: no information, or
+        rejected).
+        """
+        j = self.joints
+        v = _joint_array(velocity, j, "velocity")
+        tau = _joint_array(torque, j, "torque")
+        f = _joint_array(normal_force, j, "normal_force")
+        c, s = self.params, self._state
+        use = np.zeros(j, dtype=np.bool_)
+        _learn_kernel(
+            v, tau, f, s["A"], s["b"], s["x"], s["count"], s["e2"], s["e2_nom"], s["rejected"],
+            s["buf"], s["pos"], self._theta0, 1.0 / c.prior**2, self._lam, c.noise, c.v_min,
+            c.F_max, c.reject, c.memory * c.rate, c.bound, self._warmup, s["law"], use,
+        )  # fmt: skip
+        return use
+
+    def update(
+        self,
+        damping_ref: npt.ArrayLike,
+        velocity: npt.ArrayLike,
+        torque: npt.ArrayLike,
+        normal_force: npt.ArrayLike,
+    ) -> FloatArray:
+        """One tick: learn from this tick's measurements (``(J,)`` each), return the normal
+        force to command for the next tick, N, within ``[0, F_max]`` (eq. 25 at this tick's
+        velocity with :attr:`law_params`). Where the reference or the velocity is not finite the
+        previous command is held."""
+        self.learn(velocity, torque, normal_force)
+        j = self.joints
+        d = _joint_array(damping_ref, j, "damping_ref")
+        v = _joint_array(velocity, j, "velocity")
+        cmd = self.law(d, v)
+        good = np.isfinite(d) & np.isfinite(v)
+        if not good.all():
+            cmd = np.where(good, cmd, self._state["command"])
+        self._state["command"] = cmd.copy()
+        return cmd
+
+
+@numba.njit(cache=True)
+def _learn_kernel(
+    v,
+    tau,
+    f,
+    A,
+    b,
+    x,
+    count,
+    e2,
+    e2_nom,
+    rejected,
+    buf,
+    pos,
+    th0,
+    a0,
+    lam,
+    noise,
+    v_min,
+    f_max,
+    reject,
+    stuck_after,
+    bound,
+    warmup,
+    law,
+    use,
+):  # pragma: no cover - compiled
+    """One sample of :meth:`DampingController.learn` for every joint, in place (see there)."""
+    n = buf.shape[0]
+    p = pos[0]
+    inv_r = 1.0 / (noise * noise)
+    psi = np.empty(4)
+    L = np.empty((4, 4))
+    z = np.empty(4)
+    for j in range(v.shape[0]):
+        buf[p, 0, j] = v[j]
+        buf[p, 1, j] = tau[j]
+        buf[p, 2, j] = f[j]
+        q = (p + 1) % n
+        v_old, tau_old, f_old = buf[q, 0, j], buf[q, 1, j], buf[q, 2, j]
+        vj = v[j]
+        if not (
+            np.isfinite(vj) and np.isfinite(v_old) and np.isfinite(tau_old)
+            and np.isfinite(f_old) and abs(vj) > v_min and abs(v_old) > v_min
+            and (vj > 0) == (v_old > 0) and 1e-3 * f_max < f_old < (1.0 - 1e-3) * f_max
+        ):  # fmt: skip
+            continue
+        sg = 1.0 if vj > 0 else -1.0
+        psi[0] = th0[0] * vj
+        psi[1] = th0[1] * f_old * vj
+        psi[2] = th0[2] * sg
+        psi[3] = th0[3] * f_old * sg
+        y = tau_old - (psi[0] + psi[1] + psi[2] + psi[3])
+        e = y
+        for i in range(4):
+            e -= psi[i] * x[j, i]
+        if abs(e) > reject * np.sqrt(max(e2[j], noise * noise)):
+            rejected[j] += 1.0
+            if rejected[j] > stuck_after:  # the plant changed under the model: start again
+                for i in range(4):
+                    b[j, i] = 0.0
+                    x[j, i] = 0.0
+                    for k in range(4):
+                        A[j, i, k] = a0 if i == k else 0.0
+                count[j] = 0.0
+                e2[j] = e2_nom[j] = noise * noise
+                rejected[j] = 0.0
+                for i in range(4):
+                    law[j, i] = th0[i]
+            continue
+        rejected[j] = 0.0
+        for i in range(4):
+            b[j, i] = lam * b[j, i] + psi[i] * y * inv_r
+            for k in range(4):
+                A[j, i, k] = lam * A[j, i, k] + psi[i] * psi[k] * inv_r
+            A[j, i, i] += (1.0 - lam) * a0
+        count[j] = lam * count[j] + 1.0
+        e2[j] = lam * e2[j] + (1.0 - lam) * e * e
+        e2_nom[j] = lam * e2_nom[j] + (1.0 - lam) * y * y
+        # x = A^-1 b by Cholesky (A is symmetric positive definite: >= (1 - lam) a0 I)
+        good = True
+        for i in range(4):
+            for k in range(i + 1):
+                acc = A[j, i, k]
+                for m in range(k):
+                    acc -= L[i, m] * L[k, m]
+                if i == k:
+                    if not acc > 0.0:
+                        good = False
+                        break
+                    L[i, i] = np.sqrt(acc)
+                else:
+                    L[i, k] = acc / L[k, k]
+            if not good:
+                break
+        if good:
+            for i in range(4):
+                acc = b[j, i]
+                for m in range(i):
+                    acc -= L[i, m] * z[m]
+                z[i] = acc / L[i, i]
+            for i in range(3, -1, -1):
+                acc = z[i]
+                for m in range(i + 1, 4):
+                    acc -= L[m, i] * psi[m]
+                psi[i] = acc / L[i, i]
+            if np.isfinite(psi[0] + psi[1] + psi[2] + psi[3]):
+                for i in range(4):
+                    x[j, i] = psi[i]
+        use[j] = True
+        # the trust test (as _trusted): the law's parameters, identified or nominal
+        trust = count[j] >= warmup and e2[j] <= e2_nom[j]
+        for i in range(4):
+            trust = trust and abs(x[j, i]) < bound
+        for i in range(4):
+            law[j, i] = th0[i] * (1.0 + x[j, i]) if trust else th0[i]
+    pos[0] = (p + 1) % n
+
+
+def _trusted(
+    x: FloatArray,
+    count: FloatArray,
+    e2: FloatArray,
+    e2_nom: FloatArray,
+    bound: float,
+    warmup: float,
+) -> npt.NDArray[np.bool_]:
+    """The trust test of :class:`DampingController` (see there), per joint."""
+    with np.errstate(invalid="ignore"):
+        return (
+            np.all(np.isfinite(x), axis=1) & (np.max(np.abs(x), axis=1) < bound)
+            & (count >= warmup) & (e2 <= e2_nom)
+        )  # fmt: skip
+
+
+def _joint_array(value: npt.ArrayLike, joints: int, name: str) -> FloatArray:
+    if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.shape == (joints,):
+        return value
+    a = np.asarray(value, dtype=np.float64)
+    try:
+        return np.broadcast_to(a, (joints,)).astype(np.float64)
+    except ValueError:
+        raise ValueError(f"{name}: expected shape ({joints},), got {a.shape}") from None
 
 
 def static_torque(p: RigParams, damping_ref: npt.ArrayLike, velocity: npt.ArrayLike) -> FloatArray:
