@@ -217,6 +217,13 @@ class DampingController:
             "law": np.broadcast_to(self._theta0, (j, 4)).copy(),  # trusted ones, else nominal
         }
 
+    def fresh_state(self) -> dict[str, FloatArray]:
+        """The state :meth:`reset` starts from (nothing learned), without changing this one."""
+        keep = self._state
+        self.reset()
+        fresh, self._state = self._state, keep
+        return fresh
+
     def get_state(self) -> dict[str, FloatArray]:
         """A copy of the learning state (for :meth:`set_state`)."""
         return {k: v.copy() for k, v in self._state.items()}
@@ -491,11 +498,24 @@ def _joint_array(value: npt.ArrayLike, joints: int, name: str) -> FloatArray:
         raise ValueError(f"{name}: expected shape ({joints},), got {a.shape}") from None
 
 
-def static_torque(p: RigParams, damping_ref: npt.ArrayLike, velocity: npt.ArrayLike) -> FloatArray:
+def static_torque(
+    p: RigParams,
+    damping_ref: npt.ArrayLike,
+    velocity: npt.ArrayLike,
+    law_params: npt.ArrayLike | None = None,
+) -> FloatArray:
     """The rig's steady-sliding torque at constant ``velocity`` (rad/s) under ``damping_ref``:
-    the plant's eq. 23 with Stribeck and relaxation, at the force the controller commands."""
+    the plant's eq. 23 with Stribeck and relaxation, at the force the controller commands
+    (eq. 25 clamped, with the rig's controller model, or with ``law_params``, shape
+    ``(..., 4)`` broadcast against ``velocity``'s shape plus the last axis: the parameters a
+    learning controller used, :attr:`sim.rig.SimResult.law_params`)."""
     v = np.asarray(velocity, dtype=np.float64)
-    force = DampingController(ControllerParams.of_rig(p)).law(damping_ref, v)
+    if law_params is None:
+        force = DampingController(ControllerParams.of_rig(p)).law(damping_ref, v)
+    else:
+        th = np.asarray(law_params, dtype=np.float64)
+        raw = friction.desired_force(damping_ref, v, th[..., 0], th[..., 1], th[..., 2], th[..., 3])
+        force = np.clip(raw, 0.0, p.F_max)
     if p.presliding > 0:
         ratio = friction.stribeck_ratio(v, p.stiction, p.v_stribeck)
         a = np.abs(v)
@@ -506,20 +526,26 @@ def static_torque(p: RigParams, damping_ref: npt.ArrayLike, velocity: npt.ArrayL
 
 
 def rendered_damping(
-    p: RigParams, damping_ref: npt.ArrayLike, velocity: npt.ArrayLike
+    p: RigParams,
+    damping_ref: npt.ArrayLike,
+    velocity: npt.ArrayLike,
+    law_params: npt.ArrayLike | None = None,
 ) -> FloatArray:
     """The damping the rig renders, the slope of :func:`static_torque` at ``velocity`` (eq. 1),
-    by a central difference (step ``1e-5 |v|``, at least 1e-6 rad/s)."""
+    by a central difference (step ``1e-5 |v|``, at least 1e-6 rad/s); ``law_params`` as
+    there."""
     v = np.asarray(velocity, dtype=np.float64)
     h = np.maximum(_H_REL * np.abs(v), 1e-6)
-    up = static_torque(p, damping_ref, v + h)
-    down = static_torque(p, damping_ref, v - h)
+    up = static_torque(p, damping_ref, v + h, law_params)
+    down = static_torque(p, damping_ref, v - h, law_params)
     return (up - down) / (2.0 * h)
 
 
 def rendered_damping_of(result: SimResult) -> FloatArray:
-    """:func:`rendered_damping` of a run, at its measured velocity, shape ``(T, J)``."""
-    return rendered_damping(result.params, result.damping_ref, result.velocity)
+    """:func:`rendered_damping` of a run, at its measured velocity, shape ``(T, J)`` (with the
+    parameters its controller used at each sample where it learned)."""
+    law = getattr(result, "law_params", None)
+    return rendered_damping(result.params, result.damping_ref, result.velocity, law)
 
 
 def parse_model_error(spec: str) -> dict[str, float]:

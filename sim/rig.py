@@ -38,11 +38,12 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
 from sim import friction
-from sim.control import FRICTION_NAMES, ControllerParams, DampingController
+from sim.control import FRICTION_NAMES, ControllerParams, DampingController, _learn_kernel
 from sim.excitation import Blend, Excitation, Trajectory, as_excitation, start_motion
 from sim.profiles import Profile, as_profile
 from sim.sensors import Differentiator, DiffState, lag_coefficient, quantise
@@ -284,12 +285,17 @@ class SimResult:
     saturated: BoolArray
     params: RigParams
     rate: float
+    #: eq. 25's parameters at each sample, ``(T, J, 4)`` (order of ``FRICTION_NAMES``), where
+    #: the rig ran its learning controller (:meth:`Rig.set_closed_loop`); None otherwise
+    law_params: FloatArray | None = None
 
 
 class _State(NamedTuple):
     diff: DiffState
     force: FloatArray
     z: FloatArray
+    #: the learning controller's state (:meth:`DampingController.get_state`), None without one
+    ctrl: dict[str, FloatArray] | None = None
 
 
 @dataclass
@@ -298,6 +304,8 @@ class _Block:
     rows: dict[str, np.ndarray]
     state0: _State
     state_end: _State
+    #: the rig's learning controller, to replay its learning in :meth:`state_before`
+    learner: DampingController | None = None
 
     @property
     def stop(self) -> int:
@@ -315,7 +323,14 @@ class _Block:
             diff = DiffState(
                 r["position"][i], r["position"][i - 1], r["velocity"][i], r["velocity"][i - 1]
             )
-        return _State(diff, r["normal_force"][i], r["_z"][i])
+        ctrl = self.state0.ctrl
+        if self.learner is not None and "_learn" in r:
+            self.learner.set_state(ctrl if ctrl is not None else self.learner.fresh_state())
+            for m in range(i + 1):  # the learning of samples k0 .. k - 1, replayed
+                if r["_learn"][m]:
+                    self.learner.learn(r["velocity"][m], r["torque"][m], r["normal_force"][m])
+            ctrl = self.learner.get_state()
+        return _State(diff, r["normal_force"][i], r["_z"][i], ctrl)
 
 
 class Rig:
@@ -338,6 +353,11 @@ class Rig:
         then get the default, constant 3 Nms/rad).
     force : float or array_like, optional
         Start in constant-force mode (see :meth:`set_force`).
+    closed_loop : bool, optional
+        The damping controller (:class:`sim.control.DampingController`): None (default) is eq.
+        25 open loop with nothing learned (all in blocks, the fastest); False is the same law
+        with the learning controller identifying the friction parameters alongside, True uses
+        what it identified (closed loop). Switch live with :meth:`set_closed_loop`.
     """
 
     def __init__(
@@ -349,6 +369,7 @@ class Rig:
         excitation: Excitation | Mapping[str, Any] | None = None,
         reference: Profile | Mapping[str, Any] | None = None,
         force: npt.ArrayLike | None = None,
+        closed_loop: bool | None = None,
     ) -> None:
         self.params = params if params is not None else RigParams()
         if not isinstance(self.params, RigParams):
@@ -371,6 +392,8 @@ class Rig:
         self._diff = Differentiator(p.velocity_tau, self.dt) if p.velocity_tau > 0 else None
         self._lag = lag_coefficient(p.force_lag, self.dt)
         self._controller = DampingController(ControllerParams.of_rig(p))
+        #: the learning controller (made at the first closed_loop setting that is not None)
+        self._learner: DampingController | None = None
         j = self.joints
         self._noise_rngs = [
             np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(i, 0)))
@@ -402,6 +425,9 @@ class Rig:
         self._forces: list[tuple[int, FloatArray | None]] = [(0, None)]
         if force is not None:
             self.set_force(force)
+        self._loops: list[tuple[int, bool | None]] = [(0, None)]
+        if closed_loop is not None:
+            self.set_closed_loop(closed_loop)
 
     # ---------------------------------------------------------------- live settings
 
@@ -502,6 +528,41 @@ class Rig:
         self._forces = [e for e in self._forces if e[0] < self._seq]
         self._forces.append((self._seq, f))
 
+    def set_closed_loop(self, on: bool) -> None:
+        """Closed-loop damping control (True) or eq. 25 open loop (False) from the next sample
+        on; the controller's learning runs in both from the first call on (see the
+        ``closed_loop`` parameter)."""
+        if not isinstance(on, bool | np.bool_):
+            raise ValueError(f"closed_loop: must be True or False, got {on!r}")
+        if self._learner is None:
+            p = self.params
+            self._learner = DampingController(
+                ControllerParams.of_rig(p, rate=self.rate, delay=2.0 * p.velocity_tau),
+                self.joints,
+            )
+        self._invalidate()
+        self._loops = [e for e in self._loops if e[0] < self._seq]
+        self._loops.append((self._seq, bool(on)))
+
+    @property
+    def closed_loop(self) -> bool | None:
+        """The controller's mode from the next sample on (None: open loop, learning nothing)."""
+        return self._loops[-1][1]
+
+    @property
+    def controller(self) -> DampingController | None:
+        """The learning controller, in the state after the last sample computed ahead (None
+        before :meth:`set_closed_loop`); for its :attr:`~DampingController.status`."""
+        return self._learner
+
+    def controller_status(self) -> list[str]:
+        """Per joint, what the damping controller does: ``open loop (eq. 25)`` without a
+        learning controller, else its :attr:`~sim.control.DampingController.status`."""
+        if self._learner is None or self.closed_loop is None:
+            return ["open loop (eq. 25)"] * self.joints
+        self._learner.with_loop(bool(self.closed_loop))
+        return self._learner.status
+
     # ---------------------------------------------------------------- stepping
 
     def step(self) -> RigSample:
@@ -545,6 +606,7 @@ class Rig:
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
             raise ValueError(f"n: must be an integer >= 0, got {n!r}")
         chunks: dict[str, list[np.ndarray]] = {name: [] for name in SIGNALS}
+        laws: list[np.ndarray | None] = []
         k0 = self._seq
         end = k0 + int(n)
         while self._seq < end:
@@ -553,6 +615,7 @@ class Rig:
             i1 = min(block.stop, end) - block.k0
             for name in SIGNALS:
                 chunks[name].append(block.rows[name][i0:i1])
+            laws.append(block.rows["_law"][i0:i1] if "_law" in block.rows else None)
             self._seq += i1 - i0
         seq = np.arange(k0, end, dtype=np.int64)
         j = self.joints
@@ -562,7 +625,17 @@ class Rig:
             )
             for name, c in chunks.items()
         }
-        return SimResult(t=seq / self.rate, seq=seq, params=self.params, rate=self.rate, **arrays)
+        law = None
+        if any(x is not None for x in laws):
+            nominal = ControllerParams.of_rig(self.params).nominal
+            law = np.concatenate([
+                x if x is not None else np.broadcast_to(nominal, (c.shape[0], j, 4))
+                for x, c in zip(laws, chunks["velocity"], strict=True)
+            ])  # fmt: skip
+        return SimResult(
+            t=seq / self.rate, seq=seq, params=self.params, rate=self.rate, law_params=law,
+            **arrays,
+        )  # fmt: skip
 
     # ---------------------------------------------------------------- engine
 
@@ -665,6 +738,8 @@ class Rig:
             traj.forget_before(t0)
         forces = [e for e in self._forces if e[0] <= k0]
         self._forces = forces[-1:] + [e for e in self._forces if e[0] > k0]
+        loops = [e for e in self._loops if e[0] <= k0]
+        self._loops = loops[-1:] + [e for e in self._loops if e[0] > k0]
         covered: set[int] = set()
         keep = []
         for entry in reversed(self._refs):
@@ -702,17 +777,6 @@ class Rig:
         # damping controller (eq. 25) or constant force, clamped; piezo lag
         d_ref = self._reference(k0, n)
         raw = self._command(k0, n, d_ref, v_meas)
-        saturated = (raw < 0.0) | (raw > p.F_max)
-        cmd = np.minimum(np.maximum(raw, 0.0), p.F_max)
-        if self._lag == 1.0:
-            force = cmd
-        else:
-            force = np.empty_like(cmd)
-            a, f = self._lag, state.force
-            for i in range(n):
-                f = f + a * (cmd[i] - f)
-                force[i] = f
-            force[np.abs(force) < FORCE_FLOOR] = 0.0  # once a block (the next starts from it)
         # friction state: normalised bristle deflection z
         if p.presliding > 0:
             a_z, b_z = friction.presliding_step(
@@ -726,9 +790,28 @@ class Rig:
             z[np.abs(z) < Z_FLOOR] = 0.0
         else:
             z = friction.stribeck_ratio(vel, p.stiction, p.v_stribeck) * np.sign(vel)
+        noise = self._noise(k0, n)
+        loop = self._loop_rows(k0, n)
+        extra: dict[str, np.ndarray] = {}
+        ctrl_end = state.ctrl
+        if self._learner is not None and any(x is not None for x in loop):
+            raw, ctrl_end, extra = self._learning_block(
+                k0, n, d_ref, v_meas, raw, loop, state, phi, enc, vel, z, noise
+            )
+        saturated = (raw < 0.0) | (raw > p.F_max)
+        cmd = np.minimum(np.maximum(raw, 0.0), p.F_max)
+        if self._lag == 1.0:
+            force = cmd
+        else:
+            force = np.empty_like(cmd)
+            a, f = self._lag, state.force
+            for i in range(n):
+                f = f + a * (cmd[i] - f)
+                force[i] = f
+            force[np.abs(force) < FORCE_FLOOR] = 0.0  # once a block (the next starts from it)
         # the damper's torque and the sensors
         tau_c = (p.mu_p + p.mu_a * force) * z + (p.C_p + p.C_a * force) * vel
-        tau_t = (p.K * (1.0 + p.spring_error)) * phi + tau_c + self._noise(k0, n)
+        tau_t = (p.K * (1.0 + p.spring_error)) * phi + tau_c + noise
         torque = tau_t - p.K * enc
         moving = np.abs(vel) >= TRUE_DAMPING_V_MIN
         true_damping = np.where(moving, tau_c / np.where(moving, vel, 1.0), d_ref)
@@ -744,9 +827,169 @@ class Rig:
             true_damping=true_damping,
             saturated=saturated,
             _z=z,
+            **extra,
         )
-        end = _State(diff_end, force[-1].copy(), z[-1].copy())
-        return _Block(k0, rows, state, end)
+        end = _State(diff_end, force[-1].copy(), z[-1].copy(), ctrl_end)
+        return _Block(k0, rows, state, end, self._learner)
+
+    def _loop_rows(self, k0: int, n: int) -> list[bool | None]:
+        """The controller mode (:meth:`set_closed_loop`) of samples ``k0 .. k0 + n - 1``."""
+        out: list[bool | None] = [None] * n
+        for k_start, on in self._loops:
+            lo = max(k_start - k0, 0)
+            if lo < n:
+                out[lo:] = [on] * (n - lo)
+        return out
+
+    def _learning_block(
+        self,
+        k0: int,
+        n: int,
+        d_ref: FloatArray,
+        v_meas: FloatArray,
+        raw: FloatArray,
+        loop: list[bool | None],
+        state: _State,
+        phi: FloatArray,
+        enc: FloatArray,
+        vel: FloatArray,
+        z: FloatArray,
+        noise: FloatArray,
+    ) -> tuple[FloatArray, dict[str, FloatArray], dict[str, np.ndarray]]:
+        """The block sample by sample with the learning controller: at sample ``k`` it
+        commands eq. 25 at ``v_m[k]`` with what it learned from the samples before, then learns
+        from sample ``k``'s measured velocity, torque and force (the same arithmetic as
+        :meth:`_compute`'s, so the rows it returns are the ones that block computes).
+
+        Returns the raw commands, the controller's state after the block, and the rows
+        ``_learn`` (n,) (learning on) and ``_law`` (n, J, 4) (eq. 25's parameters at each
+        sample: :func:`sim.control.rendered_damping`'s ``law_params``).
+        """
+        p, ctrl = self.params, self._learner
+        assert ctrl is not None
+        ctrl.set_state(state.ctrl if state.ctrl is not None else ctrl.fresh_state())
+        controlled = np.zeros(n, dtype=bool)
+        starts = [k for k, _ in self._forces]
+        for e, (k_start, f) in enumerate(self._forces):
+            lo = max(k_start - k0, 0)
+            hi = min(starts[e + 1] - k0, n) if e + 1 < len(starts) else n
+            if hi > lo and f is None:
+                controlled[lo:hi] = True
+        raw = raw.copy()
+        learn = np.array([x is not None for x in loop])
+        closed = np.array([bool(x) for x in loop])
+        law = np.empty((n, self.joints, 4))
+        st, c = ctrl._state, ctrl.params
+        _learning_loop(
+            d_ref, v_meas, raw, controlled, learn, closed, state.force.copy(), self._lag,
+            p.F_max, FORCE_FLOOR, p.mu_p, p.mu_a, p.C_p, p.C_a, p.K * (1.0 + p.spring_error),
+            p.K, phi, enc, vel, z, noise, law, ctrl.params.nominal,
+            st["A"], st["b"], st["x"], st["count"], st["e2"], st["e2_nom"], st["rejected"],
+            st["buf"], st["pos"], 1.0 / c.prior**2, ctrl._lam, c.noise, c.v_min, c.reject,
+            c.memory * c.rate, c.bound, ctrl._warmup, st["law"],
+        )  # fmt: skip
+        ctrl.with_loop(bool(closed[-1]))
+        return raw, ctrl.get_state(), {"_learn": learn, "_law": law}
+
+
+@numba.njit(cache=True)
+def _learning_loop(
+    d_ref,
+    v_meas,
+    raw,
+    controlled,
+    learn,
+    closed,
+    f,
+    a,
+    f_max,
+    floor,
+    mu_p,
+    mu_a,
+    c_p,
+    c_a,
+    k_spring,
+    k,
+    phi,
+    enc,
+    vel,
+    z,
+    noise,
+    law_out,
+    th0,
+    A,
+    b,
+    x,
+    count,
+    e2,
+    e2_nom,
+    rejected,
+    buf,
+    pos,
+    a0,
+    lam,
+    sigma,
+    v_min,
+    reject,
+    stuck_after,
+    bound,
+    warmup,
+    law,
+):  # pragma: no cover - compiled
+    """:meth:`Rig._learning_block`'s loop (see there), compiled: eq. 25 with the controller's
+    parameters, the clamp, the piezo lag, the torque the sensors read, and the learning."""
+    n, jn = raw.shape
+    use = np.zeros(jn, dtype=np.bool_)
+    vs = np.empty(jn)
+    ts = np.empty(jn)
+    fs = np.empty(jn)
+    for i in range(n):
+        for j in range(jn):
+            for m in range(4):
+                law_out[i, j, m] = law[j, m] if (learn[i] and closed[i]) else th0[m]
+            if learn[i] and controlled[i]:
+                av = abs(v_meas[i, j])
+                cp, ca, mp, ma = (
+                    law_out[i, j, 0],
+                    law_out[i, j, 1],
+                    law_out[i, j, 2],
+                    law_out[i, j, 3],
+                )
+                raw[i, j] = (d_ref[i, j] * av - cp * av - mp) / (ca * av + ma)
+            cmd = min(max(raw[i, j], 0.0), f_max)
+            f[j] = cmd if a == 1.0 else f[j] + a * (cmd - f[j])
+            fl = f[j] if (a == 1.0 or abs(f[j]) >= floor) else 0.0
+            tau_c = (mu_p + mu_a * fl) * z[i, j] + (c_p + c_a * fl) * vel[i, j]
+            vs[j] = v_meas[i, j]
+            ts[j] = (k_spring * phi[i, j] + tau_c + noise[i, j]) - k * enc[i, j]
+            fs[j] = fl
+        if learn[i]:
+            _learn_kernel(
+                vs,
+                ts,
+                fs,
+                A,
+                b,
+                x,
+                count,
+                e2,
+                e2_nom,
+                rejected,
+                buf,
+                pos,
+                th0,
+                a0,
+                lam,
+                sigma,
+                v_min,
+                f_max,
+                reject,
+                stuck_after,
+                bound,
+                warmup,
+                law,
+                use,
+            )
 
 
 def simulate(
@@ -758,6 +1001,7 @@ def simulate(
     params: RigParams | None = None,
     force: npt.ArrayLike | None = None,
     rate: float = 1000.0,
+    closed_loop: bool | None = None,
 ) -> SimResult:
     """Run a fresh :class:`Rig` for ``duration`` s (``round(duration * rate)`` samples)."""
     if (
@@ -766,5 +1010,5 @@ def simulate(
         or not (math.isfinite(duration) and duration >= 0)
     ):
         raise ValueError(f"duration: must be a finite number >= 0, got {duration!r}")
-    rig = Rig(params, joints, seed, rate, excitation, reference, force)
+    rig = Rig(params, joints, seed, rate, excitation, reference, force, closed_loop)
     return rig.run(round(duration * rate))
