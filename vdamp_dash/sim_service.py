@@ -113,6 +113,36 @@ def excitation_key(device: str) -> str:
     return f"{wire.PREFIX}/{wire.check_device(device)}/sim/excitation"
 
 
+def controller_key(device: str) -> str:
+    """``vdamp/<device>/sim/controller``: where the simulator takes ``{"closed_loop": bool}``,
+    the damping controller's mode (:meth:`sim.Rig.set_closed_loop`)."""
+    return f"{wire.PREFIX}/{wire.check_device(device)}/sim/controller"
+
+
+def decode_controller(payload: Any) -> bool:
+    """The ``closed_loop`` of a controller payload ``{"closed_loop": true|false}``.
+
+    Raises
+    ------
+    ValueError
+        Not a JSON object, an unknown field, or ``closed_loop`` missing or not a boolean.
+    """
+    obj = wire.parse_payload(payload)
+    if not isinstance(obj, Mapping):
+        raise wire.WireError("payload: a controller setting must be a JSON object")
+    obj = dict(obj)
+    if obj.pop("v", 1) != 1:
+        raise wire.WireError("v: unsupported version")
+    unknown = set(obj) - {"closed_loop"}
+    if unknown:
+        raise wire.WireError(f"{sorted(unknown)[0]}: not a controller field (closed_loop)")
+    if not isinstance(obj.get("closed_loop"), bool):
+        raise wire.WireError(
+            f"closed_loop: must be true or false, got {json.dumps(obj.get('closed_loop'))}"
+        )
+    return obj["closed_loop"]
+
+
 def decode_excitation(payload: Any, current: sim.Excitation) -> sim.Excitation:
     """An :class:`sim.Excitation` from a payload of (some of) its fields over ``current``.
 
@@ -246,6 +276,9 @@ class SimService(BackgroundService):
         ``saturated``) with each sample.
     status_period : float
         Seconds between statuses.
+    closed_loop : bool, optional
+        The damping controller's mode (:class:`sim.Rig`'s ``closed_loop``); changed live on
+        :func:`controller_key`.
 
     Use :meth:`run` in a thread of your own (it returns when ``stop`` is set), or
     :meth:`start` / :meth:`stop` (or ``with``) to run it in a background thread.
@@ -264,11 +297,12 @@ class SimService(BackgroundService):
         params: sim.RigParams | None = None,
         truth: bool = True,
         status_period: float = STATUS_PERIOD,
+        closed_loop: bool | None = None,
     ) -> None:
         wire.check_device(device)
         self.session = session
         self.device = device
-        self.rig = sim.Rig(params, joints, seed, rate, excitation, reference)
+        self.rig = sim.Rig(params, joints, seed, rate, excitation, reference, None, closed_loop)
         self.joints, self.rate, self.seed = self.rig.joints, self.rig.rate, self.rig.seed
         self.truth = truth
         self.status_period = status_period
@@ -304,6 +338,14 @@ class SimService(BackgroundService):
             d["joint"] = ref.joint
         profile = sim.profile_from_dict(d)  # ValueError: refused, reason in the status
         self._pending.put(("reference", profile))
+
+    def _on_controller(self, sample: zenoh.Sample) -> None:
+        try:
+            on = decode_controller(sample.payload.to_bytes())
+        except ValueError as exc:
+            log.warning("controller setting refused: %s", exc)
+            return
+        self._pending.put(("controller", on))
 
     def _on_excitation(self, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
@@ -366,6 +408,11 @@ class SimService(BackgroundService):
             if self._excitations_due():
                 excitations = list(self._excitations)
                 self._excitations.clear()
+        loops = [x for x in refs if isinstance(x, bool)]
+        refs = [x for x in refs if not isinstance(x, bool)]
+        for on in loops:
+            self.rig.set_closed_loop(on)
+            self._changes.report("controller", f"from sample {self.rig.seq}: closed_loop={on}")
         for profile in refs:
             try:
                 self.rig.set_reference(profile)
@@ -377,7 +424,7 @@ class SimService(BackgroundService):
             )
         if excitations:
             self._apply_excitations(pub, excitations)
-        if refs or excitations:
+        if refs or excitations or loops:
             self._snapshot()
 
     def _apply_excitations(self, pub: DevicePublisher, payloads: list[bytes]) -> None:
@@ -425,6 +472,10 @@ class SimService(BackgroundService):
         self._references = refs
         self._reference = refs[0] if all(d == refs[0] for d in refs) else None
         self._excitation = self.rig.excitation.to_dict()
+        self._controller = {
+            "closed_loop": self.rig.closed_loop,
+            "status": self.rig.controller_status(),
+        }
 
     def _status_fields(self) -> dict[str, Any]:
         self._flood_log.flush()  # (about once a second: the summaries of repeated warnings)
@@ -439,6 +490,7 @@ class SimService(BackgroundService):
                 "rate": self.rate,
                 "seed": self.seed,
                 "truth": self.truth,
+                "controller": self._controller,
             },
         }
 
@@ -465,6 +517,10 @@ class SimService(BackgroundService):
             self.session.declare_subscriber(
                 excitation_key(self.device),
                 zenoh.handlers.Callback(self._on_excitation, indirect=False),
+            ),
+            self.session.declare_subscriber(
+                controller_key(self.device),
+                zenoh.handlers.Callback(self._on_controller, indirect=False),
             ),
         ):
             pub.on_reference(self._on_reference)
@@ -576,6 +632,11 @@ class SimService(BackgroundService):
                     deadline = t0 + round((seq - k0) * period_ns)
                     log.warning("%.0f ms behind: skipped %d samples", (now - deadline) / 1e6, skip)
                 items = self._compute_ahead(pub, wall0, k0, period_ns)
+                if rig.controller is not None:  # its status, for the status thread
+                    self._controller = {
+                        "closed_loop": rig.closed_loop,
+                        "status": rig.controller_status(),
+                    }
                 ahead.add(items, served=request is not None)
         except BaseException as exc:  # the publishing thread raises it
             ahead.fail(exc)
@@ -711,6 +772,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="E|NAME=E,...",
         help="the damping controller's friction model wrong by a relative E: on all of C_p, C_a, "
         "mu_p, mu_a (0.2 = +20 %%) or on those named (C_p=0.2,mu_a=-0.15); default exact",
+    )
+    parser.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="closed-loop damping control: eq. 25 with the friction parameters identified "
+        "online (docs/control.md); switched live on vdamp/D/sim/controller",
     )
     ref = parser.add_argument_group(
         "damping reference (changed live on vdamp/D/reference)",
@@ -849,6 +916,7 @@ def run(args: argparse.Namespace) -> int:
             reference,
             params=params,
             truth=not args.no_truth,
+            closed_loop=True if getattr(args, "closed_loop", False) else None,
         )
         # The loop runs in a thread of its own, so that a stop does not wait for a put that
         # blocks (BLOCK congestion control: a subscriber that does not read, a process stopped
