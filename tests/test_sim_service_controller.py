@@ -1,0 +1,67 @@
+"""``vdamp sim``'s damping controller over real Zenoh: --closed-loop and the live switch."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.test_services_util import Watch, hub, peer, status_of
+from vdamp_dash import wire
+from vdamp_dash.sim_service import SimService, controller_key, decode_controller
+
+
+def test_the_controller_switch_over_zenoh_changes_the_rigs_mode_and_status():
+    with hub() as (h, ep), peer(ep) as s:
+        statuses = Watch(h, "vdamp/ctl1/status")
+        sim = SimService(s, "ctl1", joints=2, rate=500.0, seed=3, status_period=0.2)
+        with sim:
+            first = statuses.wait_for(status_of("sim"))
+            assert first.extra["controller"]["closed_loop"] is None
+            assert first.extra["controller"]["status"] == ["open loop (eq. 25)"] * 2
+            h.put(controller_key("ctl1"), b'{"closed_loop": true}')
+            on = statuses.wait_for(
+                lambda m: (
+                    isinstance(m, wire.Status)
+                    and (m.extra or {}).get("controller", {}).get("closed_loop") is True
+                ),
+                what="closed_loop true in the status",
+            )
+            assert len(on.extra["controller"]["status"]) == 2
+            assert all(
+                x == "closed loop" or x.startswith("fall-back to open loop")
+                for x in on.extra["controller"]["status"]
+            )
+            assert sim.rig.closed_loop is True
+            h.put(controller_key("ctl1"), b'{"closed_loop": "yes"}')  # refused, logged
+            h.put(controller_key("ctl1"), b'{"closed_loop": false}')
+            statuses.wait_for(
+                lambda m: (
+                    isinstance(m, wire.Status)
+                    and (m.extra or {}).get("controller", {}).get("status") == ["open loop"] * 2
+                ),
+                what="open loop again",
+            )
+            assert sim.rig.closed_loop is False
+
+
+def test_started_closed_loop():
+    with hub() as (h, ep), peer(ep) as s:
+        statuses = Watch(h, "vdamp/ctl2/status")
+        with SimService(s, "ctl2", rate=500.0, status_period=0.2, closed_loop=True):
+            st = statuses.wait_for(status_of("sim"))
+            assert st.extra["controller"]["closed_loop"] is True
+
+
+@pytest.mark.parametrize(
+    "payload, msg",
+    [
+        (b"[1]", "must be a JSON object"),
+        (b'{"closed_loop": 1}', "closed_loop: must be true or false, got 1"),
+        (b"{}", "closed_loop: must be true or false, got null"),
+        (b'{"closed_loop": true, "gain": 2}', "gain: not a controller field"),
+        (b'{"v": 2, "closed_loop": true}', "v: unsupported version"),
+    ],
+)
+def test_controller_payloads_are_refused_with_the_reason(payload, msg):
+    with pytest.raises(ValueError, match=msg):
+        decode_controller(payload)
+    assert decode_controller(b'{"v": 1, "closed_loop": false}') is False
