@@ -229,12 +229,12 @@ def targets(rep: dict[str, Any]) -> list[tuple[str, str, bool]]:
                 f"{worst:.2f} s", bool(steps) and worst < 1.0))  # fmt: skip
     drift = max(r["closed"]["param_drift"] for r in rep["rows"])
     fstill = max(r["closed"]["force_still_N"] for r in rep["rows"])
-    fmax = max(r["closed"]["max_force_N"] for r in rep["rows"])
+    fstill_open = max(r["open"]["force_still_N"] for r in rep["rows"])
     nonfinite = sum(r["closed"]["nonfinite"] for r in rep["rows"])
     out.append(("holds: parameters still across holds (closed, largest change)",
                 f"{drift:.1e}", drift < 1e-9))  # fmt: skip
-    out.append(("holds/reversals: force while still, largest (closed)", f"{fstill:.1f} N",
-                fstill <= fmax))  # fmt: skip
+    out.append(("holds/reversals: force while still, largest, closed <= open + 5 N",
+                f"{fstill:.1f} vs {fstill_open:.1f} N", fstill <= fstill_open + 5.0))  # fmt: skip
     out.append(("non-finite commands (closed)", str(nonfinite), nonfinite == 0))
     return out
 
