@@ -202,7 +202,7 @@ def test_without_an_estimator_torque_and_damping_charts_draw_the_samples():
     assert np.isfinite(measured).all()
     # the estimate is absent: one point (no line) so that uPlot keeps the y scale
     assert _finite(estimated).shape[0] == 1
-    x, reference, *estimate = data["damping"]
+    x, reference, *estimate, sat_low, sat_high = data["damping"]
     assert x[-1] == pytest.approx(29.999) and np.all(reference == 3.0)
     assert all(_finite(s).shape[0] == 1 for s in estimate)
     for name in ("forgetting", "weights"):  # estimates only: no line, but the window's x
@@ -222,7 +222,7 @@ def test_when_the_estimator_stops_the_charts_follow_the_samples():
     assert x[np.isfinite(estimated)].min() == pytest.approx(20.0, abs=0.01)
     tau_est = 2.9 * np.sin(np.arange(20_000, 25_000) / 200)
     assert _finite(estimated).max() == pytest.approx(tau_est.max())
-    x, reference, estimate, lo, hi = data["damping"]
+    x, reference, estimate, lo, hi, *_saturation = data["damping"]
     assert np.all(reference == 3.0) and x[np.isfinite(estimate)].max() <= 25.0
 
 

@@ -380,6 +380,7 @@ class Dashboard:
             for handle in params.values():
                 handle.on_update(self._on_reference_control)
         g.only_joint.on_update(self._on_reference_control)
+        g.closed_loop.on_update(self._on_closed_loop_control)
 
         # simulator excitation
         for handle in (g.hold, g.excitation_kind, g.amplitude, g.frequency):
@@ -439,6 +440,17 @@ class Dashboard:
         )
         if owner is None or owner == self.gui.profile.value:
             self._send_settled(event, "reference", lambda: self.send_reference(event))
+
+    def _on_closed_loop_control(self, event: viser.GuiEvent) -> None:
+        if event.client is None:  # set by the program (a status), not by a user
+            return
+
+        def make() -> tuple[str, bytes]:
+            on = bool(self.gui.closed_loop.value)
+            return "", json.dumps({"v": wire.WIRE_VERSION, "closed_loop": on}).encode()
+
+        if not self._send(event, "controller", "Controller not sent", make):
+            self._revert(event.target)
 
     def _on_excitation_control(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
@@ -555,7 +567,7 @@ class Dashboard:
             return False
         try:
             message = make()
-            if kind == "excitation":
+            if kind in ("excitation", "controller"):
                 key, payload = message
             else:
                 key, payload = wire.key(kind, device), wire.encode(message)
@@ -563,8 +575,8 @@ class Dashboard:
             self._notify(event, what, str(exc))
             self._shown.pop(kind, None)  # show the device's settings again
             return False
-        if kind == "excitation":
-            key = f"{wire.PREFIX}/{device}/sim/excitation"
+        if kind in ("excitation", "controller"):
+            key = f"{wire.PREFIX}/{device}/sim/{kind}"
         self.outbox.put(key, payload, None if slot is None else (key, slot))
         self._touched[kind] = time.monotonic()
         self._shown.pop(kind, None)  # show the next report, whether or not the device took it
@@ -901,6 +913,7 @@ class Dashboard:
                 self.server.gui.set_panel_label(label)
             self._update_banner(sel, info, statuses)
             g.excitation_folder.visible = "sim" in statuses
+            g.closed_loop.visible = "sim" in statuses
             g.only_joint.visible = info is not None and info["joints"] > 1
             if readouts is not None:
                 g.readouts.content = _readouts_md(readouts, sel, info)
@@ -1012,6 +1025,9 @@ class Dashboard:
             exc = extra.get("excitation")
             if isinstance(exc, dict) and self._status_news("excitation", device, exc, now):
                 self._set_excitation_controls(exc)
+            loop = (extra.get("controller") or {}).get("closed_loop")
+            if isinstance(loop, bool) and self._status_news("controller", device, loop, now):
+                self.gui.closed_loop.value = loop  # (another tab may have switched it)
         est_status = statuses.get("estimator")
         if est_status is not None and est_status.status.params is not None:
             params = est_status.status.params
@@ -1208,6 +1224,16 @@ def _status_md(
         err = statuses[name].status.last_error
         if err:
             notes.append(f"{name}: {err}")
+    sim_entry = statuses.get("sim")
+    ctl = (sim_entry.status.extra or {}).get("controller") if sim_entry is not None else None
+    if isinstance(ctl, dict) and isinstance(ctl.get("status"), list):
+        modes = [str(x) for x in ctl["status"]]
+        shown = (
+            modes[0]
+            if len(set(modes)) == 1
+            else "; ".join(f"joint {j}: {m}" for j, m in enumerate(modes))
+        )
+        notes.append(f"damping controller: {md_text(shown)}")
     if last_error:
         notes.append(f"dashboard: {last_error}")
     if dropped:

@@ -76,9 +76,25 @@ DAMPING_SERIES = (
 REESTIMATE = _series("re-estimate", "#59a14f", 1.6)
 
 
+#: where the rig cannot render the reference: its normal force at 0 (eq. 27: the passive Coulomb
+#: friction exceeds the desired torque) or at F_max; drawn as points on the reference
+SATURATION_SERIES = (
+    up.Series(label="F_n at 0: cannot render (eq. 27)", stroke="#9c755f", width=0,
+              points={"show": True, "size": 5, "fill": "#9c755f"}),
+    up.Series(label="F_n at F_max: cannot render", stroke="#e15759", width=0,
+              points={"show": True, "size": 5, "fill": "#e15759"}),
+)  # fmt: skip
+#: the force within this fraction of F_max of 0 or of F_max counts as saturated
+SATURATION_MARGIN = 0.005
+#: the simulator's F_max (sim.RigParams), when no status says otherwise
+F_MAX_DEFAULT = 250.0
+
+
 def damping_series(reestimate: bool) -> tuple[up.Series, ...]:
-    """The damping chart's series (after x), with the re-estimate or without."""
-    return (*DAMPING_SERIES, REESTIMATE) if reestimate else DAMPING_SERIES
+    """The damping chart's series (after x), with the re-estimate or without, then the
+    saturation markers (:data:`SATURATION_SERIES`)."""
+    base = (*DAMPING_SERIES, REESTIMATE) if reestimate else DAMPING_SERIES
+    return (*base, *SATURATION_SERIES)
 
 
 SPECS: tuple[ChartSpec, ...] = (
@@ -90,7 +106,7 @@ SPECS: tuple[ChartSpec, ...] = (
     ChartSpec(
         "damping",
         "Damping (N m s/rad): estimate ± σ vs reference",
-        DAMPING_SERIES,
+        (*DAMPING_SERIES, *SATURATION_SERIES),
         # series indices counting x as 0: the band fills between +σ (4) and −σ (3)
         (up.Band(series=(4, 3), fill=BAND),),
     ),
@@ -261,14 +277,30 @@ def set_data(handle: viser.GuiUplotHandle, arrays: tuple[np.ndarray, ...]) -> No
     queue("data", data)
 
 
-def chart_data(win: Window, reestimate: bool = False) -> dict[str, tuple[np.ndarray, ...]]:
+def saturation_columns(s_y: np.ndarray, f_max: float) -> np.ndarray:
+    """The saturation markers' columns from the samples' columns: the reference where the
+    normal force is within :data:`SATURATION_MARGIN` of 0, and where it is of ``f_max``; NaN
+    elsewhere. Shape ``(n, 2)``."""
+    force, ref = s_y[:, 2], s_y[:, 4]
+    margin = SATURATION_MARGIN * f_max
+    with np.errstate(invalid="ignore"):
+        low = np.where(force <= margin, ref, np.nan)
+        high = np.where(force >= f_max - margin, ref, np.nan)
+    return np.stack([low, high], axis=1)
+
+
+def chart_data(
+    win: Window, reestimate: bool = False, f_max: float = F_MAX_DEFAULT
+) -> dict[str, tuple[np.ndarray, ...]]:
     """The data tuple of every chart for ``win`` (x first); ``reestimate``: with the re-estimate.
 
     The torque and damping charts draw the sample's own series (the measured torque, the
     reference) and the estimate's on one x (:func:`merge_on_one_x`), so without an estimator,
     or after it stopped, they still show the samples. Every chart's x spans the samples' window
     (the forgetting factor and the coefficients, estimates only, get the window's first and
-    last sample times as points with no value), so the charts' x ranges stay the same.
+    last sample times as points with no value), so the charts' x ranges stay the same. The
+    damping chart ends with the saturation markers (:func:`saturation_columns`, ``f_max``: the
+    device's largest normal force).
     """
     s_t, s_y, e_t, e_y = win.s_t, win.s_y, win.e_t, win.e_y
     ends = s_t[[0, -1]] if s_t.shape[0] else s_t
@@ -284,9 +316,12 @@ def chart_data(win: Window, reestimate: bool = False) -> dict[str, tuple[np.ndar
         return _data(x, np.concatenate([gap] * before + [y] + [gap] * after))
 
     damping = [3, 4, 5, 7] if reestimate else [3, 4, 5]
+    # the reference and the saturation markers share the samples' x; the markers go last
+    own = np.concatenate([s_y[:, [4]], saturation_columns(s_y, f_max)], axis=1)
+    d_x, d_y = merge_on_one_x([(s_t, own), (e_t, e_y[:, damping])])
     return {
         "torque": _data(*merge_on_one_x([(s_t, s_y[:, [3]]), (e_t, e_y[:, [1]])])),
-        "damping": _data(*merge_on_one_x([(s_t, s_y[:, [4]]), (e_t, e_y[:, damping])])),
+        "damping": _data(d_x, d_y[:, [0, *range(3, d_y.shape[1]), 1, 2]]),
         "velocity": _data(s_t, s_y[:, [1]]),
         "force": _data(s_t, s_y[:, [2]]),
         "forgetting": estimates_only(e_t, e_y[:, [6]]),

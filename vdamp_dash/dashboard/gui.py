@@ -92,6 +92,8 @@ class Gui:
     profile_params: dict[str, dict[str, viser.GuiInputHandle]]
     steps_values: viser.GuiTextHandle
     only_joint: viser.GuiCheckboxHandle
+    #: the simulator's damping controller: closed loop (vdamp/D/sim/controller)
+    closed_loop: viser.GuiCheckboxHandle
     # simulator excitation
     excitation_folder: viser.GuiFolderHandle
     hold: viser.GuiCheckboxHandle
@@ -162,6 +164,13 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
         only_joint = gui.add_checkbox(
             "selected joint only", False, visible=False, hint="else every joint of the device"
         )
+        closed_loop = gui.add_checkbox(
+            "closed loop",
+            False,
+            visible=False,
+            hint="the simulator's controller: eq. 25 with the friction parameters it identifies "
+            "online (docs/control.md), else with its model as given",
+        )
 
     with gui.add_folder("Simulator excitation") as excitation_folder:
         hold = gui.add_checkbox("hold the link still", False)
@@ -211,6 +220,7 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
         profile_params=profile_params,
         steps_values=steps_values,
         only_joint=only_joint,
+        closed_loop=closed_loop,
         excitation_folder=excitation_folder,
         hold=hold,
         excitation_kind=excitation_kind,
