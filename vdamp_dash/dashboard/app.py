@@ -852,7 +852,7 @@ class Dashboard:
             return key
         # the re-estimate is drawn once there is one (a chart's series are fixed for its life)
         reestimate = reestimate and bool(np.isfinite(win.e_y[:, 7]).any())
-        data = charts.chart_data(win, reestimate)
+        data = charts.chart_data(win, reestimate, _f_max_of(model.status_of(sel.device)))
         order = len(data["weights"]) - 1
         if renew:
             self._chart_reestimate, self._chart_order = reestimate, order
@@ -1175,6 +1175,16 @@ def _dropped_note(dropped: int, period_s: float) -> str:
         f"dashboard: {dropped:,} messages dropped unread (more than "
         f"{BATCH_BYTES >> 20} MiB arrived within {period_s * 1000:.0f} ms)"
     )
+
+
+def _f_max_of(statuses: dict) -> float:
+    """The device's largest normal force, from its simulator's status (``params.F_max``), or
+    :data:`charts.F_MAX_DEFAULT`."""
+    entry = statuses.get("sim")
+    params = entry.status.params if entry is not None else None
+    value = params.get("F_max") if isinstance(params, dict) else None
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and value > 0
+    return float(value) if ok and math.isfinite(value) else charts.F_MAX_DEFAULT
 
 
 def _status_md(
