@@ -12,7 +12,7 @@ from vdamp_dash.bench.accuracy import HELDOUT_MISMATCH
 
 
 def test_a_small_set_scores_both_loops_and_names_every_target(tmp_path):
-    rep = bench.evaluate({"default": {}}, HELDOUT_MISMATCH[:1], 11, 8.0, "test")
+    rep = bench.evaluate({"default": {}}, HELDOUT_MISMATCH[:1], 11, 14.0, "test")
     names = [r["scenario"] for r in rep["rows"]]
     assert len(names) == 6 and sum("m1" in n for n in names) == 2
     for r in rep["rows"]:
@@ -28,7 +28,7 @@ def test_a_small_set_scores_both_loops_and_names_every_target(tmp_path):
     assert all(r["closed"]["step_max_s"] is not None for r in steps)
     targets = bench.targets(rep)
     assert len(targets) == 9 and all(isinstance(ok, bool) for _, _, ok in targets)
-    results = {"duration": 8.0, "sets": {"held-out": {**rep, "seed": 11}}, "targets": targets}
+    results = {"duration": 14.0, "sets": {"held-out": {**rep, "seed": 11}}, "targets": targets}
     from vdamp_dash.figures import save_png
 
     assert_png(save_png(bench.figure(results), str(tmp_path / "control.png")))
@@ -44,6 +44,6 @@ def test_step_times_count_motion_until_the_error_stays_within_tolerance():
     rel[5:9, 0] = 0.5  # four samples off after the step, then within 10 %
     mask = np.ones((15, 1), bool)
     mask[6, 0] = False  # one not in motion: not counted
-    assert bench.step_times(r, rel, mask) == [0.0, 0.3]
+    assert bench.step_times(r, rel, mask) == [0.3]  # (the first segment is no step)
     rel[14, 0] = 0.5  # off at the very end: never settles
-    assert bench.step_times(r, rel, mask)[1] == float("inf")
+    assert bench.step_times(r, rel, mask) == [float("inf")]
