@@ -26,8 +26,10 @@ controller and away from the Stribeck zone :math:`D_r = D_d` wherever the force 
 characteristic the estimator sees (the piezo lag and the differentiator's lag are dynamics on
 top of it). It is the ground truth of ``vdamp bench paper``'s accuracy tables.
 
-Sans-IO: :class:`DampingController` maps a reference and a velocity to a force; it holds no
-state (open loop).
+Sans-IO: :class:`DampingController` maps a reference and a velocity to a force (:meth:`law`),
+and, closed loop, learns eq. 23's parameters from each tick's measured velocity, torque and
+normal force (:meth:`update`) so that the rendered damping follows the reference even where its
+model is wrong (issue 22; ``docs/control.md``).
 
 References
 ----------
@@ -69,6 +71,33 @@ class ControllerParams:
         ``mu_a > 0``.
     F_max : float
         The largest normal force it commands, N, > 0.
+    closed_loop : bool
+        Use the friction parameters identified online (True) or eq. 25 with the ones above
+        (False, the default). See :class:`DampingController`.
+    rate : float
+        Tick rate of :meth:`DampingController.update`, Hz, > 0.
+    memory : float
+        Forgetting horizon of the identification, s (``lambda = 1 - 1 / (memory rate)``), at
+        least 2 samples.
+    delay : float
+        Lag of the measured velocity behind the torque, s, >= 0 (``2 tau`` of the paper's
+        second-order differentiator): each velocity is paired with the torque and force of
+        ``delay`` ago.
+    v_min : float
+        Slowest measured speed learned from, rad/s, > 0.
+    noise : float
+        Torque noise assumed, Nm, > 0 (weights the data against the prior; floor of the spike
+        test).
+    prior : float
+        Prior standard deviation of each parameter's relative deviation from the nominal, > 0.
+    bound : float
+        Trust bound of each relative deviation, in (0, 1): beyond it the law falls back to the
+        nominal parameters.
+    reject : float
+        Spike test: a prediction error beyond ``reject`` times its running RMS is not learned
+        from, > 0.
+    warmup : float
+        Informative motion needed before the identified parameters are used, s, >= 0.
     """
 
     C_p: float = friction.C_P

@@ -21,6 +21,12 @@ Timing within a sample ``k`` (``t = k / rate``): the controller reads ``v_m[k]``
 :data:`FORCE_FLOOR` is 0); the sensors then read the
 torque produced by ``F_n[k]`` at ``phidot[k]``.
 
+With ``Rig(closed_loop=...)`` (or :meth:`Rig.set_closed_loop`) the controller is the learning
+:class:`~sim.control.DampingController`: at sample ``k`` it commands eq. 25 with what it learned
+from samples ``< k``, then learns from sample ``k``'s measured velocity, torque and force (a
+compiled per-sample loop; its state is part of the engine's, so rewinds and live changes give
+the same samples).
+
 Tick and batch APIs share one engine that computes blocks of :data:`BLOCK` samples ahead; a live
 change (reference, excitation, force) discards the samples computed past the current one and
 recomputes from there, so ``step()`` called ``n`` times and ``run(n)`` give identical arrays.
