@@ -63,14 +63,31 @@ def test_the_closed_loop_switch_reaches_the_sim_and_back(page, sim_status):
     wait_until(lambda: not box.is_checked(), 60, what="the switch to show open loop")
 
 
-def test_saturation_markers_sit_on_the_reference_where_the_force_is_clamped():
+def test_saturation_markers_show_what_the_rig_renders_where_the_force_is_clamped():
     s_y = np.zeros((5, 5))
     s_y[:, 4] = 3.0
     s_y[:, 2] = [0.0, 0.5, 120.0, 249.5, 250.0]
-    cols = charts.saturation_columns(s_y, 250.0)
-    np.testing.assert_array_equal(cols[:, 0], [3.0, 3.0, np.nan, np.nan, np.nan])
-    np.testing.assert_array_equal(cols[:, 1], [np.nan, np.nan, np.nan, 3.0, 3.0])
+    cols = charts.saturation_columns(s_y, 250.0, 0.1, 0.004)
+    np.testing.assert_allclose(cols[:, 0], [0.1, 0.102, np.nan, np.nan, np.nan])
+    np.testing.assert_allclose(cols[:, 1], [np.nan, np.nan, np.nan, 1.098, 1.1])
     assert [s["label"] for s in charts.damping_series(False)][-2:] == [
-        "F_n at 0: cannot render (eq. 27)",
-        "F_n at F_max: cannot render",
+        "F_n at 0: renders C_p (eq. 27)",
+        "F_n at F_max: renders C_p + C_a F_max",
     ]
+
+
+def test_the_charts_take_f_max_and_the_controllers_model_from_the_sims_status():
+    from types import SimpleNamespace
+
+    from vdamp_dash.dashboard.app import _controller_model_of
+
+    def entry(params):
+        return {"sim": SimpleNamespace(status=SimpleNamespace(params=params))}
+
+    p = {"F_max": 200.0, "C_p": 0.1, "C_a": 0.004, "model_error_C_p": 0.5, "model_error_C_a": -0.25}
+    f_max, (c_p, c_a) = _controller_model_of(entry(p))
+    assert f_max == 200.0 and c_p == pytest.approx(0.15) and c_a == pytest.approx(0.003)
+    for junk in [None, {}, {"F_max": "x", "C_p": float("nan"), "model_error_C_a": -2}]:
+        f_max, (c_p, c_a) = _controller_model_of(entry(junk))
+        assert (f_max, c_p, c_a) == (charts.F_MAX_DEFAULT, charts.C_P_DEFAULT, charts.C_A_DEFAULT)
+    assert _controller_model_of({})[0] == charts.F_MAX_DEFAULT

@@ -852,7 +852,9 @@ class Dashboard:
             return key
         # the re-estimate is drawn once there is one (a chart's series are fixed for its life)
         reestimate = reestimate and bool(np.isfinite(win.e_y[:, 7]).any())
-        data = charts.chart_data(win, reestimate, _f_max_of(model.status_of(sel.device)))
+        data = charts.chart_data(
+            win, reestimate, *_controller_model_of(model.status_of(sel.device))
+        )
         order = len(data["weights"]) - 1
         if renew:
             self._chart_reestimate, self._chart_order = reestimate, order
@@ -1177,14 +1179,23 @@ def _dropped_note(dropped: int, period_s: float) -> str:
     )
 
 
-def _f_max_of(statuses: dict) -> float:
-    """The device's largest normal force, from its simulator's status (``params.F_max``), or
-    :data:`charts.F_MAX_DEFAULT`."""
+def _controller_model_of(statuses: dict) -> tuple[float, tuple[float, float]]:
+    """The device's largest normal force and its controller's viscous terms ``C_p, C_a`` (the
+    plant's times ``1 + model_error_*``), from its simulator's status ``params``; the
+    :mod:`.charts` defaults for what it does not say."""
     entry = statuses.get("sim")
     params = entry.status.params if entry is not None else None
-    value = params.get("F_max") if isinstance(params, dict) else None
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and value > 0
-    return float(value) if ok and math.isfinite(value) else charts.F_MAX_DEFAULT
+    params = params if isinstance(params, dict) else {}
+
+    def number(name: str, default: float, positive: bool = True) -> float:
+        value = params.get(name)
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        ok = ok and math.isfinite(value) and (value > 0 if positive else value > -1)
+        return float(value) if ok else default
+
+    c_p = number("C_p", charts.C_P_DEFAULT) * (1 + number("model_error_C_p", 0.0, False))
+    c_a = number("C_a", charts.C_A_DEFAULT) * (1 + number("model_error_C_a", 0.0, False))
+    return number("F_max", charts.F_MAX_DEFAULT), (c_p, c_a)
 
 
 def _status_md(

@@ -77,17 +77,21 @@ REESTIMATE = _series("re-estimate", "#59a14f", 1.6)
 
 
 #: where the rig cannot render the reference: its normal force at 0 (eq. 27: the passive Coulomb
-#: friction exceeds the desired torque) or at F_max; drawn as points on the reference
+#: friction exceeds the desired torque) or at F_max. Drawn as points at the damping the rig
+#: renders there by the controller's model, the slope of eq. 23 at a fixed force,
+#: ``C_p + C_a F_n`` (:func:`saturation_columns`), instead of leaving the gap unexplained
 SATURATION_SERIES = (
-    up.Series(label="F_n at 0: cannot render (eq. 27)", stroke="#9c755f", width=0,
+    up.Series(label="F_n at 0: renders C_p (eq. 27)", stroke="#9c755f", width=0,
               points={"show": True, "size": 5, "fill": "#9c755f"}),
-    up.Series(label="F_n at F_max: cannot render", stroke="#e15759", width=0,
+    up.Series(label="F_n at F_max: renders C_p + C_a F_max", stroke="#e15759", width=0,
               points={"show": True, "size": 5, "fill": "#e15759"}),
 )  # fmt: skip
 #: the force within this fraction of F_max of 0 or of F_max counts as saturated
 SATURATION_MARGIN = 0.005
-#: the simulator's F_max (sim.RigParams), when no status says otherwise
+#: the simulator's F_max and eq. 23's viscous terms (Table I), when no status says otherwise
 F_MAX_DEFAULT = 250.0
+C_P_DEFAULT = 0.0969
+C_A_DEFAULT = 0.003253
 
 
 def damping_series(reestimate: bool) -> tuple[up.Series, ...]:
@@ -277,20 +281,27 @@ def set_data(handle: viser.GuiUplotHandle, arrays: tuple[np.ndarray, ...]) -> No
     queue("data", data)
 
 
-def saturation_columns(s_y: np.ndarray, f_max: float) -> np.ndarray:
-    """The saturation markers' columns from the samples' columns: the reference where the
-    normal force is within :data:`SATURATION_MARGIN` of 0, and where it is of ``f_max``; NaN
-    elsewhere. Shape ``(n, 2)``."""
-    force, ref = s_y[:, 2], s_y[:, 4]
+def saturation_columns(
+    s_y: np.ndarray, f_max: float, c_p: float = C_P_DEFAULT, c_a: float = C_A_DEFAULT
+) -> np.ndarray:
+    """The saturation markers' columns from the samples' columns, shape ``(n, 2)``: where the
+    normal force is within :data:`SATURATION_MARGIN` of 0 (first column) or of ``f_max``
+    (second), the damping eq. 23 renders at that fixed force, ``c_p + c_a F_n`` (its slope:
+    the Coulomb terms are flat away from rest); NaN elsewhere."""
+    force = s_y[:, 2]
     margin = SATURATION_MARGIN * f_max
+    rendered = c_p + c_a * force
     with np.errstate(invalid="ignore"):
-        low = np.where(force <= margin, ref, np.nan)
-        high = np.where(force >= f_max - margin, ref, np.nan)
+        low = np.where(force <= margin, rendered, np.nan)
+        high = np.where(force >= f_max - margin, rendered, np.nan)
     return np.stack([low, high], axis=1)
 
 
 def chart_data(
-    win: Window, reestimate: bool = False, f_max: float = F_MAX_DEFAULT
+    win: Window,
+    reestimate: bool = False,
+    f_max: float = F_MAX_DEFAULT,
+    viscous: tuple[float, float] = (C_P_DEFAULT, C_A_DEFAULT),
 ) -> dict[str, tuple[np.ndarray, ...]]:
     """The data tuple of every chart for ``win`` (x first); ``reestimate``: with the re-estimate.
 
@@ -300,7 +311,7 @@ def chart_data(
     (the forgetting factor and the coefficients, estimates only, get the window's first and
     last sample times as points with no value), so the charts' x ranges stay the same. The
     damping chart ends with the saturation markers (:func:`saturation_columns`, ``f_max``: the
-    device's largest normal force).
+    device's largest normal force, ``viscous``: its controller's ``C_p, C_a``).
     """
     s_t, s_y, e_t, e_y = win.s_t, win.s_y, win.e_t, win.e_y
     ends = s_t[[0, -1]] if s_t.shape[0] else s_t
@@ -317,7 +328,7 @@ def chart_data(
 
     damping = [3, 4, 5, 7] if reestimate else [3, 4, 5]
     # the reference and the saturation markers share the samples' x; the markers go last
-    own = np.concatenate([s_y[:, [4]], saturation_columns(s_y, f_max)], axis=1)
+    own = np.concatenate([s_y[:, [4]], saturation_columns(s_y, f_max, *viscous)], axis=1)
     d_x, d_y = merge_on_one_x([(s_t, own), (e_t, e_y[:, damping])])
     return {
         "torque": _data(*merge_on_one_x([(s_t, s_y[:, [3]]), (e_t, e_y[:, [1]])])),
