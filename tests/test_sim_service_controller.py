@@ -65,3 +65,27 @@ def test_controller_payloads_are_refused_with_the_reason(payload, msg):
     with pytest.raises(ValueError, match=msg):
         decode_controller(payload)
     assert decode_controller(b'{"v": 1, "closed_loop": false}') is False
+
+
+@pytest.mark.slow
+def test_vdamp_sim_closed_loop_as_a_process_renders_with_a_wrong_model():
+    """``vdamp sim --closed-loop --model-error ...`` as a subprocess: its status says closed
+    loop once it has learned, and it stops cleanly."""
+    from tests.test_services_util import Vdamp
+
+    with hub() as (h, ep):
+        statuses = Watch(h, "vdamp/ctl3/status")
+        args = ("sim", "--device", "ctl3", "--rate", "500", "--closed-loop",
+                "--model-error", "C_p=0.2,mu_a=-0.25", "--log-level", "warning")  # fmt: skip
+        with Vdamp(ep, *args) as proc:
+            st = statuses.wait_for(
+                lambda m: (
+                    isinstance(m, wire.Status)
+                    and (m.extra or {}).get("controller", {}).get("status") == ["closed loop"]
+                ),
+                what="closed loop in the status",
+            )
+            assert st.extra["controller"]["closed_loop"] is True
+            assert st.params["model_error_mu_a"] == -0.25
+            proc.terminate()
+            assert "Traceback" not in proc.stderr(), proc.stderr()
