@@ -102,8 +102,10 @@ def run_pair(sc: Scenario, rig: dict[str, float], seed: int, duration: float) ->
         d_r = rendered_damping_of(r)
         rel = d_r / r.damping_ref - 1.0
         mask = (~r.saturated) & (np.abs(r.velocity) > V_SCORE) & (r.t[:, None] >= STARTUP_S)
+        moving = (~r.saturated) & (np.abs(r.velocity) > V_SCORE)
         out[loop] = {
             "errors": np.abs(rel[mask]),
+            "cold_s": cold_start(r, rel, moving),
             "steps": step_times(r, rel, mask) if sc.reference["profile"] == "steps" else [],
             "windup": windup(r),
             "nonfinite": int((~np.isfinite(r.normal_force)).sum()),
@@ -134,6 +136,16 @@ def step_times(r: Any, rel: np.ndarray, mask: np.ndarray) -> list[float]:
                 continue
             k = int(last_bad[-1]) + 1
             out.append(float(m[:k].sum() / r.rate) if m[k:].any() else float("inf"))
+    return out
+
+
+def cold_start(r: Any, rel: np.ndarray, moving: np.ndarray) -> list[float]:
+    """Per joint, the time in motion (``moving`` samples) from power-up until the error stays
+    within :data:`STEP_TOL` for the rest of the run, s (the learning's start-up; not scored)."""
+    out = []
+    for j in range(rel.shape[1]):
+        bad = np.flatnonzero(moving[:, j] & (np.abs(rel[:, j]) > STEP_TOL))
+        out.append(float(moving[: bad[-1] + 1, j].sum() / r.rate) if bad.size else 0.0)
     return out
 
 
@@ -180,6 +192,7 @@ def evaluate(rigs: dict[str, dict[str, float]], mismatches, seed: int, duration:
                     "step_max_s": max(res["steps"]) if res["steps"] else None,
                     "step_median_s": float(np.median(steps)) if steps else None,
                     "steps_missed": sum(1 for s in res["steps"] if not np.isfinite(s)),
+                    "cold_start_max_s": max(res["cold_s"]),
                     **res["windup"],
                     "max_force_N": res["max_force"],
                     "nonfinite": res["nonfinite"],
@@ -251,6 +264,11 @@ def print_report(results: dict[str, Any], file=None) -> None:
             o, c = d["open"], d["closed"]
             p(f"{cls:10s} {o['median_pct']:11.2f}% {o['p95_pct']:8.2f}% "
               f"{c['median_pct']:13.2f}% {c['p95_pct']:10.2f}% {c['scored']:9d}")  # fmt: skip
+    for label, rep in results["sets"].items():
+        cold = [r["closed"]["cold_start_max_s"] for r in rep["rows"] if r["cls"] == "mismatch"]
+        p(f"{label}: closed loop from power-up with a wrong model, motion until within 10 % "
+          f"for good (worst joint per run): median {np.median(cold):.2f} s, "
+          f"worst {max(cold):.2f} s (not scored: the first 2 s are left out)")  # fmt: skip
     p("\ntargets (held-out set)")
     for name, fig, ok in results["targets"]:
         p(f"  {'met    ' if ok else 'NOT MET'}  {name}: {fig}")
