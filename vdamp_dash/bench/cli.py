@@ -12,7 +12,7 @@ BENCHES = {
     "pipeline": ("vdamp_dash.bench.pipeline", "sim -> estimator over Zenoh: loss, latency, CPU"),
     "dash": ("vdamp_dash.bench.dash", "the demo with one browser tab: CPU and refresh rate"),
     "record": ("vdamp_dash.bench.record", "recording at 1 kHz and replay with re-estimation"),
-    "control": ("vdamp_dash.bench.control", "open- vs closed-loop damping control on held-out rigs"),
+    "control": ("vdamp_dash.bench.control", "damping control, open vs closed loop, held-out rigs"),
 }
 
 #: the one-line summary of ``vdamp --help`` and ``vdamp bench --help``, from :data:`BENCHES`
