@@ -116,6 +116,36 @@ def excitation_key(device: str) -> str:
     return wire.excitation_key(device)
 
 
+def controller_key(device: str) -> str:
+    """``vdamp/<device>/sim/controller``: where the simulator takes ``{"closed_loop": bool}``,
+    the damping controller's mode (:meth:`sim.Rig.set_closed_loop`)."""
+    return wire.key_pattern("controller", wire.check_device(device))
+
+
+def decode_controller(payload: Any) -> bool:
+    """The ``closed_loop`` of a controller payload ``{"closed_loop": true|false}``.
+
+    Raises
+    ------
+    ValueError
+        Not a JSON object, an unknown field, or ``closed_loop`` missing or not a boolean.
+    """
+    obj = wire.parse_payload(payload)
+    if not isinstance(obj, Mapping):
+        raise wire.WireError("payload: a controller setting must be a JSON object")
+    obj = dict(obj)
+    if obj.pop("v", 1) != 1:
+        raise wire.WireError("v: unsupported version")
+    unknown = set(obj) - {"closed_loop"}
+    if unknown:
+        raise wire.WireError(f"{sorted(unknown)[0]}: not a controller field (closed_loop)")
+    if not isinstance(obj.get("closed_loop"), bool):
+        raise wire.WireError(
+            f"closed_loop: must be true or false, got {json.dumps(obj.get('closed_loop'))}"
+        )
+    return obj["closed_loop"]
+
+
 def decode_excitation(payload: Any, current: sim.Excitation) -> sim.Excitation:
     """An :class:`sim.Excitation` from a payload of (some of) its fields over ``current``.
 
@@ -258,6 +288,9 @@ class SimService(BackgroundService):
         Of the samples: ``BLOCK`` (default in-process, so that a test sees every sample) or
         ``DROP`` (``vdamp sim``: the device loop never waits for a subscriber that stopped
         reading).
+    closed_loop : bool, optional
+        The damping controller's mode (:class:`sim.Rig`'s ``closed_loop``); changed live on
+        :func:`controller_key`.
 
     Use :meth:`run` in a thread of your own (it returns when ``stop`` is set), or
     :meth:`start` / :meth:`stop` (or ``with``) to run it in a background thread.
@@ -278,6 +311,7 @@ class SimService(BackgroundService):
         status_period: float = STATUS_PERIOD,
         limits: SafetyLimits | None = None,
         congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+        closed_loop: bool | None = None,
     ) -> None:
         wire.check_device(device)
         self.congestion_control = congestion_control
@@ -285,7 +319,15 @@ class SimService(BackgroundService):
         self.device = device
         self.limits = limits if limits is not None else SafetyLimits.wire_only()
         self.rig = sim.Rig(
-            params, joints, seed, rate, excitation, reference, max_slew=self.limits.max_slew
+            params,
+            joints,
+            seed,
+            rate,
+            excitation,
+            reference,
+            None,
+            closed_loop,
+            max_slew=self.limits.max_slew,
         )
         #: the profiles the rig starts with, which a lease that runs out returns it to
         self.start_profile = [p.to_dict() for p in self._distinct(self.rig.references)]
@@ -334,6 +376,14 @@ class SimService(BackgroundService):
         if all(d == plain[0] for d in plain):
             return [sim.profile_from_dict(plain[0])]
         return [sim.profile_from_dict({**d, "joint": j}) for j, d in enumerate(plain)]
+
+    def _on_controller(self, sample: zenoh.Sample) -> None:
+        try:
+            on = decode_controller(sample.payload.to_bytes())
+        except ValueError as exc:
+            log.warning("controller setting refused: %s", exc)
+            return
+        self._pending.put(("controller", on))
 
     def _on_excitation(self, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
@@ -396,6 +446,11 @@ class SimService(BackgroundService):
             if self._excitations_due():
                 excitations = list(self._excitations)
                 self._excitations.clear()
+        loops = [x for x in refs if isinstance(x, bool)]
+        refs = [x for x in refs if not isinstance(x, bool)]
+        for on in loops:
+            self.rig.set_closed_loop(on)
+            self._changes.report("controller", f"from sample {self.rig.seq}: closed_loop={on}")
         for profile in refs:
             try:
                 self.rig.set_reference(profile)
@@ -407,7 +462,7 @@ class SimService(BackgroundService):
             )
         if excitations:
             self._apply_excitations(pub, excitations)
-        if refs or excitations:
+        if refs or excitations or loops:
             self._snapshot()
 
     def _apply_excitations(self, pub: DevicePublisher, payloads: list[bytes]) -> None:
@@ -455,6 +510,10 @@ class SimService(BackgroundService):
         self._references = refs
         self._reference = refs[0] if all(d == refs[0] for d in refs) else None
         self._excitation = self.rig.excitation.to_dict()
+        self._controller = {
+            "closed_loop": self.rig.closed_loop,
+            "status": self.rig.controller_status(),
+        }
 
     def _status_fields(self) -> dict[str, Any]:
         self._flood_log.flush()  # (about once a second: the summaries of repeated warnings)
@@ -469,6 +528,7 @@ class SimService(BackgroundService):
                 "rate": self.rate,
                 "seed": self.seed,
                 "truth": self.truth,
+                "controller": self._controller,
             },
         }
 
@@ -498,6 +558,10 @@ class SimService(BackgroundService):
             self.session.declare_subscriber(
                 excitation_key(self.device),
                 zenoh.handlers.Callback(self._on_excitation, indirect=False),
+            ),
+            self.session.declare_subscriber(
+                controller_key(self.device),
+                zenoh.handlers.Callback(self._on_controller, indirect=False),
             ),
         ):
             pub.on_reference(self._on_reference)
@@ -609,6 +673,11 @@ class SimService(BackgroundService):
                     deadline = t0 + round((seq - k0) * period_ns)
                     log.warning("%.0f ms behind: skipped %d samples", (now - deadline) / 1e6, skip)
                 items = self._compute_ahead(pub, wall0, k0, period_ns)
+                if rig.controller is not None:  # its status, for the status thread
+                    self._controller = {
+                        "closed_loop": rig.closed_loop,
+                        "status": rig.controller_status(),
+                    }
                 ahead.add(items, served=request is not None)
         except BaseException as exc:  # the publishing thread raises it
             ahead.fail(exc)
@@ -748,6 +817,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="E|NAME=E,...",
         help="the damping controller's friction model wrong by a relative E: on all of C_p, C_a, "
         "mu_p, mu_a (0.2 = +20 %%) or on those named (C_p=0.2,mu_a=-0.15); default exact",
+    )
+    parser.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="closed-loop damping control: eq. 25 with the friction parameters identified "
+        "online (docs/control.md); switched live on vdamp/D/sim/controller",
     )
     ref = parser.add_argument_group(
         "damping reference (changed live on vdamp/D/reference)",
@@ -970,6 +1045,7 @@ def run(args: argparse.Namespace) -> int:
             truth=not args.no_truth,
             limits=limits,
             congestion_control=zenoh.CongestionControl.DROP,
+            closed_loop=True if getattr(args, "closed_loop", False) else None,
         )
         # The loop runs in a thread of its own, so that a stop never waits for a put (with
         # DROP none blocks; a put of BLOCK congestion control, in-process, can wait for a

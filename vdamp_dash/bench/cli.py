@@ -14,6 +14,7 @@ BENCHES = {
     "record": ("vdamp_dash.bench.record", "recording at 1 kHz and replay with re-estimation"),
     "ros": ("vdamp_dash.bench.ros", "ROS 2 JointState decoding: rosbags, vdamp, vectorised"),
     "wire": ("vdamp_dash.bench.wire", "decode and encode one message of each kind, old vs new"),
+    "control": ("vdamp_dash.bench.control", "damping control, open vs closed loop, held-out rigs"),
 }
 
 #: the one-line summary of ``vdamp --help`` and ``vdamp bench --help``, from :data:`BENCHES`

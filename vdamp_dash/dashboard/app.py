@@ -410,6 +410,7 @@ class Dashboard:
             for handle in params.values():
                 handle.on_update(self._on_reference_control)
         g.only_joint.on_update(self._on_reference_control)
+        g.closed_loop.on_update(self._on_closed_loop_control)
 
         # simulator excitation
         for handle in (g.hold, g.excitation_kind, g.amplitude, g.frequency):
@@ -495,6 +496,17 @@ class Dashboard:
         )
         if owner is None or owner == self.gui.profile.value:
             self._send_settled(event, "reference", lambda: self.send_reference(event))
+
+    def _on_closed_loop_control(self, event: viser.GuiEvent) -> None:
+        if event.client is None:  # set by the program (a status), not by a user
+            return
+
+        def make() -> tuple[str, bytes]:
+            on = bool(self.gui.closed_loop.value)
+            return "", json.dumps({"v": wire.WIRE_VERSION, "closed_loop": on}).encode()
+
+        if not self._send(event, "controller", "Controller not sent", make):
+            self._revert(event.target)
 
     def _on_excitation_control(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
@@ -611,7 +623,7 @@ class Dashboard:
             return False
         try:
             message = make()
-            if kind == "excitation":
+            if kind in ("excitation", "controller"):
                 key, payload = message
             else:
                 key, payload = wire.key(kind, device), wire.encode(message)
@@ -619,8 +631,8 @@ class Dashboard:
             self._notify(event, what, str(exc))
             self._shown.pop(kind, None)  # show the device's settings again
             return False
-        if kind == "excitation":
-            key = wire.excitation_key(device)
+        if kind in ("excitation", "controller"):
+            key = wire.key_pattern(kind, device)
         self.outbox.put(key, payload, None if slot is None else (key, slot))
         self._touched[kind] = time.monotonic()
         self._shown.pop(kind, None)  # show the next report, whether or not the device took it
@@ -912,7 +924,9 @@ class Dashboard:
             return key
         # the re-estimate is drawn once there is one (a chart's series are fixed for its life)
         reestimate = reestimate and bool(np.isfinite(win.e_y[:, 7]).any())
-        data = charts.chart_data(win, reestimate)
+        data = charts.chart_data(
+            win, reestimate, *_controller_model_of(model.status_of(sel.device))
+        )
         order = len(data["weights"]) - 1
         if renew:
             self._chart_reestimate, self._chart_order = reestimate, order
@@ -973,6 +987,7 @@ class Dashboard:
                 self.server.gui.set_panel_label(label)
             self._update_banner(sel, info, statuses)
             g.excitation_folder.visible = "sim" in statuses
+            g.closed_loop.visible = "sim" in statuses
             g.only_joint.visible = info is not None and info["joints"] > 1
             if readouts is not None:
                 # the readouts and the 3D label go in the 3D view's batch (see _refresh_loop)
@@ -1107,6 +1122,9 @@ class Dashboard:
             exc = extra.get("excitation")
             if isinstance(exc, dict) and self._status_news("excitation", device, exc, now):
                 self._set_excitation_controls(exc)
+            loop = (extra.get("controller") or {}).get("closed_loop")
+            if isinstance(loop, bool) and self._status_news("controller", device, loop, now):
+                self.gui.closed_loop.value = loop  # (another tab may have switched it)
         est_status = statuses.get("estimator")
         if est_status is not None and est_status.status.params is not None:
             params = est_status.status.params
@@ -1256,6 +1274,25 @@ def _dropped_note(dropped: int, period_s: float) -> str:
     )
 
 
+def _controller_model_of(statuses: dict) -> tuple[float, tuple[float, float]]:
+    """The device's largest normal force and its controller's viscous terms ``C_p, C_a`` (the
+    plant's times ``1 + model_error_*``), from its simulator's status ``params``; the
+    :mod:`.charts` defaults for what it does not say."""
+    entry = statuses.get("sim")
+    params = entry.status.params if entry is not None else None
+    params = params if isinstance(params, dict) else {}
+
+    def number(name: str, default: float, positive: bool = True) -> float:
+        value = params.get(name)
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        ok = ok and math.isfinite(value) and (value > 0 if positive else value > -1)
+        return float(value) if ok else default
+
+    c_p = number("C_p", charts.C_P_DEFAULT) * (1 + number("model_error_C_p", 0.0, False))
+    c_a = number("C_a", charts.C_A_DEFAULT) * (1 + number("model_error_C_a", 0.0, False))
+    return number("F_max", charts.F_MAX_DEFAULT), (c_p, c_a)
+
+
 def _status_md(
     info: dict | None,
     statuses: dict,
@@ -1303,6 +1340,16 @@ def _status_md(
         err = statuses[name].status.last_error
         if err:
             notes.append(f"{name}: {err}")
+    sim_entry = statuses.get("sim")
+    ctl = (sim_entry.status.extra or {}).get("controller") if sim_entry is not None else None
+    if isinstance(ctl, dict) and isinstance(ctl.get("status"), list):
+        modes = [str(x) for x in ctl["status"]]
+        shown = (
+            modes[0]
+            if len(set(modes)) == 1
+            else "; ".join(f"joint {j}: {m}" for j, m in enumerate(modes))
+        )
+        notes.append(f"damping controller: {md_text(shown)}")
     if last_error:
         notes.append(f"dashboard: {last_error}")
     if dropped:

@@ -94,6 +94,8 @@ class Gui:
     only_joint: viser.GuiCheckboxHandle
     control: viser.GuiMarkdownHandle
     take_control: viser.GuiButtonHandle
+    #: the simulator's damping controller: closed loop (vdamp/D/sim/controller)
+    closed_loop: viser.GuiCheckboxHandle
     # simulator excitation
     excitation_folder: viser.GuiFolderHandle
     hold: viser.GuiCheckboxHandle
@@ -172,6 +174,13 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
             visible=False,
             hint="another controller holds the device: take it over (asks first)",
         )
+        closed_loop = gui.add_checkbox(
+            "closed loop",
+            False,
+            visible=False,
+            hint="the simulator's controller: eq. 25 with the friction parameters it identifies "
+            "online (docs/control.md), else with its model as given",
+        )
 
     with gui.add_folder("Simulator excitation") as excitation_folder:
         hold = gui.add_checkbox("hold the link still", False)
@@ -223,6 +232,7 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
         only_joint=only_joint,
         control=control,
         take_control=take_control,
+        closed_loop=closed_loop,
         excitation_folder=excitation_folder,
         hold=hold,
         excitation_kind=excitation_kind,

@@ -98,6 +98,7 @@ from vdamp_dash.wire.keys import (
     ALL_REFERENCES,
     ALL_SAMPLES,
     ALL_STATUS,
+    CONTROLLER_SUFFIX,
     DEFAULT_DEVICE,
     EXCITATION_SUFFIX,
     EXTENSIONS,
@@ -168,6 +169,7 @@ from vdamp_dash.wire.structs import _estimate_decoder as _estimate_decoder
 from vdamp_dash.wire.structs import _sample_decoder as _sample_decoder
 
 __all__ = [
+    "CONTROLLER_SUFFIX",
     "DEFAULT_DEVICE",
     "SAMPLE_BOUNDS",
     "ESTIMATE_BOUNDS",

@@ -124,11 +124,14 @@ STATE_SUFFIX = "estimator/state"
 EXCITATION_SUFFIX = "sim/excitation"
 #: a replay's re-estimates (the payload of an estimate)
 REESTIMATE_SUFFIX = "reestimate"
+#: the simulator's damping controller mode, ``{"closed_loop": bool}`` (docs/control.md)
+CONTROLLER_SUFFIX = "sim/controller"
 #: the extensions by name: name -> suffix
 EXTENSIONS: dict[str, str] = {
     "state": STATE_SUFFIX,
     "excitation": EXCITATION_SUFFIX,
     "reestimate": REESTIMATE_SUFFIX,
+    "controller": CONTROLLER_SUFFIX,
 }
 _EXTENSION_OF_SUFFIX = {v: k for k, v in EXTENSIONS.items()}
 #: ``vdamp/{device}/estimator/state``, for ``str.format(device=...)`` (``"*"`` for every device)
