@@ -31,6 +31,8 @@ COMMANDS: dict[str, str] = {
     "replay": "vdamp_dash.replay",
     "report": "vdamp_dash.report",
     "identify": "vdamp_dash.identify_cmd",
+    "router": "vdamp_dash.router",
+    "secure": "vdamp_dash.secure",
     "bench": "vdamp_dash.bench.cli",
 }
 

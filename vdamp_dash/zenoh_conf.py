@@ -7,13 +7,16 @@ session with :func:`open_session`::
         ...
 
 Defaults are safe: with no flags a process is a peer that listens only on
-``tcp/127.0.0.1:0`` (a free port on loopback; zenoh's own default is every interface) and keeps
-multicast scouting on, so processes on one machine find each other with no configuration. For
-several machines, run a router (``zenohd -l tcp/0.0.0.0:7447`` or
-``vdamp ... --mode router --listen tcp/0.0.0.0:7447``) and ``--connect tcp/HOST:7447`` from the
-others (see ``docs/wire.md``, "Several machines").
+``tcp/127.0.0.1:0`` (a free port on loopback; zenoh's own default is every interface) and scouts
+by multicast on the loopback interface only (:data:`LOOPBACK_SCOUTING`: zenoh's own default is
+the first network interface, where a default peer found a peer of another address and connected
+out to it), with gossip scouting off unless it connects somewhere. So processes on one machine
+find each other with no configuration, and none connects to, or accepts a connection from,
+another host. For several machines, use ``vdamp secure init`` and ``vdamp router`` (TLS with
+client certificates and access control: ``docs/security.md``).
 
-Precedence: flags override ``--zenoh-config FILE``, which overrides these defaults.
+Precedence: flags override ``--zenoh-config FILE``, which overrides these defaults. Relative
+certificate paths in a config file (``transport/link/tls/...``) are taken from the file's folder.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import json
 import os
 import re
 import socket
+import sys
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -44,6 +48,20 @@ _HOST_PORT_RE = re.compile(r"(?P<host>\[[0-9A-Fa-f:.%\w]+\]|[^:\[\]/]+):(?P<port
 _RUST_LOCATION_RE = re.compile(r"\s+at \S+\.rs:\d+\.?")
 #: zenoh's own listen default (every interface), which a config file that says nothing keeps
 _ZENOH_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")
+#: multicast scouting where neither a flag nor the config file says: the loopback interface
+#: (named by its address, which zenoh accepts on every system) and a time-to-live of 0, so the
+#: scouting packets never leave the machine; the group is zenoh's own (a zenoh device on this
+#: machine that scouts finds the vdamp processes)
+LOOPBACK_SCOUTING: dict[str, object] = {"interface": "127.0.0.1", "ttl": 0}
+#: the certificate and key paths of ``transport/link/tls``, taken from the config file's folder
+#: when relative
+TLS_PATH_KEYS = (
+    "root_ca_certificate",
+    "listen_certificate",
+    "listen_private_key",
+    "connect_certificate",
+    "connect_private_key",
+)
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,7 +75,8 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group(
         "zenoh",
         "How this process joins the Zenoh network. With no flags it listens on loopback only "
-        "and finds the other vdamp processes on this machine by multicast scouting. "
+        "and finds the other vdamp processes on this machine by multicast scouting on the "
+        "loopback interface; it talks to no other host. "
         "Flags override --zenoh-config.",
     )
     group.add_argument(
@@ -197,7 +216,75 @@ def make_config(
         _insert(conf, "listen/endpoints", default[mode], "--listen")
     if not multicast:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    _loopback_scouting(conf)
+    if config_file is not None:
+        _resolve_tls_paths(conf, os.path.dirname(os.path.abspath(config_file)))
     return conf
+
+
+def _loopback_scouting(conf: zenoh.Config) -> None:
+    """Scouting that stays on this machine, for what neither a flag nor the config file set.
+
+    Multicast scouting goes on the loopback interface only (:data:`LOOPBACK_SCOUTING`). Gossip
+    scouting is off unless the process connects somewhere: a neighbour on this machine that is
+    connected to other hosts would otherwise pass on their addresses, and the process would
+    connect out to them.
+    """
+    for name, value in LOOPBACK_SCOUTING.items():
+        if json.loads(conf.get_json(f"scouting/multicast/{name}")) is None:
+            conf.insert_json5(f"scouting/multicast/{name}", json.dumps(value))
+    gossip = json.loads(conf.get_json("scouting/gossip/enabled"))
+    if gossip is None and not json.loads(conf.get_json("connect/endpoints")):
+        conf.insert_json5("scouting/gossip/enabled", "false")
+
+
+def _resolve_tls_paths(conf: zenoh.Config, folder: str) -> None:
+    for name in TLS_PATH_KEYS:
+        path = json.loads(conf.get_json(f"transport/link/tls/{name}"))
+        if isinstance(path, str) and path and not os.path.isabs(path):
+            conf.insert_json5(f"transport/link/tls/{name}", json.dumps(os.path.join(folder, path)))
+
+
+def describe(conf: zenoh.Config) -> str:
+    """One line: what a process with ``conf`` listens on and whom it talks to.
+
+    For example ``peer: listens on tcp/127.0.0.1:0; connects to nothing; scouting: multicast on
+    127.0.0.1 (224.0.0.224:7446, ttl 0), gossip off``.
+    """
+
+    def get(key: str) -> object:
+        return json.loads(conf.get_json(key))
+
+    mode = get("mode") or "peer"
+    listen = get("listen/endpoints")
+    if isinstance(listen, dict):
+        listen = listen.get(mode, [])
+    connect = get("connect/endpoints")
+    if isinstance(connect, dict):
+        connect = connect.get(mode, [])
+    parts = [
+        f"listens on {', '.join(listen)}" if listen else "listens on nothing",
+        f"connects to {', '.join(connect)}" if connect else "connects to nothing",
+    ]
+    scouting = []
+    if get("scouting/multicast/enabled") is False:
+        scouting.append("multicast off")
+    else:
+        iface = get("scouting/multicast/interface") or "auto"
+        address = get("scouting/multicast/address") or "224.0.0.224:7446"
+        ttl = get("scouting/multicast/ttl")
+        ttl = 1 if ttl is None else ttl
+        scouting.append(f"multicast on {iface} ({address}, ttl {ttl})")
+    if mode != "client":
+        scouting.append("gossip off" if get("scouting/gossip/enabled") is False else "gossip on")
+    parts.append("scouting: " + ", ".join(scouting))
+    tls = get("transport/link/tls")
+    if isinstance(tls, dict) and (tls.get("connect_certificate") or tls.get("listen_certificate")):
+        cert = tls.get("connect_certificate") or tls.get("listen_certificate")
+        parts.append(f"certificate {cert}" + (" (mTLS)" if tls.get("enable_mtls") else ""))
+    if get("access_control/enabled"):
+        parts.append("access control on")
+    return f"{mode}: " + "; ".join(parts)
 
 
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:
@@ -253,6 +340,9 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
 def open_session(args: argparse.Namespace | zenoh.Config) -> Iterator[zenoh.Session]:
     """Open a zenoh session from parsed flags (or a config) and close it on exit.
 
+    Opened from flags (a command), it first prints one line to stderr: what the process listens
+    on and whom it talks to (:func:`describe`).
+
     Raises
     ------
     CliError
@@ -260,6 +350,8 @@ def open_session(args: argparse.Namespace | zenoh.Config) -> Iterator[zenoh.Sess
         or a client finds no router).
     """
     conf = args if isinstance(args, zenoh.Config) else config_from_args(args)
+    if not isinstance(args, zenoh.Config):  # a command: say where it listens and whom it talks to
+        print(f"vdamp: zenoh {describe(conf)}", file=sys.stderr, flush=True)
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
