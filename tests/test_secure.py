@@ -1,0 +1,258 @@
+"""``vdamp secure init`` and ``vdamp router``: mutual TLS and access control by role, for real.
+
+A real router (``vdamp router --zenoh-config DIR/router.json5``) on a free loopback port, real
+``vdamp sim`` and ``vdamp estimator`` subprocesses with their roles' configs, and sessions of
+this process with the other roles' (or no) certificates. Everything addresses 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from cryptography import x509
+from cryptography.x509.oid import NameOID
+
+from tests.conftest import free_port, wait_until
+from vdamp_dash import secure, wire
+from vdamp_dash.zenoh_conf import make_config
+
+pytestmark = pytest.mark.slow
+
+TIMEOUT = 60.0
+
+
+def _vdamp(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "vdamp_dash.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+class Proc:
+    """A ``vdamp`` subprocess with stderr in a temporary file."""
+
+    def __init__(self, *args: str) -> None:
+        self._log = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "vdamp_dash.cli", *args],
+            stdout=subprocess.DEVNULL,
+            stderr=self._log,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+
+    def stderr(self) -> str:
+        self._log.seek(0)
+        return self._log.read().decode(errors="replace")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+
+
+def _open(conf: zenoh.Config) -> zenoh.Session:
+    """Open a client session, retrying while the router is still starting."""
+    deadline = time.monotonic() + TIMEOUT
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+class Collect:
+    """Every payload a session receives on ``key``, as JSON."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.lock = threading.Lock()
+        self.items: list[tuple[str, object]] = []
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        try:
+            value = json.loads(sample.payload.to_bytes())
+        except ValueError:
+            value = None
+        with self.lock:
+            self.items.append((str(sample.key_expr), value))
+
+    def values(self, key: str) -> list[object]:
+        with self.lock:
+            return [v for k, v in self.items if k == key]
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory: pytest.TempPathFactory):
+    """``vdamp secure init``, the router, and ``vdamp sim`` as the device ``rig1``."""
+    folder = tmp_path_factory.mktemp("secure") / "certs"
+    router = f"tls/127.0.0.1:{free_port()}"
+    r = _vdamp("secure", "init", str(folder), "--router", router, "--hosts", "localhost")
+    assert r.returncode == 0, r.stderr
+    procs = [Proc("router", "--zenoh-config", str(folder / "router.json5"))]
+    sessions: list[zenoh.Session] = []
+
+    def session(role: str) -> zenoh.Session:
+        s = _open(make_config(config_file=folder / f"{role}.json5"))
+        sessions.append(s)
+        return s
+
+    try:
+        observer = session("observer")  # the router is up once this opens
+        samples = Collect(observer, wire.ALL_SAMPLES)
+        procs.append(
+            Proc(
+                "sim",
+                "--device",
+                "rig1",
+                "--rate",
+                "200",
+                "--value",
+                "3",
+                "--zenoh-config",
+                str(folder / "device.json5"),
+            )
+        )
+        wait_until(lambda: samples.values(wire.sample_key("rig1")), TIMEOUT, what="samples")
+        yield {"folder": folder, "router": router, "session": session, "samples": samples}
+    finally:
+        for s in sessions:
+            s.close()
+        for p in reversed(procs):
+            p.stop()
+
+
+def _refs_seen(samples: Collect) -> set[float]:
+    return {v["damping_ref"][0] for v in samples.values(wire.sample_key("rig1")) if v}
+
+
+def test_init_writes_ca_certificates_keys_and_configs(setup):
+    folder: Path = setup["folder"]
+    ca = x509.load_pem_x509_certificate((folder / "ca.pem").read_bytes())
+    assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    for role in secure.ROLES:
+        cert = x509.load_pem_x509_certificate((folder / f"{role}.pem").read_bytes())
+        cert.verify_directly_issued_by(ca)
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == role
+        assert stat.S_IMODE((folder / f"{role}.key").stat().st_mode) == 0o600
+        conf = make_config(config_file=folder / f"{role}.json5")
+        assert json.loads(conf.get_json("mode")) == ("router" if role == "router" else "client")
+        tls = json.loads(conf.get_json("transport/link/tls"))
+        assert tls["enable_mtls"] and Path(tls["root_ca_certificate"]) == folder / "ca.pem"
+    assert stat.S_IMODE((folder / "ca.key").stat().st_mode) == 0o600
+    router = x509.load_pem_x509_certificate((folder / "router.pem").read_bytes())
+    san = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert [str(ip) for ip in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1"]
+    assert san.get_values_for_type(x509.DNSName) == ["localhost"]
+
+
+def test_init_refuses_a_folder_with_certificates_and_bad_flags(setup, tmp_path):
+    r = _vdamp("secure", "init", str(setup["folder"]))
+    assert r.returncode == 2 and "already holds ca.pem" in r.stderr, r.stderr
+    r = _vdamp("secure", "init", str(tmp_path / "a"), "--router", "tcp/127.0.0.1:7447")
+    assert r.returncode == 2 and "must be a tls/HOST:PORT endpoint" in r.stderr, r.stderr
+    r = _vdamp("secure", "init", str(tmp_path / "b"), "--router", "tls/0.0.0.0:7447")
+    assert r.returncode == 2 and "needs the router's own address" in r.stderr, r.stderr
+    r = _vdamp("secure", "init", str(tmp_path / "c"), "--hosts", "bad host")
+    assert r.returncode == 2 and "--hosts 'bad host': not an IP address" in r.stderr, r.stderr
+    assert not (tmp_path / "a").exists() and not (tmp_path / "c").exists()
+
+
+def test_a_session_without_a_certificate_cannot_connect_and_receives_nothing(setup):
+    folder, router = setup["folder"], setup["router"]
+    # a client with the authority but no certificate of its own: the router refuses the link
+    conf = make_config(config_file=folder / "observer.json5")
+    conf.insert_json5("transport/link/tls/connect_certificate", "null")
+    conf.insert_json5("transport/link/tls/connect_private_key", "null")
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        zenoh.open(conf)
+    # plain TCP to the router's port
+    plain = make_config(mode="client", connect=[router.replace("tls/", "tcp/")], multicast=False)
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        zenoh.open(plain)
+    # a peer without a certificate keeps trying in the background and gets nothing, while the
+    # observer gets samples all along
+    conf = make_config(config_file=folder / "observer.json5", mode="peer")
+    conf.insert_json5("transport/link/tls/connect_certificate", "null")
+    conf.insert_json5("transport/link/tls/connect_private_key", "null")
+    conf.insert_json5("listen/endpoints", "[]")
+    with zenoh.open(conf) as stranger:
+        got = Collect(stranger, wire.ALL)
+        samples = setup["samples"]
+        before = len(samples.values(wire.sample_key("rig1")))
+        wait_until(
+            lambda: len(samples.values(wire.sample_key("rig1"))) >= before + 200,
+            TIMEOUT,
+            what="200 more samples at the observer",
+        )
+        assert got.items == []
+        assert list(stranger.info.routers_zid()) == [] and list(stranger.info.peers_zid()) == []
+
+
+def test_only_the_dashboards_reference_is_obeyed(setup):
+    samples: Collect = setup["samples"]
+    observer = setup["session"]("observer")
+    dashboard = setup["session"]("dashboard")
+    device_key = wire.reference_key("rig1")
+    wait_until(lambda: 3.0 in _refs_seen(samples), TIMEOUT, what="the sim's own reference")
+    refused = json.dumps({"v": 1, "profile": "constant", "value": 7.25})
+    for _ in range(5):
+        observer.put(device_key, refused, encoding=wire.ENCODING)
+    time.sleep(0.5)  # the observer's puts go first (not a timing assertion)
+    obeyed = json.dumps({"v": 1, "profile": "constant", "value": 4.5})
+    wait_until(
+        lambda: dashboard.put(device_key, obeyed, encoding=wire.ENCODING)
+        or 4.5 in _refs_seen(samples),
+        TIMEOUT,
+        interval=0.5,
+        what="the device to follow the dashboard's reference",
+    )
+    assert 7.25 not in _refs_seen(samples)
+
+
+def test_the_estimator_works_through_the_router_with_its_role(setup):
+    estimates = Collect(setup["session"]("observer"), wire.ALL_ESTIMATES)
+    est = Proc(
+        "estimator",
+        "--device",
+        "rig1",
+        "--zenoh-config",
+        str(setup["folder"] / "estimator.json5"),
+    )
+    try:
+        wait_until(lambda: estimates.values(wire.estimate_key("rig1")), TIMEOUT, what="estimates")
+        assert "vdamp: zenoh client: listens on nothing; connects to " + setup["router"] in (
+            est.stderr()
+        )
+    finally:
+        est.stop()
+
+
+def test_an_observer_cannot_publish_samples(setup):
+    dashboard_samples = Collect(setup["session"]("dashboard"), wire.sample_key("fake"))
+    observer = setup["session"]("observer")
+    samples: Collect = setup["samples"]
+    before = len(samples.values(wire.sample_key("rig1")))
+    fake = wire.Sample(seq=0, stamp_ns=1, position=[0.0], velocity=[1.0], torque=[2.0]).to_json()
+    while len(samples.values(wire.sample_key("rig1"))) < before + 200:
+        observer.put(wire.sample_key("fake"), fake, encoding=wire.ENCODING)
+        time.sleep(0.02)
+    assert dashboard_samples.items == []
