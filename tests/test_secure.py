@@ -219,8 +219,9 @@ def test_only_the_dashboards_reference_is_obeyed(setup):
     time.sleep(0.5)  # the observer's puts go first (not a timing assertion)
     obeyed = json.dumps({"v": 1, "profile": "constant", "value": 4.5})
     wait_until(
-        lambda: dashboard.put(device_key, obeyed, encoding=wire.ENCODING)
-        or 4.5 in _refs_seen(samples),
+        lambda: (
+            dashboard.put(device_key, obeyed, encoding=wire.ENCODING) or 4.5 in _refs_seen(samples)
+        ),
         TIMEOUT,
         interval=0.5,
         what="the device to follow the dashboard's reference",
