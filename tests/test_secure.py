@@ -21,6 +21,7 @@ import pytest
 import zenoh
 from cryptography import x509
 from cryptography.x509.oid import NameOID
+from mcap.reader import make_reader
 
 from tests.conftest import free_port, wait_until
 from vdamp_dash import secure, wire
@@ -102,7 +103,8 @@ class Collect:
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory: pytest.TempPathFactory):
-    """``vdamp secure init``, the router, and ``vdamp sim`` as the device ``rig1``."""
+    """``vdamp secure init``, the router, ``vdamp sim`` as the device ``rig1`` and ``vdamp
+    estimator``, and an observer's session that collects ``vdamp/**``."""
     folder = tmp_path_factory.mktemp("secure") / "certs"
     router = f"tls/127.0.0.1:{free_port()}"
     r = _vdamp("secure", "init", str(folder), "--router", router, "--hosts", "localhost")
@@ -117,7 +119,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory):
 
     try:
         observer = session("observer")  # the router is up once this opens
-        samples = Collect(observer, wire.ALL_SAMPLES)
+        samples = Collect(observer, wire.ALL)
         procs.append(
             Proc(
                 "sim",
@@ -132,6 +134,9 @@ def setup(tmp_path_factory: pytest.TempPathFactory):
             )
         )
         wait_until(lambda: samples.values(wire.sample_key("rig1")), TIMEOUT, what="samples")
+        procs.append(
+            Proc("estimator", "--zenoh-config", str(folder / "estimator.json5")),
+        )
         yield {"folder": folder, "router": router, "session": session, "samples": samples}
     finally:
         for s in sessions:
@@ -229,22 +234,39 @@ def test_only_the_dashboards_reference_is_obeyed(setup):
     assert 7.25 not in _refs_seen(samples)
 
 
-def test_the_estimator_works_through_the_router_with_its_role(setup):
-    estimates = Collect(setup["session"]("observer"), wire.ALL_ESTIMATES)
-    est = Proc(
-        "estimator",
-        "--device",
-        "rig1",
-        "--zenoh-config",
-        str(setup["folder"] / "estimator.json5"),
+def test_the_services_work_through_the_router_with_their_roles(setup, tmp_path):
+    """The estimator's estimates and status and the sim's status reach a subscriber of
+    ``vdamp/**``; ``vdamp record`` records them and the estimator's state."""
+    seen: Collect = setup["samples"]
+    for key in (wire.estimate_key("rig1"), wire.status_key("rig1")):
+        wait_until(lambda key=key: seen.values(key), TIMEOUT, what=key)
+    services = {v["service"] for v in seen.values(wire.status_key("rig1")) if v}
+    wait_until(
+        lambda: (
+            {"sim", "estimator"}
+            <= {v["service"] for v in seen.values(wire.status_key("rig1")) if v}
+        ),
+        TIMEOUT,
+        what=f"the status of the sim and the estimator (so far {services})",
     )
-    try:
-        wait_until(lambda: estimates.values(wire.estimate_key("rig1")), TIMEOUT, what="estimates")
-        assert "vdamp: zenoh client: listens on nothing; connects to " + setup["router"] in (
-            est.stderr()
-        )
-    finally:
-        est.stop()
+    out = tmp_path / "r.mcap"
+    r = _vdamp(
+        "record",
+        "-o",
+        str(out),
+        "--duration",
+        "3",
+        "--state-timeout",
+        "10",
+        "--zenoh-config",
+        str(setup["folder"] / "recorder.json5"),
+    )
+    assert r.returncode == 0, r.stderr
+    assert "estimator state: rig1" in r.stdout + r.stderr, r.stdout + r.stderr
+    assert "vdamp: zenoh client: listens on nothing; connects to " + setup["router"] in r.stderr
+    with out.open("rb") as f:
+        topics = {channel.topic for _, channel, _ in make_reader(f).iter_messages()}
+    assert {wire.sample_key("rig1"), wire.estimate_key("rig1"), wire.status_key("rig1")} <= topics
 
 
 def test_an_observer_cannot_publish_samples(setup):
@@ -257,3 +279,11 @@ def test_an_observer_cannot_publish_samples(setup):
         observer.put(wire.sample_key("fake"), fake, encoding=wire.ENCODING)
         time.sleep(0.02)
     assert dashboard_samples.items == []
+
+
+def test_docs_security_has_the_permissions_of_the_code():
+    text = (Path(__file__).parents[1] / "docs" / "security.md").read_text()
+    assert secure.permissions_table() in text
+    router = secure.role_config("router", secure.DEFAULT_ROUTER)
+    policies = {p["id"]: set(p["rules"]) for p in router["access_control"]["policies"]}
+    assert set(policies) == set(secure.CLIENT_ROLES)

@@ -18,8 +18,10 @@ role           publishes                                        receives
 
 The rules are written from the router's side (``flows``): what a role sends is *ingress*
 (``put``, ``declare_subscriber``, ``declare_queryable``, ``query``, ``reply``), what it is sent is
-*egress*. A publisher also needs the subscribers' declarations (egress ``declare_subscriber``):
-zenoh's publishers send only where a subscriber is.
+*egress*. A publisher also needs the subscribers' declarations (egress ``declare_subscriber``,
+on ``vdamp/**``: zenoh's publishers send only where a subscriber is, and an ACL key expression
+allows a declaration only if it includes the declared one, so ``vdamp/*/status`` would hide the
+recorder's ``vdamp/**`` from a device, which then never sent it its status).
 
 See ``docs/security.md`` for the set-up on several machines.
 """
@@ -102,11 +104,31 @@ def permissions() -> dict[str, Permissions]:
     }
 
 
+def permissions_table() -> str:
+    """The permissions as the Markdown table of ``docs/security.md`` (a test compares them)."""
+
+    def cell(keys: tuple[str, ...]) -> str:
+        return ", ".join(f"`{k}`" for k in keys) or "nothing"
+
+    lines = [
+        "| role | publishes | receives | answers queries on | queries |",
+        "|------|-----------|----------|--------------------|---------|",
+    ]
+    for role, perm in permissions().items():
+        lines.append(
+            f"| `{role}` | {cell(perm.publishes)} | {cell(perm.receives)} | "
+            f"{cell(perm.answers)} | {cell(perm.asks)} |"
+        )
+    return "\n".join(lines)
+
+
 def _rules(role: str, perm: Permissions) -> list[dict[str, object]]:
     """zenoh ACL rules of one role, from the router's side."""
     wanted: list[tuple[str, str, tuple[str, ...]]] = [
         ("ingress", "put", perm.publishes),
-        ("egress", "declare_subscriber", perm.publishes),
+        # every subscriber's declaration (``vdamp/**`` too, which no narrower key expression
+        # includes): without it the publisher sees no subscriber and sends nothing
+        ("egress", "declare_subscriber", (wire.ALL,) if perm.publishes else ()),
         ("ingress", "declare_subscriber", perm.receives),
         ("egress", "put", perm.receives),
         ("ingress", "declare_queryable", perm.answers),
