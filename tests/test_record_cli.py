@@ -41,7 +41,9 @@ def _record(tmp_path, name: str) -> list[str]:
     argv = ["record", "-o", str(tmp_path / name), "--duration", "2.2", "--state-timeout", "0.05"]
     argv += ["--no-multicast", "--listen", "tcp/127.0.0.1:0"]
     assert cli.main(argv) == 0
-    return sys.stderr.getvalue().split("\n")
+    lines = sys.stderr.getvalue().split("\n")
+    assert lines[0].startswith("vdamp: zenoh peer: listens on tcp/127.0.0.1:0;"), lines
+    return lines[1:]  # after the line of every command on where it listens
 
 
 def test_progress_is_one_line_per_update_in_a_log_file(tmp_path, monkeypatch):

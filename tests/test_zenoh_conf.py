@@ -21,6 +21,7 @@ from vdamp_dash.zenoh_conf import (
     add_zenoh_arguments,
     check_endpoint,
     config_from_args,
+    describe,
     free_tcp_endpoint,
     open_session,
     test_config,
@@ -97,6 +98,37 @@ def test_safe_defaults():
     assert get(conf, "listen/endpoints") == [DEFAULT_LISTEN] == ["tcp/127.0.0.1:0"]
     assert get(conf, "connect/endpoints") == []
     assert get(conf, "scouting/multicast/enabled") in (None, True)  # zenoh's default: on
+    # ... on the loopback interface only, packets that never leave the machine, no gossip
+    assert get(conf, "scouting/multicast/interface") == "127.0.0.1"
+    assert get(conf, "scouting/multicast/ttl") == 0
+    assert get(conf, "scouting/gossip/enabled") is False
+    assert describe(conf) == (
+        "peer: listens on tcp/127.0.0.1:0; connects to nothing; "
+        "scouting: multicast on 127.0.0.1 (224.0.0.224:7446, ttl 0), gossip off"
+    )
+
+
+def test_gossip_is_zenohs_once_the_process_connects_somewhere():
+    conf = config_from_args(parse("--connect", "tcp/127.0.0.1:7447"))
+    assert get(conf, "scouting/gossip/enabled") is None
+    assert get(conf, "scouting/multicast/interface") == "127.0.0.1"
+    assert "connects to tcp/127.0.0.1:7447" in describe(conf)
+
+
+def test_a_config_file_sets_the_scouting_and_its_certificates_are_taken_from_its_folder(tmp_path):
+    text = (
+        '{scouting: {multicast: {interface: "auto", ttl: 2}, gossip: {enabled: true}},'
+        ' transport: {link: {tls: {root_ca_certificate: "ca.pem",'
+        ' connect_certificate: "/abs/device.pem", connect_private_key: "keys/device.key"}}}}'
+    )
+    conf = config_from_args(parse("--zenoh-config", write(tmp_path, "c.json5", text)))
+    assert get(conf, "scouting/multicast/interface") == "auto"
+    assert get(conf, "scouting/multicast/ttl") == 2
+    assert get(conf, "scouting/gossip/enabled") is True
+    tls = get(conf, "transport/link/tls")
+    assert tls["root_ca_certificate"] == str(tmp_path / "ca.pem")
+    assert tls["connect_certificate"] == "/abs/device.pem"
+    assert tls["connect_private_key"] == str(tmp_path / "keys" / "device.key")
 
 
 def test_router_listens_on_loopback_7447_by_default():
