@@ -34,7 +34,8 @@ def test_a_flood_of_valid_configs_is_logged_without_flooding():
             est.terminate()
         lines = est.stderr().splitlines()
     print(len(lines), "lines:", *lines, sep="\n")
-    assert "flt12: config: rev 1: " in lines[2]
+    assert lines[0].startswith("vdamp: zenoh peer: ")  # where it listens, whom it talks to
+    assert "flt12: config: rev 1: " in lines[3]
     assert len(lines) <= MAX_LINES
 
 

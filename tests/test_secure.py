@@ -236,7 +236,7 @@ def test_only_the_dashboards_reference_is_obeyed(setup):
 
 def test_the_services_work_through_the_router_with_their_roles(setup, tmp_path):
     """The estimator's estimates and status and the sim's status reach a subscriber of
-    ``vdamp/**``; ``vdamp record`` records them and the estimator's state."""
+    ``vdamp/**``, and ``vdamp record`` records them."""
     seen: Collect = setup["samples"]
     for key in (wire.estimate_key("rig1"), wire.status_key("rig1")):
         wait_until(lambda key=key: seen.values(key), TIMEOUT, what=key)
@@ -262,7 +262,6 @@ def test_the_services_work_through_the_router_with_their_roles(setup, tmp_path):
         str(setup["folder"] / "recorder.json5"),
     )
     assert r.returncode == 0, r.stderr
-    assert "estimator state: rig1" in r.stdout + r.stderr, r.stdout + r.stderr
     assert "vdamp: zenoh client: listens on nothing; connects to " + setup["router"] in r.stderr
     with out.open("rb") as f:
         topics = {channel.topic for _, channel, _ in make_reader(f).iter_messages()}
@@ -287,3 +286,21 @@ def test_docs_security_has_the_permissions_of_the_code():
     router = secure.role_config("router", secure.DEFAULT_ROUTER)
     policies = {p["id"]: set(p["rules"]) for p in router["access_control"]["policies"]}
     assert set(policies) == set(secure.CLIENT_ROLES)
+
+
+def _state_replies(session: zenoh.Session) -> list[str]:
+    key = "vdamp/*/estimator/state"
+    return [str(r.ok.key_expr) for r in session.get(key, timeout=10) if r.ok is not None]
+
+
+def test_the_recorder_may_ask_the_estimators_state_and_the_observer_may_not(setup):
+    seen: Collect = setup["samples"]
+    wait_until(lambda: seen.values(wire.estimate_key("rig1")), TIMEOUT, what="estimates")
+    observer = setup["session"]("observer")
+    recorder = setup["session"]("recorder")
+    assert _state_replies(observer) == []
+    wait_until(
+        lambda: "vdamp/rig1/estimator/state" in _state_replies(recorder),
+        TIMEOUT,
+        what="the estimator's state for the recorder",
+    )
