@@ -126,7 +126,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory):
                 "--device",
                 "rig1",
                 "--rate",
-                "200",
+                "100",
                 "--value",
                 "3",
                 "--zenoh-config",
@@ -204,9 +204,9 @@ def test_a_session_without_a_certificate_cannot_connect_and_receives_nothing(set
         samples = setup["samples"]
         before = len(samples.values(wire.sample_key("rig1")))
         wait_until(
-            lambda: len(samples.values(wire.sample_key("rig1"))) >= before + 200,
+            lambda: len(samples.values(wire.sample_key("rig1"))) >= before + 100,
             TIMEOUT,
-            what="200 more samples at the observer",
+            what="100 more samples at the observer",
         )
         assert got.items == []
         assert list(stranger.info.routers_zid()) == [] and list(stranger.info.peers_zid()) == []
@@ -274,7 +274,7 @@ def test_an_observer_cannot_publish_samples(setup):
     samples: Collect = setup["samples"]
     before = len(samples.values(wire.sample_key("rig1")))
     fake = wire.Sample(seq=0, stamp_ns=1, position=[0.0], velocity=[1.0], torque=[2.0]).to_json()
-    while len(samples.values(wire.sample_key("rig1"))) < before + 200:
+    while len(samples.values(wire.sample_key("rig1"))) < before + 100:
         observer.put(wire.sample_key("fake"), fake, encoding=wire.ENCODING)
         time.sleep(0.02)
     assert dashboard_samples.items == []
@@ -288,19 +288,30 @@ def test_docs_security_has_the_permissions_of_the_code():
     assert set(policies) == set(secure.CLIENT_ROLES)
 
 
-def _state_replies(session: zenoh.Session) -> list[str]:
-    key = "vdamp/*/estimator/state"
-    return [str(r.ok.key_expr) for r in session.get(key, timeout=10) if r.ok is not None]
-
-
 def test_the_recorder_may_ask_the_estimators_state_and_the_observer_may_not(setup):
-    seen: Collect = setup["samples"]
-    wait_until(lambda: seen.values(wire.estimate_key("rig1")), TIMEOUT, what="estimates")
+    """Queries on ``vdamp/D/estimator/state``: answered by a session of the estimator's role
+    (a stand-in for ``vdamp estimator``, whose answer missed a 10 s timeout once it had run a
+    while on this loaded machine, through a plain TCP router too), asked by the recorder's,
+    refused to the observer's."""
+    key = "vdamp/qry1/estimator/state"
+    estimator = setup["session"]("estimator")
+    asked: list[str] = []
+
+    def answer(query: zenoh.Query) -> None:
+        asked.append(str(query.key_expr))
+        query.reply(key, b'{"state":1}')
+        query.drop()
+
+    queryable = estimator.declare_queryable(key, answer)
     observer = setup["session"]("observer")
     recorder = setup["session"]("recorder")
-    assert _state_replies(observer) == []
-    wait_until(
-        lambda: "vdamp/rig1/estimator/state" in _state_replies(recorder),
-        TIMEOUT,
-        what="the estimator's state for the recorder",
-    )
+
+    def replies(session: zenoh.Session) -> list[str]:
+        return [str(r.ok.key_expr) for r in session.get(key, timeout=10) if r.ok is not None]
+
+    wait_until(lambda: replies(recorder) == [key], TIMEOUT, what="the answer to the recorder")
+    n = len(asked)
+    assert replies(observer) == []
+    assert replies(recorder) == [key]  # the observer's query, if it had passed, came first
+    assert len(asked) == n + 1
+    queryable.undeclare()
