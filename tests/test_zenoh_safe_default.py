@@ -1,7 +1,8 @@
 """The zenoh defaults keep a process on its machine: it finds the others on it, and no other host.
 
 The other host is a network namespace of this machine (its own network stack, reached over a
-veth pair: ``ip netns``), with a zenoh peer of zenoh's own defaults in it. zenoh's default
+veth pair: ``ip netns``), with a zenoh peer of zenoh's own defaults in it (scouting on its
+interface to this machine). zenoh's default
 (multicast scouting on the network interfaces) connects to it; vdamp's (:func:`make_config`
 without flags) does not, and still finds a vdamp peer on this machine. Needs root and ``ip``;
 skipped otherwise. All parties scout on a multicast port of their own so that nothing else on
@@ -33,6 +34,7 @@ import json, os, sys, zenoh
 conf = zenoh.Config()
 conf.insert_json5("listen/endpoints", json.dumps([sys.argv[1]]))
 conf.insert_json5("scouting/multicast/address", json.dumps(sys.argv[2]))
+conf.insert_json5("scouting/multicast/interface", json.dumps(sys.argv[3]))
 session = zenoh.open(conf)
 print(session.zid(), flush=True)
 sys.stdin.read()
@@ -68,7 +70,7 @@ def other_host():
         _ip("-n", ns, "addr", "add", f"10.199.{n}.2/24", "dev", ns_if)
         _ip("-n", ns, "link", "set", ns_if, "up")
         _ip("-n", ns, "link", "set", "lo", "up")
-        yield ns, f"10.199.{n}.2"
+        yield ns, f"10.199.{n}.2", f"10.199.{n}.1"
     finally:
         subprocess.run(["ip", "netns", "del", ns], capture_output=True)
         subprocess.run(["ip", "link", "del", host_if], capture_output=True)
@@ -83,18 +85,32 @@ def _with_group(conf: zenoh.Config, group: str) -> zenoh.Config:
     return conf
 
 
-def _zenoh_default(group: str) -> zenoh.Config:
-    """zenoh's defaults (what vdamp had), listening on loopback only."""
+def _zenoh_default(group: str, interface: str) -> zenoh.Config:
+    """zenoh's defaults (what vdamp had), listening on loopback only, scouting on the network
+    interface to the other host (named here: zenoh's ``auto`` takes the interfaces up when the
+    session opens, which on a busy machine did not always include the new one yet)."""
     conf = zenoh.Config()
     conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+    conf.insert_json5("scouting/multicast/interface", json.dumps(interface))
     return _with_group(conf, group)
 
 
 def test_a_default_process_talks_to_no_other_host(other_host):
-    ns, address = other_host
+    ns, address, here = other_host
     group = f"224.0.0.224:{_free_udp_port()}"
     stranger = subprocess.Popen(
-        ["ip", "netns", "exec", ns, sys.executable, "-c", STRANGER, f"tcp/{address}:0", group],
+        [
+            "ip",
+            "netns",
+            "exec",
+            ns,
+            sys.executable,
+            "-c",
+            STRANGER,
+            f"tcp/{address}:0",
+            group,
+            address,
+        ],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
@@ -103,7 +119,7 @@ def test_a_default_process_talks_to_no_other_host(other_host):
         zid = stranger.stdout.readline().strip()
         assert zid, "the peer in the namespace did not start"
         # zenoh's own defaults find the stranger from here and connect to it
-        with zenoh.open(_zenoh_default(group)) as control:
+        with zenoh.open(_zenoh_default(group, here)) as control:
             wait_until(lambda: zid in _peers(control), TIMEOUT, what="zenoh's default to connect")
 
         conf = make_config()  # no flags
@@ -122,7 +138,7 @@ def test_a_default_process_talks_to_no_other_host(other_host):
                 what="the two default peers to find each other",
             )
             # ... and, while zenoh's default finds the stranger once more, never the stranger
-            with zenoh.open(_zenoh_default(group)) as control:
+            with zenoh.open(_zenoh_default(group, here)) as control:
                 wait_until(lambda: zid in _peers(control), TIMEOUT, what="zenoh's default again")
             assert zid not in _peers(vdamp_peer) | _peers(other_vdamp_peer)
     finally:
