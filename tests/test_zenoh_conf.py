@@ -108,11 +108,13 @@ def test_safe_defaults():
     )
 
 
-def test_gossip_is_zenohs_once_the_process_connects_somewhere():
+def test_gossip_is_zenohs_once_a_peer_connects_somewhere_and_in_a_router():
     conf = config_from_args(parse("--connect", "tcp/127.0.0.1:7447"))
     assert get(conf, "scouting/gossip/enabled") is None
     assert get(conf, "scouting/multicast/interface") == "127.0.0.1"
     assert "connects to tcp/127.0.0.1:7447" in describe(conf)
+    # a router keeps it with no flags: the peers connected to it find each other by gossip
+    assert get(config_from_args(parse("--mode", "router")), "scouting/gossip/enabled") is None
 
 
 def test_a_config_file_sets_the_scouting_and_its_certificates_are_taken_from_its_folder(tmp_path):

@@ -10,7 +10,7 @@ Defaults are safe: with no flags a process is a peer that listens only on
 ``tcp/127.0.0.1:0`` (a free port on loopback; zenoh's own default is every interface) and scouts
 by multicast on the loopback interface only (:data:`LOOPBACK_SCOUTING`: zenoh's own default is
 the first network interface, where a default peer found a peer of another address and connected
-out to it), with gossip scouting off unless it connects somewhere. So processes on one machine
+out to it), with a peer's gossip scouting off unless it connects somewhere. So processes on one machine
 find each other with no configuration, and none connects to, or accepts a connection from,
 another host. For several machines, use ``vdamp secure init`` and ``vdamp router`` (TLS with
 client certificates and access control: ``docs/security.md``).
@@ -216,25 +216,26 @@ def make_config(
         _insert(conf, "listen/endpoints", default[mode], "--listen")
     if not multicast:
         conf.insert_json5("scouting/multicast/enabled", "false")
-    _loopback_scouting(conf)
+    _loopback_scouting(conf, mode)
     if config_file is not None:
         _resolve_tls_paths(conf, os.path.dirname(os.path.abspath(config_file)))
     return conf
 
 
-def _loopback_scouting(conf: zenoh.Config) -> None:
+def _loopback_scouting(conf: zenoh.Config, mode: str) -> None:
     """Scouting that stays on this machine, for what neither a flag nor the config file set.
 
-    Multicast scouting goes on the loopback interface only (:data:`LOOPBACK_SCOUTING`). Gossip
-    scouting is off unless the process connects somewhere: a neighbour on this machine that is
-    connected to other hosts would otherwise pass on their addresses, and the process would
-    connect out to them.
+    Multicast scouting goes on the loopback interface only (:data:`LOOPBACK_SCOUTING`). A peer's
+    gossip scouting is off unless it connects somewhere: a neighbour on this machine that is
+    connected to other hosts would otherwise pass on their addresses, and the peer would connect
+    out to them. A router keeps it: gossip is how the peers connected to it find each other
+    (without it, two peers connected to one router exchanged no data).
     """
     for name, value in LOOPBACK_SCOUTING.items():
         if json.loads(conf.get_json(f"scouting/multicast/{name}")) is None:
             conf.insert_json5(f"scouting/multicast/{name}", json.dumps(value))
     gossip = json.loads(conf.get_json("scouting/gossip/enabled"))
-    if gossip is None and not json.loads(conf.get_json("connect/endpoints")):
+    if mode == "peer" and gossip is None and not json.loads(conf.get_json("connect/endpoints")):
         conf.insert_json5("scouting/gossip/enabled", "false")
 
 
