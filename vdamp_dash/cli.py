@@ -36,6 +36,8 @@ COMMANDS: dict[str, str] = {
     "report": "vdamp_dash.report",
     "identify": "vdamp_dash.identify_cmd",
     "ros-bridge": "vdamp_dash.ros.bridge_cmd",
+    "router": "vdamp_dash.router",
+    "secure": "vdamp_dash.secure",
     "bench": "vdamp_dash.bench.cli",
 }
 
