@@ -5,7 +5,7 @@ and whatever arrives on ``vdamp/**`` come from others: each cap below bounds wha
 may cost, and its refusal names the file or key and the cap. The caps that were there before
 stay where they are: a payload's size (``wire.MAX_PAYLOAD_BYTES``, checked before parsing or
 copying), the devices the estimator keeps (``estimator_service.MAX_DEVICES``) and the dashboard
-keeps (``dashboard.model.MAX_DEVICES``). docs/security-dashboard.md lists them all.
+keeps (``dashboard.model.MAX_DEVICES``). docs/security.md lists them all.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from __future__ import annotations
 MAX_CHUNK_BYTES = 64 << 20
 #: an MCAP file's chunks decompress to at most this, all together (the sum of their declared
 #: sizes, checked when the file is opened, before any is inflated): about 56 h of ``vdamp
-#: demo``'s one device at 1 kHz, whose recording inflates to 0.34 MB/s (docs/security-dashboard.md)
+#: demo``'s one device at 1 kHz, whose recording inflates to 0.34 MB/s (docs/security.md)
 MAX_FILE_BYTES = 64 << 30
 #: ... and to at most this many times the file's own size (or INFLATE_FLOOR_BYTES, if more):
-#: the recorder's chunks inflate 4 to 6 times (measured, docs/security-dashboard.md); a 96 KB
+#: the recorder's chunks inflate 4 to 6 times (measured, docs/security.md); a 96 KB
 #: file whose chunks inflate to 3 GiB costs minutes of parsing, not only memory
 MAX_INFLATE_RATIO = 100
 INFLATE_FLOOR_BYTES = 16 << 20

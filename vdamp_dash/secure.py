@@ -9,9 +9,9 @@ in a peer-to-peer mesh no router sits between two processes, so nothing could be
 =============  ===============================================  ====================================
 role           publishes                                        receives
 =============  ===============================================  ====================================
-``device``     samples, status                                  references, excitation
+``device``     samples, status                                  references, excitation, controller mode
 ``estimator``  estimates, status; answers state queries         samples, estimator configs
-``dashboard``  references, estimator configs, excitation        everything
+``dashboard``  references, configs, excitation, controller mode  everything
 ``recorder``   status; asks the estimators' state               everything
 ``observer``   nothing                                          everything
 =============  ===============================================  ====================================
@@ -60,13 +60,6 @@ CA_CERT = "ca.pem"
 CA_KEY = "ca.key"
 
 
-def _any_device(key_of_device) -> str:
-    """The key expression of ``key_of_device`` for every device: ``vdamp/*/...``."""
-    parts = key_of_device("D").split("/")
-    parts[1] = "*"
-    return "/".join(parts)
-
-
 @dataclass(frozen=True)
 class Permissions:
     """What a role may do, as key expressions."""
@@ -79,16 +72,13 @@ class Permissions:
 
 def permissions() -> dict[str, Permissions]:
     """The permissions of each client role (the table of the module docstring)."""
-    # the key expressions outside wire's five live beside the services that use them
-    from vdamp_dash.estimator_service import state_key
-    from vdamp_dash.sim_service import excitation_key
-
-    excitation = _any_device(excitation_key)
-    state = _any_device(state_key)
+    excitation = wire.key_pattern("excitation")
+    controller = wire.key_pattern("controller")
+    state = wire.key_pattern("state")
     return {
         "device": Permissions(
             publishes=(wire.ALL_SAMPLES, wire.ALL_STATUS),
-            receives=(wire.ALL_REFERENCES, excitation),
+            receives=(wire.ALL_REFERENCES, excitation, controller),
         ),
         "estimator": Permissions(
             publishes=(wire.ALL_ESTIMATES, wire.ALL_STATUS),
@@ -96,7 +86,7 @@ def permissions() -> dict[str, Permissions]:
             answers=(state,),
         ),
         "dashboard": Permissions(
-            publishes=(wire.ALL_REFERENCES, wire.ALL_CONFIGS, excitation),
+            publishes=(wire.ALL_REFERENCES, wire.ALL_CONFIGS, excitation, controller),
             receives=(wire.ALL,),
         ),
         "recorder": Permissions(publishes=(wire.ALL_STATUS,), receives=(wire.ALL,), asks=(state,)),

@@ -1383,7 +1383,7 @@ def add_web_arguments(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_HOST,
         help=f"address to serve on (default {DEFAULT_HOST}, this machine only; 0.0.0.0 serves "
         "every interface, and then only the URL with the token printed at start opens it: see "
-        "docs/security-dashboard.md)",
+        "docs/security.md)",
     )
     g.add_argument(
         "--token",
