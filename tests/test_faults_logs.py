@@ -34,8 +34,11 @@ def test_a_flood_of_valid_configs_is_logged_without_flooding():
             est.terminate()
         lines = est.stderr().splitlines()
     print(len(lines), "lines:", *lines, sep="\n")
-    assert lines[0].startswith("vdamp: zenoh peer: ")  # where it listens, whom it talks to
-    assert "flt12: config: rev 1: " in lines[3]
+    # the start-up lines (the kernel compiled or loaded, where it listens and whom it talks to)
+    # come first, then the service's own
+    at = next(i for i, x in enumerate(lines) if x.startswith("vdamp: zenoh peer: "))
+    assert all(x.startswith("vdamp.startup: ") for x in lines[:at]), lines[:at]
+    assert "flt12: config: rev 1: " in lines[at + 3]
     assert len(lines) <= MAX_LINES
 
 
