@@ -66,7 +66,8 @@ def test_a_payload_over_the_limit_is_refused_before_it_is_copied(caplog):
             h.put(wire.sample_key("big"), _sample(1))
             real.wait_for(lambda m: m.seq == 1, what="the estimate after it")
             dev = est.devices["big"]
-            assert dev.counts["rejected"] == 1 and dev.counts["received"] == 2
+            # received and rejected, like any other rejected sample (not copied, not decoded)
+            assert dev.counts["rejected"] == 1 and dev.counts["received"] == 3
             assert f"{wire.MAX_PAYLOAD_BYTES + 1:,} bytes, more than the limit" in (
                 dev.last_error or ""
             )

@@ -27,10 +27,10 @@ from vdamp_dash.mcap_inflate import InflateLimitError, inflate
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
 GIB = 1 << 30
-#: the peak resident memory a refusal may take, MiB: the interpreter with numpy and the
-#: project imported (about 100 MiB) and at most a chunk's cap (64 MiB) or two; the 1 GiB the
-#: chunk inflates to is far above it
-PEAK_RSS_BOUND_MIB = 450
+#: what refusing a 1 GiB bomb may cost, MiB, beyond the same work on a harmless file in a
+#: fresh interpreter (whose own peak, about 100 MiB here, may grow by a numba compile when the
+#: cache is cold): at most a chunk's cap (64 MiB) or two; the 1 GiB it inflates to is far above
+PEAK_RSS_EXTRA_MIB = 200
 
 
 def _zstd_zeros(n: int, content_size: bool) -> bytes:
@@ -118,7 +118,14 @@ def test_a_chunk_inflating_to_1_gib_is_refused_with_little_memory(
     assert got["upload"].startswith("bomb.mcap: ")
     assert len(got["listed"]) == 1 and said in got["listed"][0]
     assert not list((tmp_path / "uploads").glob("*.mcap"))  # nothing saved
-    assert got["peak_kib"] / 1024 < PEAK_RSS_BOUND_MIB, got["peak_kib"]
+    # the same work on a harmless 64 KiB chunk, in a fresh interpreter too: the bomb may cost
+    # only a little more (inflating it would cost 1 GiB); the interpreter's own peak (imports,
+    # a numba compile when the cache is cold) is the same in both
+    small_dir = tmp_path / "small"
+    small_dir.mkdir()
+    base = refuse_in_a_subprocess(bomb(small_dir / "small.mcap", 1 << 16, 1 << 16, True), tmp_path)
+    extra_mib = (got["peak_kib"] - base["peak_kib"]) / 1024
+    assert extra_mib < PEAK_RSS_EXTRA_MIB, (got["peak_kib"], base["peak_kib"])
 
 
 def test_many_chunks_within_the_chunk_cap_are_refused_by_the_files_ratio(tmp_path):

@@ -463,7 +463,8 @@ class EstimatorService(BackgroundService):
         self._problems.warning("payload refused", why)
         name = key.split("/")[1] if key.count("/") >= 2 else ""
         dev = self.devices.get(name)
-        if dev is not None:
+        if dev is not None:  # received and rejected, as on_sample counts a rejected sample
+            dev.counts["received"] += 1
             dev.counts["rejected"] += 1
             dev.last_error = f"payload refused: {why}"
 

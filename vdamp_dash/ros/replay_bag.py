@@ -47,7 +47,13 @@ def play(
     stop = stop or threading.Event()
     position = np.where(np.isfinite(a.position), a.position, 0.0)
     loops = 0
-    with DevicePublisher(session, device, a.joints, service="replay") as pub:
+    with DevicePublisher(
+        session,
+        device,
+        a.joints,
+        service="replay",
+        congestion_control=zenoh.CongestionControl.BLOCK,  # a file: lose nothing
+    ) as pub:
         pub.wait_for_subscriber(SUBSCRIBER_WAIT_S, stop)
         span = float(a.t[-1] - a.t[0]) if a.t.size > 1 else 0.0
         step = span / (a.t.size - 1) if a.t.size > 1 else 0.0
