@@ -7,11 +7,15 @@ from __future__ import annotations
 
 import time
 
+import zenoh
+
 from tests.conftest import wait_until
 from tests.test_services_inprocess import _sample
 from tests.test_services_util import TIMEOUT, Watch, hub, peer
 from vdamp_dash import wire
 from vdamp_dash.estimator_service import EVICT_SILENT_S, MAX_DEVICES, EstimatorService
+
+BLOCK = zenoh.CongestionControl.BLOCK
 
 
 def test_fake_devices_with_valid_samples_do_not_lock_a_real_one_out(caplog):
@@ -62,8 +66,13 @@ def test_a_payload_over_the_limit_is_refused_before_it_is_copied(caplog):
             time.sleep(0.5)
             h.put(wire.sample_key("big"), _sample(0))
             real.wait_for(lambda m: m.seq == 0, what="the first estimate")
-            h.put(wire.sample_key("big"), b" " * (wire.MAX_PAYLOAD_BYTES + 1))
-            h.put(wire.sample_key("big"), _sample(1))
+            # BLOCK: a put's default (DROP) may drop a megabyte's fragments on a loaded machine
+            h.put(
+                wire.sample_key("big"),
+                b" " * (wire.MAX_PAYLOAD_BYTES + 1),
+                congestion_control=BLOCK,
+            )
+            h.put(wire.sample_key("big"), _sample(1), congestion_control=BLOCK)
             real.wait_for(lambda m: m.seq == 1, what="the estimate after it")
             dev = est.devices["big"]
             # received and rejected, like any other rejected sample (not copied, not decoded)

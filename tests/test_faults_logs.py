@@ -34,10 +34,11 @@ def test_a_flood_of_valid_configs_is_logged_without_flooding():
             est.terminate()
         lines = est.stderr().splitlines()
     print(len(lines), "lines:", *lines, sep="\n")
-    # the start-up lines (the kernel compiled or loaded, where it listens and whom it talks to)
-    # come first, then the service's own
+    # the start-up lines (the kernel compiled or loaded, with the note of a slow start on a
+    # loaded machine; where it listens and whom it talks to) come first, then the service's own
     at = next(i for i, x in enumerate(lines) if x.startswith("vdamp: zenoh peer: "))
-    assert all(x.startswith("vdamp.startup: ") for x in lines[:at]), lines[:at]
+    startup = ("vdamp.startup: ", "vdamp estimator: getting the estimator ready: ")
+    assert all(x.startswith(startup) for x in lines[:at]), lines[:at]
     assert "flt12: config: rev 1: " in lines[at + 3]
     assert len(lines) <= MAX_LINES
 

@@ -111,18 +111,28 @@ def test_a_flood_of_junk_keys_leaves_every_real_sample_recorded(peers, tmp_path)
 
 def test_an_oversized_payload_is_named_with_its_key_and_the_limit(peers, tmp_path):
     pub_s, rec_s = peers
+    junk = "vdamp/rig1/what: not recorded: not a vdamp key"
     with Recorder(rec_s, tmp_path, state_timeout_s=0) as rec:
+
+        def refused_junk() -> bool:
+            # a put reaches the recorder once its subscription has reached the publishing
+            # session (not at once on a loaded machine): put until the first one is refused
+            if rec.stats.ignored:
+                return True
+            pub_s.put("vdamp/rig1/what", b"{}", congestion_control=BLOCK)
+            return False
+
+        wait_until(refused_junk, 30, what="the refusal of a key not the wire's")
+        assert rec.stats.last_ignored == junk
         pub_s.put(
             wire.status_key("rig1"), b" " * (wire.MAX_PAYLOAD_BYTES + 1), congestion_control=BLOCK
         )
-        wait_until(lambda: rec.stats.ignored == 1, 30, what="the refusal")
+        # (junk put before it arrives first: one session's puts to one subscriber stay in order)
+        wait_until(lambda: rec.stats.last_ignored != junk, 30, what="the oversized refusal")
         assert rec.stats.last_ignored == (
             f"vdamp/rig1/status: not recorded: a payload of {wire.MAX_PAYLOAD_BYTES + 1:,} "
             f"bytes, more than the limit of {wire.MAX_PAYLOAD_BYTES:,} (wire.MAX_PAYLOAD_BYTES)"
         )
-        pub_s.put("vdamp/rig1/what", b"{}", congestion_control=BLOCK)
-        wait_until(lambda: rec.stats.ignored == 2, 30, what="the second refusal")
-    assert rec.stats.last_ignored == "vdamp/rig1/what: not recorded: not a vdamp key"
     assert rec.stats.messages == 0
 
 
