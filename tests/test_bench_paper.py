@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from estimator import DampingEstimator, EstimatorParams
 from estimator.baselines import ef_rls, sliding_window_ls
+from vdamp_dash.bench import paper
 from vdamp_dash.bench.paper import PAPER, experiment, friction_tables
 from vdamp_dash.cli import main
 
@@ -70,13 +73,13 @@ def test_friction_table_analogue_recovers_table_one_order_of_magnitude():
 
 
 def test_bench_paper_command_writes_table_and_figures(tmp_path, capsys):
-    out_dir = str(tmp_path)
-    assert (
-        main(["bench", "paper", "--duration", "20", "--out", out_dir, "--accuracy-duration", "0"])
-        == 0
-    )
+    argv = ["bench", "paper", "--duration", "5", "--out", str(tmp_path)]
+    assert main([*argv, "--accuracy-duration", "4"]) == 0
     out = capsys.readouterr().out
     assert "vdamp robust" in out and "Table II analogue" in out
+    # what it printed is the rendering of its results.json (the README's block is rendered so)
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert paper.render(results) + "\n" == out
     names = {p.name for p in tmp_path.iterdir()}
     for fig in (
         "fig5_torque_velocity.png",

@@ -17,6 +17,7 @@ from vdamp_dash.bench.pipeline import (
     exceedance,
     latency_histogram,
     plot_results,
+    render_pipeline,
 )
 from vdamp_dash.cli import main
 
@@ -187,7 +188,12 @@ def test_a_short_run_writes_the_figure(tmp_path, capsys):
     out = tmp_path / "figs"
     argv = ["bench", "pipeline", "--duration", "2", "--warmup", "1", "--baseline", "1"]
     main([*argv, "--joints", "1", "--out", str(out)])
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
+    err = captured.err
+    # what it printed is the rendering of its results.json (the README's block is rendered so)
+    results = json.loads((out / "results.json").read_text())
+    assert captured.out == render_pipeline(results) + "\n"
+    assert [c["case"] for c in results["cases"]] == ["estimator", "relay"]
     png = out / FIGURE
     assert f"figure: {png}" in err
     image = assert_png(png)

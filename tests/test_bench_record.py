@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -82,7 +84,12 @@ def test_bench_record_short_run_writes_its_figure(tmp_path, capsys, monkeypatch)
     out = tmp_path / "fig"
     argv = ["bench", "record", "--joints", "1", "--duration", "1", "--replay-seconds", "2"]
     assert main([*argv, "--folder", str(tmp_path / "rec"), "--out", str(out)]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    # the tables printed are the rendering of its results.json (the README's block is so)
+    results = json.loads((out / "results.json").read_text())
+    assert record.render_record(results) + "\n" in text
+    assert [c["joints"] for c in results["cases"]] == [1] and len(results["replays"]) == 3
     assert lines[-1] == f"figure: {out / 'record.png'}"
     assert_png(out / "record.png")
     # the tables are as before, and the figure has their numbers

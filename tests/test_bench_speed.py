@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterator
 
@@ -11,7 +12,7 @@ from matplotlib.collections import LineCollection
 
 from estimator import EstimatorParams
 from tests.conftest import assert_png
-from vdamp_dash.bench import speed
+from vdamp_dash.bench import readme, speed
 from vdamp_dash.bench.speed import SoakChecks, SpeedRun, soak_figure, speed_figure
 from vdamp_dash.cli import main
 from vdamp_dash.figures import pyplot, save_png
@@ -147,6 +148,10 @@ def test_bench_speed_short_run_writes_its_figure(tmp_path, capsys, cores, monkey
     assert main(argv) == 0
     text = capsys.readouterr().out
     lines = text.splitlines()
+    # what it printed is the rendering of its results.json (the README's block is rendered so)
+    results = json.loads((out / "results.json").read_text())
+    assert text.startswith(speed.render_speed(results) + "\nfigure: ")
+    assert len(results["runs"]) == 4
     order = EstimatorParams().order
     assert lines[0].startswith(f"vdamp bench speed (2000 samples, variant robust, order {order}")
     assert lines[1].split() == ["run", "samples/s", "x", "padasip"]
@@ -174,7 +179,15 @@ def test_bench_soak_short_run_writes_its_figure(tmp_path, capsys, monkeypatch):
     out = tmp_path / "fig"
     # 0.12 h at 1 kHz: 432,000 samples, three checks of P
     assert main(["bench", "soak", "--hours", "0.12", "--out", str(out)]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    results = json.loads((out / "results.json").read_text())
+    assert text.startswith(speed.render_soak(results) + "\nfigure: ")
+    # seeded: the first two (whole) blocks are those of the README's 24 h run
+    committed = readme.load("soak")["blocks"]
+    assert {k: v[:2] for k, v in results["blocks"].items()} == pytest.approx(
+        {k: v[:2] for k, v in committed.items()}, rel=1e-9
+    )
     assert lines[0].startswith("vdamp bench soak: 432,000 samples (0.1 h at 1000 Hz) in ")
     (checks,) = drawn
     np.testing.assert_allclose(checks.hours, [200_000 / 3.6e6, 400_000 / 3.6e6, 0.12])

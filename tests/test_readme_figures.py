@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from vdamp_dash.bench import paper, readme, speed
+from vdamp_dash.bench import paper, readme
 
 BLOCKS = {"paper", "speed", "soak", "pipeline", "record", "summary"}
 
@@ -82,67 +82,9 @@ def test_bench_paper_today_reproduces_the_committed_results():
     assert paper.render(today) == paper.render(committed)
 
 
-def _bench(tmp_path, *args: str) -> tuple[str, dict]:
-    done = subprocess.run(
-        [sys.executable, "-m", "vdamp_dash.cli", "bench", *args, "--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-    )
-    # exit 1 is a bench whose targets were missed (a loaded machine); the rendering is what is
-    # checked here, so that is fine; anything else is a failure of the bench itself
-    assert done.returncode in (0, 1), done.stderr
-    with open(tmp_path / "results.json") as fh:
-        return done.stdout, json.load(fh)
-
-
-@pytest.mark.slow
-def test_bench_paper_prints_the_rendering_of_its_results_json(tmp_path):
-    out, results = _bench(
-        tmp_path, "paper", "--duration", "5", "--no-figures", "--accuracy-duration", "4"
-    )
-    assert paper.render(results) + "\n" == out
-    assert "vdamp robust" in out and "Table II analogue" in out
-
-
-@pytest.mark.slow
-def test_bench_speed_and_soak_print_the_rendering_of_their_results_json(tmp_path):
-    out, results = _bench(
-        tmp_path / "speed", "speed", "--samples", "2000", "--joints", "10", "--repeats", "1"
-    )
-    assert out.startswith(speed.render_speed(results) + "\nfigure: ")
-    assert len(results["runs"]) == 4
-    out, results = _bench(tmp_path / "soak", "soak", "--hours", "0.2")
-    assert out.startswith(speed.render_soak(results) + "\nfigure: ")
-    assert len(results["blocks"]["hours"]) == len(results["blocks"]["outside"]) == 4
-    # seeded: the first three (whole) blocks are those of the README's 24 h run
-    committed = readme.load("soak")["blocks"]
-    _same(
-        {k: v[:3] for k, v in results["blocks"].items()}, {k: v[:3] for k, v in committed.items()}
-    )
-
-
-@pytest.mark.slow
-def test_bench_record_prints_the_rendering_of_its_results_json(tmp_path):
-    from vdamp_dash.bench import record
-
-    out, results = _bench(
-        tmp_path / "out", "record", "--joints", "1", "--duration", "1", "--replay-seconds", "2",
-        "--folder", str(tmp_path / "rec"),
-    )  # fmt: skip
-    assert record.render_record(results) + "\n" in out
-    assert [c["joints"] for c in results["cases"]] == [1] and len(results["replays"]) == 3
-
-
-@pytest.mark.slow
-def test_bench_pipeline_prints_the_rendering_of_its_results_json(tmp_path):
-    from vdamp_dash.bench import pipeline
-
-    out, results = _bench(
-        tmp_path, "pipeline", "--joints", "1", "--duration", "2", "--warmup", "3",
-        "--baseline", "1",
-    )  # fmt: skip
-    assert out == pipeline.render_pipeline(results) + "\n"
-    assert [c["case"] for c in results["cases"]] == ["estimator", "relay"]
+# That each bench prints the rendering of the results.json it writes is checked where its own
+# tests run it (tests/test_bench_paper.py, test_bench_speed.py, test_bench_record.py,
+# test_bench_pipeline.py), on the run they make anyway.
 
 
 def test_bench_dash_prints_the_rendering_of_its_results_json(capsys):

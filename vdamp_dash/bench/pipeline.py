@@ -64,6 +64,9 @@ LATENCY_TARGETS_MS = ((0.50, 0.3), (0.99, 1.0))
 
 #: The figure's file name in ``--out``.
 FIGURE = "latency-cpu.png"
+#: how long (s) the estimator (or relay) process may take to subscribe: it imports numpy, numba
+#: and Zenoh and loads its kernel first, which takes tens of seconds on a loaded machine
+START_S = 120.0
 
 
 def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
@@ -285,10 +288,12 @@ def run_case(
         est = subprocess.Popen(cmd)
         sim_proc = None
         try:
-            deadline = time.monotonic() + 30
+            deadline = time.monotonic() + START_S
             while not probe.matching_status.matching:  # the estimator has subscribed
-                if est.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"{case} did not start")
+                if est.poll() is not None:
+                    raise RuntimeError(f"{case} exited before it subscribed to the samples")
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{case} did not subscribe to the samples in {START_S:g} s")
                 time.sleep(0.05)
             probe.undeclare()
             sim_args = ["--device", device, "--joints", str(joints), "--rate", str(rate)]
