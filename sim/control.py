@@ -50,7 +50,7 @@ import numpy.typing as npt
 from sim import friction
 
 if TYPE_CHECKING:
-    from sim.rig import RigParams, SimResult
+    from sim.rig import Rig, RigParams, SimResult
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -575,6 +575,24 @@ def rendered_damping_of(result: SimResult) -> FloatArray:
     parameters its controller used at each sample where it learned)."""
     law = getattr(result, "law_params", None)
     return rendered_damping(result.params, result.damping_ref, result.velocity, law)
+
+
+def controller_report(rig: Rig) -> dict[str, Any]:
+    """What a simulator's status says of its damping controller (``extra.controller``).
+
+    ``closed_loop`` (None: open loop, learning nothing) and ``status`` (per joint,
+    :meth:`sim.rig.Rig.controller_status`); with a learning controller also ``law_params``, per
+    joint the parameters ``[C_p, C_a, mu_p, mu_a]`` eq. 25 uses now
+    (:attr:`DampingController.law_params`: the identified ones where closed loop and trusted,
+    the nominal ones elsewhere). Without it, the law's parameters are the nominal ones, the
+    rig's times ``1 + model_error_*`` (:meth:`ControllerParams.of_rig`). The dashboard draws
+    the damping the controller aims at from them (``docs/control.md``).
+    """
+    out: dict[str, Any] = {"closed_loop": rig.closed_loop, "status": rig.controller_status()}
+    ctl = rig.controller
+    if ctl is not None:  # (after controller_status, which sets its mode)
+        out["law_params"] = ctl.law_params.tolist()
+    return out
 
 
 def parse_model_error(spec: str) -> dict[str, float]:

@@ -202,9 +202,13 @@ def test_without_an_estimator_torque_and_damping_charts_draw_the_samples():
     assert np.isfinite(measured).all()
     # the estimate is absent: one point (no line) so that uPlot keeps the y scale
     assert _finite(estimated).shape[0] == 1
-    x, reference, *estimate, sat_low, sat_high = data["damping"]
+    x, reference, *estimate, aim, sat_low, sat_high = data["damping"]
     assert x[-1] == pytest.approx(29.999) and np.all(reference == 3.0)
     assert all(_finite(s).shape[0] == 1 for s in estimate)
+    # the controller's aim comes from the samples too: the reference (the force, 100-106 N, is
+    # free), no saturation marker but the one point that keeps the y scale
+    assert np.all(aim == 3.0)
+    assert _finite(sat_low).shape[0] == _finite(sat_high).shape[0] == 1
     for name in ("forgetting", "weights"):  # estimates only: no line, but the window's x
         x, *series = data[name]
         assert x[0] == pytest.approx(20.0, abs=0.01) and x[-1] == pytest.approx(29.999)
@@ -281,3 +285,104 @@ def test_an_empty_chart_has_an_x_span():
     span of 0; see charts._empty)."""
     for x, *ys in (charts._empty(3), charts._data(np.array([5.0]), np.zeros((1, 2)))):
         assert x[-1] - x[0] > 0 and all(y.shape == x.shape for y in ys)
+
+
+# ---------------------------------------------------------------- the controller's aim (issue 22)
+
+
+def _samples(force: np.ndarray, reference: np.ndarray, velocity: np.ndarray | None = None):
+    """Sample columns (position, velocity, normal_force, torque, damping_ref) of a window."""
+    s_y = np.zeros((force.shape[0], 5))
+    s_y[:, 1] = 1.0 if velocity is None else velocity
+    s_y[:, 2], s_y[:, 4] = force, reference
+    return s_y
+
+
+def test_the_aim_is_the_reference_where_the_force_is_free_and_the_clamps_value_where_not():
+    s_y = _samples(np.array([0.0, 0.5, 120.0, 249.5, 250.0, np.nan]), np.full(6, 3.0))
+    aim = charts.aim_column(s_y, 250.0, 0.1, 0.004)
+    np.testing.assert_allclose(aim, [0.1, 0.102, 3.0, 1.098, 1.1, np.nan])
+    sat = charts.saturation_columns(s_y, 250.0, 0.1, 0.004)
+    marked = np.isfinite(sat).any(axis=1)
+    np.testing.assert_array_equal(aim[marked], np.nanmax(sat[marked], axis=1))
+
+
+def test_the_aim_is_the_slope_of_the_controllers_model_along_the_force_it_commands():
+    """Against an independent computation: the controller (sim.control, open loop with a model
+    15-30 % off Table I) commands eq. 25 clamped over a sweep of velocities; its model's torque,
+    eq. 23 with those parameters at that force, differentiated numerically, is the damping its
+    model renders (eq. 1). The aim from the samples (velocity, force, reference) must be it,
+    except within the markers' margin of a clamp where the force is still free (0 < F_n <=
+    0.5 % F_max: the chart marks it, the slope there is still D_d) and at the clamps' kinks."""
+    from sim.control import ControllerParams, DampingController
+
+    model = ControllerParams(C_p=0.12, C_a=0.0028, mu_p=0.33, mu_a=0.018, F_max=200.0)
+    ctrl = DampingController(model)
+    d_ref = 2.5
+    v = np.geomspace(0.05, 20.0, 4000)
+    force = ctrl.law(d_ref, v)
+
+    def tau(vel: np.ndarray) -> np.ndarray:
+        f = ctrl.law(d_ref, vel)
+        return (model.C_p + model.C_a * f) * vel + (model.mu_p + model.mu_a * f) * np.sign(vel)
+
+    h = 1e-6 * v
+    slope = (tau(v + h) - tau(v - h)) / (2 * h)
+    aim = charts.aim_column(
+        _samples(force, np.full(v.shape, d_ref), v), 200.0, model.C_p, model.C_a
+    )
+    margin = charts.SATURATION_MARGIN * model.F_max
+
+    def clamp(vel: np.ndarray) -> np.ndarray:  # 0: at 0, 1: free, 2: at F_max
+        f = ctrl.law(d_ref, vel)
+        return np.where(f == 0, 0, np.where(f == model.F_max, 2, 1))
+
+    kink = clamp(v + h) != clamp(v - h)
+    free_in_margin = ((force > 0) & (force <= margin)) | (
+        (force < model.F_max) & (force >= model.F_max - margin)
+    )
+    check = ~kink & ~free_in_margin
+    assert (force[check] == 0).sum() > 100 and (force[check] == model.F_max).sum() > 100
+    assert ((force[check] > 0) & (force[check] < model.F_max)).sum() > 100
+    np.testing.assert_allclose(aim[check], slope[check], rtol=1e-6)
+
+
+def test_the_damping_charts_columns_line_up_with_its_series():
+    dev = DeviceData("rig1", 1)
+    _fill(dev, 3000)
+    win = dev.window(0, 10.0, 1000)
+    win.s_y[::3, 2] = 0.0  # a third of the samples with the force at 0
+    for reestimate in (False, True):
+        labels = [s["label"] for s in charts.damping_series(reestimate)]
+        data = charts.chart_data(win, reestimate, 250.0, (0.1, 0.004))["damping"]
+        assert len(data) == 1 + len(labels)
+        by = dict(zip(labels, data[1:], strict=True))
+        aim = by["controller's aim (its model)"]
+        low = by["F_n at 0: rig cannot render the reference (eq. 27), renders C_p"]
+        at0 = np.isfinite(low)
+        assert at0[1:].any() and (~at0[1:]).any()
+        np.testing.assert_array_equal(aim[at0], 0.1)
+        np.testing.assert_array_equal(aim[~at0][1:], by["reference"][~at0][1:])
+        assert "rig cannot render the reference" in labels[-1]
+        assert ("re-estimate" in labels) is reestimate
+
+
+def test_the_aim_takes_the_laws_parameters_from_the_sims_status():
+    from types import SimpleNamespace
+
+    from vdamp_dash.dashboard.app import _controller_model_of
+
+    def entry(params, extra):
+        return {"sim": SimpleNamespace(status=SimpleNamespace(params=params, extra=extra))}
+
+    p = {"F_max": 200.0, "C_p": 0.1, "C_a": 0.004, "model_error_C_p": 0.5}
+    law = {"controller": {"law_params": [[0.11, 0.0041, 0.4, 0.014], [0.09, 0.0039, 0.4, 0.014]]}}
+    assert _controller_model_of(entry(p, law), 1) == (200.0, (0.09, 0.0039))
+    assert _controller_model_of(entry(p, law), 0) == (200.0, (0.11, 0.0041))
+    # no law_params (open loop, learning nothing), or junk: eq. 25's nominal parameters
+    for junk in [{}, {"controller": {"law_params": [[float("nan"), 1, 1, 1]]}},
+                 {"controller": {"law_params": [[0.1, -1, 1, 1]]}},
+                 {"controller": {"law_params": "x"}}, {"controller": {"law_params": [[1, True]]}},
+                 {"controller": {"law_params": [[0.1, 0.004, 0.4, 0.01]]}}]:  # fmt: skip
+        f_max, (c_p, c_a) = _controller_model_of(entry(p, junk), 1)
+        assert f_max == 200.0 and c_p == pytest.approx(0.15) and c_a == pytest.approx(0.004)

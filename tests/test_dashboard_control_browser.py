@@ -71,8 +71,8 @@ def test_saturation_markers_show_what_the_rig_renders_where_the_force_is_clamped
     np.testing.assert_allclose(cols[:, 0], [0.1, 0.102, np.nan, np.nan, np.nan])
     np.testing.assert_allclose(cols[:, 1], [np.nan, np.nan, np.nan, 1.098, 1.1])
     assert [s["label"] for s in charts.damping_series(False)][-2:] == [
-        "F_n at 0: renders C_p (eq. 27)",
-        "F_n at F_max: renders C_p + C_a F_max",
+        "F_n at 0: rig cannot render the reference (eq. 27), renders C_p",
+        "F_n at F_max: rig cannot render the reference, renders C_p + C_a F_max",
     ]
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from tests.test_services_util import Watch, hub, peer, status_of
@@ -17,6 +19,7 @@ def test_the_controller_switch_over_zenoh_changes_the_rigs_mode_and_status():
             first = statuses.wait_for(status_of("sim"))
             assert first.extra["controller"]["closed_loop"] is None
             assert first.extra["controller"]["status"] == ["open loop (eq. 25)"] * 2
+            assert "law_params" not in first.extra["controller"]  # eq. 25's, from its params
             h.put(controller_key("ctl1"), b'{"closed_loop": true}')
             on = statuses.wait_for(
                 lambda m: (
@@ -31,6 +34,9 @@ def test_the_controller_switch_over_zenoh_changes_the_rigs_mode_and_status():
                 for x in on.extra["controller"]["status"]
             )
             assert sim.rig.closed_loop is True
+            law = on.extra["controller"]["law_params"]  # eq. 25's parameters, per joint
+            assert len(law) == 2 and all(len(row) == 4 for row in law)
+            assert all(math.isfinite(x) and x > 0 for row in law for x in row)
             h.put(controller_key("ctl1"), b'{"closed_loop": "yes"}')  # refused, logged
             h.put(controller_key("ctl1"), b'{"closed_loop": false}')
             statuses.wait_for(

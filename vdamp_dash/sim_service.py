@@ -43,6 +43,7 @@ from typing import Any
 import zenoh
 
 import sim
+from sim.control import controller_report
 from sim.rig import ExcitationBusy
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
@@ -510,10 +511,7 @@ class SimService(BackgroundService):
         self._references = refs
         self._reference = refs[0] if all(d == refs[0] for d in refs) else None
         self._excitation = self.rig.excitation.to_dict()
-        self._controller = {
-            "closed_loop": self.rig.closed_loop,
-            "status": self.rig.controller_status(),
-        }
+        self._controller = controller_report(self.rig)
 
     def _status_fields(self) -> dict[str, Any]:
         self._flood_log.flush()  # (about once a second: the summaries of repeated warnings)
@@ -674,10 +672,7 @@ class SimService(BackgroundService):
                     log.warning("%.0f ms behind: skipped %d samples", (now - deadline) / 1e6, skip)
                 items = self._compute_ahead(pub, wall0, k0, period_ns)
                 if rig.controller is not None:  # its status, for the status thread
-                    self._controller = {
-                        "closed_loop": rig.closed_loop,
-                        "status": rig.controller_status(),
-                    }
+                    self._controller = controller_report(rig)
                 ahead.add(items, served=request is not None)
         except BaseException as exc:  # the publishing thread raises it
             ahead.fail(exc)

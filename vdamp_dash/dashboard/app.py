@@ -27,6 +27,7 @@ import os
 import socket
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -925,7 +926,7 @@ class Dashboard:
         # the re-estimate is drawn once there is one (a chart's series are fixed for its life)
         reestimate = reestimate and bool(np.isfinite(win.e_y[:, 7]).any())
         data = charts.chart_data(
-            win, reestimate, *_controller_model_of(model.status_of(sel.device))
+            win, reestimate, *_controller_model_of(model.status_of(sel.device), joint)
         )
         order = len(data["weights"]) - 1
         if renew:
@@ -1274,9 +1275,11 @@ def _dropped_note(dropped: int, period_s: float) -> str:
     )
 
 
-def _controller_model_of(statuses: dict) -> tuple[float, tuple[float, float]]:
-    """The device's largest normal force and its controller's viscous terms ``C_p, C_a`` (the
-    plant's times ``1 + model_error_*``), from its simulator's status ``params``; the
+def _controller_model_of(statuses: dict, joint: int = 0) -> tuple[float, tuple[float, float]]:
+    """The device's largest normal force and the viscous terms ``C_p, C_a`` its controller's law
+    uses at ``joint``, from its simulator's status: ``extra.controller.law_params`` where given
+    (:func:`sim.control.controller_report`: the identified ones in closed loop), else the
+    nominal ones of eq. 25, the plant's ``params`` times ``1 + model_error_*``; the
     :mod:`.charts` defaults for what it does not say."""
     entry = statuses.get("sim")
     params = entry.status.params if entry is not None else None
@@ -1288,9 +1291,21 @@ def _controller_model_of(statuses: dict) -> tuple[float, tuple[float, float]]:
         ok = ok and math.isfinite(value) and (value > 0 if positive else value > -1)
         return float(value) if ok else default
 
+    f_max = number("F_max", charts.F_MAX_DEFAULT)
+    extra = getattr(entry.status, "extra", None) if entry is not None else None
+    ctl = extra.get("controller") if isinstance(extra, Mapping) else None
+    law = ctl.get("law_params") if isinstance(ctl, Mapping) else None
+    row = law[joint] if isinstance(law, list) and 0 <= joint < len(law) else None
+    if isinstance(row, list) and len(row) == 4:
+        c_p, c_a = row[0], row[1]
+        if all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+            for v in (c_p, c_a)
+        ):
+            return f_max, (float(c_p), float(c_a))
     c_p = number("C_p", charts.C_P_DEFAULT) * (1 + number("model_error_C_p", 0.0, False))
     c_a = number("C_a", charts.C_A_DEFAULT) * (1 + number("model_error_C_a", 0.0, False))
-    return number("F_max", charts.F_MAX_DEFAULT), (c_p, c_a)
+    return f_max, (c_p, c_a)
 
 
 def _status_md(

@@ -79,13 +79,17 @@ REESTIMATE = _series("re-estimate", "#59a14f", 1.6)
 #: where the rig cannot render the reference: its normal force at 0 (eq. 27: the passive Coulomb
 #: friction exceeds the desired torque) or at F_max. Drawn as points at the damping the rig
 #: renders there by the controller's model, the slope of eq. 23 at a fixed force,
-#: ``C_p + C_a F_n`` (:func:`saturation_columns`), instead of leaving the gap unexplained
+#: ``C_p + C_a F_n`` (:func:`saturation_columns`), instead of leaving the gap unexplained; the
+#: legend says that the reference is out of the rig's reach there
 SATURATION_SERIES = (
-    up.Series(label="F_n at 0: renders C_p (eq. 27)", stroke="#9c755f", width=0,
-              points={"show": True, "size": 5, "fill": "#9c755f"}),
-    up.Series(label="F_n at F_max: renders C_p + C_a F_max", stroke="#e15759", width=0,
-              points={"show": True, "size": 5, "fill": "#e15759"}),
+    up.Series(label="F_n at 0: rig cannot render the reference (eq. 27), renders C_p",
+              stroke="#9c755f", width=0, points={"show": True, "size": 5, "fill": "#9c755f"}),
+    up.Series(label="F_n at F_max: rig cannot render the reference, renders C_p + C_a F_max",
+              stroke="#e15759", width=0, points={"show": True, "size": 5, "fill": "#e15759"}),
 )  # fmt: skip
+#: the damping the controller aims to render with the force it commands (:func:`aim_column`):
+#: the reference where its force is free, what its model renders at the clamp where it is not
+AIM = _series("controller's aim (its model)", "#76b7b2", 1.4)
 #: the force within this fraction of F_max of 0 or of F_max counts as saturated
 SATURATION_MARGIN = 0.005
 #: the simulator's F_max and eq. 23's viscous terms (Table I), when no status says otherwise
@@ -95,9 +99,10 @@ C_A_DEFAULT = 0.003253
 
 
 def damping_series(reestimate: bool) -> tuple[up.Series, ...]:
-    """The damping chart's series (after x), with the re-estimate or without, then the
-    saturation markers (:data:`SATURATION_SERIES`)."""
-    base = (*DAMPING_SERIES, REESTIMATE) if reestimate else DAMPING_SERIES
+    """The damping chart's series (after x): the reference, the estimate and its band, the
+    controller's aim (:data:`AIM`), the re-estimate or not, then the saturation markers
+    (:data:`SATURATION_SERIES`)."""
+    base = (*DAMPING_SERIES, AIM, REESTIMATE) if reestimate else (*DAMPING_SERIES, AIM)
     return (*base, *SATURATION_SERIES)
 
 
@@ -109,8 +114,8 @@ SPECS: tuple[ChartSpec, ...] = (
     ),
     ChartSpec(
         "damping",
-        "Damping (N m s/rad): estimate ± σ vs reference",
-        (*DAMPING_SERIES, *SATURATION_SERIES),
+        "Damping (N m s/rad): estimate ± σ vs reference and the controller's aim",
+        damping_series(False),
         # series indices counting x as 0: the band fills between +σ (4) and −σ (3)
         (up.Band(series=(4, 3), fill=BAND),),
     ),
@@ -297,6 +302,36 @@ def saturation_columns(
     return np.stack([low, high], axis=1)
 
 
+def aim_column(
+    s_y: np.ndarray, f_max: float, c_p: float = C_P_DEFAULT, c_a: float = C_A_DEFAULT
+) -> np.ndarray:
+    r"""The damping the controller aims to render, from the samples' columns, shape ``(n,)``.
+
+    It is what the controller's own model says the rig renders with the force it commands:
+    the slope (eq. 1, what the estimator estimates) of its model's torque, eq. 23 with the
+    parameters its law uses, along that force. Where the force is free, eq. 25 makes that
+    model's torque equal :math:`D_d \dot\phi` (eqs. 23-25), so the aim is the reference,
+    whatever the parameters; where the force is clamped (:func:`saturation_columns`, the same
+    test and value) it is the slope at the clamped force,
+
+    .. math::
+
+        D_{aim} = \begin{cases} \hat C_p + \hat C_a F_n & F_n \text{ at } 0
+        \text{ (eq. 27) or at } F_{max} \\ D_d & \text{otherwise.} \end{cases}
+
+    ``c_p, c_a``: the law's :math:`\hat C_p, \hat C_a`, the identified ones in closed loop,
+    the nominal ones of eq. 25 in open loop (the simulator's status, ``app._controller_model_of``).
+    A gap between the estimate and this line is the controller's model error (what the closed
+    loop corrects); between this line and the reference, what the rig cannot render. NaN where
+    the force is not finite. The test uses the measured force (the one on the plates, a
+    sample's ``normal_force``), not eq. 25 recomputed: a decimated window's row pairs each
+    column's extremes of a bucket, and the force's minimum and maximum are kept by it."""
+    sat = saturation_columns(s_y, f_max, c_p, c_a)
+    aim = np.where(np.isfinite(s_y[:, 2]), s_y[:, 4], np.nan)
+    aim = np.where(np.isfinite(sat[:, 1]), sat[:, 1], aim)
+    return np.where(np.isfinite(sat[:, 0]), sat[:, 0], aim)
+
+
 def chart_data(
     win: Window,
     reestimate: bool = False,
@@ -310,8 +345,9 @@ def chart_data(
     or after it stopped, they still show the samples. Every chart's x spans the samples' window
     (the forgetting factor and the coefficients, estimates only, get the window's first and
     last sample times as points with no value), so the charts' x ranges stay the same. The
-    damping chart ends with the saturation markers (:func:`saturation_columns`, ``f_max``: the
-    device's largest normal force, ``viscous``: its controller's ``C_p, C_a``).
+    damping chart has the controller's aim (:func:`aim_column`) after the estimate's band and
+    ends with the saturation markers (:func:`saturation_columns`; ``f_max``: the device's
+    largest normal force, ``viscous``: its controller's law's ``C_p, C_a``).
     """
     s_t, s_y, e_t, e_y = win.s_t, win.s_y, win.e_t, win.e_y
     ends = s_t[[0, -1]] if s_t.shape[0] else s_t
@@ -327,12 +363,17 @@ def chart_data(
         return _data(x, np.concatenate([gap] * before + [y] + [gap] * after))
 
     damping = [3, 4, 5, 7] if reestimate else [3, 4, 5]
-    # the reference and the saturation markers share the samples' x; the markers go last
-    own = np.concatenate([s_y[:, [4]], saturation_columns(s_y, f_max, *viscous)], axis=1)
+    # the reference, the aim and the saturation markers share the samples' x: reference,
+    # estimate, band, aim, (re-estimate), markers
+    own = np.concatenate(
+        [s_y[:, [4]], aim_column(s_y, f_max, *viscous)[:, None],
+         saturation_columns(s_y, f_max, *viscous)], axis=1,
+    )  # fmt: skip
     d_x, d_y = merge_on_one_x([(s_t, own), (e_t, e_y[:, damping])])
+    order = [0, 4, 5, 6, 1, *range(7, d_y.shape[1]), 2, 3]
     return {
         "torque": _data(*merge_on_one_x([(s_t, s_y[:, [3]]), (e_t, e_y[:, [1]])])),
-        "damping": _data(d_x, d_y[:, [0, *range(3, d_y.shape[1]), 1, 2]]),
+        "damping": _data(d_x, d_y[:, order]),
         "velocity": _data(s_t, s_y[:, [1]]),
         "force": _data(s_t, s_y[:, [2]]),
         "forgetting": estimates_only(e_t, e_y[:, [6]]),
