@@ -69,6 +69,37 @@ def test_before_warmup_it_falls_back_to_open_loop_and_says_so():
     np.testing.assert_array_equal(c.law_params[0], TRUE * (1 + ERR))
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_exact_parameters_on_a_noisy_rig_fall_back_as_the_fit_predicts_no_better(seed):
+    """Eq. 23 exactly plus white torque noise (the controller's ``noise``): a fit of the noise
+    predicts the next torque worse than the exact nominal model does (its a-priori error adds the
+    estimate's own scatter), so the trust test keeps the law open loop, and the closed loop's
+    commands are the open loop's wherever its status says so."""
+    rng = np.random.default_rng(seed)
+    closed = DampingController(nominal(TRUE, closed_loop=True))
+    open_ = DampingController(nominal(TRUE))
+    rate = closed.params.rate
+    t = np.arange(round(6.0 * rate)) / rate
+    v = 1.2 * np.sin(2 * np.pi * 0.5 * t) * (1 + 0.5 * np.sin(2 * np.pi * 0.07 * t))
+    d = 2.5 + 1.0 * np.sin(2 * np.pi * 0.05 * t)
+    cmd = np.zeros(1)
+    fell_back = same = 0
+    for k in range(t.size):
+        vk = v[k : k + 1]
+        tau = friction.eq23_torque(vk, cmd, *TRUE) + closed.params.noise * rng.standard_normal(1)
+        new = closed.update(d[k], vk, tau, cmd)
+        expect = open_.update(d[k], vk, tau, cmd)
+        if t[k] >= 1.0 and closed.status[0] == (
+            "fall-back to open loop: identified model predicts worse than the nominal"
+        ):
+            fell_back += 1
+            same += bool(np.array_equal(new, expect))
+        cmd = new
+    assert fell_back >= 0.9 * np.sum(t >= 1.0)
+    assert same == fell_back
+    np.testing.assert_array_equal(closed.law_params[0], TRUE)
+
+
 def test_parameters_beyond_the_bound_fall_back_to_open_loop():
     """The plant's mu_a is twice the model's: the identified deviation (+100 %) is beyond the
     trust bound (60 %), so the law stays open loop, finite, and the status names mu_a."""
