@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -28,7 +29,26 @@ def test_a_small_set_scores_both_loops_and_names_every_target(tmp_path):
     assert all(r["closed"]["step_max_s"] is not None for r in steps)
     targets = bench.targets(rep)
     assert len(targets) == 9 and all(isinstance(ok, bool) for _, _, ok in targets)
-    results = {"duration": 14.0, "sets": {"held-out": {**rep, "seed": 11}}, "targets": targets}
+    results = {"duration": 14.0, "joints": bench.JOINTS, "sets": {"held-out": {**rep, "seed": 11}},
+               "targets": targets}  # fmt: skip
+    # what it prints, from what its results.json holds (the block of docs/control.md is so)
+    text = bench.render(
+        json.loads(
+            json.dumps(
+                {
+                    **results,
+                    "sets": {
+                        "held-out": {
+                            k: v for k, v in results["sets"]["held-out"].items() if k != "series"
+                        }
+                    },
+                },
+                default=float,
+            )
+        )
+    )
+    assert text.startswith("held-out rigs (seed 11, 3 joints, 14 s each)\nclass ")
+    assert text.count("\n  met    ") + text.count("\n  NOT MET") == 9
     from vdamp_dash.figures import save_png
 
     assert_png(save_png(bench.figure(results), str(tmp_path / "control.png")))

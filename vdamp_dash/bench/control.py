@@ -252,26 +252,31 @@ def targets(rep: dict[str, Any]) -> list[tuple[str, str, bool]]:
     return out
 
 
-def print_report(results: dict[str, Any], file=None) -> None:
-    def p(*a: Any) -> None:
-        print(*a, file=file or sys.stdout)
-
+def render(results: dict[str, Any]) -> str:
+    """The tables and targets ``vdamp bench control`` prints, from its ``results.json`` (the
+    block of docs/control.md is rendered so)."""
+    lines: list[str] = []
+    p = lines.append
     for label, rep in results["sets"].items():
-        p(f"\n{label} rigs (seed {rep['seed']}, {JOINTS} joints, {results['duration']:g} s each)")
+        p(f"{label} rigs (seed {rep['seed']}, {results['joints']} joints, "
+          f"{results['duration']:g} s each)")  # fmt: skip
         p(f"{'class':10s} {'open median':>12s} {'open p95':>9s} {'closed median':>14s} "
           f"{'closed p95':>11s} {'scored':>9s}")  # fmt: skip
         for cls, d in rep["classes"].items():
             o, c = d["open"], d["closed"]
             p(f"{cls:10s} {o['median_pct']:11.2f}% {o['p95_pct']:8.2f}% "
               f"{c['median_pct']:13.2f}% {c['p95_pct']:10.2f}% {c['scored']:9d}")  # fmt: skip
+        p("")
     for label, rep in results["sets"].items():
         cold = [r["closed"]["cold_start_max_s"] for r in rep["rows"] if r["cls"] == "mismatch"]
         p(f"{label}: closed loop from power-up with a wrong model, motion until within 10 % "
           f"for good (worst joint per run): median {np.median(cold):.2f} s, "
           f"worst {max(cold):.2f} s (not scored: the first 2 s are left out)")  # fmt: skip
-    p("\ntargets (held-out set)")
+    p("")
+    p("targets (held-out set)")
     for name, fig, ok in results["targets"]:
         p(f"  {'met    ' if ok else 'NOT MET'}  {name}: {fig}")
+    return "\n".join(lines)
 
 
 def figure(results: dict[str, Any]) -> Any:
@@ -336,7 +341,7 @@ def run(args: argparse.Namespace) -> int:
         rep["seed"] = seed
         results["sets"][label] = rep
     results["targets"] = targets(results["sets"]["held-out"])
-    print_report(results)
+    print(render(results))
     os.makedirs(args.out, exist_ok=True)
     if not args.no_figures:
         path = save_png(figure(results), os.path.join(args.out, "control.png"))

@@ -30,6 +30,7 @@ BENCHES: dict[str, tuple[str, str, str | None]] = {
     "soak": ("vdamp_dash.bench.speed", "render_soak", "soak.png"),
     "pipeline": ("vdamp_dash.bench.pipeline", "render_pipeline", "latency-cpu.png"),
     "record": ("vdamp_dash.bench.record", "render_record", "record.png"),
+    "control": ("vdamp_dash.bench.control", "render", "control.png"),
 }
 
 _BLOCK = re.compile(
@@ -59,6 +60,8 @@ def block(name: str) -> str:
     """The text between a block's markers: where the run comes from, then the printout."""
     if name == "summary":
         return summary()
+    if name == "suite":
+        return suite()
     results = load(name)
     return f"{_provenance(results)}```\n{renderer(name)(results)}\n```\n"
 
@@ -124,6 +127,29 @@ def summary() -> str:
         f"dash: {run['date']}, {run['note']}",
     ]
     return "\n".join(rows) + "\n\n" + "\n".join(f"- {s}" for s in sources) + "\n"
+
+
+def _minutes(seconds: float) -> str:
+    m, s = divmod(round(seconds), 60)
+    return f"{m} min {s:02d} s"
+
+
+def suite() -> str:
+    """How long the README's test command takes, from ``docs/bench/suite.json`` (written by
+    ``scripts/time_suite.py``, which runs it)."""
+    results = load("suite")
+    runs = results["runs"]
+    pytest_s = ", ".join(_minutes(r["pytest_s"]) for r in runs)
+    total_s = ", ".join(_minutes(r["total_s"]) for r in runs)
+    outcome = ", ".join(
+        f"{r['passed']:,} passed" + (f", {r['failed']:,} failed" if r["failed"] else "")
+        for r in runs
+    )
+    return (
+        f"`bash scripts/test.sh` at commit {results['commit']}, {results['workers']} pytest-xdist "
+        f"workers, {results['run']['date']} ({results['run']['note']}): {outcome}; pytest "
+        f"{pytest_s}; with the installs {total_s} ({len(runs)} run{'s' * (len(runs) > 1)}).\n"
+    )
 
 
 def rendered(text: str) -> str:
