@@ -160,7 +160,8 @@ def test_a_second_owner_is_refused_while_the_first_renews_unless_it_takes():
             assert st.extra["owner"] == "first" and 0 < st.extra["lease_left_s"] <= 1.5
             time.sleep(1.0)
             assert max(damping_after(samples, 0)) == 5.0  # never moved towards 9
-            h.put(key, ref(9.0, lease_s=1.0, owner="second", take=True))
+            # (a lease long enough that the status saying so is not overtaken by its end)
+            h.put(key, ref(9.0, lease_s=10.0, owner="second", take=True))
             taken = statuses.wait_for(status_of("sim", controls_taken=1), what="the take-over")
             samples.wait_for(lambda m: m.damping_ref[0] == 9.0, what="the second owner's 9")
         finally:

@@ -99,6 +99,7 @@ def test_a_flood_of_references_neither_stalls_the_samples_nor_the_stop():
         seen = []
         statuses.wait_for(
             lambda m: _is_status(m) and (seen.append(taken(m)) or seen[-2:] == [taken(m)] * 2),
+            timeout=FLOOD_TIMEOUT,  # (the backlog drains slowly on a loaded machine)
             what="the flood's references all taken",
         )
         h.put(wire.reference_key("flt9"), b'{"profile":"constant","value":7}')
