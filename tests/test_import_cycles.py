@@ -108,10 +108,10 @@ def _graph() -> dict[str, set[str]]:
 def test_the_scan_sees_late_imports_and_skips_type_checking_ones():
     graph = _graph()
     # a late import, inside run() (so that vdamp estimate of a CSV does not load it)
-    assert "vdamp_dash.mcap_estimate" in graph["vdamp_dash.estimate_cmd"]
+    assert "vdamp_dash.recording.estimate_mcap" in graph["vdamp_dash.estimate_cmd"]
     assert "vdamp_dash.bench.paper_figures" in graph["vdamp_dash.bench.paper"]
     # estimate_output names Reestimator under TYPE_CHECKING only
-    assert "vdamp_dash.mcap_estimate" not in graph["vdamp_dash.estimate_output"]
+    assert "vdamp_dash.recording.reestimate" not in graph["vdamp_dash.estimate_output"]
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 

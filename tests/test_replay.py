@@ -252,9 +252,9 @@ def test_reestimates_stream_right_behind_their_samples(configs_session, how):
 
 
 def test_seeking_gives_the_same_reestimates_as_playing_through(configs_session, monkeypatch):
-    import vdamp_dash.replay as replay
+    import vdamp_dash.recording.player as player
 
-    monkeypatch.setattr(replay, "CHECKPOINT_EVERY", 2)
+    monkeypatch.setattr(player, "CHECKPOINT_EVERY", 2)
     path, _ = configs_session
     fake = FakeSession()
     with ReplayController(fake, reestimate=True, kinds=["reestimate"]) as ctl:

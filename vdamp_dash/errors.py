@@ -41,7 +41,7 @@ class CliError(Exception):
 
 def recording_error(exc: Exception, csv_hint: str) -> CliError:
     """The :class:`CliError` of a file that cannot be read as a recording
-    (:class:`vdamp_dash.mcap_io.RecordingError`), with ``csv_hint``, the command's own advice,
+    (:class:`vdamp_dash.recording.format.RecordingError`), with ``csv_hint``, the command's own advice,
     when the file is a CSV log."""
     msg = str(exc)
     if getattr(exc, "looks_like_csv", False):

@@ -135,10 +135,10 @@ def run(args: argparse.Namespace) -> int:
             "replace what they are estimated from)"
         )
     if args.input.lower().endswith(".mcap"):
-        from vdamp_dash import mcap_estimate  # issue 5: MCAP recordings as input
+        from vdamp_dash.recording import estimate_mcap  # issue 5: MCAP recordings as input
 
         try:  # (it writes through output_file.replacing as the CSV path does)
-            rc = mcap_estimate.run(args, params)
+            rc = estimate_mcap.run(args, params)
         except OSError as exc:
             raise CliError(os_message(exc, args.output)) from None
         return rc

@@ -6,7 +6,7 @@
   samples held and rejected by the estimator);
 - :func:`describe_reproduction`: how a recording was re-estimated.
 
-Used by :mod:`vdamp_dash.estimate_cmd` and :mod:`vdamp_dash.mcap_estimate`, and importing
+Used by :mod:`vdamp_dash.estimate_cmd` and :mod:`vdamp_dash.recording.estimate_mcap`, and importing
 neither of them (so that the two do not import each other).
 """
 
@@ -23,7 +23,7 @@ import numpy.typing as npt
 from estimator import FIELD_NAMES, Estimate, EstimatorParams, nrmse
 
 if TYPE_CHECKING:
-    from vdamp_dash.mcap_estimate import Reestimator
+    from vdamp_dash.recording.reestimate import Reestimator
 
 
 def estimate_columns(order: int) -> list[str]:
@@ -168,7 +168,7 @@ def describe_reproduction(session: Mapping[str, Any], device: str, r: Reestimato
     ``vdamp estimate REC.mcap`` summary: ``"with the recorded parameters and state"``, or what
     was used instead and why.
 
-    Mirrors how :class:`vdamp_dash.mcap_estimate.Reestimator` takes the recorded state: its
+    Mirrors how :class:`vdamp_dash.recording.reestimate.Reestimator` takes the recorded state: its
     ``params`` (invalid ones give the defaults), its ``weights`` (without them, or when they do
     not fit, a fresh state), its ``seq`` (a sample number, else ignored).
     """

@@ -17,9 +17,12 @@ import sys
 import numpy as np
 
 from estimator import identify_friction
-from vdamp_dash import mcap_io, wire
+from vdamp_dash import wire
 from vdamp_dash.errors import CliError, recording_error
-from vdamp_dash.mcap_estimate import load_samples, pick_device
+from vdamp_dash.recording.arrays import load_samples, pick_device
+from vdamp_dash.recording.format import RecordingError
+from vdamp_dash.recording.reader import Recording, open_recording
+from vdamp_dash.recording.repair import problem_note
 
 HELP = "identify the friction parameters (Tables I, II) from a recording with constant forces"
 
@@ -108,10 +111,10 @@ CSV_HINT = (
 )
 
 
-def _open(path: str) -> mcap_io.Recording:
+def _open(path: str) -> Recording:
     try:
-        return mcap_io.open_recording(path)
-    except mcap_io.RecordingError as exc:
+        return open_recording(path)
+    except RecordingError as exc:
         raise recording_error(exc, CSV_HINT) from None
 
 
@@ -157,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
     rec = _open(args.file)
     with rec:
         if rec.problem:
-            print(mcap_io.problem_note(rec, args.file), file=sys.stderr)
+            print(problem_note(rec, args.file), file=sys.stderr)
         device = pick_device(rec, args.device)
         # read the part asked for only (a little wider; ``sel`` below is exact), so that a
         # device that restarted with another joint count is read with its shape in that part

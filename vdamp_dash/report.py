@@ -46,20 +46,23 @@ from typing import Any
 import numpy as np
 
 from estimator import EstimatorParams, damping_error_stats, nrmse
-from vdamp_dash import mcap_io, wire
+from vdamp_dash import wire
 from vdamp_dash.errors import CliError, os_message, recording_error
 from vdamp_dash.estimator_flags import explicit_changes, params_from_args
 from vdamp_dash.figures import pyplot, save_png
-from vdamp_dash.mcap_estimate import (
+from vdamp_dash.output_file import replacing, writing
+from vdamp_dash.recording.arrays import (
     EstimateArrays,
     SampleArrays,
     encoding_of,
     load_estimates,
     load_samples,
-    recorded_params,
-    reestimate,
 )
-from vdamp_dash.output_file import replacing, writing
+from vdamp_dash.recording.format import RecordingError
+from vdamp_dash.recording.reader import Recording, open_recording
+from vdamp_dash.recording.reestimate import reestimate
+from vdamp_dash.recording.repair import problem_note
+from vdamp_dash.recording.session import recorded_params
 
 HELP = "figures like the paper's (Figs. 5-10) and a summary table from a recording"
 
@@ -342,7 +345,7 @@ def flatten(obj: Any, prefix: str = "", out: dict[str, Any] | None = None) -> di
     return out
 
 
-def csv_topics(rec: mcap_io.Recording, wanted: Iterable[str]) -> list[str]:
+def csv_topics(rec: Recording, wanted: Iterable[str]) -> list[str]:
     """Topics named by ``--csv`` values: a topic, a kind (every device), or ``all``."""
     topics: list[str] = []
     for w in wanted:
@@ -403,7 +406,7 @@ def _flat_message(data: bytes) -> dict[str, Any] | None:
         return None
 
 
-def export_csv(rec: mcap_io.Recording, topic: str, path: str) -> tuple[int, int]:
+def export_csv(rec: Recording, topic: str, path: str) -> tuple[int, int]:
     """Write every JSON message of ``topic`` as a CSV row; returns the rows written and the
     messages left out because they are not JSON. Raises CliError if the file cannot be written."""
     columns: dict[str, None] = {}
@@ -527,8 +530,8 @@ def run(args: argparse.Namespace) -> int:
         print(b.footer(len(written), args.output), file=sys.stderr)
         return 0
     try:
-        rec = mcap_io.open_recording(args.file)
-    except mcap_io.RecordingError as exc:
+        rec = open_recording(args.file)
+    except RecordingError as exc:
         raise recording_error(
             exc,
             "vdamp report reads MCAP recordings; vdamp estimate FILE.csv estimates a CSV log, "
@@ -545,7 +548,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"-o {os_message(exc, args.output)}") from None
     with rec:
         if rec.problem:
-            print(mcap_io.problem_note(rec, args.file), file=sys.stderr)
+            print(problem_note(rec, args.file), file=sys.stderr)
         with_samples = [d for d in rec.devices if rec.counts.get(wire.sample_key(d))]
         devices = args.device or with_samples
         for d in devices:

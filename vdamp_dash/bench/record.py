@@ -161,8 +161,8 @@ def _publish(endpoint: str, joints: int, seconds: float, rate: float = 1000.0) -
 def record_case(joints: int, seconds: float, rate: float, folder: str) -> dict:
     import zenoh
 
-    from vdamp_dash import mcap_io
-    from vdamp_dash.recorder import Recorder
+    from vdamp_dash.recording.reader import open_recording
+    from vdamp_dash.recording.recorder import Recorder
     from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
     ep = free_tcp_endpoint()
@@ -198,7 +198,7 @@ def record_case(joints: int, seconds: float, rate: float, folder: str) -> dict:
             stats = rec.stats
         finally:
             proc.wait(10)
-    with mcap_io.open_recording(stats.path) as f:
+    with open_recording(stats.path) as f:
         read = f.message_count
         duration = f.duration_s
     size = os.path.getsize(stats.path)
@@ -222,8 +222,10 @@ def make_replay_recording(path: str, seconds: float) -> float:
     """A simulated one-joint session with its estimates, written as the recorder writes."""
     from estimator import DampingEstimator, EstimatorParams
     from sim import simulate
-    from vdamp_dash import mcap_io, wire
-    from vdamp_dash.mcap_estimate import encode_estimates
+    from vdamp_dash import wire
+    from vdamp_dash.recording.format import SESSION_FORMAT
+    from vdamp_dash.recording.reestimate import encode_estimates
+    from vdamp_dash.recording.writer import RecordingWriter
 
     r = simulate(seconds, joints=1, seed=4, reference={"profile": "eq31"})
     out = DampingEstimator(EstimatorParams(), 1).run(r.velocity, r.torque)
@@ -232,8 +234,8 @@ def make_replay_recording(path: str, seconds: float) -> float:
     estimates = encode_estimates(r.seq.tolist(), stamps, out, 0)
     clock = [0.0]
     with open(path, "wb") as fh:
-        w = mcap_io.RecordingWriter(fh, fsync=False, clock=lambda: clock[0])
-        w.start({"format": mcap_io.SESSION_FORMAT})
+        w = RecordingWriter(fh, fsync=False, clock=lambda: clock[0])
+        w.start({"format": SESSION_FORMAT})
         for k in range(r.t.size):
             clock[0] = k / 1000
             s = wire.Sample(
@@ -266,7 +268,7 @@ class _NullSession:
 
 def replay_case(path: str, session, repeats: int = 3) -> tuple[float, int, int]:
     """The best speed-up over real time of ``repeats`` replays as fast as possible."""
-    from vdamp_dash.replay import ReplayController
+    from vdamp_dash.recording.player import ReplayController
 
     best = 0.0
     for _ in range(repeats):
@@ -291,8 +293,8 @@ def run_record(args: argparse.Namespace) -> int:
         return 0
     import zenoh
 
-    from vdamp_dash import mcap_io
-    from vdamp_dash.mcap_estimate import reestimate
+    from vdamp_dash.recording.reader import open_recording
+    from vdamp_dash.recording.reestimate import reestimate
     from vdamp_dash.zenoh_conf import test_config
 
     folder = args.folder or tempfile.mkdtemp(prefix="vdamp-bench-record-")
@@ -314,7 +316,7 @@ def run_record(args: argparse.Namespace) -> int:
         ratio, pub, re = replay_case(path, session)
     replays.append({"where": "a Zenoh session, nobody subscribed", "x_real_time": ratio,
                     "messages": pub, "reestimates": re})  # fmt: skip
-    with mcap_io.open_recording(path) as rec:
+    with open_recording(path) as rec:
         wall = float("inf")
         for _ in range(3):
             t = time.perf_counter()

@@ -1229,7 +1229,7 @@ def reported_reference(extra: Any, joint: int) -> dict | None:
 def _recorder_available() -> bool:
     try:
         import vdamp_dash.dashboard.recording  # noqa: F401
-        import vdamp_dash.recorder  # noqa: F401
+        import vdamp_dash.recording.recorder  # noqa: F401
     except ImportError:
         return False
     return True
@@ -1446,7 +1446,7 @@ def recordings_note(args: argparse.Namespace) -> str:
     """Where the Record button and uploads write and the session browser looks, for the start
     message: ``"recordings: ./recordings (not made yet: the first recording or upload makes
     it)"``."""
-    from vdamp_dash.recorder import recordings_folder
+    from vdamp_dash.recording.recorder import recordings_folder
 
     folder = recordings_folder(args.recordings)
     note = f"recordings: {folder}"
@@ -1456,7 +1456,7 @@ def recordings_note(args: argparse.Namespace) -> str:
 
 
 def check_web_arguments(args: argparse.Namespace) -> None:
-    from vdamp_dash.recorder import check_folder
+    from vdamp_dash.recording.recorder import check_folder
 
     check_folder(args.recordings, "--recordings")
     for origin in args.allow_origin:

@@ -1,14 +1,14 @@
 """Recording and replay on the page: a Record button, a session browser, upload, replay controls.
 
-- **Record** starts a :class:`vdamp_dash.recorder.Recorder` on the dashboard's Zenoh session,
+- **Record** starts a :class:`vdamp_dash.recording.recorder.Recorder` on the dashboard's Zenoh session,
   into the recordings folder; the page shows the file's name, duration and size while it runs.
-- The **session browser** lists that folder only (:func:`vdamp_dash.replay.list_recordings`);
-  a name chosen in a browser is resolved with :func:`vdamp_dash.replay.resolve_recording`, which
+- The **session browser** lists that folder only (:func:`vdamp_dash.recording.catalogue.list_recordings`);
+  a name chosen in a browser is resolved with :func:`vdamp_dash.recording.catalogue.resolve_recording`, which
   reaches no other file. **Upload** takes an ``.mcap`` file of at most
-  :data:`vdamp_dash.replay.MAX_UPLOAD_BYTES` (256 MiB), refused as soon as a tab announces a
+  :data:`vdamp_dash.recording.catalogue.MAX_UPLOAD_BYTES` (256 MiB), refused as soon as a tab announces a
   larger (or empty) one (:class:`vdamp_dash.dashboard.uploads.UploadGuard`), checked and saved
-  by :func:`vdamp_dash.replay.validate_upload`.
-- **Replay** plays the chosen recording with a :class:`vdamp_dash.replay.ReplayController` on a
+  by :func:`vdamp_dash.recording.catalogue.validate_upload`.
+- **Replay** plays the chosen recording with a :class:`vdamp_dash.recording.player.ReplayController` on a
   Zenoh session of its own, with no network (no listen, no connect, no scouting): the replayed
   messages reach the dashboard's replay view and nothing else, so they never mix with the live
   devices of the same name, and the live estimator never sees them. The charts switch to the
@@ -34,16 +34,16 @@ import zenoh
 from estimator import EstimatorParams
 from vdamp_dash.dashboard.gui import md_code, md_text
 from vdamp_dash.dashboard.uploads import UploadGuard, take_upload
-from vdamp_dash.recorder import Recorder, RecorderError, recordings_folder
-from vdamp_dash.replay import (
+from vdamp_dash.recording.catalogue import (
     MAX_UPLOAD_BYTES,
-    ReplayController,
     binary_size,
     check_upload_size,
     list_recordings,
     resolve_recording,
     validate_upload,
 )
+from vdamp_dash.recording.player import ReplayController
+from vdamp_dash.recording.recorder import Recorder, RecorderError, recordings_folder
 
 if TYPE_CHECKING:
     from vdamp_dash.dashboard.app import Dashboard
@@ -83,7 +83,7 @@ class RecordingControls:
     dash : Dashboard
         The dashboard (its session records; its replay view shows the replay).
     folder : path, optional
-        The recordings folder (default :func:`vdamp_dash.recorder.recordings_folder`).
+        The recordings folder (default :func:`vdamp_dash.recording.recorder.recordings_folder`).
     """
 
     def __init__(self, dash: Dashboard, folder: str | os.PathLike[str] | None = None) -> None:

@@ -1,9 +1,9 @@
 """``vdamp report BAG --topic T -o DIR`` and ``vdamp identify BAG --topic T``.
 
 The bag's joint arrays (:func:`vdamp_dash.ros.estimate.load`) become the
-:class:`vdamp_dash.mcap_estimate.SampleArrays` of one "device" named after the topic, and
+:class:`vdamp_dash.recording.arrays.SampleArrays` of one "device" named after the topic, and
 their estimate (the estimator run on them as ``vdamp estimate BAG`` runs it) the
-:class:`vdamp_dash.mcap_estimate.EstimateArrays`; the report's own functions
+:class:`vdamp_dash.recording.arrays.EstimateArrays`; the report's own functions
 (``summarise``, ``figures``, ``write_summary``, called by :func:`vdamp_dash.report.run` on
 what :func:`prepare` returns) do the rest, as for a recording. A JointState has
 no normal force and no reference damping, so the figures and columns that need them say so.
@@ -21,7 +21,7 @@ import numpy as np
 from estimator import DampingEstimator, EstimatorParams
 from vdamp_dash.errors import CliError, os_message
 from vdamp_dash.estimator_flags import params_from_args
-from vdamp_dash.mcap_estimate import EstimateArrays, SampleArrays
+from vdamp_dash.recording.arrays import EstimateArrays, SampleArrays
 from vdamp_dash.ros.bag import JointArrays
 from vdamp_dash.ros.estimate import load
 

@@ -2,7 +2,7 @@
 
 A :class:`Recorder` subscribes to ``vdamp/**`` (or ``vdamp/D/**`` for chosen devices) on a Zenoh
 session it is given. Its callbacks only stamp the receive time and push ``(key, payload, time)``
-into a bounded queue; a writer thread writes them with :class:`vdamp_dash.mcap_io.RecordingWriter`
+into a bounded queue; a writer thread writes them with :class:`vdamp_dash.RecordingWriter`
 (one channel per key expression, JSON messages with the wire's JSON Schemas, zstd chunks closed
 and fsynced at least every 0.5 s, indexes and a summary). ``log_time`` is the receive time,
 ``publish_time`` the message's ``stamp_ns`` (the receive time for messages without one).
@@ -42,9 +42,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import IO, Any
 
-from vdamp_dash import mcap_io, wire
+from vdamp_dash import wire
 from vdamp_dash.errors import CliError, os_message
 from vdamp_dash.limits import MAX_RECORDED_CHANNELS
+from vdamp_dash.recording.format import CHUNK_INTERVAL_S, SESSION_FORMAT, RecordingError, stamp_of
+from vdamp_dash.recording.reader import open_recording
+from vdamp_dash.recording.repair import repair, repair_output, repair_part
+from vdamp_dash.recording.writer import RecordingWriter, is_disk_full
 
 HELP = "record vdamp/** (samples, estimates, references, configs, status) to an MCAP file"
 
@@ -208,7 +212,7 @@ class Recorder:
         queue_size: int = QUEUE_SIZE,
         queue_bytes: int = QUEUE_BYTES,
         state_timeout_s: float = STATE_TIMEOUT_S,
-        chunk_interval_s: float = mcap_io.CHUNK_INTERVAL_S,
+        chunk_interval_s: float = CHUNK_INTERVAL_S,
         opener: Callable[[str], IO[bytes]] | None = None,
         on_error: Callable[[str], None] | None = None,
     ) -> None:
@@ -232,7 +236,7 @@ class Recorder:
         self._stopped = False
         self._path: str | None = None
         self._fh: IO[bytes] | None = None
-        self._writer: mcap_io.RecordingWriter | None = None
+        self._writer: RecordingWriter | None = None
         self._start_ns = 0
         self._start_mono = 0.0
         self._end_mono: float | None = None
@@ -308,7 +312,7 @@ class Recorder:
             devices = self._devices or sorted(self.states)
             self._path = self._make_path(devices)
             self._fh = self._open(self._path)
-            self._writer = mcap_io.RecordingWriter(self._fh, chunk_interval_s=self._chunk_interval)
+            self._writer = RecordingWriter(self._fh, chunk_interval_s=self._chunk_interval)
             self._writer.start(self._session_metadata(devices))
             self._bytes = self._tell()
         except BaseException as exc:
@@ -439,9 +443,9 @@ class Recorder:
             if self._end_mono is None:
                 self._end_mono = time.monotonic()
 
-    def _write(self, w: mcap_io.RecordingWriter, item: tuple[str, bytes, int]) -> None:
+    def _write(self, w: RecordingWriter, item: tuple[str, bytes, int]) -> None:
         topic, data, t = item
-        stamp = mcap_io.stamp_of(data)
+        stamp = stamp_of(data)
         w.write(topic, data, t, t if stamp is None else stamp)
         with self._lock:
             self._counts[topic] = self._counts.get(topic, 0) + 1
@@ -471,7 +475,7 @@ class Recorder:
             self._last_reference[device] = json.dumps(ref, separators=(",", ":")).encode()
 
     def _fail(self, exc: BaseException) -> None:
-        if mcap_io.is_disk_full(exc):
+        if is_disk_full(exc):
             msg = (
                 f"the disk is full ({exc.strerror or 'no space left on device'}): recording "
                 f"stopped; {self._path} stays readable up to the last chunk written"
@@ -580,7 +584,7 @@ class Recorder:
 
         start = dt.datetime.fromtimestamp(self._start_ns / 1e9, tz=dt.UTC)
         meta = {
-            "format": mcap_io.SESSION_FORMAT,
+            "format": SESSION_FORMAT,
             "software": f"vdamp {__version__}",
             "version": __version__,
             "wire_version": str(wire.WIRE_VERSION),
@@ -694,13 +698,13 @@ def _repair(args: argparse.Namespace) -> int:
             f"{', '.join(given)}: not used by --repair, which only writes a fixed copy of "
             f"{args.repair} (it takes -o OUT and --quiet)"
         )
-    target = mcap_io.repair_output(args.repair, args.output)
+    target = repair_output(args.repair, args.output)
     try:
-        out, rec = mcap_io.repair(args.repair, args.output, progress=not args.quiet)
-    except mcap_io.RecordingError as exc:
+        out, rec = repair(args.repair, args.output, progress=not args.quiet)
+    except RecordingError as exc:
         raise CliError(str(exc)) from None
     except OSError as exc:
-        if exc.filename in (None, mcap_io.repair_part(target)):  # writing the copy failed
+        if exc.filename in (None, repair_part(target)):  # writing the copy failed
             exc.filename = target
             raise CliError(
                 f"{os_message(exc, target)}: no copy written ({args.repair} is unchanged)"
@@ -845,10 +849,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"vdamp: error: {final.error}", file=sys.stderr)
         if final.path:  # what a reader gets of it (the messages after the last chunk are lost)
             try:
-                with mcap_io.open_recording(final.path) as back:
+                with open_recording(final.path) as back:
                     readable = sum(back.counts.values())
                 print(f"{final.path}: {readable:,} messages can be read", file=sys.stderr)
-            except (mcap_io.RecordingError, OSError) as exc:
+            except (RecordingError, OSError) as exc:
                 print(f"{final.path}: cannot be read back: {exc}", file=sys.stderr)
         return 1
     return 0
