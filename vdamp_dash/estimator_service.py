@@ -28,36 +28,26 @@ and then summarised every 10 s.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
-import math
 import threading
 import time
-from collections import deque
-from typing import Any
 
-import numpy as np
-import orjson
 import zenoh
 
-from estimator import DampingEstimator, EstimatorParams
+from estimator import EstimatorParams
 from estimator.rls import compile_kernel
 from vdamp_dash import wire
+from vdamp_dash.device_policy import DeviceEstimator
+from vdamp_dash.device_policy import encode_estimate as encode_estimate  # (its old home)
 from vdamp_dash.errors import CliError
 from vdamp_dash.estimator_flags import add_estimator_arguments, params_from_args
 from vdamp_dash.service import (
     RESTART_GAP,
     STATUS_PERIOD,
     BackgroundService,
-    LatencyStats,
     Periodic,
     RateLimitedLog,
-    RateMeter,
-    Seq,
-    SeqTracker,
-    change_log,
     compile_kernels,
-    make_status,
     settle,
     setup_logging,
     stop_on_signals,
@@ -76,302 +66,10 @@ EVICT_SILENT_S = 1.0
 #: how long a stop waits for the sample being handled (s): one blocked in a put is left behind
 STOP_WAIT_S = 0.25
 
-_E = wire.LIMIT_ESTIMATE
-
 
 def state_key(device: str) -> str:
     """``vdamp/<device>/estimator/state``: the queryable of the estimator's state."""
     return wire.state_key(device)
-
-
-class DeviceEstimator:
-    """One device's estimator and bookkeeping, without I/O (the service's sans-IO core).
-
-    Parameters
-    ----------
-    device : str
-        The device name.
-    params : EstimatorParams
-        Initial parameters (changed by :meth:`on_config`).
-    restart_gap : int
-        See :class:`vdamp_dash.service.SeqTracker`.
-    problems : RateLimitedLog, optional
-        Where problems are logged without flooding.
-
-    The estimator itself is created at the first sample, when the number of joints is known,
-    and created afresh when a sample arrives with another number of joints.
-    """
-
-    def __init__(
-        self,
-        device: str,
-        params: EstimatorParams,
-        restart_gap: int = RESTART_GAP,
-        problems: RateLimitedLog | None = None,
-    ) -> None:
-        self.device = device
-        self.params = params
-        self.config_rev = 0
-        self.estimator: DampingEstimator | None = None
-        self.tracker = SeqTracker(restart_gap)
-        self.counts: dict[str, int] = {
-            "received": 0,
-            "published": 0,
-            "dropped": 0,
-            "rejected": 0,
-            "duplicate": 0,
-            "out_of_order": 0,
-            "missing": 0,
-            "restarts": 0,
-            "joints_changed": 0,
-            "configs": 0,
-            "configs_refused": 0,
-            "diverged": 0,
-        }
-        self.last_error: str | None = None
-        self.last_received = -math.inf  # time.monotonic() of the last sample
-        self.last_seq: int | None = None
-        self.last_stamp_ns: int | None = None
-        self.latency = LatencyStats()
-        self.rate = RateMeter()
-        self._problems = problems or RateLimitedLog(log)
-        #: the boot ids of the device's earlier runs (the last few)
-        self._boots_before: deque[str] = deque(maxlen=4)
-        self._changes = change_log(log)
-        #: the payload of the state reply, until the state changes (see state_payload)
-        self._state_body: bytes | None = None
-
-    @property
-    def joints(self) -> int | None:
-        return None if self.estimator is None else self.estimator.joints
-
-    def _problem(self, kind: str, message: str) -> None:
-        self.last_error = f"{kind}: {message}"
-        self._problems.warning(f"{self.device}: {kind}", message)
-
-    # -- samples --------------------------------------------------------------------------------
-
-    def on_sample(self, payload: Any) -> bytes | None:
-        """Estimate one sample payload; returns the estimate payload, or None if there is none.
-
-        None means the sample was rejected, a duplicate, late (out of order), or made the
-        estimator diverge (it is then reset); each is counted and logged.
-        """
-        counts = self.counts
-        counts["received"] += 1
-        self.last_received = time.monotonic()
-        try:
-            sample = wire.read_sample(payload)
-        except wire.WireError as exc:
-            counts["rejected"] += 1
-            self._problem("rejected sample", str(exc))
-            return None
-        est = self.estimator
-        if est is None or est.joints != sample.joints:
-            if est is not None:
-                counts["joints_changed"] += 1
-                self._problems.warning(
-                    f"{self.device}: joint count changed",
-                    f"{sample.joints} joints instead of {est.joints}: a fresh estimator",
-                )
-            est = self.estimator = DampingEstimator(self.params, sample.joints)
-            self._state_body = None
-            self.tracker.reset()
-        boot_before = self.tracker.boot
-        verdict, missing = self.tracker.check(sample.seq, sample.boot)
-        if verdict is Seq.NEXT:
-            pass
-        elif verdict is Seq.GAP:
-            counts["missing"] += missing
-        elif verdict is Seq.DUPLICATE:
-            counts["duplicate"] += 1
-            self._problem("duplicate sample", f"seq {sample.seq} again")
-            return None
-        elif verdict is Seq.OUT_OF_ORDER:
-            counts["out_of_order"] += 1
-            self._problem("out-of-order sample", f"seq {sample.seq} after {self.tracker.last}")
-            return None
-        elif verdict is Seq.RESTART:
-            counts["restarts"] += 1
-            est.reset()
-            if (
-                sample.boot is not None
-                and sample.boot != boot_before
-                and sample.boot in self._boots_before
-            ):
-                # a device does not boot back into an earlier run: two publishers share the
-                # name, and each of their samples restarts the other's (rate-limited)
-                self._problem(
-                    "two publishers on one device name?",
-                    f"boot id {sample.boot!r} came back after {boot_before!r}: each of their "
-                    "samples resets the estimator; give each publisher its own --device",
-                )
-            else:
-                self._problems.warning(
-                    f"{self.device}: device restarted",
-                    f"seq {sample.seq} after {self.last_seq}: estimator reset",
-                )
-            if (
-                boot_before is not None
-                and boot_before != sample.boot
-                and boot_before not in self._boots_before
-            ):
-                self._boots_before.append(boot_before)
-        self._state_body = None
-        out = est.update(sample.velocity, sample.torque)
-        payload = encode_estimate(sample.seq, sample.stamp_ns, out, self.config_rev, est.last_peak)
-        if payload is None or not est.state_is_finite():
-            counts["diverged"] += 1
-            est.reset()
-            self._problem(
-                "estimator diverged", f"non-finite state at seq {sample.seq}; estimator reset"
-            )
-            return None
-        self.last_seq = sample.seq
-        self.last_stamp_ns = sample.stamp_ns
-        return payload
-
-    def published(self, latency_ns: int) -> None:
-        """Count one published estimate and its processing latency."""
-        self.counts["published"] += 1
-        self.rate.tick()
-        self.latency.add(latency_ns)
-
-    # -- configs --------------------------------------------------------------------------------
-
-    def on_config(self, payload: Any) -> bool:
-        """Apply a config payload; False (and ``last_error``) if it is refused.
-
-        A refused config changes nothing: the estimator keeps its last valid parameters.
-        Accepted configs increase ``config_rev``, which every later estimate carries.
-        """
-        try:
-            cfg = wire.decode_config(payload)
-            new = self.params.replace(**cfg.params)
-        except ValueError as exc:  # WireError, or EstimatorParams naming the field
-            self.counts["configs_refused"] += 1
-            self.last_error = f"config refused: {exc}"
-            self._problems.warning(f"{self.device}: config refused", str(exc))
-            return False
-        self.params = new
-        self._state_body = None
-        if self.estimator is not None:
-            self.estimator.set_params(new)
-            if cfg.reset:
-                self.estimator.reset()
-        self.config_rev += 1
-        self.counts["configs"] += 1
-        self._changes.report(
-            f"{self.device}: config",
-            f"rev {self.config_rev}{' (reset)' if cfg.reset else ''}: "
-            + json.dumps(dict(cfg.params), separators=(",", ":")),
-        )
-        return True
-
-    # -- state and status --------------------------------------------------------------------------
-
-    def state(self) -> dict[str, Any]:
-        """The estimator's state after the last estimated sample (the ``estimator/state`` reply).
-
-        ``seq`` and ``stamp_ns`` are those of the last sample the estimator processed; a replay
-        that sets this state and feeds the samples after ``seq`` reproduces the estimates.
-        """
-        est = self.estimator
-        out = self._state_head()
-        if est is None:
-            out.update(weights=None, covariance=None, sigma=None, last_v=None)
-        else:
-            out.update(
-                weights=est.weights.tolist(),
-                covariance=est.covariance.tolist(),
-                sigma=est.sigma.tolist(),
-                # the velocity the robust variant falls back on for a rejected sample
-                last_v=est.get_state().last_v.tolist(),
-            )
-        return out
-
-    def _state_head(self) -> dict[str, Any]:
-        return {
-            "v": wire.WIRE_VERSION,
-            "device": self.device,
-            "seq": self.last_seq,
-            "stamp_ns": self.last_stamp_ns,
-            "params": self.params.to_dict(),
-            "config_rev": self.config_rev,
-            "joints": self.joints,
-            "boot": self.tracker.boot,
-        }
-
-    def state_payload(self) -> bytes | None:
-        """The payload of the state reply: :meth:`state` as compact JSON (floats shortest-exact,
-        written by orjson straight from the arrays), or None before the first sample.
-
-        Made once per state: queries between two samples (a flood of them) get the same bytes
-        instead of costing a serialisation each (14 ms with json.dumps at 256 joints and order
-        8, during which no sample is estimated).
-
-        Raises
-        ------
-        ValueError
-            If a number of the state is not finite (never kept: the estimator is reset).
-        """
-        est = self.estimator
-        if est is None:
-            return None
-        body = self._state_body
-        if body is None:
-            st = est.get_state()
-            arrays = (st.weights, st.covariance, st.sigma, st.last_v)
-            if not all(np.isfinite(a).all() for a in arrays):
-                raise ValueError("the estimator's state is not finite")
-            out = self._state_head()
-            out.update(zip(("weights", "covariance", "sigma", "last_v"), arrays, strict=True))
-            body = self._state_body = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)
-        return body
-
-    def status(self, started: float) -> wire.Status:
-        self._problems.flush()
-        self._changes.flush()
-        return make_status(
-            "estimator",
-            self.device,
-            started,
-            self.counts,
-            self.rate.rate(),
-            latency_ms=self.latency.summary(),
-            params=self.params.to_dict(),
-            last_error=self.last_error,
-            extra={
-                "joints": self.joints,
-                "config_rev": self.config_rev,
-                "seq": self.last_seq,
-                "boot": self.tracker.boot,
-            },
-        )
-
-
-def encode_estimate(
-    seq: int, stamp_ns: int, out: Any, config_rev: int, peak: float | None = None
-) -> bytes | None:
-    """The payload of an :class:`estimator.Estimate` of one sample (arrays of shape (J,)).
-
-    Floats are written shortest-exact (:func:`vdamp_dash.wire.estimate_payload_arrays`, the
-    numbers of :meth:`vdamp_dash.wire.Estimate.to_json`); numbers beyond
-    ``wire.LIMIT_ESTIMATE`` are written as that bound (a diverging paper-variant estimator
-    shows ``1e12``). None if a number is not finite (the estimator diverged).
-
-    ``peak``: the largest magnitude among the numbers to bound, if known
-    (``DampingEstimator.last_peak``); within the bound, nothing needs checking.
-    """
-    d, t, f, w = out.damping, out.torque_est, out.forgetting, out.weights
-    s, u, e = out.damping_std, out.updated, out.error
-    if peak is None or not peak <= _E:
-        bounded = (d, t, w, s, e)
-        if not all(np.isfinite(x).all() for x in bounded) or not np.isfinite(f).all():
-            return None
-        if max(float(np.abs(x).max(initial=0.0)) for x in bounded) > _E:
-            d, t, w, s, e = (np.clip(x, -_E, _E) for x in bounded)
-    return wire.estimate_payload_arrays(seq, stamp_ns, d, t, f, w, s, u, config_rev, e)
 
 
 class EstimatorService(BackgroundService):

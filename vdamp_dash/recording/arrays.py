@@ -1,4 +1,4 @@
-"""A device's recorded samples and estimates as arrays (what ``vdamp report`` and ``identify`` read).
+"""A device's recorded samples and estimates as arrays (what ``vdamp report``, ``identify`` read).
 
 :func:`load_samples` and :func:`load_estimates` decode every message of a device's topic with
 the wire's decoders and stack the valid ones into (T, J) arrays; :class:`Rejections` counts the

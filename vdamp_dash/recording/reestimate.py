@@ -1,11 +1,12 @@
 """Re-estimation: the estimator service re-run on a recording's messages, without I/O.
 
 :class:`Reestimator` is a sans-IO replica of what ``vdamp estimator``
-(:class:`vdamp_dash.estimator_service.DeviceEstimator`) does with the messages of a device: it
-decodes samples as the wire does (rejects what the wire rejects), ignores duplicate and late ones
-(:class:`vdamp_dash.service.SeqTracker`), resets at a device restart and when the estimator
-diverges, starts afresh for another joint count, runs a :class:`estimator.DampingEstimator` and
-applies ``vdamp/D/estimator/config`` messages. Fed with a recording, from the estimator state the
+(:class:`vdamp_dash.device_policy.DeviceEstimator`) does with the messages of a device, by the
+same rules (:mod:`vdamp_dash.device_policy`): it decodes samples as the wire does (rejects what
+the wire rejects), ignores duplicate and late ones, resets at a device restart and when the
+estimator diverges, starts afresh for another joint count, runs a
+:class:`estimator.DampingEstimator`, applies ``vdamp/D/estimator/config`` messages and encodes
+the estimates as the service does. Fed with a recording, from the estimator state the
 recorder took at the start (``vdamp.session`` metadata), it reproduces the recorded estimates.
 
 Configs and the samples they apply to
@@ -22,10 +23,11 @@ or the wire rejected it) and is left out. Without recorded estimates for the dev
 
 Speed
 -----
-Samples are decoded with a typed ``msgspec`` decoder whose constraints are those of
-:func:`vdamp_dash.wire.decode_sample` (anything it does not accept goes to the wire's decoder,
-which has the last word); with :attr:`Reestimator.lean`, samples whose recorded estimates vouch
-for them are decoded only as far as the recursion needs. The recursion runs on blocks
+Samples are decoded with the wire's typed ``msgspec`` decoder
+(:func:`vdamp_dash.wire.read_sample`: anything it does not accept goes to the wire's full
+decoder, which has the last word); with :attr:`Reestimator.lean`, samples whose recorded
+estimates vouch for them are decoded only as far as the recursion needs
+(:func:`vdamp_dash.device_policy.read_motion`). The recursion runs on blocks
 (:meth:`DampingEstimator.run`), estimate payloads are encoded with the fields, order and numbers
 of :meth:`vdamp_dash.wire.Estimate.to_json`, and the garbage collector is paused per chunk
 (:func:`gc_paused`).
@@ -39,7 +41,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from itertools import chain, islice
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -48,6 +50,17 @@ import numpy.typing as npt
 from estimator import DampingEstimator, EstimatorParams
 from estimator import Estimate as BlockEstimate
 from vdamp_dash import wire
+from vdamp_dash.device_policy import (
+    ACCEPTED,
+    admit,
+    admit_run,
+    all_finite,
+    apply_config,
+    joint_count_changed,
+    motion_decoder,
+    read_motion,
+)
+from vdamp_dash.device_policy import encode_estimates as encode_estimates  # (its old home)
 from vdamp_dash.recording.arrays import EstimateArrays, _progress
 from vdamp_dash.recording.format import RecordedMessage
 from vdamp_dash.recording.reader import Recording
@@ -65,30 +78,10 @@ BLOCK = 4096
 # Decoding samples and estimates fast, with the wire's rules (vdamp_dash.wire's fast paths)
 # --------------------------------------------------------------------------------------------
 
-_ACCEPTED = (Seq.FIRST, Seq.NEXT, Seq.GAP, Seq.RESTART)
-
 DecodedSample = wire.SampleFields
 DecodedEstimate = wire.EstimateFields
 decode_sample = wire.read_sample
 decode_estimate = wire.read_estimate
-
-_Int = Annotated[int, msgspec.Meta(ge=0, le=wire.INT64_MAX)]
-_Motion = Annotated[
-    list[Annotated[float, msgspec.Meta(ge=-wire.LIMIT_MOTION, le=wire.LIMIT_MOTION)]],
-    msgspec.Meta(min_length=1, max_length=wire.MAX_JOINTS),
-]
-
-
-class _LeanSample(msgspec.Struct):
-    """What the recursion needs of a sample (other fields skipped, not checked): for
-    samples whose recorded estimate shows the service accepted them."""
-
-    seq: _Int
-    stamp_ns: _Int
-    velocity: _Motion
-    torque: _Motion
-    v: Literal[1] = 1
-    boot: Any = None
 
 
 class _SeqRev(msgspec.Struct):
@@ -98,62 +91,7 @@ class _SeqRev(msgspec.Struct):
     config_rev: int
 
 
-_lean_decoder = msgspec.json.Decoder(_LeanSample)
 _seq_rev_decoder = msgspec.json.Decoder(_SeqRev)
-
-
-# --------------------------------------------------------------------------------------------
-# Encoding estimates fast (the bytes of wire.Estimate.to_json)
-# --------------------------------------------------------------------------------------------
-
-
-def _valid_rows(out: BlockEstimate) -> npt.NDArray[np.bool_]:
-    """Rows (samples) that make a valid estimate once clipped to the wire's bounds (as the
-    service clips): every number finite, the forgetting factor in (0, 1]."""
-    ok = np.all(np.isfinite(out.damping), axis=1)
-    ok &= np.all(np.isfinite(out.torque_est), axis=1)
-    ok &= np.all((out.forgetting > 0.0) & (out.forgetting <= 1.0), axis=1)
-    ok &= np.all(np.isfinite(out.damping_std), axis=1)
-    ok &= np.all(np.isfinite(out.error), axis=1)
-    ok &= np.all(np.isfinite(out.weights), axis=(1, 2))
-    return ok
-
-
-def encode_estimates(
-    seq: Sequence[int], stamp_ns: Sequence[int], out: BlockEstimate, config_rev: int
-) -> list[bytes | None]:
-    """The estimate payloads of a block: the bytes the estimator service publishes
-    (:func:`wire.estimate_payloads`: the fields, order and numbers of ``wire.Estimate``,
-    floats shortest-exact), numbers clipped to ``wire.LIMIT_ESTIMATE`` as the service clips them.
-
-    A row with a non-finite number is ``None``.
-    """
-    e = wire.LIMIT_ESTIMATE
-    ok = _valid_rows(out)
-
-    def bounded(x: np.ndarray, lo: float = -e) -> np.ndarray:
-        if x.size and not (x.min() >= lo and x.max() <= e):
-            x = np.clip(x, lo, e)  # (NaN stays NaN, and its row is None)
-        return x
-
-    payloads: list[bytes | None] = list(
-        wire.estimate_payloads(
-            seq,
-            stamp_ns,
-            bounded(out.damping),
-            bounded(out.torque_est),
-            out.forgetting,
-            bounded(out.weights),
-            bounded(out.damping_std, 0.0),
-            out.updated,
-            config_rev,
-            bounded(out.error),
-        )
-    )
-    if not ok.all():
-        for k in np.flatnonzero(~ok).tolist():
-            payloads[k] = None
-    return payloads
 
 
 @contextmanager
@@ -490,7 +428,7 @@ class Reestimator:
         """Queue a device's samples (``index``: their message indices): in one go when each
         decodes and they simply continue the sequence (the common case), else one by one
         (:meth:`_on_sample`, which also counts the rejected and ignored ones)."""
-        dec = _lean_decoder.decode if self.lean and st.follow_revs else decode_sample
+        dec = motion_decoder.decode if self.lean and st.follow_revs else decode_sample
         try:
             decoded = [dec(m[3]) for m in msgs]
         except (msgspec.ValidationError, msgspec.DecodeError, wire.WireError):
@@ -506,27 +444,13 @@ class Reestimator:
 
     def _continues(self, st: _Device, decoded: list[Any]) -> bool:
         """Whether decoded samples (lean or in full) are each the next of the sequence, with the
-        device's joint count and boot id; if so they are taken (what :meth:`_on_sample` does
-        with each such sample, done for all at once)."""
-        tr, joints, n = st.tracker, st.joints, len(decoded)
-        last = tr.last
-        if last is None or joints is None or not n:
+        device's joint count and boot id (:func:`~vdamp_dash.device_policy.admit_run`); if so
+        they are taken (what :meth:`_on_sample` does with each such sample, done for all at
+        once)."""
+        if not admit_run(st.tracker, st.joints, decoded):
             return False
-        if [s.seq for s in decoded] != list(range(last + 1, last + 1 + n)):
-            return False
-        boots = [s.boot for s in decoded]
-        b0 = boots[0]
-        if boots.count(b0) != n or (
-            b0 is not None and (type(b0) is not str or tr.boot not in (None, b0))
-        ):
-            return False
-        if not all(len(s.velocity) == joints == len(s.torque) for s in decoded):
-            return False
-        tr.last = last + n
-        if b0 is not None:
-            tr.boot = b0
         st.started = True
-        self.samples += n
+        self.samples += len(decoded)
         return True
 
     def _take_estimates(self, st: _Device, index: list[int], datas: list[bytes]) -> None:
@@ -557,15 +481,7 @@ class Reestimator:
         s = None
         if self.lean and st.follow_revs:
             # its recorded estimate (or the lack of one) will tell whether the service took it
-            try:
-                s = _lean_decoder.decode(data)
-                if len(s.velocity) != len(s.torque):
-                    s = None
-                else:
-                    b = s.boot
-                    s.boot = b if type(b) is str else str(b) if type(b) is int else None
-            except (msgspec.ValidationError, msgspec.DecodeError):
-                s = None
+            s = read_motion(data)
         if s is None:
             try:
                 s = decode_sample(data)
@@ -573,20 +489,14 @@ class Reestimator:
                 self.rejected += 1
                 return
         joints = len(s.velocity)
-        fresh = st.joints is not None and joints != st.joints
-        if fresh:  # as the service: another joint count is a fresh estimator and sequence
-            st.tracker.reset()
+        # as the service: another joint count is a fresh estimator and sequence
+        fresh = joint_count_changed(st.tracker, st.joints, joints)
         st.joints = joints
-        tr, seq, boot = st.tracker, s.seq, s.boot
-        last = tr.last
-        if last is not None and seq == last + 1 and (boot is None or tr.boot in (None, boot)):
-            tr.last = seq  # Seq.NEXT, the common case, without the call
-            if boot is not None:
-                tr.boot = boot
-            restart = False
-        else:
-            verdict, _ = tr.check(seq, boot)
-            if verdict not in _ACCEPTED:
+        seq = s.seq
+        verdict, _ = admit(st.tracker, seq, s.boot)
+        restart = False
+        if verdict is not Seq.NEXT:
+            if verdict not in ACCEPTED:
                 self.ignored += 1
                 return
             restart = verdict is Seq.RESTART
@@ -731,19 +641,13 @@ class Reestimator:
         st.queue = q[k:]
 
     def _apply(self, st: _Device, cfg: wire.Config) -> None:
-        params = dict(cfg.params)
         try:
-            if st.est is not None:
-                st.est.set_params(**params)
-                if cfg.reset:
-                    st.est.reset()
-                st.params = st.est.params
-            else:
-                st.params = st.params.replace(**params)
-                st.snapshot = None if cfg.reset else st.snapshot
+            st.params = apply_config(st.params, st.est, cfg)
         except ValueError as exc:
-            self._warn(f"config {dict(params)} not applied: {exc}")
+            self._warn(f"config {dict(cfg.params)} not applied: {exc}")
             return
+        if st.est is None and cfg.reset:
+            st.snapshot = None  # the recorded state is not where the estimator starts from
         st.rev = (st.rev or 0) + 1
 
     def _warn(self, text: str) -> None:
@@ -784,7 +688,7 @@ class Reestimator:
             vel, tau = _motion(samples, joints)
             before = est.get_state()
             out = est.run(vel, tau)
-            if not _all_finite(out, est):
+            if not all_finite(out, est):
                 est.set_state(before)
                 part, out = self._run_each(est, part, vel, tau)
                 if not part:
@@ -814,7 +718,7 @@ class Reestimator:
         kept, outs = [], []
         for k, item in enumerate(part):
             o = est.update(vel[k], tau[k])
-            if _all_finite(o, est):
+            if all_finite(o, est):
                 kept.append(item)
                 outs.append(o)
             else:
@@ -835,19 +739,6 @@ def _motion(samples: Sequence[Any], joints: int) -> tuple[FloatArray, FloatArray
     vel = np.fromiter(chain.from_iterable([s.velocity for s in samples]), np.float64, n)
     tau = np.fromiter(chain.from_iterable([s.torque for s in samples]), np.float64, n)
     return vel.reshape(-1, joints), tau.reshape(-1, joints)
-
-
-def _all_finite(out: BlockEstimate, est: DampingEstimator) -> bool:
-    """As the service checks: every output and the covariance finite."""
-    return bool(
-        np.isfinite(out.damping).all()
-        and np.isfinite(out.torque_est).all()
-        and np.isfinite(out.forgetting).all()
-        and np.isfinite(out.damping_std).all()
-        and np.isfinite(out.error).all()
-        and np.isfinite(out.weights).all()
-        and np.isfinite(est.covariance).all()
-    )
 
 
 def reestimate(
