@@ -272,8 +272,8 @@ def validate_upload(
     path : str
         Where it was saved.
     problem : str or None
-        What :func:`vdamp_dash.open_recording` found wrong with it and what was lost
-        (:attr:`vdamp_dash.Recording.problem`, e.g. ``"file was not closed properly (no
+        What :func:`open_recording` found wrong with it and what was lost
+        (:attr:`Recording.problem`, e.g. ``"file was not closed properly (no
         summary): read 2,892 messages up to t=1.4 s; the last 0.1 s were lost"``); None when it
         is intact.
 

@@ -291,7 +291,7 @@ class ReplayController:
         Raises
         ------
         ValueError
-            (:class:`vdamp_dash.RecordingError`) if it cannot be read.
+            (:class:`vdamp_dash.recording.format.RecordingError`) if it cannot be read.
         """
         rec = open_recording(path)
         recorded = recorded_params(rec)

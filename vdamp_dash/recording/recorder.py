@@ -2,7 +2,7 @@
 
 A :class:`Recorder` subscribes to ``vdamp/**`` (or ``vdamp/D/**`` for chosen devices) on a Zenoh
 session it is given. Its callbacks only stamp the receive time and push ``(key, payload, time)``
-into a bounded queue; a writer thread writes them with :class:`vdamp_dash.RecordingWriter`
+into a bounded queue; a writer thread writes them with :class:`RecordingWriter`
 (one channel per key expression, JSON messages with the wire's JSON Schemas, zstd chunks closed
 and fsynced at least every 0.5 s, indexes and a summary). ``log_time`` is the receive time,
 ``publish_time`` the message's ``stamp_ns`` (the receive time for messages without one).
