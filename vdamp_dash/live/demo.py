@@ -33,7 +33,7 @@ REFERENCES = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from vdamp_dash.dashboard.app import add_web_arguments
-    from vdamp_dash.zenoh_conf import add_zenoh_arguments
+    from vdamp_dash.live.zenoh_conf import add_zenoh_arguments
 
     parser.add_argument(
         "--device",
@@ -102,10 +102,10 @@ def run(args: argparse.Namespace) -> int:
     from estimator.rls import compile_kernel
     from vdamp_dash.dashboard import model
     from vdamp_dash.dashboard.app import check_port_free, dashboard_from_args, recordings_note
-    from vdamp_dash.estimator_service import EstimatorService
-    from vdamp_dash.service import compile_kernels, settle, stop_on_signals
-    from vdamp_dash.sim_service import SimService
-    from vdamp_dash.zenoh_conf import open_session
+    from vdamp_dash.live.estimator_service import EstimatorService
+    from vdamp_dash.live.service import compile_kernels, settle, stop_on_signals
+    from vdamp_dash.live.sim_service import SimService
+    from vdamp_dash.live.zenoh_conf import open_session
 
     check_arguments(args)
     check_port_free(args.host, args.port)  # before anything starts

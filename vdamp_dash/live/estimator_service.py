@@ -19,7 +19,7 @@ config applies between two samples and a state reply is that after a whole sampl
 Bad input never stops the service: a malformed sample is ``rejected`` (the wire module names the
 field), a repeated ``seq`` is a ``duplicate``, a late one ``out_of_order``, a gap counts the
 ``missing`` samples, a device restart (a new ``boot`` id, or ``seq`` back by more than
-:data:`~vdamp_dash.service.RESTART_GAP`) resets the device's estimator and carries on
+:data:`~vdamp_dash.live.service.RESTART_GAP`) resets the device's estimator and carries on
 (``restarts``; a boot id that comes back after another's is named as two publishers on one
 device name, in the log and the status's ``last_error``); each kind of problem is logged once
 and then summarised every 10 s.
@@ -45,7 +45,7 @@ from estimator.rls import compile_kernel
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
 from vdamp_dash.estimator_flags import add_estimator_arguments, params_from_args
-from vdamp_dash.service import (
+from vdamp_dash.live.service import (
     RESTART_GAP,
     STATUS_PERIOD,
     BackgroundService,
@@ -62,7 +62,7 @@ from vdamp_dash.service import (
     setup_logging,
     stop_on_signals,
 )
-from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
+from vdamp_dash.live.zenoh_conf import add_zenoh_arguments, open_session
 
 HELP = "estimate the damping of every device publishing samples on Zenoh"
 
@@ -94,7 +94,7 @@ class DeviceEstimator:
     params : EstimatorParams
         Initial parameters (changed by :meth:`on_config`).
     restart_gap : int
-        See :class:`vdamp_dash.service.SeqTracker`.
+        See :class:`vdamp_dash.live.service.SeqTracker`.
     problems : RateLimitedLog, optional
         Where problems are logged without flooding.
 
@@ -388,7 +388,7 @@ class EstimatorService(BackgroundService):
     status_period : float
         Seconds between statuses.
     restart_gap : int
-        See :class:`vdamp_dash.service.SeqTracker`.
+        See :class:`vdamp_dash.live.service.SeqTracker`.
 
     Use :meth:`run` in a thread of your own (it returns when ``stop`` is set), or
     :meth:`start` / :meth:`stop` (or ``with``) to run it in a background thread.

@@ -16,7 +16,7 @@ row, one typical row interval later, with ``seq`` continuing. Rows whose values 
 contract (NaN, out of range) are not published but counted as ``rejected`` (their ``seq`` is
 skipped, so the estimator sees a gap). Timing follows ``vdamp sim``: absolute deadlines,
 ``late`` beyond half a row interval, rows skipped (``dropped``) when more than
-:data:`vdamp_dash.sim_service.MAX_BEHIND` behind.
+:data:`vdamp_dash.live.sim_service.MAX_BEHIND` behind.
 """
 
 from __future__ import annotations
@@ -36,10 +36,10 @@ import zenoh
 from vdamp_dash import wire
 from vdamp_dash.csvlog import CsvError, read_blocks
 from vdamp_dash.errors import NOT_A_FILE, CliError, special_file
-from vdamp_dash.publisher import DevicePublisher
-from vdamp_dash.service import settle, setup_logging, stop_on_signals
-from vdamp_dash.sim_service import LATE_FRACTION, MAX_BEHIND
-from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
+from vdamp_dash.live.publisher import DevicePublisher
+from vdamp_dash.live.service import settle, setup_logging, stop_on_signals
+from vdamp_dash.live.sim_service import LATE_FRACTION, MAX_BEHIND
+from vdamp_dash.live.zenoh_conf import add_zenoh_arguments, open_session
 
 HELP = "stream a logged CSV (t,velocity,torque[,position,normal_force,damping_ref]) on Zenoh"
 

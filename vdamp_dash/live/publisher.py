@@ -5,8 +5,8 @@ A driver (or ``vdamp play-csv``, or the simulator) opens a Zenoh session and a
 damping references it is given through :meth:`~DevicePublisher.on_reference`::
 
     import zenoh
-    from vdamp_dash.publisher import DevicePublisher
-    from vdamp_dash.zenoh_conf import make_config
+    from vdamp_dash.live.publisher import DevicePublisher
+    from vdamp_dash.live.zenoh_conf import make_config
 
     with zenoh.open(make_config()) as session, DevicePublisher(session, "rig1", joints=2) as pub:
         pub.on_reference(lambda ref: None)             # start following references
@@ -21,7 +21,7 @@ a ``boot`` id that changes every time the driver starts (so the estimator recogn
 and publishes a status on ``vdamp/D/status`` once a second. Drivers in other languages write the
 same JSON (``docs/wire.md``).
 
-Every reference goes through the device's safety envelope (:mod:`vdamp_dash.safety`,
+Every reference goes through the device's safety envelope (:mod:`vdamp_dash.live.safety`,
 ``docs/safety.md``) before a callback sees it: the device's damping range, a lease (required by
 default), one owner at a time, a rate limit; the damping followed
 (:meth:`~DevicePublisher.damping_reference`) moves no faster than the slew limit and returns to
@@ -43,13 +43,13 @@ import zenoh
 
 from sim import profiles as sim_profiles
 from vdamp_dash import wire
-from vdamp_dash.safety import (
+from vdamp_dash.live.safety import (
     ReferenceFollower,
     ReferenceGate,
     SafetyLimits,
     start_profiles,
 )
-from vdamp_dash.service import (
+from vdamp_dash.live.service import (
     STATUS_PERIOD,
     RateLimitedLog,
     RateMeter,

@@ -2,7 +2,7 @@
 
 With ``--zenoh-config DIR/router.json5`` from ``vdamp secure init`` it accepts only TLS links
 with a certificate of that authority and lets each role do only what it may
-(:mod:`vdamp_dash.secure`, ``docs/security.md``). Without one it listens on
+(:mod:`vdamp_dash.live.secure`, ``docs/security.md``). Without one it listens on
 ``tcp/127.0.0.1:7447`` (loopback only) unless ``--listen`` says otherwise.
 
 The router is zenoh's own, run by the Python package in router mode: the same Rust router as
@@ -15,8 +15,8 @@ import argparse
 import threading
 
 from vdamp_dash.errors import CliError
-from vdamp_dash.service import stop_on_signals
-from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
+from vdamp_dash.live.service import stop_on_signals
+from vdamp_dash.live.zenoh_conf import add_zenoh_arguments, open_session
 
 HELP = "run a Zenoh router (for several machines; with TLS and access control: vdamp secure)"
 

@@ -1,7 +1,7 @@
 """The device's safety envelope: what it does with any reference, from anyone, at any rate.
 
 A sans-IO core (no network, no clock of its own: every call takes ``now``, seconds of a
-monotonic clock) that :class:`vdamp_dash.publisher.DevicePublisher` wraps, and that a driver in
+monotonic clock) that :class:`vdamp_dash.live.publisher.DevicePublisher` wraps, and that a driver in
 another language copies line by line (``docs/safety.md``):
 
 - :class:`SafetyLimits`: the device's limits (``--damping-range``, ``--max-slew``,

@@ -344,7 +344,7 @@ def _pem_cert(cert: x509.Certificate) -> bytes:
 
 def router_host(router: str) -> str:
     """The host of a ``tls/HOST:PORT`` router endpoint, else :class:`CliError`."""
-    from vdamp_dash.zenoh_conf import check_endpoint
+    from vdamp_dash.live.zenoh_conf import check_endpoint
 
     check_endpoint(router, "--router")
     proto, _, addr = router.partition("/")

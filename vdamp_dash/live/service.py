@@ -1,5 +1,5 @@
 """Plumbing shared by the Zenoh services (``vdamp sim``, ``vdamp estimator``, ``vdamp play-csv``,
-the hardware :class:`~vdamp_dash.publisher.DevicePublisher`).
+the hardware :class:`~vdamp_dash.live.publisher.DevicePublisher`).
 
 Nothing here talks to the network: the services are thin shells that call these pieces.
 

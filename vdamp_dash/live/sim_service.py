@@ -46,9 +46,9 @@ import sim
 from sim.rig import ExcitationBusy
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
-from vdamp_dash.publisher import DevicePublisher, json_compact
-from vdamp_dash.safety import SafetyLimits
-from vdamp_dash.service import (
+from vdamp_dash.live.publisher import DevicePublisher, json_compact
+from vdamp_dash.live.safety import SafetyLimits
+from vdamp_dash.live.service import (
     STATUS_PERIOD,
     BackgroundService,
     RateLimitedLog,
@@ -58,7 +58,7 @@ from vdamp_dash.service import (
     setup_logging,
     stop_on_signals,
 )
-from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
+from vdamp_dash.live.zenoh_conf import add_zenoh_arguments, open_session
 
 HELP = "run the simulated actuator rig and publish its samples on Zenoh in real time"
 

@@ -1,0 +1,6 @@
+"""Moved to :mod:`vdamp_dash.live.estimator_service` (issue 18); this shim keeps the old path importable.
+
+New code imports :mod:`vdamp_dash.live.estimator_service`.
+"""
+
+from vdamp_dash.live.estimator_service import *  # noqa: F403
