@@ -26,18 +26,18 @@ from vdamp_dash.errors import CliError
 #: subcommand name -> module that implements it
 COMMANDS: dict[str, str] = {
     "estimate": "vdamp_dash.estimate_cmd",
-    "sim": "vdamp_dash.sim_service",
-    "estimator": "vdamp_dash.estimator_service",
-    "play-csv": "vdamp_dash.play_csv",
+    "sim": "vdamp_dash.live.sim_service",
+    "estimator": "vdamp_dash.live.estimator_service",
+    "play-csv": "vdamp_dash.live.play_csv",
     "dash": "vdamp_dash.dashboard.app",
-    "demo": "vdamp_dash.demo",
+    "demo": "vdamp_dash.live.demo",
     "record": "vdamp_dash.recorder",
     "replay": "vdamp_dash.replay",
     "report": "vdamp_dash.report",
     "identify": "vdamp_dash.identify_cmd",
     "ros-bridge": "vdamp_dash.ros.bridge_cmd",
-    "router": "vdamp_dash.router",
-    "secure": "vdamp_dash.secure",
+    "router": "vdamp_dash.live.router",
+    "secure": "vdamp_dash.live.secure",
     "bench": "vdamp_dash.bench.cli",
 }
 

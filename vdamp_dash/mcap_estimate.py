@@ -61,7 +61,7 @@ from vdamp_dash.estimate_output import (
     format_summary,
 )
 from vdamp_dash.estimator_flags import explicit_changes, params_from_args
-from vdamp_dash.service import Seq, SeqTracker
+from vdamp_dash.live.service import Seq, SeqTracker
 
 FloatArray = npt.NDArray[np.float64]
 

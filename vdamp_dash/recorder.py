@@ -624,7 +624,7 @@ class Recorder:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from vdamp_dash.zenoh_conf import add_zenoh_arguments
+    from vdamp_dash.live.zenoh_conf import add_zenoh_arguments
 
     parser.add_argument(
         "-o",
@@ -775,7 +775,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.output:
         check_folder(args.folder, "--folder")
 
-    from vdamp_dash.zenoh_conf import open_session
+    from vdamp_dash.live.zenoh_conf import open_session
 
     stop = threading.Event()
 

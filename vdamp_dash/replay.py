@@ -987,7 +987,7 @@ def progress_bar(start: float, end: float, loop: bool, disable: bool = False) ->
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from vdamp_dash.estimator_flags import add_estimator_arguments
-    from vdamp_dash.zenoh_conf import add_zenoh_arguments
+    from vdamp_dash.live.zenoh_conf import add_zenoh_arguments
 
     parser.add_argument("file", help="an MCAP recording (vdamp record)")
     parser.add_argument(
@@ -1077,7 +1077,7 @@ def run(args: argparse.Namespace) -> int:
 
         return replay_bag.run(args)
     from vdamp_dash.estimator_flags import explicit_changes, params_from_args
-    from vdamp_dash.zenoh_conf import open_session
+    from vdamp_dash.live.zenoh_conf import open_session
 
     if not args.speed >= 0 or args.speed == float("inf"):
         raise CliError(f"--speed {args.speed}: must be a finite number >= 0")
@@ -1154,7 +1154,7 @@ def run(args: argparse.Namespace) -> int:
             f"--reestimate: {kinds} publishes no re-estimates; add --kind {REESTIMATE_SUFFIX}"
         )
     stop = threading.Event()
-    from vdamp_dash.service import stop_on_signals
+    from vdamp_dash.live.service import stop_on_signals
 
     with stop_on_signals(stop), open_session(args) as session:
         with ReplayController(

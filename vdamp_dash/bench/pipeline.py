@@ -51,7 +51,7 @@ import zenoh
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
 from vdamp_dash.figures import out_folder_problem, pyplot, save_png
-from vdamp_dash.zenoh_conf import free_tcp_endpoint, make_config
+from vdamp_dash.live.zenoh_conf import free_tcp_endpoint, make_config
 
 _TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 

@@ -125,7 +125,7 @@ def _publish(endpoint: str, joints: int, seconds: float, rate: float = 1000.0) -
     import zenoh
 
     from vdamp_dash import wire
-    from vdamp_dash.zenoh_conf import test_config
+    from vdamp_dash.live.zenoh_conf import test_config
 
     sample_bodies, est_bodies = _bodies(joints, rate=rate)
     with zenoh.open(test_config(connect=endpoint)) as session:
@@ -162,8 +162,8 @@ def record_case(joints: int, seconds: float, rate: float, folder: str) -> dict:
     import zenoh
 
     from vdamp_dash import mcap_io
+    from vdamp_dash.live.zenoh_conf import free_tcp_endpoint, test_config
     from vdamp_dash.recorder import Recorder
-    from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
     ep = free_tcp_endpoint()
     with zenoh.open(test_config(listen=ep)) as session:
@@ -292,8 +292,8 @@ def run_record(args: argparse.Namespace) -> int:
     import zenoh
 
     from vdamp_dash import mcap_io
+    from vdamp_dash.live.zenoh_conf import test_config
     from vdamp_dash.mcap_estimate import reestimate
-    from vdamp_dash.zenoh_conf import test_config
 
     folder = args.folder or tempfile.mkdtemp(prefix="vdamp-bench-record-")
     print(f"vdamp bench record: {os.cpu_count()} CPUs, files in {folder}")

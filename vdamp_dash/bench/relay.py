@@ -15,8 +15,8 @@ import threading
 import zenoh
 
 from vdamp_dash import wire
-from vdamp_dash.service import stop_on_signals
-from vdamp_dash.zenoh_conf import add_zenoh_arguments, open_session
+from vdamp_dash.live.service import stop_on_signals
+from vdamp_dash.live.zenoh_conf import add_zenoh_arguments, open_session
 
 
 def main(argv: list[str] | None = None) -> int:

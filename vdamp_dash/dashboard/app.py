@@ -1368,7 +1368,7 @@ def _status_md(
 
 # -------------------------------------------------------------------- command line
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from vdamp_dash.zenoh_conf import add_zenoh_arguments
+    from vdamp_dash.live.zenoh_conf import add_zenoh_arguments
 
     add_web_arguments(parser)
     add_zenoh_arguments(parser)
@@ -1499,8 +1499,8 @@ def dashboard_from_args(session: zenoh.Session, args: argparse.Namespace, title:
 
 def run(args: argparse.Namespace) -> int:
     from vdamp_dash.dashboard import model
-    from vdamp_dash.service import compile_kernels, settle, stop_on_signals
-    from vdamp_dash.zenoh_conf import open_session
+    from vdamp_dash.live.service import compile_kernels, settle, stop_on_signals
+    from vdamp_dash.live.zenoh_conf import open_session
 
     check_web_arguments(args)
     check_port_free(args.host, args.port)

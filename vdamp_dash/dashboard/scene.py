@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from vdamp_dash.service import deferred_sigint
+from vdamp_dash.live.service import deferred_sigint
 
 with deferred_sigint():  # its import catches a Ctrl-C and carries on
     import trimesh

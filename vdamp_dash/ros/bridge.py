@@ -33,7 +33,7 @@ import numpy as np
 import zenoh
 
 from vdamp_dash import wire
-from vdamp_dash.publisher import DevicePublisher
+from vdamp_dash.live.publisher import DevicePublisher
 from vdamp_dash.ros import cdr
 from vdamp_dash.ros import rmw_zenoh as rz
 

@@ -27,7 +27,7 @@ RMW_ZENOH_ROUTER = "tcp/localhost:7447"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from vdamp_dash.dashboard.app import add_web_arguments
-    from vdamp_dash.zenoh_conf import add_zenoh_arguments
+    from vdamp_dash.live.zenoh_conf import add_zenoh_arguments
 
     parser.add_argument("--device", required=True, help="the vdamp device name D to publish as")
     parser.add_argument(
@@ -111,9 +111,9 @@ def _domain(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from vdamp_dash import wire
+    from vdamp_dash.live.service import settle, setup_logging, stop_on_signals
+    from vdamp_dash.live.zenoh_conf import open_session
     from vdamp_dash.ros.bridge import RosBridge
-    from vdamp_dash.service import settle, setup_logging, stop_on_signals
-    from vdamp_dash.zenoh_conf import open_session
 
     setup_logging(args.log_level)
     try:
@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
         services = []
         if not args.no_estimator:
-            from vdamp_dash.estimator_service import EstimatorService
+            from vdamp_dash.live.estimator_service import EstimatorService
 
             services.append(
                 ("estimator", stack.enter_context(EstimatorService(session, device=args.device)))

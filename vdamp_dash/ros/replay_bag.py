@@ -23,7 +23,7 @@ import zenoh
 
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
-from vdamp_dash.publisher import DevicePublisher
+from vdamp_dash.live.publisher import DevicePublisher
 from vdamp_dash.ros.bag import JointArrays
 from vdamp_dash.ros.estimate import load
 
@@ -82,8 +82,8 @@ def play(
 
 def run(args: argparse.Namespace) -> int:
     """The ``vdamp replay BAG`` command (the replay's own flags as for a recording)."""
-    from vdamp_dash.service import settle, setup_logging, stop_on_signals
-    from vdamp_dash.zenoh_conf import open_session
+    from vdamp_dash.live.service import settle, setup_logging, stop_on_signals
+    from vdamp_dash.live.zenoh_conf import open_session
 
     setup_logging("info")
     devices = args.device or []
