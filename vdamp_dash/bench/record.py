@@ -125,7 +125,7 @@ def _publish(endpoint: str, joints: int, seconds: float, rate: float = 1000.0) -
     import zenoh
 
     from vdamp_dash import wire
-    from vdamp_dash.zenoh_conf import test_config
+    from vdamp_dash.live.zenoh_conf import test_config
 
     sample_bodies, est_bodies = _bodies(joints, rate=rate)
     with zenoh.open(test_config(connect=endpoint)) as session:
@@ -163,7 +163,7 @@ def record_case(joints: int, seconds: float, rate: float, folder: str) -> dict:
 
     from vdamp_dash.recording.reader import open_recording
     from vdamp_dash.recording.recorder import Recorder
-    from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
+    from vdamp_dash.live.zenoh_conf import free_tcp_endpoint, test_config
 
     ep = free_tcp_endpoint()
     with zenoh.open(test_config(listen=ep)) as session:
@@ -295,7 +295,7 @@ def run_record(args: argparse.Namespace) -> int:
 
     from vdamp_dash.recording.reader import open_recording
     from vdamp_dash.recording.reestimate import reestimate
-    from vdamp_dash.zenoh_conf import test_config
+    from vdamp_dash.live.zenoh_conf import test_config
 
     folder = args.folder or tempfile.mkdtemp(prefix="vdamp-bench-record-")
     print(f"vdamp bench record: {os.cpu_count()} CPUs, files in {folder}")
