@@ -396,9 +396,12 @@ class EstimatorService(BackgroundService):
     Samples, configs and state queries are handled in Zenoh's own receiving thread, in the
     order they arrive, one at a time (a lock): no hand-over to another Python thread, whose
     wake-up and GIL hand-over would cost more than the estimate itself (a few tens of µs for a
-    joint). A machine too slow for the sample rate slows the receiving thread down and Zenoh's
-    flow control slows the publisher (``BLOCK`` congestion control) instead of a queue
-    overflowing here; the sample gaps that may cause are counted as ``missing``.
+    joint). A machine too slow for the sample rate slows the receiving thread down, and the
+    samples Zenoh drops meanwhile are counted as ``missing``. Estimates are published with
+    ``DROP`` congestion control: with ``BLOCK``, one subscriber that stopped reading made the
+    router wait for room before it took the next estimate, the ``put`` in this thread waited on
+    the router, and the state queries behind the samples went unanswered for as long (up to
+    zenoh's ``wait_before_close``, 5 s; the recorder waits 0.5 s).
     """
 
     def __init__(
@@ -516,9 +519,8 @@ class EstimatorService(BackgroundService):
                             self._lock.release()
             finally:
                 self._closed = True  # the callbacks return at once from now on
-                # (a callback blocked in a put holds the lock: BLOCK congestion control and a
-                # subscriber that does not read, e.g. a process stopped with SIGSTOP; the stop
-                # does not wait for it)
+                # (a callback stuck in Zenoh still holds the lock: the stop does not wait for
+                # it)
                 if self._lock.acquire(timeout=STOP_WAIT_S):
                     try:
                         self._publish_statuses()
@@ -556,7 +558,7 @@ class EstimatorService(BackgroundService):
                 wire.estimate_key(name),
                 encoding=zenoh.Encoding.APPLICATION_JSON,
                 express=True,
-                congestion_control=zenoh.CongestionControl.BLOCK,
+                congestion_control=zenoh.CongestionControl.DROP,
             ),
             self.session.declare_publisher(
                 wire.status_key(name), encoding=zenoh.Encoding.APPLICATION_JSON
