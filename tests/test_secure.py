@@ -315,3 +315,122 @@ def test_the_recorder_may_ask_the_estimators_state_and_the_observer_may_not(setu
     assert replies(recorder) == [key]  # the observer's query, if it had passed, came first
     assert len(asked) == n + 1
     queryable.undeclare()
+
+
+#: what a session may put (by the key's kind) as each role of the commands that publish
+#: recorded or simulated data: the router drops the rest
+ROLE_PUTS = {
+    "replay": {"sample", "estimate", "status", "reestimate"},
+    "replay-control": {
+        "sample", "estimate", "status", "reestimate",
+        "reference", "config", "excitation", "controller",
+    },
+    "demo": {"sample", "estimate", "status", "reference", "config", "excitation", "controller"},
+}  # fmt: skip
+PUT_KINDS = ("sample", "estimate", "reestimate", "reference", "config", "excitation", "controller")
+
+
+@pytest.mark.parametrize("role", sorted(ROLE_PUTS))
+def test_what_the_replay_and_demo_roles_may_publish(setup, role):
+    """Each key in turn, then a status as the round's last: once the round's status arrives,
+    every put of the round that the router let through has arrived (one link, in order)."""
+    device = {"replay": "aclr", "replay-control": "aclrc", "demo": "acld"}[role]
+    seen = Collect(setup["session"]("dashboard"), f"{wire.PREFIX}/{device}/**")
+    s = setup["session"](role)
+    end = wire.key_pattern("status", device)
+
+    def round_(n: int) -> bool:
+        for kind in PUT_KINDS:
+            s.put(wire.key_pattern(kind, device), b'{"v":1}', encoding=wire.ENCODING)
+        s.put(end, json.dumps({"round": n}), encoding=wire.ENCODING)
+        return bool(seen.values(end))
+
+    n = iter(range(10**6))
+    wait_until(lambda: round_(next(n)), TIMEOUT, interval=0.2, what=f"the {role}'s status")
+    with seen.lock:
+        kinds = {k.removeprefix(f"{wire.PREFIX}/{device}/") for k, _ in seen.items}
+    suffix = {kind: wire.key_pattern(kind, device).split("/", 2)[2] for kind in PUT_KINDS}
+    assert kinds == {suffix.get(kind, kind) for kind in ROLE_PUTS[role]}
+
+
+def test_the_dashboard_and_the_demo_may_ask_the_state_and_the_replays_may_not(setup):
+    """The dashboard's Record button and the demo's ask the estimators' state as the recorder
+    does; the demo answers it as the estimator does; the replays do neither."""
+    recorder = setup["session"]("recorder")
+
+    def replies(session: zenoh.Session, key: str) -> list[str]:
+        return [str(r.ok.key_expr) for r in session.get(key, timeout=10) if r.ok is not None]
+
+    queryables = []
+    for role, device in (("demo", "qdemo"), ("replay", "qrp"), ("replay-control", "qrpc")):
+        key = wire.state_key(device)
+        queryables.append(
+            setup["session"](role).declare_queryable(
+                key, lambda q, key=key: (q.reply(key, b"{}"), q.drop())
+            )
+        )
+    wait_until(
+        lambda: replies(recorder, wire.state_key("qdemo")), TIMEOUT, what="the demo's answer"
+    )
+    assert replies(recorder, wire.state_key("qrp")) == []
+    assert replies(recorder, wire.state_key("qrpc")) == []
+    key = wire.state_key("qdemo")
+    for role, answered in (("dashboard", True), ("demo", True), ("replay", False)):
+        got = replies(setup["session"](role), key)
+        assert got == ([key] if answered else []), role
+    for q in queryables:
+        q.undeclare()
+
+
+@pytest.mark.parametrize(("role", "references"), [("replay", False), ("replay-control", True)])
+def test_vdamp_replay_with_control_publishes_references_only_as_replay_control(
+    setup, tmp_path, role, references
+):
+    from tests.test_record_fixtures import session_messages, write_session
+
+    path = tmp_path / "with-refs.mcap"
+    s = session_messages(duration=0.5, joints=1, seed=1, record_from=0.2)
+    write_session(path, s)  # (its references come first, then samples and estimates)
+    n_samples = sum(t == wire.sample_key("rig1") for t, _, _ in s.messages)
+    device = {"replay": "rp1", "replay-control": "rpc1"}[role]
+    seen = Collect(setup["session"]("observer"), f"{wire.PREFIX}/{device}/**")
+    r = _vdamp(
+        "replay", str(path), "--speed", "0", "--no-progress", "--with-control",
+        "--remap", f"rig1={device}", "--zenoh-config", str(setup["folder"] / f"{role}.json5"),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    wait_until(
+        lambda: len(seen.values(wire.sample_key(device))) == n_samples,
+        TIMEOUT,
+        what=f"the {n_samples} replayed samples",
+    )
+    assert bool(seen.values(wire.reference_key(device))) == references
+
+
+def test_vdamp_demo_works_through_the_router_as_demo(setup):
+    """``vdamp demo --zenoh-config DIR/demo.json5``: its samples and estimates reach an
+    observer, it answers the recorder's state query, and it follows the dashboard's reference."""
+    seen = Collect(setup["session"]("observer"), f"{wire.PREFIX}/dm1/**")
+    demo = Proc(
+        "demo", "--device", "dm1", "--rate", "100", "--reference", "constant",
+        "--port", str(free_port()), "--zenoh-config", str(setup["folder"] / "demo.json5"),
+    )  # fmt: skip
+    try:
+        for key in (wire.sample_key("dm1"), wire.estimate_key("dm1")):
+            wait_until(lambda key=key: seen.values(key), TIMEOUT, what=f"{key} ({demo.stderr()})")
+        recorder = setup["session"]("recorder")
+        key = wire.state_key("dm1")
+        got = [str(r.ok.key_expr) for r in recorder.get(key, timeout=10) if r.ok is not None]
+        assert got == [key]
+        dashboard = setup["session"]("dashboard")
+        ref = json.dumps({"v": 1, "profile": "constant", "value": 6.5})
+
+        def follows() -> bool:
+            dashboard.put(wire.reference_key("dm1"), ref, encoding=wire.ENCODING)
+            return any(
+                v and v["damping_ref"][0] == 6.5 for v in seen.values(wire.sample_key("dm1"))
+            )
+
+        wait_until(follows, TIMEOUT, interval=0.5, what="the demo to follow the reference")
+    finally:
+        demo.stop()

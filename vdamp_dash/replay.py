@@ -4,8 +4,9 @@ A replay publishes every recorded message on its key expression (the MCAP topic)
 unchanged and in the recorded order, encoding ``application/json``, with the recorded timing
 (``log_time`` deltas divided by the speed; speed 0 is as fast as possible). The dashboard then
 shows it as it would a live session. It publishes only keys under ``vdamp/**``, and no control
-messages (references, estimator configs, the simulator's excitation: :data:`CONTROL_SUFFIXES`)
-unless asked (``--with-control``), so that a recording never drives a live device.
+messages (references, estimator configs, the simulator's excitation and controller mode:
+:data:`CONTROL_SUFFIXES`) unless asked (``--with-control``), so that a recording never drives a
+live device.
 
 Re-estimation: the controller can also run the estimator on the replayed samples
 (:class:`vdamp_dash.mcap_estimate.Reestimator`) and publish its estimates on
@@ -415,7 +416,9 @@ class _StatusRenamer:
 
 
 #: the key suffixes of control messages (``vdamp/D/<suffix>``), replayed only with control
-CONTROL_SUFFIXES = ("/reference", "/estimator/config", "/" + wire.EXCITATION_SUFFIX)
+CONTROL_SUFFIXES = (
+    "/reference", "/estimator/config", "/" + wire.EXCITATION_SUFFIX, "/" + wire.CONTROLLER_SUFFIX
+)  # fmt: skip
 
 
 def _unplayable(

@@ -14,7 +14,16 @@ role           publishes                                        receives
 ``dashboard``  references, configs, excitation, controller mode  everything
 ``recorder``   status; asks the estimators' state               everything
 ``observer``   nothing                                          everything
+``replay``     samples, estimates, status, re-estimates          nothing
+``replay-      what ``replay`` publishes and what ``dashboard``  nothing
+control``      publishes (``vdamp replay --with-control``)
+``demo``       what ``device``, ``estimator`` and ``dashboard``  everything
+               do together (``vdamp demo``)
 =============  ===============================================  ====================================
+
+The dashboard asks the estimators' state too: its Record button records as ``vdamp record``
+does. ``vdamp replay`` without ``--with-control`` runs as ``replay``, which may not publish a
+reference, config, excitation or controller mode, whatever the file holds.
 
 The rules are written from the router's side (``flows``): what a role sends is *ingress*
 (``put``, ``declare_subscriber``, ``declare_queryable``, ``query``, ``reply``), what it is sent is
@@ -50,7 +59,9 @@ HELP = "write a certificate authority, certificates and Zenoh configs for a rout
 #: the router endpoint every role connects to when ``--router`` is not given
 DEFAULT_ROUTER = "tls/127.0.0.1:7447"
 #: the roles besides the router, in the order of the table above
-CLIENT_ROLES = ("device", "estimator", "dashboard", "recorder", "observer")
+CLIENT_ROLES = (
+    "device", "estimator", "dashboard", "recorder", "observer", "replay", "replay-control", "demo"
+)  # fmt: skip
 ROLES = ("router", *CLIENT_ROLES)
 #: validity of the certificate authority and of the certificates (days)
 CA_DAYS = 3650
@@ -75,7 +86,8 @@ def permissions() -> dict[str, Permissions]:
     excitation = wire.key_pattern("excitation")
     controller = wire.key_pattern("controller")
     state = wire.key_pattern("state")
-    return {
+    reestimate = wire.key_pattern("reestimate")
+    out = {
         "device": Permissions(
             publishes=(wire.ALL_SAMPLES, wire.ALL_STATUS),
             receives=(wire.ALL_REFERENCES, excitation, controller),
@@ -88,10 +100,28 @@ def permissions() -> dict[str, Permissions]:
         "dashboard": Permissions(
             publishes=(wire.ALL_REFERENCES, wire.ALL_CONFIGS, excitation, controller),
             receives=(wire.ALL,),
+            asks=(state,),  # (its Record button)
         ),
         "recorder": Permissions(publishes=(wire.ALL_STATUS,), receives=(wire.ALL,), asks=(state,)),
         "observer": Permissions(receives=(wire.ALL,)),
     }
+    replay = Permissions(
+        publishes=(wire.ALL_SAMPLES, wire.ALL_ESTIMATES, wire.ALL_STATUS, reestimate)
+    )
+    out["replay"] = replay
+    out["replay-control"] = _union(replay, Permissions(publishes=out["dashboard"].publishes))
+    out["demo"] = _union(out["device"], out["estimator"], out["dashboard"])
+    return out
+
+
+def _union(*perms: Permissions) -> Permissions:
+    """What any of ``perms`` may do (each key expression once, in order)."""
+
+    def keys(field: str) -> tuple[str, ...]:
+        out = tuple(dict.fromkeys(k for p in perms for k in getattr(p, field)))
+        return (wire.ALL,) if wire.ALL in out else out  # (vdamp/** includes the others)
+
+    return Permissions(keys("publishes"), keys("receives"), keys("answers"), keys("asks"))
 
 
 def permissions_table() -> str:
