@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import json
 import subprocess
 import sys
 import threading
@@ -11,7 +13,9 @@ import pytest
 import zenoh
 
 from tests.conftest import Demo, free_port, wait_until
-from vdamp_dash import wire
+from vdamp_dash import demo as demo_cmd
+from vdamp_dash import sim_service, wire
+from vdamp_dash.safety import SafetyLimits
 from vdamp_dash.zenoh_conf import test_config
 
 
@@ -89,3 +93,56 @@ def test_help_lists_the_flags():
     assert r.returncode == 0
     for flag in ("--device", "--joints", "--rate", "--host", "--port", "--listen", "--connect"):
         assert flag in r.stdout
+
+
+def _sim_defaults() -> SafetyLimits:
+    """What ``vdamp sim`` with no flags limits its references to."""
+    parser = argparse.ArgumentParser()
+    sim_service.add_arguments(parser)
+    args = parser.parse_args([])
+    return sim_service.limits_from_args(args, sim_service.reference_from_args(args))
+
+
+def test_its_simulator_has_vdamp_sims_envelope_and_drops_samples():
+    parser = argparse.ArgumentParser()
+    demo_cmd.add_arguments(parser)
+    with zenoh.open(test_config()) as session:
+        sim = demo_cmd.simulator(session, parser.parse_args([]))
+    assert sim.limits == _sim_defaults() != SafetyLimits.wire_only()
+    assert sim.congestion_control == zenoh.CongestionControl.DROP
+
+
+def test_its_simulator_refuses_a_reference_outside_vdamp_sims_range(demo: Demo):
+    """A reference within the wire's [0, 100] but outside ``vdamp sim``'s default range is
+    refused and counted, as ``vdamp sim`` refuses it; the status says the limits."""
+    lock = threading.Lock()
+    statuses: list[wire.Status] = []
+
+    def on_status(s: zenoh.Sample) -> None:
+        st = wire.decode_message(str(s.key_expr), s.payload.to_bytes())[2]
+        if st.service == "sim":
+            with lock:
+                statuses.append(st)
+
+    def last() -> wire.Status | None:
+        with lock:
+            return statuses[-1] if statuses else None
+
+    limits = _sim_defaults()
+    too_high = limits.damping_range[1] + 30.0
+    with zenoh.open(test_config(connect=demo.endpoint)) as session:
+        with session.declare_subscriber(wire.status_key("rig1"), on_status):
+            first = wait_until(last, 60, what="the demo's simulator's status")
+            assert first.extra["limits"] == limits.to_dict()
+            before = first.counts["references_rejected"]
+            ref = json.dumps({"v": 1, "profile": "constant", "value": too_high})
+
+            def refused() -> bool:
+                session.put(wire.reference_key("rig1"), ref, encoding=wire.ENCODING)
+                st = last()
+                return st is not None and st.counts["references_rejected"] > before
+
+            wait_until(refused, 60, interval=0.5, what="the refusal in the sim's status")
+    st = last()
+    assert f"reaches {too_high:g} N m s/rad, outside this device's range" in st.last_error
+    assert st.extra["reference"]["profile"] == "eq31"  # still its own

@@ -18,9 +18,15 @@ import argparse
 import logging
 import math
 import threading
+from typing import TYPE_CHECKING
 
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from vdamp_dash.sim_service import SimService
 
 HELP = "simulator, estimator and dashboard in one command, printing the dashboard's URL"
 
@@ -98,13 +104,31 @@ def name_os_threads() -> None:
             return
 
 
+def simulator(session: zenoh.Session, args: argparse.Namespace) -> SimService:
+    """The demo's simulator, with ``vdamp sim``'s safety envelope and congestion control when
+    it is given no flags (:data:`~vdamp_dash.sim_service.SIM_LIMITS`,
+    :data:`~vdamp_dash.sim_service.SIM_CONGESTION_CONTROL`)."""
+    from vdamp_dash.sim_service import SIM_CONGESTION_CONTROL, SIM_LIMITS, SimService
+
+    return SimService(
+        session,
+        args.device,
+        joints=args.joints,
+        rate=args.rate,
+        seed=args.seed,
+        reference=REFERENCES[args.reference],
+        truth=args.truth,
+        limits=SIM_LIMITS,
+        congestion_control=SIM_CONGESTION_CONTROL,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from estimator.rls import compile_kernel
     from vdamp_dash.dashboard import model
     from vdamp_dash.dashboard.app import check_port_free, dashboard_from_args, recordings_note
     from vdamp_dash.estimator_service import EstimatorService
     from vdamp_dash.service import compile_kernels, settle, stop_on_signals
-    from vdamp_dash.sim_service import SimService
     from vdamp_dash.zenoh_conf import open_session
 
     check_arguments(args)
@@ -122,15 +146,7 @@ def run(args: argparse.Namespace) -> int:
     with open_session(args) as session, stop_on_signals(stop):
         dash = dashboard_from_args(session, args, title="vdamp demo")
         with dash:
-            sim = SimService(
-                session,
-                args.device,
-                joints=args.joints,
-                rate=args.rate,
-                seed=args.seed,
-                reference=REFERENCES[args.reference],
-                truth=args.truth,
-            )
+            sim = simulator(session, args)
             estimator = EstimatorService(session)
             with estimator, sim:
                 name_os_threads()

@@ -86,6 +86,13 @@ assert AHEAD_MIN + LOOKAHEAD <= sim.rig.BLOCK
 SWITCH_INTERVAL_S = 2e-4
 #: samples skipped (computed, not published) at a time when the loop is badly behind
 SKIP_PIECE = 1000
+#: ``vdamp sim``'s safety envelope with no flags, and ``vdamp demo``'s: a bench actuator's
+#: (:class:`SafetyLimits`' defaults), references without a lease accepted (so that one-shot
+#: references from scripts work; ``--require-lease`` refuses them)
+SIM_LIMITS = SafetyLimits(require_lease=False)
+#: congestion control of ``vdamp sim``'s and ``vdamp demo``'s samples: the device loop never
+#: waits for a subscriber that stopped reading (docs/safety.md)
+SIM_CONGESTION_CONTROL = zenoh.CongestionControl.DROP
 #: how long ``vdamp sim`` waits for its loop to finish at a stop (s); a loop blocked in a put
 #: is left to the process's exit
 STOP_WAIT_S = 0.25
@@ -281,13 +288,14 @@ class SimService(BackgroundService):
         Seconds between statuses.
     limits : SafetyLimits, optional
         The device's safety envelope; default :meth:`SafetyLimits.wire_only` (no limits beyond
-        the wire's; ``vdamp sim`` passes its flags', a bench actuator's by default). The rig's
+        the wire's; ``vdamp sim`` passes its flags', :data:`SIM_LIMITS` by default, and
+        ``vdamp demo`` :data:`SIM_LIMITS`). The rig's
         damping reference follows ``limits.max_slew``; a lease that runs out returns it to
         ``reference``.
     congestion_control : zenoh.CongestionControl
         Of the samples: ``BLOCK`` (default in-process, so that a test sees every sample) or
-        ``DROP`` (``vdamp sim``: the device loop never waits for a subscriber that stopped
-        reading).
+        :data:`SIM_CONGESTION_CONTROL` (``DROP``, ``vdamp sim`` and ``vdamp demo``: the device
+        loop never waits for a subscriber that stopped reading).
     closed_loop : bool, optional
         The damping controller's mode (:class:`sim.Rig`'s ``closed_loop``); changed live on
         :func:`controller_key`.
@@ -874,7 +882,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "safety envelope (docs/safety.md)",
         "what the device does with any reference, from anyone, at any rate",
     )
-    lim = SafetyLimits()
+    lim = SIM_LIMITS
     safety.add_argument(
         "--damping-range",
         nargs=2,
@@ -1044,7 +1052,7 @@ def run(args: argparse.Namespace) -> int:
             params=params,
             truth=not args.no_truth,
             limits=limits,
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=SIM_CONGESTION_CONTROL,
             closed_loop=True if getattr(args, "closed_loop", False) else None,
         )
         # The loop runs in a thread of its own, so that a stop never waits for a put (with
