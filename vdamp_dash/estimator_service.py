@@ -557,7 +557,9 @@ class EstimatorService(BackgroundService):
             self.session.declare_publisher(
                 wire.estimate_key(name),
                 encoding=zenoh.Encoding.APPLICATION_JSON,
-                express=True,
+                # (not express: batched under back-pressure only, so that a burst of estimates
+                # fills batches, not the queue, and DROP loses estimates only on a link that
+                # does not drain)
                 congestion_control=zenoh.CongestionControl.DROP,
             ),
             self.session.declare_publisher(

@@ -2,7 +2,7 @@
 
 ``python -m vdamp_dash.bench.relay --device D [zenoh flags]`` republishes every payload of
 ``vdamp/D/sample`` unchanged on ``vdamp/D/estimate``, from a direct callback with the estimator
-service's publisher options (express, ``BLOCK``). Measured like the estimator, it shows what the
+service's publisher options (``DROP``, not express). Measured like the estimator, it shows what the
 machine, Python and Zenoh cost before any estimation: the estimator's latency is reported as a
 ratio to it. Stops on SIGTERM or Ctrl-C.
 """
@@ -30,8 +30,7 @@ def main(argv: list[str] | None = None) -> int:
         pub = session.declare_publisher(
             wire.estimate_key(args.device),
             encoding=zenoh.Encoding.APPLICATION_JSON,
-            express=True,
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=zenoh.CongestionControl.DROP,
         )
 
         def relay(sample: zenoh.Sample) -> None:
