@@ -491,7 +491,10 @@ def run(args: argparse.Namespace) -> int:
     written = init(args.dir, router=args.router, hosts=hosts)
     print(f"wrote {len(written)} files to {args.dir}:")
     for role in ROLES:
-        print(f"  {role:<10} {role}.json5  {role}.pem  {role}.key")
-    print(f"  authority  {CA_CERT} (every machine)  {CA_KEY} (keep it here; it signs certificates)")
+        print(f"  {role:<14} {role}.json5  {role}.pem  {role}.key")
+    print(
+        f"  {'authority':<14} {CA_CERT} (every machine)  {CA_KEY} (keep it here; it signs "
+        "certificates)"
+    )
     print(f"the router: vdamp router --zenoh-config {os.path.join(args.dir, 'router.json5')}")
     return 0
