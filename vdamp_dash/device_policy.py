@@ -13,7 +13,7 @@ joint count
     estimator and a fresh sequence (:func:`joint_count_changed`).
 sequence
     :func:`admit` (the common case, the next ``seq``, without a call; else
-    :meth:`vdamp_dash.service.SeqTracker.check`): the first, the next, a gap and a restart are
+    :meth:`vdamp_dash.live.service.SeqTracker.check`): the first, the next, a gap and a restart are
     accepted (:data:`ACCEPTED`), a duplicate and a late sample ignored; :func:`admit_run` takes
     a run of samples that simply continue the sequence at once.
 restart
@@ -50,7 +50,7 @@ import orjson
 from estimator import DampingEstimator, EstimatorParams
 from estimator import Estimate as BlockEstimate
 from vdamp_dash import wire
-from vdamp_dash.service import (
+from vdamp_dash.live.service import (
     RESTART_GAP,
     LatencyStats,
     RateLimitedLog,
@@ -292,7 +292,7 @@ class DeviceEstimator:
     params : EstimatorParams
         Initial parameters (changed by :meth:`on_config`).
     restart_gap : int
-        See :class:`vdamp_dash.service.SeqTracker`.
+        See :class:`vdamp_dash.live.service.SeqTracker`.
     problems : RateLimitedLog, optional
         Where problems are logged without flooding.
 

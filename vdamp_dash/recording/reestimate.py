@@ -61,11 +61,11 @@ from vdamp_dash.device_policy import (
     read_motion,
 )
 from vdamp_dash.device_policy import encode_estimates as encode_estimates  # (its old home)
+from vdamp_dash.live.service import Seq, SeqTracker
 from vdamp_dash.recording.arrays import EstimateArrays, _progress
 from vdamp_dash.recording.format import RecordedMessage
 from vdamp_dash.recording.reader import Recording
 from vdamp_dash.recording.session import params_from_dict, recorded_params, restore_state
-from vdamp_dash.service import Seq, SeqTracker
 
 FloatArray = npt.NDArray[np.float64]
 

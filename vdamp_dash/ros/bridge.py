@@ -8,7 +8,7 @@ payload and attachment of a ROS 2 message; it counts what it ignores, and why.
 
 - a subscriber on the JointState topic's data key with any type hash, so that Humble's
   ``TypeHashNotSupported`` and Jazzy's ``RIHS01_...`` both match; samples are published on
-  ``vdamp/D/sample`` by :class:`vdamp_dash.publisher.DevicePublisher` (as ``vdamp play-csv``
+  ``vdamp/D/sample`` by :class:`vdamp_dash.live.publisher.DevicePublisher` (as ``vdamp play-csv``
   does), from a worker thread fed through a bounded queue;
 - a publisher of the damping on the damping topic's data key, each message with rmw_zenoh's
   attachment;

@@ -1,6 +1,6 @@
 """``vdamp replay BAG --topic T --device D``: a ROS 2 bag's JointStates republished as the
 vdamp samples of device ``D`` (``vdamp/D/sample``), through the project's
-:class:`vdamp_dash.publisher.DevicePublisher` as ``vdamp play-csv`` publishes a CSV log.
+:class:`vdamp_dash.live.publisher.DevicePublisher` as ``vdamp play-csv`` publishes a CSV log.
 
 Each kept message (:func:`vdamp_dash.ros.bag.read_joint_states`) is one sample of every joint
 asked for, published when its ``t`` comes (divided by ``--speed``; 0: as fast as possible),
