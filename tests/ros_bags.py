@@ -45,6 +45,39 @@ class Other:
     log_time: int
 
 
+@dataclass
+class Typed:
+    """A message of ``msgtype`` on ``topic``: built by ``make(typestore)`` and serialized by
+    rosbags, or ``data`` as given (broken CDR)."""
+
+    topic: str
+    msgtype: str
+    log_time: int
+    make: object = None
+    data: bytes | None = None
+
+    def msg(self, ts):
+        return self.make(ts)  # type: ignore[operator]
+
+
+def float64(value: float):
+    return lambda ts: ts.types["std_msgs/msg/Float64"](data=value)
+
+
+def float64_multi_array(values: Sequence[float]):
+    def make(ts):
+        T = ts.types
+        layout = T["std_msgs/msg/MultiArrayLayout"](
+            dim=[T["std_msgs/msg/MultiArrayDimension"](label="force", size=len(values), stride=1)],
+            data_offset=0,
+        )
+        return T["std_msgs/msg/Float64MultiArray"](
+            layout=layout, data=np.asarray(values, dtype=np.float64)
+        )
+
+    return make
+
+
 def serialize(ts, m: Msg) -> bytes:
     T = ts.types
     sec, nsec = divmod(m.stamp_ns, 1_000_000_000)
@@ -79,10 +112,12 @@ def write_bag(
     compressed: bool = True,
     others: Iterable[Other] = (),
     raw: Iterable[tuple[int, bytes]] = (),
+    typed: Iterable[Typed] = (),
 ) -> Path:
     """A rosbag2 folder at ``path``: ``storage`` ``mcap`` (zstd chunks when ``compressed``,
     else uncompressed chunks) or ``sqlite3``; ``raw`` adds (log_time, payload) messages on
-    ``topic`` as given (broken or foreign CDR)."""
+    ``topic`` as given (broken or foreign CDR); ``typed`` messages of any type on other
+    topics."""
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
     ts = typestore()
@@ -103,6 +138,11 @@ def write_bag(
                     o.topic, "std_msgs/msg/Float64", typestore=ts
                 )
             writer.write(extra[o.topic], o.log_time, serialize_float64(ts, o.value))
+        for m in typed:
+            if m.topic not in extra:
+                extra[m.topic] = writer.add_connection(m.topic, m.msgtype, typestore=ts)
+            data = m.data if m.data is not None else bytes(ts.serialize_cdr(m.msg(ts), m.msgtype))
+            writer.write(extra[m.topic], m.log_time, data)
     return path
 
 

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 
 import numpy as np
 
-from estimator import identify_friction
+from estimator import FrictionFit, identify_friction
 from vdamp_dash import wire
 from vdamp_dash.errors import CliError, recording_error
 from vdamp_dash.recording.arrays import load_samples, pick_device
@@ -59,7 +60,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="D",
         help="the device (default: the only one with samples)",
     )
-    parser.add_argument("--joint", type=int, default=0, metavar="J", help="the joint (default 0)")
+    parser.add_argument(
+        "--joint",
+        type=joint_arg,
+        default=None,
+        metavar="J",
+        help="the joint, by index (default 0); of a ROS 2 bag also by name (default the first "
+        "of the first JointState's names)",
+    )
     parser.add_argument(
         "--level",
         type=float,
@@ -99,8 +107,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     from vdamp_dash.ros.estimate import add_bag_arguments  # issue 23: ROS 2 bags
+    from vdamp_dash.ros.identify_bag import add_force_arguments
 
     add_bag_arguments(parser, joint=False)
+    add_force_arguments(parser)
+
+
+def joint_arg(value: str) -> int | str:
+    """``--joint``: an index, or (ROS 2 bags) a joint's name."""
+    try:
+        return int(value)
+    except ValueError:
+        return value
 
 
 #: what to do with a CSV log, which ``vdamp identify`` does not read
@@ -140,12 +158,14 @@ def _levels(values: list[float]) -> str:
     return ", ".join(f"{v:g}" for v in values) + " N"
 
 
-def _outside(args: argparse.Namespace, device: str, t: np.ndarray) -> str:
+def _outside(
+    args: argparse.Namespace, device: str, t: np.ndarray, origin: str = "the recording's start"
+) -> str:
     """The error of a --start/--end that holds none of the samples at times ``t``."""
     return (
         f"--start/--end: no samples of {device} from {args.start or 0:g} s"
         + (f" to {args.end:g} s" if args.end is not None else "")
-        + f" (its samples: {t.min():.1f} to {t.max():.1f} s after the recording's start)"
+        + f" (its samples: {t.min():.1f} to {t.max():.1f} s after {origin})"
     )
 
 
@@ -154,9 +174,14 @@ def run(args: argparse.Namespace) -> int:
     from vdamp_dash.ros import bag
 
     if bag.is_bag(args.file):  # issue 23: a rosbag2 folder or a ROS 2 MCAP
-        from vdamp_dash.ros import report_bag
+        return _run_bag(args)
+    from vdamp_dash.ros.identify_bag import refuse_force_flags
 
-        return report_bag.identify(args)
+    refuse_force_flags(args)
+    if isinstance(args.joint, str):
+        raise CliError(f"--joint {args.joint}: the joints of a vdamp recording are indices")
+    if args.joint is None:
+        args.joint = 0
     rec = _open(args.file)
     with rec:
         if rec.problem:
@@ -191,53 +216,100 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(
             f"{rec.name}: the samples of {device} have no normal_force; identification needs it"
         )
-    sel = np.ones(s.t.size, dtype=bool)
-    if args.start is not None:
-        sel &= s.t >= args.start
-    if args.end is not None:
-        sel &= s.t < args.end
-    if not sel.any():
-        raise CliError(_outside(args, device, s.t))
     j = args.joint
-    found = constant_levels(force[sel, j], args.tolerance, args.min_share)
+    return fit_and_print(
+        args, rec.name, f"{device} joint {j}", s.t, s.velocity[:, j], force[:, j], s.torque[:, j]
+    )
+
+
+def _run_bag(args: argparse.Namespace) -> int:
+    """``vdamp identify BAG --topic T --normal-force-topic F``: Tables I and II of the joint's
+    samples that have a normal force (:func:`vdamp_dash.ros.identify_bag.friction_inputs`)."""
+    from vdamp_dash.ros import identify_bag
+
+    if args.device is not None:
+        raise CliError("--device: for vdamp recordings; a ROS 2 bag is read by --topic")
+    x = identify_bag.friction_inputs(args)
+    for line in identify_bag.describe(args, x):
+        print(line, file=sys.stderr)
+    label = f"{args.topic} joint {x.joint}"
+    name = os.path.basename(os.path.normpath(args.file))
+    return fit_and_print(
+        args, name, label, x.t, x.velocity, x.force, x.torque, "the first JointState"
+    )
+
+
+def select(args: argparse.Namespace, t: np.ndarray) -> np.ndarray:
+    """The samples at times ``t`` (s) that ``--start``/``--end`` keep."""
+    sel = np.ones(t.size, dtype=bool)
+    if args.start is not None:
+        sel &= t >= args.start
+    if args.end is not None:
+        sel &= t < args.end
+    return sel
+
+
+def fit(
+    args: argparse.Namespace,
+    where: str,
+    velocity: np.ndarray,
+    force: np.ndarray,
+    torque: np.ndarray,
+) -> tuple[FrictionFit, list[float]]:
+    """The fit of eq. 23 to one joint's samples (already selected), at the levels asked for
+    (``--level``) or found (:func:`constant_levels`); returns it and the levels found."""
+    found = constant_levels(force, args.tolerance, args.min_share)
     levels = found if args.level is None else args.level
     try:
-        fit = identify_friction(
-            s.velocity[sel, j],
-            force[sel, j],
-            s.torque[sel, j],
-            levels=levels,
-            level_tolerance=args.tolerance,
+        result = identify_friction(
+            velocity, force, torque, levels=levels, level_tolerance=args.tolerance
         )
     except ValueError as exc:
-        raise CliError(f"{rec.name}: {device} joint {j}: {exc}") from None
-    print(
-        f"Friction model (eq. 23) of {device} joint {j}: {int(sel.sum()):,} samples of {rec.name}"
-    )
+        raise CliError(f"{where}: {exc}") from None
+    return result, found
+
+
+def fit_and_print(
+    args: argparse.Namespace,
+    name: str,
+    label: str,
+    t: np.ndarray,
+    velocity: np.ndarray,
+    force: np.ndarray,
+    torque: np.ndarray,
+    origin: str = "the recording's start",
+) -> int:
+    """Tables I and II of the samples of ``label`` (``t`` in s from ``origin``) in the file
+    ``name``: the part ``--start``/``--end`` select, fitted by :func:`fit`."""
+    sel = select(args, t)
+    if not sel.any():
+        raise CliError(_outside(args, label, t, origin))
+    fit_, found = fit(args, f"{name}: {label}", velocity[sel], force[sel], torque[sel])
+    print(f"Friction model (eq. 23) of {label}: {int(sel.sum()):,} samples of {name}")
     print()
     print("Table I: parameters")
     print(f"| {'parameter':<9} | {'fit':>12} | {'paper':>10} | unit       |")
     print(f"|{'-' * 11}|{'-' * 14}|{'-' * 12}|{'-' * 12}|")
-    for name in ("C_p", "C_a", "mu_p", "mu_a"):
+    for p in ("C_p", "C_a", "mu_p", "mu_a"):
         print(
-            f"| {name:<9} | {getattr(fit, name):>12.6g} | {PAPER_TABLE_I[name]:>10.6g} | {UNITS[name]:<10} |"
+            f"| {p:<9} | {getattr(fit_, p):>12.6g} | {PAPER_TABLE_I[p]:>10.6g} | {UNITS[p]:<10} |"
         )
     print()
-    print(f"Table II: model NRMSE (eq. 30), all samples {fit.nrmse:.2f} %")
+    print(f"Table II: model NRMSE (eq. 30), all samples {fit_.nrmse:.2f} %")
     print(f"| {'F_n (N)':>8} | {'samples':>9} | {'NRMSE (%)':>9} |")
     print(f"|{'-' * 10}|{'-' * 11}|{'-' * 11}|")
-    f = force[sel, j]
-    for level, value in sorted(fit.nrmse_by_force.items()):
+    f = force[sel]
+    for level, value in sorted(fit_.nrmse_by_force.items()):
         count = int((np.abs(f - level) <= args.tolerance).sum())
         print(f"| {level:>8.1f} | {count:>9,} | {value:>9.2f} |")
     if args.level is None:
-        if not fit.nrmse_by_force:
+        if not fit_.nrmse_by_force:
             print(
                 f"(no constant force level holds --min-share {args.min_share:g} of the samples "
                 f"(within --tolerance {args.tolerance:g} N); give levels with --level)"
             )
         return 0
-    missing = [level for level in args.level if level not in fit.nrmse_by_force]
+    missing = [level for level in args.level if level not in fit_.nrmse_by_force]
     if missing:
         counts = [int((np.abs(f - level) <= args.tolerance).sum()) for level in missing]
         print(

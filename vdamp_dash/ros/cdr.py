@@ -1,4 +1,5 @@
-"""CDR codec of ``sensor_msgs/msg/JointState`` and ``std_msgs/msg/Float64MultiArray``, no I/O.
+"""CDR codec of ``sensor_msgs/msg/JointState``, ``std_msgs/msg/Float64MultiArray`` and
+``std_msgs/msg/Float64``, no I/O.
 
 ROS 2 serializes messages as OMG CDR (XCDR1, plain: what ``rmw_fastrtps``, ``rmw_cyclonedds``
 and ``rmw_zenoh`` put on the wire and what ``ros2 bag`` stores): a 4-byte encapsulation header
@@ -174,6 +175,8 @@ class _Cursor:
 
 
 _FIELDS = ("position", "velocity", "effort")
+#: the arrays a message needs for the estimate (a missing position is carried as NaN)
+NEEDED = ("velocity", "effort")
 
 
 def layout_of(data: bytes | memoryview) -> Layout:
@@ -218,10 +221,11 @@ class Decoded:
 
 
 def _pick(
-    lay: Layout, joints: Sequence[str]
+    lay: Layout, joints: Sequence[str], need: Sequence[str] = NEEDED
 ) -> tuple[list[int] | None, str | None, list[list[int] | None]]:
-    """Name indices of ``joints`` in ``lay`` and the reason the message is unusable (or None),
-    and per array the element indices (None: that array does not fit the names)."""
+    """Name indices of ``joints`` in ``lay`` and the reason the message is unusable (or None:
+    every array of ``need`` fits the names), and per array the element indices (None: that
+    array does not fit the names)."""
     index = {n: k for k, n in enumerate(lay.name)}
     if len(index) != len(lay.name):
         dup = next(n for n in lay.name if lay.name.count(n) > 1)
@@ -237,7 +241,7 @@ def _pick(
             per.append(cols)
             continue
         per.append(None)
-        if field != "position" and reason is None:
+        if field in need and reason is None:
             reason = (
                 f"{field}: missing (empty)"
                 if n == 0
@@ -246,14 +250,16 @@ def _pick(
     return cols, reason, per
 
 
-def decode_joint_states(payloads: Sequence[bytes], joints: Sequence[str]) -> Decoded:
+def decode_joint_states(
+    payloads: Sequence[bytes], joints: Sequence[str], need: Sequence[str] = NEEDED
+) -> Decoded:
     """Decode ``payloads`` (JointState CDR), the columns of ``joints`` (by name, in every
     message: the order of names may change between messages).
 
     A message is skipped (``ok`` False, with its reason) when it cannot be decoded, lacks one of
-    ``joints``, has a velocity or effort array that is empty or not as long as its names, or a
-    non-finite velocity or effort of one of ``joints``. Raises :class:`EncodingRefused` at the
-    first payload in another CDR flavour.
+    ``joints``, has an array of ``need`` (default velocity and effort) that is empty or not as
+    long as its names, or a non-finite value of one of ``joints`` in such an array. Raises
+    :class:`EncodingRefused` at the first payload in another CDR flavour.
 
     Payloads of one length are decoded together when their bytes other than the stamp and the
     three arrays' values equal those of the first of them (same frame_id, names, counts and
@@ -267,10 +273,10 @@ def decode_joint_states(payloads: Sequence[bytes], joints: Sequence[str]) -> Dec
     sizes = np.fromiter(map(len, payloads), dtype=np.int64, count=N)
     for size in np.unique(sizes).tolist():
         idx = np.flatnonzero(sizes == size)
-        rest = _decode_group(payloads, idx, joints, stamp, out, ok, reason)
+        rest = _decode_group(payloads, idx, joints, need, stamp, out, ok, reason)
         for i in rest:
-            _decode_one(payloads[i], i, joints, stamp, out, ok, reason)
-    for f in ("velocity", "effort"):
+            _decode_one(payloads[i], i, joints, need, stamp, out, ok, reason)
+    for f in need:
         with np.errstate(invalid="ignore"):
             bad = ok & ~np.isfinite(out[f]).all(axis=1)
         for i in np.flatnonzero(bad).tolist():
@@ -282,7 +288,7 @@ def decode_joint_states(payloads: Sequence[bytes], joints: Sequence[str]) -> Dec
     return Decoded(stamp, pos, out["velocity"], out["effort"], ok, reason)
 
 
-def _decode_group(payloads, idx, joints, stamp, out, ok, reason) -> list[int]:
+def _decode_group(payloads, idx, joints, need, stamp, out, ok, reason) -> list[int]:
     """Decode the payloads ``idx`` (one length) that share the first one's layout; returns
     those left to decode one by one."""
     first = payloads[int(idx[0])]
@@ -292,7 +298,7 @@ def _decode_group(payloads, idx, joints, stamp, out, ok, reason) -> list[int]:
         raise
     except CdrError:
         return idx.tolist()
-    cols, why, per = _pick(lay, joints)
+    cols, why, per = _pick(lay, joints, need)
     if len(idx) < 8 or cols is None:
         return idx.tolist()
     blob = b"".join(payloads if len(idx) == len(payloads) else [payloads[i] for i in idx.tolist()])
@@ -322,7 +328,7 @@ def _decode_group(payloads, idx, joints, stamp, out, ok, reason) -> list[int]:
     return idx[~same].tolist()
 
 
-def _decode_one(data, i, joints, stamp, out, ok, reason) -> None:
+def _decode_one(data, i, joints, need, stamp, out, ok, reason) -> None:
     try:
         lay = layout_of(data)
     except EncodingRefused:
@@ -332,7 +338,7 @@ def _decode_one(data, i, joints, stamp, out, ok, reason) -> None:
         return
     sec, nanosec = struct.unpack_from("<iI", data, 4)
     stamp[i] = sec * 1_000_000_000 + nanosec
-    cols, why, per = _pick(lay, joints)
+    cols, why, per = _pick(lay, joints, need)
     if cols is None:
         reason[i] = why
         return
@@ -428,3 +434,13 @@ def decode_float64_multi_array(data: bytes | memoryview) -> FloatArray:
         c.u32(f"layout.dim[{k}].stride")
     c.u32("layout.data_offset")
     return _values(data, c.doubles("data"))
+
+
+def decode_float64(data: bytes | memoryview) -> float:
+    """The ``data`` of a ``std_msgs/msg/Float64`` payload (raises CdrError)."""
+    check_encapsulation(data)
+    c = _Cursor(data)
+    c.align(8)
+    c.need(8, "data")
+    (v,) = struct.unpack_from("<d", data, c.pos)
+    return float(v)

@@ -1,4 +1,4 @@
-"""``vdamp report BAG --topic T -o DIR`` and ``vdamp identify BAG --topic T``.
+"""``vdamp report BAG --topic T -o DIR`` (``vdamp identify BAG``: :mod:`vdamp_dash.ros.identify_bag`).
 
 The bag's joint arrays (:func:`vdamp_dash.ros.estimate.load`) become the
 :class:`vdamp_dash.recording.arrays.SampleArrays` of one "device" named after the topic, and
@@ -91,13 +91,3 @@ def prepare(args: argparse.Namespace) -> BagReport:
     for note in a.notes():
         print(f"note: {note}", file=sys.stderr)
     return BagReport(device_name(args.topic), a.names, sample_arrays(a), estimate_arrays(a, params))
-
-
-def identify(args: argparse.Namespace) -> int:
-    """``vdamp identify BAG --topic T``: refused with the reason (no normal force)."""
-    a = load(args, args.file, progress=not args.no_progress)
-    raise CliError(
-        f"{args.file}: {args.topic} has {a.t.size:,} JointState messages, but a JointState "
-        "carries no normal force and the identification (eq. 23) needs the damper's normal "
-        "force at constant levels; record the rig as a vdamp recording (vdamp record) instead"
-    )
