@@ -114,3 +114,28 @@ def test_float64_multi_array_matches_rosbags():
         ref = bytes(TS.serialize_cdr(msg, "std_msgs/msg/Float64MultiArray"))
         assert cdr.encode_float64_multi_array(data, label) == ref
         assert cdr.decode_float64_multi_array(ref).tolist() == data
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(width=64))
+def test_float64_matches_rosbags(value):
+    data = bytes(
+        TS.serialize_cdr(TS.types["std_msgs/msg/Float64"](data=value), "std_msgs/msg/Float64")
+    )
+    got = cdr.decode_float64(data)
+    ref = TS.deserialize_cdr(data, "std_msgs/msg/Float64").data
+    assert np.float64(got).tobytes() == np.float64(ref).tobytes()
+    with pytest.raises(cdr.CdrError, match="truncated in data"):
+        cdr.decode_float64(data[:-1])
+
+
+def test_only_the_arrays_needed_decide_a_message():
+    """A pseudo-joint with an effort but no velocity (NaN, or an empty velocity array): usable
+    when only effort is needed (the normal force of vdamp identify), skipped otherwise."""
+    nan_velocity = serialize(TS, Msg(5, ["damper", "j1"], [], [float("nan"), 1.0], [40.0, 2.0]))
+    no_velocity = serialize(TS, Msg(6, ["damper", "j1"], [], [], [41.0, 2.0]))
+    d = cdr.decode_joint_states([nan_velocity, no_velocity], ["damper"], need=("effort",))
+    assert d.ok.tolist() == [True, True] and d.effort[:, 0].tolist() == [40.0, 41.0]
+    d = cdr.decode_joint_states([nan_velocity, no_velocity], ["damper"])
+    assert d.ok.tolist() == [False, False]
+    assert d.reason == ["velocity: nan for joint 'damper'", "velocity: missing (empty)"]
