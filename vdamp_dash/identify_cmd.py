@@ -53,7 +53,11 @@ def constant_levels(force: np.ndarray, tolerance: float, min_share: float) -> li
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", help="an MCAP recording with normal_force in its samples")
+    parser.add_argument(
+        "file",
+        help="an MCAP recording with normal_force in its samples, or a ROS 2 bag (--topic, "
+        "--normal-force-topic)",
+    )
     parser.add_argument(
         "--device",
         default=None,
@@ -66,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="J",
         help="the joint, by index (default 0); of a ROS 2 bag also by name (default the first "
-        "of the first JointState's names)",
+        "JointState's first joint that is not the normal force's)",
     )
     parser.add_argument(
         "--level",
