@@ -180,9 +180,7 @@ class JointArrays:
         return out
 
 
-def _resolve_joints(
-    first_names: tuple[str, ...], wanted: list[str] | None, where: str
-) -> list[str]:
+def resolve_joints(first_names: tuple[str, ...], wanted: list[str] | None, where: str) -> list[str]:
     """Names of the joints asked for (``NAME`` or an ``INDEX`` into the first message's
     names), default all of the first message's."""
     if not wanted:
@@ -269,7 +267,7 @@ def joint_arrays(
             cdr.layout_of(payloads[0])
         except cdr.CdrError as exc:
             raise BagError(f"{where}: no message can be decoded ({exc})") from None
-    names = _resolve_joints(first.name, joints, where)
+    names = resolve_joints(first.name, joints, where)
     parts = []
     for start in range(0, len(payloads), BATCH):
         try:

@@ -155,6 +155,7 @@ class FrictionInputs:
     force: npt.NDArray[np.float64]
     torque: npt.NDArray[np.float64]
     samples: bag.JointArrays
+    source: force.ForceSource
     series: force.ForceSeries
     skipped: Counter[str]
 
@@ -167,18 +168,21 @@ class FrictionInputs:
         return out
 
 
-def _read(path: str, topics: list[str]) -> dict[str, tuple[list[bytes], list[int]]]:
+def _read(
+    reader: Any, topics: list[str], progress: bool
+) -> dict[str, tuple[list[bytes], list[int]]]:
     """The payloads and log times of ``topics``, in one pass over the bag."""
-    reader = bag.open_reader(path)
+    from tqdm import tqdm
+
     out: dict[str, tuple[list[bytes], list[int]]] = {t: ([], []) for t in topics}
-    try:
-        conns = [c for t in topics for c in reader.topics[t].connections]
+    conns = [c for t in topics for c in reader.topics[t].connections]
+    total = sum(reader.topics[t].msgcount for t in topics)
+    with tqdm(total=total, unit="msg", disable=not progress, delay=1.0, leave=False) as bar:
         for conn, log_time, data in reader.messages(conns):
             payloads, times = out[conn.topic]
             payloads.append(bytes(data))
             times.append(log_time)
-    finally:
-        reader.close()
+            bar.update()
     return out
 
 
@@ -202,7 +206,7 @@ def _joint(args: argparse.Namespace, names: tuple[str, ...], src: force.ForceSou
             raise CliError(f"{where}: no joint but the normal force's {pseudo!r}")
         return rest[0]
     try:
-        (name,) = bag._resolve_joints(names, [str(args.joint)], where)
+        (name,) = bag.resolve_joints(names, [str(args.joint)], where)
     except bag.BagError as exc:
         raise CliError(str(exc)) from None
     if name == pseudo:
@@ -231,9 +235,9 @@ def friction_inputs(args: argparse.Namespace) -> FrictionInputs:
                 src.check_type(info.msgtype)
             except force.ForceError as exc:
                 raise bag.BagError(f"{path}: {exc}") from None
+            data = _read(reader, sorted({topic, src.topic}), not args.no_progress)
         finally:
             reader.close()
-        data = _read(path, sorted({topic, src.topic}))
         js_payloads, js_times = data[topic]
         names = _first_names(js_payloads)
         joint = (
@@ -249,7 +253,7 @@ def friction_inputs(args: argparse.Namespace) -> FrictionInputs:
     if series.time_ns.size == 0:
         raise CliError(
             f"{path}: {src.topic} (--normal-force-topic) has no usable normal force in its "
-            f"{series.messages:,} messages; " + "; ".join(series.notes())
+            f"{series.messages:,} messages" + "".join(f"; {n}" for n in series.notes())
         )
     sample_ns = a.log_time if log_clock else a.stamp_ns
     al = force.align(sample_ns, series, src.tolerance_ns)
@@ -276,6 +280,7 @@ def friction_inputs(args: argparse.Namespace) -> FrictionInputs:
         force=al.force[ok],
         torque=a.torque[ok, 0],
         samples=a,
+        source=src,
         series=series,
         skipped=al.skipped,
     )
@@ -286,5 +291,5 @@ def describe(args: argparse.Namespace, x: FrictionInputs) -> list[str]:
     return [
         *(f"note: {n}" for n in x.notes()),
         f"normal force: {x.series.topic} ({x.series.msgtype}, by {x.series.clock}), the latest "
-        f"at or before each sample of {args.topic} within {source_of(args).tolerance_s:g} s",
+        f"at or before each sample of {args.topic} within {x.source.tolerance_s:g} s",
     ]
