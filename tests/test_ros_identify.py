@@ -379,3 +379,16 @@ def test_align_is_the_latest_force_at_or_before_within_the_tolerance():
         else:
             assert got.ok[k] and got.force[k] == best[1]
     assert sum(got.skipped.values()) == int((~got.ok).sum()) > 0
+
+
+def test_a_sqlite3_bag_gives_the_same_inputs(tmp_path, data):
+    """Humble's default storage: the same messages in a .db3 give the same arrays."""
+    msgs, forces = rig()
+    typed = [Typed(FORCE_TOPIC, force.FLOAT64, t, float64(v)) for t, v in forces]
+    db3 = write_bag(tmp_path / "db3", msgs, storage="sqlite3", typed=typed)
+    flags = [*BASE, "--normal-force-topic", FORCE_TOPIC]
+    x = identify_bag.friction_inputs(parse([str(db3), *flags]))
+    first = identify_bag.friction_inputs(parse([str(data[0]), *flags]))
+    for name in ("t", "velocity", "force", "torque"):
+        assert getattr(x, name).tolist() == getattr(first, name).tolist()
+    assert x.skipped == first.skipped and x.series.skipped == first.series.skipped
