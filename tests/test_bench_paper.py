@@ -74,7 +74,9 @@ def test_friction_table_analogue_recovers_table_one_order_of_magnitude():
 
 def test_bench_paper_command_writes_table_and_figures(tmp_path, capsys):
     argv = ["bench", "paper", "--duration", "5", "--out", str(tmp_path)]
-    assert main([*argv, "--accuracy-duration", "4"]) == 0
+    # (no accuracy tables: the command prints render(results) whole, and the accuracy tables'
+    # rendering is checked on the committed JSON by tests/test_readme_figures.py)
+    assert main([*argv, "--accuracy-duration", "0"]) == 0
     out = capsys.readouterr().out
     assert "vdamp robust" in out and "Table II analogue" in out
     # what it printed is the rendering of its results.json (the README's block is rendered so)
