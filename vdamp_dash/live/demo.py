@@ -38,7 +38,7 @@ REFERENCES = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from vdamp_dash.dashboard.app import add_web_arguments
+    from vdamp_dash.dashboard.web_flags import add_web_arguments
     from vdamp_dash.live.zenoh_conf import add_zenoh_arguments
 
     parser.add_argument(
@@ -74,7 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def check_arguments(args: argparse.Namespace) -> None:
-    from vdamp_dash.dashboard.app import check_web_arguments
+    from vdamp_dash.dashboard.web_flags import check_web_arguments
 
     try:
         wire.check_device(args.device)
@@ -124,15 +124,17 @@ def simulator(session: zenoh.Session, args: argparse.Namespace) -> SimService:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vdamp_dash.dashboard.web_flags import check_port_free, recordings_note
+
+    check_arguments(args)
+    check_port_free(args.host, args.port)  # before anything starts, and before the slow imports
     from estimator.rls import compile_kernel
     from vdamp_dash.dashboard import model
-    from vdamp_dash.dashboard.app import check_port_free, dashboard_from_args, recordings_note
+    from vdamp_dash.dashboard.app import dashboard_from_args
     from vdamp_dash.live.estimator_service import EstimatorService
     from vdamp_dash.live.service import compile_kernels, settle, stop_on_signals
     from vdamp_dash.live.zenoh_conf import open_session
 
-    check_arguments(args)
-    check_port_free(args.host, args.port)  # before anything starts
     logging.basicConfig(
         level=getattr(logging, args.log_level.upper()),
         format="%(asctime)s %(name)s %(levelname)s %(message)s",

@@ -26,7 +26,7 @@ RMW_ZENOH_ROUTER = "tcp/localhost:7447"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from vdamp_dash.dashboard.app import add_web_arguments
+    from vdamp_dash.dashboard.web_flags import add_web_arguments
     from vdamp_dash.live.zenoh_conf import add_zenoh_arguments
 
     parser.add_argument("--device", required=True, help="the vdamp device name D to publish as")
@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"--joints {args.joints!r}: distinct joint names, comma-separated")
     domain = _domain(args)
     if args.dash:
-        from vdamp_dash.dashboard.app import check_port_free, check_web_arguments
+        from vdamp_dash.dashboard.web_flags import check_port_free, check_web_arguments
 
         check_web_arguments(args)
         check_port_free(args.host, args.port)
