@@ -209,10 +209,15 @@ class Eq31(_Profile):
 
     @staticmethod
     def span(p: Mapping[str, Any]) -> tuple[float, float]:
-        # sin^2 spans [0, 1]; the bound is attained or approached for f1, f2 > 0
-        a1 = (0.0, p["a1"]) if p["f1"] > 0 else (0.0, 0.0)
-        a2 = (0.0, p["a2"]) if p["f2"] > 0 else (0.0, 0.0)
-        return p["a0"] + min(a1) + min(a2), p["a0"] + max(a1) + max(a2)
+        # sin^2 spans [0, 1]; the bound is attained or approached for f1, f2 > 0 (written
+        # without min/max: the wire checks it for every reference it decodes)
+        a0, a1, a2 = p["a0"], p["a1"], p["a2"]
+        on1, on2 = p["f1"] > 0, p["f2"] > 0
+        lo1 = a1 if on1 and a1 < 0.0 else 0.0
+        lo2 = a2 if on2 and a2 < 0.0 else 0.0
+        hi1 = a1 if on1 and a1 > 0.0 else 0.0
+        hi2 = a2 if on2 and a2 > 0.0 else 0.0
+        return a0 + lo1 + lo2, a0 + hi1 + hi2
 
     def value(self, t: npt.ArrayLike) -> FloatArray:
         t = np.asarray(t, dtype=np.float64)

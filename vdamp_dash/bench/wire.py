@@ -1,7 +1,10 @@
 """``vdamp bench wire``: decoding and encoding one message of each kind, old path against new.
 
 For each kind (the sample and the estimate at J = 1 and J = 100), in one process on one core,
-the best of ``--repeats`` loops of ``--number`` calls, per message, of:
+the best of ``--repeats`` loops of ``--number`` calls (a twentieth at J = 100), per message, of
+the operations below. The loops are short and interleaved: each round runs every operation of
+the case once, so that the machine's changes of speed (it is shared) fall on an operation and
+its baseline alike, and the best of many short loops is one that nothing interrupted.
 
 - ``json.loads`` and ``json.dumps`` of the same bytes (the baselines: every other time is shown
   as a ratio to them, decoding to ``json.loads``, encoding to ``json.dumps``);
@@ -59,22 +62,28 @@ class Timing:
 
 
 def add_wire_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--number", type=int, default=2000, help="calls per loop (J = 1)")
-    parser.add_argument("--repeats", type=int, default=5, help="best of N loops")
+    parser.add_argument("--number", type=int, default=200, help="calls per loop (J = 1)")
+    parser.add_argument(
+        "--repeats", type=int, default=40, help="best of N loops (interleaved with the others)"
+    )
     parser.add_argument(
         "--out", default="out/bench-wire", metavar="DIR", help="folder for wire.png, wire.json"
     )
 
 
-def _per_call(fn: Callable[[], Any], number: int, repeats: int) -> float:
-    """Best of ``repeats`` loops of ``number`` calls, in microseconds per call."""
-    best = float("inf")
+def _interleaved(ops: Sequence[tuple[Callable[[], Any], int]], repeats: int) -> list[float]:
+    """For each ``(fn, number)`` of ``ops``, the best of ``repeats`` loops of ``number`` calls, in
+    microseconds per call. The loops are interleaved (each round runs every operation's loop
+    once), so that a change of the machine's speed during the run (it is shared) falls on
+    every operation alike and the ratios of one run stay comparable."""
+    best = [float("inf")] * len(ops)
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        best = min(best, time.perf_counter() - t0)
-    return best / number * 1e6
+        for i, (fn, number) in enumerate(ops):
+            t0 = time.perf_counter()
+            for _ in range(number):
+                fn()
+            best[i] = min(best[i], (time.perf_counter() - t0) / number)
+    return [b * 1e6 for b in best]
 
 
 def _sample(joints: int, rng: np.random.Generator) -> wire.Sample:
@@ -175,37 +184,41 @@ def _fast_encoders(kind: str, m: Any) -> list[tuple[str, Callable[[], Any]]]:
 
 
 def measure(number: int, repeats: int) -> list[Timing]:
-    """Every timing of every case (see the module docstring)."""
+    """Every timing of every case (see the module docstring): per case, every operation and its
+    baseline interleaved (:func:`_interleaved`)."""
     out: list[Timing] = []
     for case, kind, m in _cases():
         payload = m.to_json()
         obj = json.loads(payload)
-        n = max(20, number // (20 if "100" in case else 1))
+        n = max(2, number // (20 if "100" in case else 1))
         cls = wire.MESSAGE_TYPES[kind]
         decode_new = getattr(wire, f"decode_{kind}")
         if decode_new(payload) != m or cls.from_dict(wire.parse_payload(payload)) != m:
             raise AssertionError(f"{case}: a decoder does not give the message back")
-        t_loads = _per_call(lambda p=payload: json.loads(p), n, repeats)
-        t_dumps = _per_call(lambda o=obj: json.dumps(o, separators=(",", ":")), n, repeats)
         p, c, new = payload, cls, decode_new
         decoders: list[tuple[str, Callable[[], Any]]] = [
+            ("json.loads", lambda: json.loads(p)),  # noqa: B023
             ("decode, old path", lambda: c.from_dict(wire.parse_payload(p))),  # noqa: B023
             ("decode, new path", lambda: new(p)),  # noqa: B023
         ]
         if kind in ("sample", "estimate"):
             read = wire.read_sample if kind == "sample" else wire.read_estimate
             decoders.append(("read (lists)", lambda r=read: r(p)))  # noqa: B023
-        out.append(Timing(case, "json.loads", t_loads, 1.0, "json.loads"))
-        for op, fn in decoders:
-            t = _per_call(fn, n, repeats)
-            out.append(Timing(case, op, t, t / t_loads, "json.loads"))
-        out.append(Timing(case, "json.dumps", t_dumps, 1.0, "json.dumps"))
-        t_old = _per_call(m.to_json, n, repeats)
-        out.append(Timing(case, "encode, old path", t_old, t_old / t_dumps, "json.dumps"))
-        for op, fn in _fast_encoders(kind, m):
-            per = BLOCK if op.startswith("encode, block") else 1
-            t = _per_call(fn, max(2, n // per), repeats) / per
-            out.append(Timing(case, op, t, t / t_dumps, "json.dumps"))
+        encoders: list[tuple[str, Callable[[], Any]]] = [
+            ("json.dumps", lambda o=obj: json.dumps(o, separators=(",", ":"))),
+            ("encode, old path", m.to_json),
+            *_fast_encoders(kind, m),
+        ]
+        ops = decoders + encoders
+        per = [BLOCK if op.startswith("encode, block") else 1 for op, _ in ops]
+        times = _interleaved(
+            [(fn, max(2, n // k)) for (_, fn), k in zip(ops, per, strict=True)], repeats
+        )
+        us = {op: t / k for (op, _), t, k in zip(ops, times, per, strict=True)}
+        decoding = {op for op, _ in decoders}
+        for op, _ in ops:
+            base = "json.loads" if op in decoding else "json.dumps"
+            out.append(Timing(case, op, us[op], us[op] / us[base], base))
     return out
 
 

@@ -12,7 +12,7 @@ import orjson
 
 from vdamp_dash.wire.bounds import WIRE_VERSION
 from vdamp_dash.wire.messages import _bytes_of, decode_estimate, decode_sample
-from vdamp_dash.wire.structs import _UNSET, estimate_struct, sample_struct
+from vdamp_dash.wire.structs import _UNSET, estimate_fields, sample_fields
 
 
 @dataclass
@@ -70,23 +70,23 @@ def read_sample(payload: Any) -> SampleFields:
     WireError
         Whenever :func:`decode_sample` would, with its message.
     """
-    data = _bytes_of(payload)
-    s = sample_struct(data)
-    if s is not None:
+    data = payload if type(payload) is bytes else _bytes_of(payload)
+    f = sample_fields(data)
+    if f is not None:  # (SAMPLE_STRUCT_FIELDS)
         u = _UNSET
         return SampleFields(
-            s.seq,
-            s.stamp_ns,
-            s.position,
-            s.velocity,
-            s.torque,
-            None if s.normal_force is u else s.normal_force,
-            None if s.damping_ref is u else s.damping_ref,
-            None if s.true_velocity is u else s.true_velocity,
-            None if s.true_torque is u else s.true_torque,
-            None if s.true_damping is u else s.true_damping,
-            None if s.saturated is u else s.saturated,
-            None if s.boot is u else s.boot,
+            f[0],
+            f[1],
+            f[2],
+            f[3],
+            f[4],
+            None if f[6] is u else f[6],
+            None if f[7] is u else f[7],
+            None if f[8] is u else f[8],
+            None if f[9] is u else f[9],
+            None if f[10] is u else f[10],
+            None if f[11] is u else f[11],
+            None if f[12] is u else f[12],
         )
     m = decode_sample(data)
     return SampleFields(
@@ -107,21 +107,10 @@ def read_sample(payload: Any) -> SampleFields:
 
 def read_estimate(payload: Any) -> EstimateFields:
     """Decode an estimate payload with exactly :func:`decode_estimate`'s verdict, fast."""
-    data = _bytes_of(payload)
-    e = estimate_struct(data)
-    if e is not None:
-        return EstimateFields(
-            e.seq,
-            e.stamp_ns,
-            e.damping,
-            e.torque_est,
-            e.forgetting,
-            e.weights,
-            e.damping_std,
-            e.updated,
-            e.config_rev,
-            None if e.error is _UNSET else e.error,
-        )
+    data = payload if type(payload) is bytes else _bytes_of(payload)
+    f = estimate_fields(data)
+    if f is not None:  # (ESTIMATE_STRUCT_FIELDS)
+        return EstimateFields(*f[:9], None if f[10] is _UNSET else f[10])
     m = decode_estimate(data)
     return EstimateFields(
         m.seq,

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from sim import profiles as sim_profiles
@@ -15,9 +16,11 @@ from vdamp_dash.wire.bounds import (
     ESTIMATE_BOUNDS,
     LIMIT_DAMPING,
     LIMIT_LEASE,
+    MAX_DEPTH,
     MAX_JOINTS,
     MAX_NAME,
     MAX_OWNER,
+    MAX_PAYLOAD_BYTES,
     MAX_STEPS,
     SAMPLE_BOUNDS,
     STATUS_BOUNDS,
@@ -55,13 +58,14 @@ from vdamp_dash.wire.check import (
 )
 from vdamp_dash.wire.keys import KINDS, check_device, parse_key
 from vdamp_dash.wire.structs import (
-    REFERENCE_STRUCTS,
+    FAST_ERRORS,
+    REFERENCE_DECODERS,
     UNSET,
     ConfigStruct,
-    StatusStruct,
     converted,
-    estimate_struct,
-    sample_struct,
+    estimate_fields,
+    sample_fields,
+    status_struct,
     untyped,
 )
 
@@ -698,40 +702,92 @@ def decode_sample(payload: Any, joints: int | None = None) -> Sample:
     WireError
         Naming the field that breaks the contract.
     """
-    s = sample_struct(_bytes_of(payload))
-    if s is None:  # the validators decide, and name the field
+    f = sample_fields(payload if type(payload) is bytes else _bytes_of(payload))
+    if f is None:  # the validators decide, and name the field
         return Sample.from_dict(parse_payload(payload), joints)
-    msg = object.__new__(Sample)
-    put = object.__setattr__
-    put(msg, "seq", s.seq)
-    put(msg, "stamp_ns", s.stamp_ns)
-    for name in _SAMPLE_VECTORS:
-        x = getattr(s, name)
-        put(msg, name, None if x is UNSET else _frozen(np.array(x, dtype=np.float64)))
-    sat = s.saturated
-    put(msg, "saturated", None if sat is UNSET else _frozen(np.array(sat, dtype=np.bool_)))
-    put(msg, "extra", _EMPTY if s.boot is UNSET else MappingProxyType({"boot": s.boot}))
-    _check_joints(msg, joints, "position")
+    msg = _sample_of(f)
+    if joints is not None:
+        _check_joints(msg, joints, "position")
     return msg
+
+
+_F64 = np.float64
+_BOOL = np.bool_
+
+
+def _sample_of(f: tuple[Any, ...]) -> Sample:
+    """The message of a sample's checked fields (:func:`~vdamp_dash.wire.structs.sample_fields`),
+    built without a second check: every float array a row of one read-only (k, J) array (one
+    numpy call, not k), the booleans read-only over their bytes, set straight into the
+    instance's ``__dict__`` (what the constructor would check is checked)."""
+    floats = f[2:5] + f[6:11]  # (SAMPLE_STRUCT_FIELDS: the float arrays, in wire order)
+    flat: list[float] = []
+    k = 0
+    for x in floats:
+        if x is not UNSET:
+            flat += x
+            k += 1
+    rows = np.array(flat, _F64).reshape(k, len(f[2]))
+    rows.flags.writeable = False  # (and so its rows)
+    msg = object.__new__(Sample)
+    d = msg.__dict__
+    d["seq"] = f[0]
+    d["stamp_ns"] = f[1]
+    if k == len(floats):
+        d.update(zip(_SAMPLE_VECTORS, rows))  # noqa: B905 (k rows; strict costs 1 us)
+    else:
+        it = iter(rows)
+        for name, x in zip(_SAMPLE_VECTORS, floats):  # noqa: B905 (the 8 float arrays)
+            d[name] = None if x is UNSET else next(it)
+    sat = f[11]
+    d["saturated"] = None if sat is UNSET else _bools_of(sat)
+    d["extra"] = _EMPTY if f[12] is UNSET else MappingProxyType({"boot": f[12]})
+    return msg
+
+
+def _bools_of(values: list[bool]) -> BoolArray:
+    """A read-only bool array of a list of bools (over its bytes: faster than ``np.array``)."""
+    return np.frombuffer(bytes(values), _BOOL)  # (dtype by keyword costs 0.2 us)
 
 
 def decode_estimate(payload: Any, joints: int | None = None) -> Estimate:
     """Decode and validate a ``vdamp/D/estimate`` payload (see :func:`decode_sample`)."""
-    e = estimate_struct(_bytes_of(payload))
-    if e is None:  # the validators decide, and name the field
+    f = estimate_fields(payload if type(payload) is bytes else _bytes_of(payload))
+    if f is None:  # the validators decide, and name the field
         return Estimate.from_dict(parse_payload(payload), joints)
+    msg = _estimate_of(f)
+    if joints is not None:
+        _check_joints(msg, joints, "damping")
+    return msg
+
+
+def _estimate_of(f: tuple[Any, ...]) -> Estimate:
+    """The message of an estimate's checked fields (see :func:`_sample_of`): the float arrays
+    and the weights views of one read-only array."""
+    seq, stamp_ns, damping, torque_est, forgetting, weights, damping_std, updated, rev, _, err = f
+    j = len(damping)
+    flat = damping + torque_est + forgetting + damping_std
+    k = 4
+    if err is not UNSET:
+        flat += err
+        k = 5
+    for row in weights:
+        flat += row
+    arr = _frozen(np.array(flat, _F64))
+    vectors = arr[: k * j].reshape(k, j)
     msg = object.__new__(Estimate)
-    put = object.__setattr__
-    put(msg, "seq", e.seq)
-    put(msg, "stamp_ns", e.stamp_ns)
-    put(msg, "config_rev", e.config_rev)
-    for name in ("damping", "torque_est", "forgetting", "damping_std"):
-        put(msg, name, _frozen(np.array(getattr(e, name), dtype=np.float64)))
-    put(msg, "weights", _frozen(np.array(e.weights, dtype=np.float64)))
-    put(msg, "updated", _frozen(np.array(e.updated, dtype=np.bool_)))
-    put(msg, "error", None if e.error is UNSET else _frozen(np.array(e.error, dtype=np.float64)))
-    put(msg, "extra", _EMPTY)
-    _check_joints(msg, joints, "damping")
+    d = msg.__dict__
+    d["seq"] = seq
+    d["stamp_ns"] = stamp_ns
+    d["damping"] = vectors[0]
+    d["torque_est"] = vectors[1]
+    d["forgetting"] = vectors[2]
+    d["weights"] = arr[k * j :].reshape(j, -1)
+    d["damping_std"] = vectors[3]
+    d["updated"] = _bools_of(updated)
+    d["config_rev"] = rev
+    d["error"] = vectors[4] if k == 5 else None
+    d["extra"] = _EMPTY
     return msg
 
 
@@ -744,65 +800,99 @@ def _bytes_of(payload: Any) -> Any:
     return payload
 
 
+_NOT_PARAMS = frozenset({"v", "profile", "joint"})
+_decode_any = msgspec.json.Decoder().decode
+#: what a Struct's decoder raises for a payload it leaves to the validators (nested too deep for
+#: msgspec: RecursionError)
+_STRUCT_ERRORS = (*FAST_ERRORS, RecursionError)
+
+
 def decode_reference(payload: Any) -> Reference:
     """Decode and validate a ``vdamp/D/reference`` payload."""
-    obj = untyped(_bytes_of(payload))
-    profile = obj.get("profile") if type(obj) is dict else None
-    struct = REFERENCE_STRUCTS.get(profile) if type(profile) is str else None
-    # (converted to the profile's Struct: the tagged union's, ReferenceStruct, is slower to use)
-    s = None if struct is None else converted(obj, struct)
+    data = payload if type(payload) is bytes else _bytes_of(payload)
+    s = None
+    if type(data) is bytes and len(data) <= MAX_PAYLOAD_BYTES:  # (else the validators say it)
+        try:  # (untyped first: the profile's name, and the parameters' order, which to_json keeps)
+            obj = _decode_any(data)
+            profile = obj.get("profile") if type(obj) is dict else None
+            if type(profile) is str and profile in REFERENCE_DECODERS:
+                # (the profile's own Struct: the tagged union's, ReferenceStruct, is slower)
+                s = REFERENCE_DECODERS[profile].decode(data)
+        except _STRUCT_ERRORS:
+            pass
     if s is not None:
         params = {}
         for k in obj:
-            if k != "v" and k != "profile" and k != "joint":
+            if k not in _NOT_PARAMS:
                 x = getattr(s, k)
                 params[k] = tuple(x) if type(x) is list else x
-        try:
-            _profile_range(obj["profile"], params)
-        except WireError:
-            pass  # (the validators say it, below)
-        else:
+        if profile in _RANGE_NAMES:  # (else the values checked one by one are the range)
+            lo, hi = sim_profiles.damping_range(profile, params)
+            if lo < 0.0 or hi > LIMIT_DAMPING:
+                s = None  # (the validators say it, below)
+        if s is not None:
             msg = object.__new__(Reference)
-            object.__setattr__(msg, "profile", obj["profile"])
-            object.__setattr__(msg, "params", MappingProxyType(params))
-            object.__setattr__(msg, "joint", None if s.joint is UNSET else s.joint)
+            d = msg.__dict__
+            d["profile"] = profile
+            d["params"] = MappingProxyType(params)
+            d["joint"] = None if s.joint is UNSET else s.joint
             return msg
     return Reference.from_dict(parse_payload(payload))  # the validators decide, naming the field
 
 
 def decode_config(payload: Any) -> Config:
     """Decode and validate a ``vdamp/D/estimator/config`` payload."""
-    obj = untyped(_bytes_of(payload))
+    obj = untyped(payload if type(payload) is bytes else _bytes_of(payload))
+    # (untyped first: the parameters in the payload's order, which to_json keeps)
     s = None if type(obj) is not dict else converted(obj, ConfigStruct)
     if s is None:  # the validators decide, and name the field
         return Config.from_dict(parse_payload(payload))
     msg = object.__new__(Config)
-    params = {k: getattr(s, k) for k in obj if k != "v" and k != "reset"}
-    object.__setattr__(msg, "params", MappingProxyType(params))
-    object.__setattr__(msg, "reset", s.reset)
+    d = msg.__dict__
+    d["params"] = MappingProxyType({k: getattr(s, k) for k in obj if k != "v" and k != "reset"})
+    d["reset"] = s.reset
     return msg
 
 
 def decode_status(payload: Any) -> Status:
     """Decode and validate a ``vdamp/D/status`` payload."""
-    obj = untyped(_bytes_of(payload))
-    s = None if type(obj) is not dict else converted(obj, StatusStruct)
-    if s is not None:
-        try:  # (free-form: any JSON value, at most MAX_DEPTH deep, valid Unicode)
-            params = None if s.params is UNSET else _free_json("params", s.params, 2)
-        except WireError:
-            s = None
-    if s is None:  # the validators decide, and name the field
-        return Status.from_dict(parse_payload(payload))
+    s = status_struct(payload if type(payload) is bytes else _bytes_of(payload))
+    if s is None or not (s.params is UNSET or _json_within(s.params, 2)):
+        return Status.from_dict(parse_payload(payload))  # the validators decide, naming the field
     msg = object.__new__(Status)
-    put = object.__setattr__
-    for name in ("service", "device", "stamp_ns", "pid", "rate_hz", "uptime_s", "last_error"):
-        put(msg, name, getattr(s, name))
-    put(msg, "counts", MappingProxyType(s.counts))
-    put(msg, "latency_ms", None if s.latency_ms is UNSET else MappingProxyType(s.latency_ms))
-    put(msg, "params", None if params is None else MappingProxyType(params))
-    put(msg, "extra", _EMPTY)
+    d = msg.__dict__
+    d["service"] = s.service
+    d["device"] = s.device
+    d["stamp_ns"] = s.stamp_ns
+    d["pid"] = s.pid
+    d["rate_hz"] = s.rate_hz
+    d["counts"] = MappingProxyType(s.counts)
+    d["uptime_s"] = s.uptime_s
+    d["latency_ms"] = None if s.latency_ms is UNSET else MappingProxyType(s.latency_ms)
+    d["params"] = None if s.params is UNSET else MappingProxyType(s.params)
+    d["last_error"] = s.last_error
+    d["extra"] = _EMPTY
     return msg
+
+
+def _json_within(value: Any, depth: int) -> bool:
+    """Whether a decoded free-form JSON value at nesting level ``depth`` holds no array or object
+    deeper than :data:`MAX_DEPTH`: the one rule of ``_free_json`` that msgspec does not apply
+    to what it decodes (it refuses non-finite numbers and lone surrogates itself)."""
+    t = type(value)
+    if t is dict:
+        values: Any = value.values()
+    elif t is list:
+        values = value
+    else:
+        return True
+    if depth > MAX_DEPTH:
+        return False
+    for v in values:
+        tv = type(v)
+        if (tv is dict or tv is list) and not _json_within(v, depth + 1):
+            return False
+    return True
 
 
 def decode(kind: str, payload: Any) -> Message:

@@ -139,46 +139,78 @@ def typed(decoder: msgspec.json.Decoder, data: Any) -> Any:
         return None
 
 
-_SAMPLE_OPTIONAL = (*(n for n in SAMPLE_BOUNDS if n not in SAMPLE_REQUIRED_ARRAYS), "saturated")
+_astuple = msgspec.structs.astuple
+#: the fields of a typed sample, in the order :func:`sample_fields` gives them
+SAMPLE_STRUCT_FIELDS: tuple[str, ...] = _FastSample.__struct_fields__
+#: the fields of a typed estimate, in the order :func:`estimate_fields` gives them
+ESTIMATE_STRUCT_FIELDS: tuple[str, ...] = _FastEstimate.__struct_fields__
+assert SAMPLE_STRUCT_FIELDS == (  # (the order the checks below and the readers unpack)
+    "seq", "stamp_ns", *SAMPLE_REQUIRED_ARRAYS, "v",
+    *(n for n in SAMPLE_BOUNDS if n not in SAMPLE_REQUIRED_ARRAYS), "saturated", "boot",
+)  # fmt: skip
+assert ESTIMATE_STRUCT_FIELDS == (
+    "seq", "stamp_ns", "damping", "torque_est", "forgetting", "weights", "damping_std",
+    "updated", "config_rev", "v", "error",
+)  # fmt: skip
+
+
+def sample_fields(data: Any) -> tuple[Any, ...] | None:
+    """The fields of a sample payload as a tuple in :data:`SAMPLE_STRUCT_FIELDS` order (optional
+    ones :data:`UNSET` when left out), or None when the full decoder must decide: what the
+    Struct cannot check (the arrays' lengths, ``boot`` as UTF-8, the payload's size) is
+    checked here."""
+    if type(data) is not bytes or len(data) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        f = _astuple(_sample_decoder.decode(data))
+    except (*_FAST_ERRORS, RecursionError):
+        return None
+    j = len(f[2])
+    if len(f[3]) != j or len(f[4]) != j:
+        return None
+    for x in f[6:12]:  # the optional arrays and ``saturated``
+        if x is not _UNSET and len(x) != j:
+            return None
+    boot = f[12]
+    if boot is not _UNSET and not boot.isascii():
+        try:
+            boot.encode("utf-8")
+        except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
+            return None
+    return f
+
+
+def estimate_fields(data: Any) -> tuple[Any, ...] | None:
+    """The fields of an estimate payload as a tuple in :data:`ESTIMATE_STRUCT_FIELDS` order,
+    or None (see :func:`sample_fields`)."""
+    if type(data) is not bytes or len(data) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        f = _astuple(_estimate_decoder.decode(data))
+    except (*_FAST_ERRORS, RecursionError):
+        return None
+    j = len(f[2])
+    weights = f[5]
+    if len(f[3]) != j or len(f[4]) != j or len(weights) != j or len(f[6]) != j:
+        return None
+    if len(f[7]) != j or (f[10] is not _UNSET and len(f[10]) != j):
+        return None
+    n = len(weights[0])
+    for row in weights:
+        if len(row) != n:
+            return None
+    return f
 
 
 def sample_struct(data: Any) -> Any:
-    """The typed struct of a sample payload, or None when the full decoder must decide (what
-    the struct cannot check: the arrays' lengths, ``boot`` as UTF-8, the payload's size)."""
-    s = typed(_sample_decoder, data)
-    if s is None:
-        return None
-    j = len(s.position)
-    if len(s.velocity) != j or len(s.torque) != j:
-        return None
-    for name in _SAMPLE_OPTIONAL:
-        x = getattr(s, name)
-        if x is not _UNSET and len(x) != j:
-            return None
-    if s.boot is not _UNSET and not s.boot.isascii():
-        try:
-            s.boot.encode("utf-8")
-        except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
-            return None
-    return s
+    """The typed struct of a sample payload, or None when the full decoder must decide (the
+    checks of :func:`sample_fields`, which the services' readers use)."""
+    return typed(_sample_decoder, data) if sample_fields(data) is not None else None
 
 
 def estimate_struct(data: Any) -> Any:
     """The typed struct of an estimate payload, or None (see :func:`sample_struct`)."""
-    e = typed(_estimate_decoder, data)
-    if e is None:
-        return None
-    j = len(e.damping)
-    n = len(e.weights[0])
-    for x in (e.torque_est, e.forgetting, e.weights, e.damping_std, e.updated):
-        if len(x) != j:
-            return None
-    for row in e.weights:
-        if len(row) != n:
-            return None
-    if e.error is not _UNSET and len(e.error) != j:
-        return None
-    return e
+    return typed(_estimate_decoder, data) if estimate_fields(data) is not None else None
 
 
 def untyped(data: Any) -> Any:
@@ -231,6 +263,10 @@ REFERENCE_STRUCTS: dict[str, type] = {
         module=__name__,
     )
     for name, spec in sim_profiles.PARAMS.items()
+}
+#: the typed decoder of each profile's Struct
+REFERENCE_DECODERS: dict[str, msgspec.json.Decoder] = {
+    name: msgspec.json.Decoder(struct) for name, struct in REFERENCE_STRUCTS.items()
 }
 #: a reference: the tagged union of :data:`REFERENCE_STRUCTS`
 ReferenceStruct = Union[tuple(REFERENCE_STRUCTS.values())]  # noqa: UP007
@@ -288,3 +324,11 @@ StatusStruct = msgspec.defstruct(
     forbid_unknown_fields=True,
     module=__name__,
 )
+
+_status_decoder = msgspec.json.Decoder(StatusStruct)
+
+
+def status_struct(data: Any) -> Any:
+    """The typed struct of a status payload, or None: the validators must decide (``params``
+    is the caller's to check for depth)."""
+    return typed(_status_decoder, data)
