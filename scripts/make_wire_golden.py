@@ -1,6 +1,8 @@
 """Write tests/data/wire_golden.json: what the wire code does to a corpus of payloads.
 
 Run once with the code that is to be kept (``python scripts/make_wire_golden.py``);
+``--restate-estimate-bytes`` restates only the estimates' re-encoded bytes (issue 18's one
+estimate encoder spells some numbers as the services do, see :func:`restate_estimate_bytes`);
 ``tests/test_wire_golden.py`` then checks that the current code gives the same bytes, the same
 decoded values and the same errors. The corpus: every message of ``tests/test_wire.py``'s
 round trips, its malformed payloads (those under 20 kB), the payloads of the fault tests, the
@@ -350,5 +352,43 @@ def main() -> None:
     print(f"{OUT.relative_to(REPO)}: {len(messages)} payloads, {len(text) / 1e3:.0f} kB")
 
 
+#: why some estimates' re-encoded bytes were restated (``--restate-estimate-bytes``)
+ESTIMATE_BYTES_NOTE = (
+    "bytes restated after issue 18: Estimate.to_json is the wire's one estimate encoder, which "
+    "writes the bytes the services publish (0.000076 and 1e16, where Python's json wrote "
+    "7.6e-05 and 1e+16); the same numbers, the decoded value unchanged"
+)
+
+
+def restate_estimate_bytes() -> None:
+    """Restate only the re-encoded bytes of the estimates in the existing file (everything else
+    stays as the wire before issue 18 wrote it): where ``to_json`` now spells a number as the
+    services do, ``bytes`` holds the new spelling and ``note`` says why. The numbers must be
+    the same: the old and the new bytes parse to the same JSON value."""
+    doc = json.loads(OUT.read_text(encoding="utf-8"))
+    restated = 0
+    for entry in doc["messages"]:
+        ok = entry["decode"].get("ok")
+        if entry["kind"] != "estimate" or ok is None:
+            continue
+        payload = base64.b64decode(entry["payload"])
+        old = base64.b64decode(ok.get("bytes", entry["payload"]))
+        new = wire.decode_estimate(payload).to_json()
+        if new == old:
+            continue
+        assert json.loads(new) == json.loads(old) == ok["value"], "not the same numbers"
+        ok.pop("bytes", None)
+        if new != payload:
+            ok["bytes"] = b64(new)
+        entry["note"] = ESTIMATE_BYTES_NOTE
+        restated += 1
+    text = json.dumps(doc, indent=None, separators=(",", ":"), allow_nan=True)
+    OUT.write_text(text + "\n", encoding="utf-8")
+    print(f"{OUT.relative_to(REPO)}: the bytes of {restated} estimates restated")
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--restate-estimate-bytes"]:
+        restate_estimate_bytes()
+    else:
+        main()

@@ -14,7 +14,8 @@ its baseline alike, and the best of many short loops is one that nothing interru
   what the Struct refuses), a message (with numpy arrays for the sample and the estimate);
 - read: ``wire.read_sample`` / ``wire.read_estimate``, the services' validating decoder (the same
   Struct, plain lists);
-- encode, old path: ``message.to_json()`` (a dict through Python's ``json``);
+- encode, old path: ``message.to_dict()`` through Python's ``json`` (what every ``to_json`` was
+  before issue 18, and what it still is for the kinds other than the estimate);
 - encode, new path: ``wire.sample_payload`` / ``wire.estimate_payload_arrays`` for one message,
   and ``wire.sample_payloads`` / ``wire.estimate_payloads`` per message of a block of 1,000.
 
@@ -43,6 +44,7 @@ from vdamp_dash import wire
 from vdamp_dash.errors import CliError
 from vdamp_dash.figures import out_folder_problem, pyplot, save_png
 from vdamp_dash.output_file import replacing
+from vdamp_dash.wire.check import _dumps as _python_json
 
 #: operations whose ratio to json.loads must be <= 1
 VALIDATING = ("decode, new path", "read (lists)")
@@ -176,8 +178,11 @@ def _fast_encoders(kind: str, m: Any) -> list[tuple[str, Callable[[], Any]]]:
         block = lambda: wire.estimate_payloads(seqs, stamps, *tiled, m.config_rev, err)  # noqa: E731
     else:
         return []
-    # (the same numbers; not always the same bytes: msgspec and orjson write 7.6e-05 as
-    # 0.000076 and 1e+16 as 1e16, Python's json as 7.6e-05 and 1e+16)
+    # (the same numbers; the estimate's the same bytes too, to_json being the one estimate
+    # encoder; the sample's not always: Python's json writes 7.6e-05 and 1e+16, msgspec and
+    # orjson 0.000076 and 1e16)
+    if kind == "estimate" and (one() != expected or block()[0] != expected):
+        raise AssertionError("estimate: the encoders do not give to_json()'s bytes")
     if json.loads(one()) != json.loads(expected) or json.loads(block()[0]) != json.loads(expected):
         raise AssertionError(f"{kind}: the new encoders do not give to_json()'s numbers")
     return [("encode, new path", one), (f"encode, block of {BLOCK}", block)]
@@ -206,7 +211,7 @@ def measure(number: int, repeats: int) -> list[Timing]:
             decoders.append(("read (lists)", lambda r=read: r(p)))  # noqa: B023
         encoders: list[tuple[str, Callable[[], Any]]] = [
             ("json.dumps", lambda o=obj: json.dumps(o, separators=(",", ":"))),
-            ("encode, old path", m.to_json),
+            ("encode, old path", lambda m=m: _python_json(m.to_dict())),
             *_fast_encoders(kind, m),
         ]
         ops = decoders + encoders

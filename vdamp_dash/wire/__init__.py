@@ -13,7 +13,8 @@ module                                   holds
 :mod:`vdamp_dash.wire.structs`           the msgspec Structs of the messages (bounds in C)
 :mod:`vdamp_dash.wire.messages`          the message classes, their validators and decoders
 :mod:`vdamp_dash.wire.check`             the validators' helpers and the payload parser
-:mod:`vdamp_dash.wire.blocks`            fast reading and the block encoders (1 kHz paths)
+:mod:`vdamp_dash.wire.blocks`            fast reading of one payload (1 kHz paths)
+:mod:`vdamp_dash.wire.encoders`          the one estimate encoder and the block encoders
 :mod:`vdamp_dash.wire.schemas`           the JSON Schemas
 =======================================  ===================================================
 
@@ -52,13 +53,8 @@ True
 from vdamp_dash.wire.blocks import (
     EstimateFields,
     SampleFields,
-    estimate_payload,
-    estimate_payload_arrays,
-    estimate_payloads,
     read_estimate,
     read_sample,
-    sample_payload,
-    sample_payloads,
 )
 from vdamp_dash.wire.bounds import (
     ENCODING,
@@ -90,6 +86,14 @@ from vdamp_dash.wire.check import (
     parse_payload,
     valid_boot,
     valid_text,
+)
+from vdamp_dash.wire.encoders import (
+    ESTIMATE_ORDER,
+    estimate_payload,
+    estimate_payload_arrays,
+    estimate_payloads,
+    sample_payload,
+    sample_payloads,
 )
 from vdamp_dash.wire.keys import (
     ALL,
@@ -260,6 +264,7 @@ __all__ = [
     "EstimateFields",
     "read_sample",
     "read_estimate",
+    "ESTIMATE_ORDER",
     "estimate_payload",
     "estimate_payload_arrays",
     "estimate_payloads",

@@ -56,6 +56,7 @@ from vdamp_dash.wire.check import (
     parse_payload,
     valid_boot,
 )
+from vdamp_dash.wire.encoders import estimate_payload
 from vdamp_dash.wire.keys import KINDS, check_device, parse_key
 from vdamp_dash.wire.structs import (
     FAST_ERRORS,
@@ -290,8 +291,22 @@ class Estimate:
         return d
 
     def to_json(self) -> bytes:
-        """The payload: compact UTF-8 JSON."""
-        return _dumps(self.to_dict())
+        """The payload: compact UTF-8 JSON, by the wire's one estimate encoder
+        (:func:`~vdamp_dash.wire.encoders.estimate_payload`: the bytes the estimator service
+        publishes)."""
+        return estimate_payload(
+            self.seq,
+            self.stamp_ns,
+            self.damping,
+            self.torque_est,
+            self.forgetting,
+            self.weights,
+            self.damping_std,
+            self.updated,
+            self.config_rev,
+            self.error,
+            self.extra,
+        )
 
     @classmethod
     def from_dict(cls, obj: Mapping[str, Any], joints: int | None = None) -> Estimate:
