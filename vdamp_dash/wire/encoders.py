@@ -76,9 +76,10 @@ def estimate_payload(
         "damping_std": damping_std,
         "updated": updated,
         "config_rev": config_rev,
+        "error": error,
     }
-    if error is not None:
-        d["error"] = error
+    if error is None:  # (deleted, not added when given: an 11th key would resize the dict)
+        del d["error"]
     if extra:
         d.update(extra)
     try:
