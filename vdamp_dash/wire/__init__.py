@@ -15,6 +15,7 @@ module                                   holds
 :mod:`vdamp_dash.wire.check`             the validators' helpers and the payload parser
 :mod:`vdamp_dash.wire.blocks`            fast reading of one payload (1 kHz paths)
 :mod:`vdamp_dash.wire.encoders`          the one estimate encoder and the block encoders
+:mod:`vdamp_dash.wire.columns`           batches of samples and estimates as columns (dashboard)
 :mod:`vdamp_dash.wire.schemas`           the JSON Schemas
 =======================================  ===================================================
 
