@@ -65,7 +65,7 @@ from vdamp_dash.wire.structs import (
     ConfigStruct,
     converted,
     estimate_fields,
-    sample_fields,
+    fast_sample_decoder,
     status_struct,
     untyped,
 )
@@ -717,10 +717,9 @@ def decode_sample(payload: Any, joints: int | None = None) -> Sample:
     WireError
         Naming the field that breaks the contract.
     """
-    f = sample_fields(payload if type(payload) is bytes else _bytes_of(payload))
-    if f is None:  # the validators decide, and name the field
+    msg = _sample_message(payload if type(payload) is bytes else _bytes_of(payload))
+    if msg is None:  # the validators decide, and name the field
         return Sample.from_dict(parse_payload(payload), joints)
-    msg = _sample_of(f)
     if joints is not None:
         _check_joints(msg, joints, "position")
     return msg
@@ -730,33 +729,54 @@ _F64 = np.float64
 _BOOL = np.bool_
 
 
-def _sample_of(f: tuple[Any, ...]) -> Sample:
-    """The message of a sample's checked fields (:func:`~vdamp_dash.wire.structs.sample_fields`),
-    built without a second check: every float array a row of one read-only (k, J) array (one
-    numpy call, not k), the booleans read-only over their bytes, set straight into the
-    instance's ``__dict__`` (what the constructor would check is checked)."""
-    floats = f[2:5] + f[6:11]  # (SAMPLE_STRUCT_FIELDS: the float arrays, in wire order)
-    flat: list[float] = []
-    k = 0
-    for x in floats:
+def _sample_message(data: Any) -> Sample | None:
+    """The message of a sample payload through its Struct, or None: the validators decide.
+
+    The checks of :func:`~vdamp_dash.wire.structs.sample_fields` (the Struct's, then the arrays'
+    lengths and ``boot``), made while the message is built, which is not checked again: every
+    float array a row of one read-only (k, J) array (one numpy call, not k), the booleans
+    read-only over their bytes, set straight into the instance's ``__dict__``. (One pass over
+    the fields, not two: a tenth of the time of a sample at J = 1.)
+    """
+    if type(data) is not bytes or len(data) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        f = _as_tuple(_sample_decode(data))  # (in SAMPLE_STRUCT_FIELDS order)
+    except _STRUCT_ERRORS:
+        return None
+    position, velocity, torque = f[2], f[3], f[4]
+    j = len(position)
+    if len(velocity) != j or len(torque) != j:
+        return None
+    flat = position + velocity + torque
+    optional = f[6:11]  # normal_force to true_damping
+    for x in optional:
         if x is not UNSET:
+            if len(x) != j:
+                return None
             flat += x
-            k += 1
-    rows = np.array(flat, _F64).reshape(k, len(f[2]))
+    sat, boot = f[11], f[12]
+    if sat is not UNSET and len(sat) != j:
+        return None
+    if boot is not UNSET and not boot.isascii():
+        try:
+            boot.encode("utf-8")
+        except UnicodeEncodeError:  # a lone surrogate: the wire rejects it
+            return None
+    rows = np.array(flat, _F64).reshape(-1, j)
     rows.flags.writeable = False  # (and so its rows)
     msg = object.__new__(Sample)
     d = msg.__dict__
     d["seq"] = f[0]
     d["stamp_ns"] = f[1]
-    if k == len(floats):
-        d.update(zip(_SAMPLE_VECTORS, rows))  # noqa: B905 (k rows; strict costs 1 us)
+    if len(rows) == len(_SAMPLE_VECTORS):
+        d.update(zip(_SAMPLE_VECTORS, rows))  # noqa: B905 (as many rows; strict costs 1 us)
     else:
         it = iter(rows)
-        for name, x in zip(_SAMPLE_VECTORS, floats):  # noqa: B905 (the 8 float arrays)
+        for name, x in zip(_SAMPLE_VECTORS, f[2:5] + optional):  # noqa: B905 (the 8 arrays)
             d[name] = None if x is UNSET else next(it)
-    sat = f[11]
     d["saturated"] = None if sat is UNSET else _bools_of(sat)
-    d["extra"] = _EMPTY if f[12] is UNSET else MappingProxyType({"boot": f[12]})
+    d["extra"] = _EMPTY if boot is UNSET else MappingProxyType({"boot": boot})
     return msg
 
 
@@ -777,7 +797,7 @@ def decode_estimate(payload: Any, joints: int | None = None) -> Estimate:
 
 
 def _estimate_of(f: tuple[Any, ...]) -> Estimate:
-    """The message of an estimate's checked fields (see :func:`_sample_of`): the float arrays
+    """The message of an estimate's checked fields (see :func:`_sample_message`): the float arrays
     and the weights views of one read-only array."""
     seq, stamp_ns, damping, torque_est, forgetting, weights, damping_std, updated, rev, _, err = f
     j = len(damping)
@@ -817,6 +837,8 @@ def _bytes_of(payload: Any) -> Any:
 
 _NOT_PARAMS = frozenset({"v", "profile", "joint"})
 _decode_any = msgspec.json.Decoder().decode
+_sample_decode = fast_sample_decoder().decode
+_as_tuple = msgspec.structs.astuple
 #: what a Struct's decoder raises for a payload it leaves to the validators (nested too deep for
 #: msgspec: RecursionError)
 _STRUCT_ERRORS = (*FAST_ERRORS, RecursionError)
