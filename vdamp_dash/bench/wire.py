@@ -248,7 +248,7 @@ def run_wire(args: argparse.Namespace) -> int:
         pinned = "not pinned"
     timings = measure(args.number, args.repeats)
     title = (
-        f"vdamp bench wire (best of {args.repeats} loops, {pinned}, "
+        f"vdamp bench wire (best of {args.repeats} interleaved loops, {pinned}, "
         f"Python {platform.python_version()})"
     )
     print(title)
