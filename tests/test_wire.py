@@ -647,6 +647,48 @@ def test_nesting_depth_limit_is_exact():
         wire.decode_sample(mutate("sample", x=[ok]))
 
 
+def test_status_params_nesting_limit_is_exact_on_the_struct_path_too():
+    ok = json.loads("[" * 6 + "]" * 6)  # levels 3..8 under params (level 2)
+    payload = mutate("status", params={"x": ok})
+    assert wire.decode_status(payload).params["x"] == ok
+    deep = mutate("status", params={"x": [ok]})
+    with pytest.raises(WireError, match=r"^params\.x.*: nested deeper than 8 levels") as info:
+        wire.decode_status(deep)
+    with pytest.raises(WireError) as validators:  # (the validators alone: the same error)
+        Status.from_dict(json.loads(deep))
+    assert str(info.value) == str(validators.value)
+
+
+def test_estimate_to_json_is_the_services_encoder():
+    e = Estimate(
+        seq=3,
+        stamp_ns=STAMP,
+        damping=[7.6e-05],
+        torque_est=[123.5],
+        forgetting=[1.0],
+        weights=[[1e-7, -2.0]],
+        damping_std=[0.0],
+        updated=[True],
+        config_rev=1,
+        error=[-0.00001],
+        extra={"big": 2**70, "note": "é"},  # (beyond 64 bits: orjson refuses, msgspec writes it)
+    )
+    arrays = (e.damping, e.torque_est, e.forgetting, e.weights, e.damping_std, e.updated)
+    assert e.to_json() == (
+        b'{"v":1,"seq":3,"stamp_ns":%d,"damping":[0.000076],"torque_est":[123.5],'
+        b'"forgetting":[1.0],"weights":[[1e-7,-2.0]],"damping_std":[0.0],"updated":[true],'
+        b'"config_rev":1,"error":[-0.00001],"big":1180591620717411303424,"note":"\xc3\xa9"}' % STAMP
+    )
+    plain = wire.estimate_payload_arrays(3, STAMP, *arrays, 1, e.error)
+    assert (
+        plain
+        == wire.estimate_payloads([3], [STAMP], *[a[None] for a in arrays], 1, e.error[None])[0]
+    )
+    assert e.to_json().startswith(plain[:-1])  # the same bytes up to the extra fields
+    assert wire.decode_estimate(e.to_json()) == e
+    assert json.loads(estimate_minimal().to_json()) == estimate_minimal().to_dict()  # no error
+
+
 def test_bad_utf8_message_says_so():
     with pytest.raises(WireError, match=r"^payload: not UTF-8"):
         wire.decode_config(b'{"order": "\xc3\x28"}')
