@@ -61,6 +61,7 @@ from vdamp_dash.wire.keys import KINDS, check_device, parse_key
 from vdamp_dash.wire.structs import (
     FAST_ERRORS,
     REFERENCE_DECODERS,
+    REFERENCE_STRUCTS,
     UNSET,
     ConfigStruct,
     converted,
@@ -837,6 +838,7 @@ def _bytes_of(payload: Any) -> Any:
 
 _NOT_PARAMS = frozenset({"v", "profile", "joint"})
 _decode_any = msgspec.json.Decoder().decode
+_REPARSE_BYTES = 256
 _sample_decode = fast_sample_decoder().decode
 _as_tuple = msgspec.structs.astuple
 #: what a Struct's decoder raises for a payload it leaves to the validators (nested too deep for
@@ -853,8 +855,13 @@ def decode_reference(payload: Any) -> Reference:
             obj = _decode_any(data)
             profile = obj.get("profile") if type(obj) is dict else None
             if type(profile) is str and profile in REFERENCE_DECODERS:
-                # (the profile's own Struct: the tagged union's, ReferenceStruct, is slower)
-                s = REFERENCE_DECODERS[profile].decode(data)
+                # (the profile's own Struct: the tagged union's, ReferenceStruct, is slower;
+                # parsing a short payload again costs less than converting its value, a long
+                # one, a steps profile's values, more)
+                if len(data) <= _REPARSE_BYTES:
+                    s = REFERENCE_DECODERS[profile].decode(data)
+                else:
+                    s = msgspec.convert(obj, REFERENCE_STRUCTS[profile])
         except _STRUCT_ERRORS:
             pass
     if s is not None:
