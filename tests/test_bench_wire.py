@@ -8,7 +8,7 @@ import os
 import pytest
 
 from tests.conftest import assert_png
-from vdamp_dash.bench.wire import Timing, wire_figure
+from vdamp_dash.bench.wire import Timing, render_wire, wire_figure
 from vdamp_dash.cli import main
 
 
@@ -38,7 +38,7 @@ def test_the_command_writes_the_table_json_and_png(tmp_path, capsys, cores):
     out = tmp_path / "bw"
     assert main(["bench", "wire", "--number", "20", "--repeats", "1", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    doc = json.loads((out / "wire.json").read_text())
+    doc = json.loads((out / "results.json").read_text())
     cases = {t["case"] for t in doc["timings"]}
     assert {"sample J=1", "sample J=100", "estimate J=1", "estimate J=100"} <= cases
     assert {"reference eq31", "config", "status"} <= cases
@@ -50,6 +50,8 @@ def test_the_command_writes_the_table_json_and_png(tmp_path, capsys, cores):
         for op in ("json.loads", "decode, old path", "decode, new path", "read (lists)"):
             assert (case, op) in ops
     assert "target: validating decoders <= json.loads" in printed
+    # what it printed is the rendering of its results.json (docs/benchmarks.md's block is so)
+    assert printed.startswith(render_wire(doc) + "\nresults: ")
     assert_png(out / "wire.png")
 
 

@@ -31,6 +31,7 @@ BENCHES: dict[str, tuple[str, str, str | None]] = {
     "pipeline": ("vdamp_dash.bench.pipeline", "render_pipeline", "latency-cpu.png"),
     "record": ("vdamp_dash.bench.record", "render_record", "record.png"),
     "control": ("vdamp_dash.bench.control", "render", "control.png"),
+    "wire": ("vdamp_dash.bench.wire", "render_wire", "wire.png"),
 }
 
 _BLOCK = re.compile(

@@ -237,6 +237,17 @@ def _table(timings: Sequence[Timing]) -> list[str]:
     return lines
 
 
+def render_wire(results: dict[str, Any]) -> str:
+    """What ``vdamp bench wire`` prints, from its ``results.json`` (docs/benchmarks.md shows
+    it): the title, one line per case and operation, and the target."""
+    timings = [Timing(**t) for t in results["timings"]]
+    bad = [t for t in timings if t.op in VALIDATING and t.ratio > 1.0]
+    target = "target: validating decoders <= json.loads of the same bytes: " + (
+        "met" if not bad else "NOT met for " + ", ".join(f"{t.case} {t.op}" for t in bad)
+    )
+    return "\n".join([results["title"], *_table(timings), target])
+
+
 def run_wire(args: argparse.Namespace) -> int:
     problem = out_folder_problem(args.out)
     if problem:
@@ -251,18 +262,12 @@ def run_wire(args: argparse.Namespace) -> int:
         f"vdamp bench wire (best of {args.repeats} interleaved loops, {pinned}, "
         f"Python {platform.python_version()})"
     )
-    print(title)
-    for line in _table(timings):
-        print(line)
-    bad = [t for t in timings if t.op in VALIDATING and t.ratio > 1.0]
-    print(
-        "target: validating decoders <= json.loads of the same bytes: "
-        + ("met" if not bad else "NOT met for " + ", ".join(f"{t.case} {t.op}" for t in bad))
-    )
+    results = {"title": title, "timings": [asdict(t) for t in timings]}
+    print(render_wire(results))
     os.makedirs(args.out, exist_ok=True)
-    path_json = os.path.join(args.out, "wire.json")
+    path_json = os.path.join(args.out, "results.json")
     with replacing(path_json) as fh:
-        json.dump({"title": title, "timings": [asdict(t) for t in timings]}, fh, indent=1)
+        json.dump(results, fh, indent=1)
     print(f"results: {path_json}")
     path = save_png(wire_figure(timings, title), os.path.join(args.out, "wire.png"))
     print(f"figure: {path}")
