@@ -142,8 +142,14 @@ def test_bridge_forwards_joint_states_and_publishes_the_damping_to_ros(router, d
             assert _wait(lambda: len(samples) >= len(msgs) - 50)
             assert _wait(lambda: len(ros.got) >= len(msgs) - 100)
             # (the graph as a late-joining ros2 CLI queries it: until the three have answered)
-            assert _wait(lambda: len([t for t in ros.tokens() if t.node == "vdamp_bridge"]) == 3)
-            tokens = ros.tokens()
+            tokens: list[rz.Token] = []
+
+            def three_tokens() -> bool:
+                # (one query's answer is kept: the next may come back before every token does)
+                tokens[:] = ros.tokens()
+                return len([t for t in tokens if t.node == "vdamp_bridge"]) == 3
+
+            assert _wait(three_tokens)
             assert _wait(lambda: bridge.core.ignored)
             core = bridge.core
         sub.undeclare()
