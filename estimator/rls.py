@@ -83,6 +83,34 @@ eqs. 11-21). ``"robust"`` (the default) adds:
    and mirrored), and :math:`\sigma` is floored at 1e-300 so that eq. 20 never divides 0 by 0 after
    hours of exactly zero error. Both are float64 throughout.
 
+Torque prediction
+-----------------
+``torque_est`` of the paper variant is the model's own a-posteriori torque
+:math:`v^T(i)\,\hat w(i)` (eq. 30 scores it). Of the robust variant it comes from a second
+recursion, the *torque model*: eqs. 11-21 with safeguards 1 and 3-5, the same parameters, on the
+regressor of eq. 23 at the current normal force, the Coulomb-viscous line
+
+.. math::
+
+    h(i) = \big(\dot\phi(i),\ \mathrm{sign}\,\dot\phi(i)\big)^T, \qquad
+    \hat\tau_d(i) = h^T(i)\,\hat w_\tau(i)                                  && (23), (11)\text{-}(21)
+
+updated on every valid sample, the dead zone included (scaled by
+:math:`m = \max(|\dot\phi|, 1)`, so that :math:`r` never underflows). Why a second model: the
+damping model of ``order = 1`` with the dead zone predicts :math:`\hat w_1 \dot\phi`, near 0
+where the link is held or reverses, while the measured torque there is the stiction and
+pre-sliding plateau, :math:`(\mu_p + \mu_a F_n)` times a sign (Fig. 4 of the paper): on the
+tuning rigs 97-100 % of the robust variant's excess squared torque error over the paper variant
+was at :math:`|\dot\phi| < 0.15` rad/s (torque NRMSE 0.15-0.37 points worse on every run). The
+plateau is what the sign regressor carries; the damping stays the slope of the order-1 model
+(eq. 5): the sign term in the damping's own recursion made the damping worse (below, and issue
+21). Measured on the tuning rigs (60 s, seeds 1-2): torque NRMSE 0.40-0.95 points *better*
+than the paper variant's on every run (the alternatives, each in place of this: the paper's
+:math:`(\dot\phi, \dot\phi^3)` without the dead zone: 0.0002-0.005 points worse on every run;
+:math:`(\dot\phi, \dot\phi^3, \dot\phi^5)`: 0.0004-0.012 better; a smooth sign
+:math:`\tanh(\dot\phi/v_c)`: 0.06-0.16 better at :math:`v_c = 0.05`, 0.19-0.42 at 0.005,
+approaching the sign). The damping and its band do not depend on it.
+
 Uncertainty
 -----------
 ``damping_std`` of the paper variant is :math:`\sqrt{s^2\, v'^T P v'}` with
@@ -172,7 +200,9 @@ class Estimate:
     Attributes
     ----------
     damping : D(i) = v'(i)^T w(i), eq. 5, in N·m·s/rad.
-    torque_est : v(i)^T w(i), the model's dissipation torque after the update, in N·m.
+    torque_est : the model's dissipation torque after the update, in N·m: v(i)^T w(i) (variant
+        "paper"), the torque model's h(i)^T w_tau(i) (variant "robust"; module docstring,
+        "Torque prediction").
     weights : w(i), n coefficients per joint (shape (..., n)); w_j in N·m·(s/rad)^(2j-1).
     forgetting : lambda(i), eq. 19 (1.0 where the sample did not update the estimator).
     error : epsilon(i), the a-priori prediction error of eq. 11, in N·m.
@@ -211,15 +241,25 @@ class EstimatorState:
     #: curvature, the upper triangle of their covariance, the innovation variance;
     #: their covariance P11, P10, P00, the innovation variance; None: start it afresh
     band: FloatArray | None = None
+    #: the torque model's state (module docstring, "Torque prediction"), shape (J, 6): its two
+    #: coefficients (slope, Coulomb offset), the upper triangle of their covariance (00, 01, 11),
+    #: its error energy; None: start it afresh
+    torque: FloatArray | None = None
 
     def to_dict(self) -> dict[str, list]:
         out = {name: getattr(self, name).tolist() for name in _STATE_FIELDS}
-        if self.band is not None:
-            out["band"] = self.band.tolist()
+        for name in _AUX_FIELDS:
+            value = getattr(self, name)
+            if value is not None:
+                out[name] = value.tolist()
         return out
 
 
 _STATE_FIELDS = ("weights", "covariance", "sigma", "last_v")
+#: the optional parts of the state (robust variant): the band monitor and the torque model
+_AUX_FIELDS = ("band", "torque")
+#: the torque model's state size: w (2), the upper triangle of P (3), sigma
+_TORQUE_SIZE = 6
 #: the band monitor's initial state: theta = 0, covariance diag(10, 1, 1), innovation variance 1
 _BAND0 = (0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0)
 _BAND_SIZE = len(_BAND0)
@@ -255,8 +295,9 @@ _KERNEL_PARAMS = (
 # ("python") raises ZeroDivisionError from the middle of the block, leaving the state half
 # updated, and again at every later sample.
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
-    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v, band).
+def _rls_block(vel, tau, w, P, sigma, last_v, band, tmod, prm, out, out_w, out_u):
+    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v, band,
+    tmod: the torque model's).
 
     ``prm`` holds the parameters in the order of :data:`_KERNEL_PARAMS` (``robust`` as 1.0 or
     0.0); the outputs go to ``out`` (5, T, J: damping, torque_est, forgetting, error,
@@ -404,12 +445,60 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
                             band[j, _BAND_IDX[a, a]] = 0.0
                     r_b = _BAND_LAMBDA_R * band[j, 9] + (1.0 - _BAND_LAMBDA_R) * e_b * e_b
                     band[j, 9] = r_b if r_b > _SIGMA_FLOOR else _SIGMA_FLOOR
+            # The torque model (robust; module docstring, "Torque prediction"): eqs. 11-21
+            # with the safeguards on h = (phidot, sign phidot), on every valid sample.
+            sg_t = 0.0
+            if robust:
+                sg_t = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+                if use:
+                    e_t = y - (x * tmod[j, 0] + sg_t * tmod[j, 1])
+                    if outlier > 0.0:
+                        bound = outlier * np.sqrt((1.0 - lambda_c) * tmod[j, 5])
+                        if e_t > bound:
+                            e_t = bound
+                        elif e_t < -bound:
+                            e_t = -bound
+                    sig = lambda_c * tmod[j, 5] + e_t * e_t
+                    if sig < _SIGMA_FLOOR:
+                        sig = _SIGMA_FLOOR
+                    tmod[j, 5] = sig
+                    lam_t = lambda_min
+                    if e_t == 0.0:
+                        lam_t = 1.0  # L = 0
+                    else:
+                        lam_t += (1.0 - lambda_min) * 2.0 ** (-np.rint(rho * e_t * e_t / sig))
+                    # the regressor scaled by m = max(|phidot|, 1) (1 = |sign phidot|; h = 0
+                    # at phidot = 0, where only delta I is added, as eq. 17 gives for v = 0)
+                    if sg_t != 0.0:
+                        m = abs(x) if abs(x) > 1.0 else 1.0
+                        s0, s1 = x / m, sg_t / m
+                        q0 = tmod[j, 2] * s0 + tmod[j, 3] * s1
+                        q1 = tmod[j, 3] * s0 + tmod[j, 4] * s1
+                        rs = s0 * q0 + s1 * q1
+                        r = rs * m * m
+                        gain = m / (1.0 + r) * e_t
+                        tmod[j, 0] += q0 * gain
+                        tmod[j, 1] += q1 * gain
+                        if lam_t < 1.0 and tmod[j, 2] + tmod[j, 4] > p_max:
+                            lam_t = 1.0
+                        if rs > 0.0:
+                            g = (1.0 - 1.0 / (lam_t * (1.0 + r))) / rs
+                        else:
+                            g = m * m / (1.0 + r)
+                        tmod[j, 2] -= g * q0 * q0
+                        tmod[j, 3] -= g * q0 * q1
+                        tmod[j, 4] -= g * q1 * q1
+                    tmod[j, 2] += delta
+                    tmod[j, 4] += delta
             # Outputs: eq. 5, the a-posteriori torque, the uncertainty.
             d = 0.0
             t_est = 0.0
             for q in range(n):
                 d += vp[q] * w[j, q]
                 t_est += v[q] * w[j, q]
+            if robust:
+                t_est = x * tmod[j, 0] + sg_t * tmod[j, 1]
+            for q in range(n):
                 out_w[i, j, q] = w[j, q]
                 a_w = abs(w[j, q])
                 if a_w > peak:
@@ -447,6 +536,8 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
         total += sigma[j]
         for q in range(_BAND_SIZE):
             total += band[j, q]
+        for q in range(_TORQUE_SIZE):
+            total += tmod[j, q]
         for a in range(n):
             total += w[j, a]
             for b in range(n):
@@ -525,6 +616,7 @@ class DampingEstimator:
         self._sigma = np.full(J, p.sigma0, dtype=np.float64)
         self._last_v = np.zeros(J, dtype=np.float64)
         self._band = np.tile(np.array(_BAND0), (J, 1))
+        self._torque = self._torque0()
         #: whether w, P and sigma are all finite; None: not known (state_is_finite computes it)
         self._finite: bool | None = None
         #: the largest magnitude among the outputs of the last update or run (damping,
@@ -536,35 +628,46 @@ class DampingEstimator:
         """True if every number of w, P and sigma is finite (known from the last run: free)."""
         finite = self._finite
         if finite is None:
-            total = self._w.sum() + self._P.sum() + self._sigma.sum() + self._band.sum()
+            total = self._w.sum() + self._P.sum() + self._sigma.sum()
+            total += self._band.sum() + self._torque.sum()
             finite = self._finite = math.isfinite(total)
         return finite
 
     def get_state(self) -> EstimatorState:
-        """A copy of the state (w, P, sigma, last velocity, band monitor)."""
+        """A copy of the state (w, P, sigma, last velocity, band monitor, torque model)."""
         return EstimatorState(
             self._w.copy(),
             self._P.copy(),
             self._sigma.copy(),
             self._last_v.copy(),
             self._band.copy(),
+            self._torque.copy(),
         )
+
+    def _torque0(self) -> FloatArray:
+        """The torque model's initial state: w = (w0, w0), P = p0 I, sigma = sigma0."""
+        p = self._params
+        row = (p.w0, p.w0, p.p0, 0.0, p.p0, p.sigma0)
+        return np.tile(np.array(row, dtype=np.float64), (self.joints, 1))
 
     def set_state(self, state: EstimatorState | None = None, **arrays: npt.ArrayLike) -> None:
         """Continue from a saved state: an :class:`EstimatorState` or its fields as keywords.
 
         Shapes must fit this estimator's joints and order and every value must be finite, with
         ``sigma > 0``; otherwise ValueError names the field and the state is left as it was.
-        ``band`` (the band monitor, shape (J, 10)) may be left out: it then starts afresh.
+        ``band`` (the band monitor, shape (J, 10)) and ``torque`` (the torque model, shape
+        (J, 6)) may be left out: they then start afresh.
         """
         if state is not None:
             arrays = {name: getattr(state, name) for name in _STATE_FIELDS}
-            if state.band is not None:
-                arrays["band"] = state.band
+            for name in _AUX_FIELDS:
+                if getattr(state, name) is not None:
+                    arrays[name] = getattr(state, name)
         J, n = self.joints, self._params.order
         shapes = {"weights": (J, n), "covariance": (J, n, n), "sigma": (J,), "last_v": (J,)}
-        if "band" in arrays:
-            shapes["band"] = (J, _BAND_SIZE)
+        for name, size in zip(_AUX_FIELDS, (_BAND_SIZE, _TORQUE_SIZE), strict=True):
+            if name in arrays:
+                shapes[name] = (J, size)
         unknown = set(arrays) - set(shapes)
         if unknown:
             raise ValueError(f"{sorted(unknown)[0]}: not an estimator state field")
@@ -580,9 +683,12 @@ class DampingEstimator:
             new[name] = a
         if (new["sigma"] <= 0).any():
             raise ValueError("sigma: must be > 0")
+        if "torque" in new and (new["torque"][:, 5] <= 0).any():
+            raise ValueError("torque: its error energy (column 5) must be > 0")
         self._w, self._P = new["weights"], new["covariance"]
         self._sigma, self._last_v = new["sigma"], new["last_v"]
         self._band = new["band"] if "band" in new else np.tile(np.array(_BAND0), (J, 1))
+        self._torque = new["torque"] if "torque" in new else self._torque0()
         self._finite = True
 
     def set_params(self, params: EstimatorParams | None = None, **changes: object) -> bool:
@@ -669,6 +775,7 @@ class DampingEstimator:
             self._sigma,
             self._last_v,
             self._band,
+            self._torque,
             self._kernel_params[1],
             out,
             out_w,
