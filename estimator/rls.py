@@ -260,10 +260,14 @@ _STATE_FIELDS = ("weights", "covariance", "sigma", "last_v")
 _AUX_FIELDS = ("band", "torque")
 #: the torque model's state size: w (2), the upper triangle of P (3), sigma
 _TORQUE_SIZE = 6
+#: faster samples (rad/s; possible only with v_max above it) leave the torque model untouched:
+#: h^T P h would overflow
+_TORQUE_V_MAX = 1e100
 #: the band monitor's initial state: theta = 0, covariance diag(10, 1, 1), innovation variance 1
 _BAND0 = (0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0)
 _BAND_SIZE = len(_BAND0)
-#: where element (a, b) of the band monitor's covariance is in its state
+#: where element (a, b) of the band monitor's covariance is in its state (the kernel writes
+#: these indices out)
 _BAND_IDX = np.array([[3, 4, 5], [4, 6, 7], [5, 7, 8]])
 #: its random walks per sample: slope (N m s/rad)^2, offset (N m)^2, curvature
 #: (N m s^2/rad^2)^2; and the forgetting factor of its innovation variance
@@ -317,8 +321,6 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, tmod, prm, out, out_w, out_u
     vp = np.empty(n)
     pv = np.empty(n)
     sv = np.empty(n)
-    hb = np.empty(3)
-    gb = np.empty(3)
     peak = 0.0  # the largest |output| (damping, torque_est, weights, error, damping_std)
     outputs = 0.0  # their sum (with the forgetting factors): not finite if one of them is not
     for i in range(T):
@@ -420,29 +422,34 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, tmod, prm, out, out_w, out_u
                 band[j, 8] += _BAND_Q[2]
                 if use and abs(x) >= band_v_min:
                     sg = 1.0 if x > 0.0 else -1.0
-                    hb[0], hb[1], hb[2] = x, sg, x * abs(x)
-                    e_b = y - (hb[0] * band[j, 0] + hb[1] * band[j, 1] + hb[2] * band[j, 2])
+                    h0, h1, h2 = x, sg, x * abs(x)
+                    e_b = y - (h0 * band[j, 0] + h1 * band[j, 1] + h2 * band[j, 2])
                     if outlier > 0.0:
                         lim = outlier * np.sqrt(band[j, 9])
                         if e_b > lim:
                             e_b = lim
                         elif e_b < -lim:
                             e_b = -lim
-                    S = band[j, 9]
-                    for a in range(3):
-                        acc = 0.0
-                        for b in range(3):
-                            acc += band[j, _BAND_IDX[a, b]] * hb[b]
-                        gb[a] = acc
-                        S += hb[a] * acc
-                    for a in range(3):
-                        band[j, a] += gb[a] / S * e_b
-                    for a in range(3):
-                        for b in range(a, 3):
-                            band[j, _BAND_IDX[a, b]] -= gb[a] * gb[b] / S
-                    for a in range(3):  # keep the diagonal >= 0 (rounding)
-                        if band[j, _BAND_IDX[a, a]] < 0.0:
-                            band[j, _BAND_IDX[a, a]] = 0.0
+                    # (written out: the same operations in the same order as the loops
+                    # over _BAND_IDX, without the index look-ups)
+                    c00, c01, c02 = band[j, 3], band[j, 4], band[j, 5]
+                    c11, c12, c22 = band[j, 6], band[j, 7], band[j, 8]
+                    g0 = c00 * h0 + c01 * h1 + c02 * h2
+                    g1 = c01 * h0 + c11 * h1 + c12 * h2
+                    g2 = c02 * h0 + c12 * h1 + c22 * h2
+                    S = band[j, 9] + h0 * g0 + h1 * g1 + h2 * g2
+                    band[j, 0] += g0 / S * e_b
+                    band[j, 1] += g1 / S * e_b
+                    band[j, 2] += g2 / S * e_b
+                    c00 -= g0 * g0 / S
+                    c11 -= g1 * g1 / S
+                    c22 -= g2 * g2 / S
+                    band[j, 3] = 0.0 if c00 < 0.0 else c00  # keep the diagonal >= 0 (rounding)
+                    band[j, 4] = c01 - g0 * g1 / S
+                    band[j, 5] = c02 - g0 * g2 / S
+                    band[j, 6] = 0.0 if c11 < 0.0 else c11
+                    band[j, 7] = c12 - g1 * g2 / S
+                    band[j, 8] = 0.0 if c22 < 0.0 else c22
                     r_b = _BAND_LAMBDA_R * band[j, 9] + (1.0 - _BAND_LAMBDA_R) * e_b * e_b
                     band[j, 9] = r_b if r_b > _SIGMA_FLOOR else _SIGMA_FLOOR
             # The torque model (robust; module docstring, "Torque prediction"): eqs. 11-21
@@ -450,41 +457,36 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, tmod, prm, out, out_w, out_u
             sg_t = 0.0
             if robust:
                 sg_t = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
-                if use:
+                if use and abs(x) <= _TORQUE_V_MAX:
                     e_t = y - (x * tmod[j, 0] + sg_t * tmod[j, 1])
-                    if outlier > 0.0:
-                        bound = outlier * np.sqrt((1.0 - lambda_c) * tmod[j, 5])
-                        if e_t > bound:
-                            e_t = bound
-                        elif e_t < -bound:
-                            e_t = -bound
+                    # (the clip compares squares: a square root only where it clips)
+                    b2 = outlier * outlier * (1.0 - lambda_c) * tmod[j, 5]
+                    if outlier > 0.0 and e_t * e_t > b2:
+                        e_t = np.sqrt(b2) if e_t > 0.0 else -np.sqrt(b2)
                     sig = lambda_c * tmod[j, 5] + e_t * e_t
                     if sig < _SIGMA_FLOOR:
                         sig = _SIGMA_FLOOR
                     tmod[j, 5] = sig
+                    # eq. 19 with 2^L by ldexp (exact, as pow is); 2^L = 0 in float64 for
+                    # L < -1074
                     lam_t = lambda_min
-                    if e_t == 0.0:
-                        lam_t = 1.0  # L = 0
-                    else:
-                        lam_t += (1.0 - lambda_min) * 2.0 ** (-np.rint(rho * e_t * e_t / sig))
-                    # the regressor scaled by m = max(|phidot|, 1) (1 = |sign phidot|; h = 0
-                    # at phidot = 0, where only delta I is added, as eq. 17 gives for v = 0)
+                    q_t = np.rint(rho * e_t * e_t / sig)
+                    if q_t <= 1074.0:
+                        lam_t += (1.0 - lambda_min) * math.ldexp(1.0, -int(q_t))
+                    # eqs. 12-14, 17-18 on h = (phidot, sign phidot): unscaled, since |h_2| = 1
+                    # keeps r = h^T P h >= P_22 > 0 from underflowing and |phidot| <=
+                    # _TORQUE_V_MAX keeps it from overflowing; h = 0 at phidot = 0, where only
+                    # delta I is added, as eq. 17 gives for v = 0
                     if sg_t != 0.0:
-                        m = abs(x) if abs(x) > 1.0 else 1.0
-                        s0, s1 = x / m, sg_t / m
-                        q0 = tmod[j, 2] * s0 + tmod[j, 3] * s1
-                        q1 = tmod[j, 3] * s0 + tmod[j, 4] * s1
-                        rs = s0 * q0 + s1 * q1
-                        r = rs * m * m
-                        gain = m / (1.0 + r) * e_t
-                        tmod[j, 0] += q0 * gain
-                        tmod[j, 1] += q1 * gain
+                        q0 = tmod[j, 2] * x + tmod[j, 3] * sg_t
+                        q1 = tmod[j, 3] * x + tmod[j, 4] * sg_t
+                        r = x * q0 + sg_t * q1
+                        inv = 1.0 / (1.0 + r)
+                        tmod[j, 0] += q0 * inv * e_t
+                        tmod[j, 1] += q1 * inv * e_t
                         if lam_t < 1.0 and tmod[j, 2] + tmod[j, 4] > p_max:
                             lam_t = 1.0
-                        if rs > 0.0:
-                            g = (1.0 - 1.0 / (lam_t * (1.0 + r))) / rs
-                        else:
-                            g = m * m / (1.0 + r)
+                        g = (1.0 - inv / lam_t) / r if r > 0.0 else inv
                         tmod[j, 2] -= g * q0 * q0
                         tmod[j, 3] -= g * q0 * q1
                         tmod[j, 4] -= g * q1 * q1
