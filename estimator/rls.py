@@ -165,6 +165,37 @@ Chosen on the project's rig and two variants of it (``vdamp_dash.bench.accuracy`
   >= 82 % of the scored samples of each; :math:`k = 2, f = 0.01` (>= 92 %) leaves a margin for
   rigs not tuned on.
 
+Where the remaining damping error comes from, and what did not remove it (tuning rigs, 60 s,
+seeds 1-2; figures are the worst run's median/p95 in %, exact controller on ``default`` and
+``slow-piezo``, then the mismatch class on both):
+
+- **Exact controller: the piezo lag after a reversal.** The p95 is set by ``slow-piezo``
+  (``force_lag`` 6 ms: 3.3-3.8 % against 1.3-2.1 % on ``default``), in the first 200 ms after
+  the link leaves the dead zone (bias -5 % in the first 50 ms, -3.8 % at 50-100 ms, -1.3 % at
+  100-200 ms, under 0.2 % after), where it accelerates: the commanded force rises with the speed
+  and the lagging force renders less than the static characteristic, which the order-1 chord
+  of the last ~20 samples follows. Tried: not updating ``w`` for 30/60/100 ms after the dead zone
+  (``slow-piezo`` p95 3.76 -> 3.28/3.41/6.65 but ``default`` 2.07 -> 2.16/2.96/5.19 and the
+  mismatch p95 26.2 -> 26.7/28.1/35.8: the estimate from before the reversal is stale);
+  ``v_hold`` 0.25/0.3/0.4 (p95 3.31/3.46/9.22 on ``slow-piezo``, 2.17/2.59/10.83 on
+  ``default``); no covariance wind-up in the dead zone (lambda = 1 there: p95 3.58 on ``slow-piezo``, 2.04 on
+  ``default``, mismatch 26.6); slower forgetting ``lambda_min`` 0.97/0.98 (worse everywhere: the error is lag, not
+  noise) or 0.93 (no change); ``rho`` 1e2/1e4 (no better); the velocity delayed by 1-3 samples
+  against the torque (best delay 2 on ``slow-piezo``, 2.30, but 0 on ``default``: a fixed delay
+  is not right for both) and chosen online among 0-4 samples by the running a-priori error (the
+  error picks 1 sample on ``default``, where 0 is right: p95 3.76 there, 3.10 on
+  ``slow-piezo``); an acceleration regressor
+  (2.07 -> 5.3-22 %); the torque prefiltered by the differentiator's low-pass (2.07 -> 12-27 %).
+- **Mismatch: the chord is not the local slope.** The residual Coulomb offset :math:`a` of the
+  controller's wrong friction model makes the chord :math:`D + a/|\dot\phi|`: bias +16 % at
+  0.3-0.6 rad/s, +6 % at 0.6-1, -1.5 % at 1-2 (the curvature). Subtracting the band monitor's
+  :math:`a/\bar v` (and its curvature term) brings the mismatch p95 from 26 % to 14 % (to 33 %
+  with the curvature) but the exact controller's from 2-4 % to 28 % (71 %): with an exact
+  controller the global characteristic is not a line through the origin either (the force is 0
+  below the minimum speed of eq. 27 and clamped at its maximum), so a global offset is not the
+  local one. The torque model's slope ("Torque prediction") as the damping: median 7-15 %, p95 35-50 %
+  (slope and offset cannot be told apart within one stroke at lambda 0.95-0.995).
+
 References
 ----------
 N. Kashiri et al., "Real-Time Damping Estimation for Variable Impedance Actuators", IIT
