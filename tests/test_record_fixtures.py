@@ -40,6 +40,8 @@ def estimator_state(est: DampingEstimator, seq: int, rev: int) -> dict:
         "covariance": est.covariance.tolist(),
         "sigma": est.sigma.tolist(),
         "last_v": est._last_v.tolist(),
+        "band": est.get_state().band.tolist(),
+        "torque": est.get_state().torque.tolist(),
     }
 
 

@@ -473,12 +473,16 @@ class DeviceEstimator:
         if est is None:
             out.update(weights=None, covariance=None, sigma=None, last_v=None)
         else:
+            st = est.get_state()
             out.update(
-                weights=est.weights.tolist(),
-                covariance=est.covariance.tolist(),
-                sigma=est.sigma.tolist(),
+                weights=st.weights.tolist(),
+                covariance=st.covariance.tolist(),
+                sigma=st.sigma.tolist(),
                 # the velocity the robust variant falls back on for a rejected sample
-                last_v=est.get_state().last_v.tolist(),
+                last_v=st.last_v.tolist(),
+                # the robust variant's band monitor and torque model (estimator.rls)
+                band=st.band.tolist(),
+                torque=st.torque.tolist(),
             )
         return out
 
@@ -513,11 +517,12 @@ class DeviceEstimator:
         body = self._state_body
         if body is None:
             st = est.get_state()
-            arrays = (st.weights, st.covariance, st.sigma, st.last_v)
+            names = ("weights", "covariance", "sigma", "last_v", "band", "torque")
+            arrays = tuple(getattr(st, name) for name in names)
             if not all(np.isfinite(a).all() for a in arrays):
                 raise ValueError("the estimator's state is not finite")
             out = self._state_head()
-            out.update(zip(("weights", "covariance", "sigma", "last_v"), arrays, strict=True))
+            out.update(zip(names, arrays, strict=True))
             body = self._state_body = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)
         return body
 

@@ -312,16 +312,7 @@ class Reestimator:
                 "snapshot": st.snapshot,
                 "started": st.started,
                 "joints": st.joints,
-                "est": None
-                if est is None
-                else (
-                    est.joints,
-                    est.params,
-                    est.weights,
-                    est.covariance,
-                    est.sigma,
-                    est.get_state().last_v,
-                ),
+                "est": None if est is None else (est.joints, est.params, est.get_state()),
             }
         counts = (self.rejected, self.ignored, self.skipped, self.diverged, self.samples, self.fed)
         return {"devices": snap, "counts": counts, "warnings": list(self.warnings)}
@@ -339,11 +330,9 @@ class Reestimator:
             st.configs = deque(d["configs"])
             st.revs = deque(d["revs"])
             if d["est"] is not None:
-                joints, params, w, P, sigma, last_v = d["est"]
+                joints, params, state = d["est"]
                 st.est = DampingEstimator(params, joints)
-                restore_state(
-                    st.est, {"weights": w, "covariance": P, "sigma": sigma, "last_v": last_v}
-                )
+                st.est.set_state(state)
             self._dev[device] = st
         self.rejected, self.ignored, self.skipped, self.diverged, self.samples, self.fed = cp[
             "counts"

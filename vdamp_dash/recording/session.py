@@ -34,16 +34,19 @@ def params_from_dict(
 
 
 def restore_state(est: DampingEstimator, state: Mapping[str, Any]) -> bool:
-    """Put a recorded estimator state (weights, covariance, sigma, last_v) into ``est``.
+    """Put a recorded estimator state (weights, covariance, sigma, last_v; and band and
+    torque, the robust variant's band monitor and torque model, where recorded) into ``est``.
 
     Returns False (and leaves ``est`` as it is) if the state does not fit its shape.
     """
+    extra = {k: state[k] for k in ("band", "torque") if state.get(k) is not None}
     try:
         est.set_state(
             weights=state["weights"],
             covariance=state["covariance"],
             sigma=np.reshape(state["sigma"], -1),
             last_v=np.reshape(state.get("last_v", np.zeros(est.joints)), -1),
+            **extra,
         )
     except (KeyError, TypeError, ValueError):
         return False
