@@ -83,6 +83,34 @@ eqs. 11-21). ``"robust"`` (the default) adds:
    and mirrored), and :math:`\sigma` is floored at 1e-300 so that eq. 20 never divides 0 by 0 after
    hours of exactly zero error. Both are float64 throughout.
 
+Torque prediction
+-----------------
+``torque_est`` of the paper variant is the model's own a-posteriori torque
+:math:`v^T(i)\,\hat w(i)` (eq. 30 scores it). Of the robust variant it comes from a second
+recursion, the *torque model*: eqs. 11-21 with safeguards 1 and 3-5, the same parameters, on the
+regressor of eq. 23 at the current normal force, the Coulomb-viscous line
+
+.. math::
+
+    h(i) = \big(\dot\phi(i),\ \mathrm{sign}\,\dot\phi(i)\big)^T, \qquad
+    \hat\tau_d(i) = h^T(i)\,\hat w_\tau(i)                                  && (23), (11)\text{-}(21)
+
+updated on every valid sample, the dead zone included (scaled by
+:math:`m = \max(|\dot\phi|, 1)`, so that :math:`r` never underflows). Why a second model: the
+damping model of ``order = 1`` with the dead zone predicts :math:`\hat w_1 \dot\phi`, near 0
+where the link is held or reverses, while the measured torque there is the stiction and
+pre-sliding plateau, :math:`(\mu_p + \mu_a F_n)` times a sign (Fig. 4 of the paper): on the
+tuning rigs 97-100 % of the robust variant's excess squared torque error over the paper variant
+was at :math:`|\dot\phi| < 0.15` rad/s (torque NRMSE 0.15-0.37 points worse on every run). The
+plateau is what the sign regressor carries; the damping stays the slope of the order-1 model
+(eq. 5): the sign term in the damping's own recursion made the damping worse (below, and issue
+21). Measured on the tuning rigs (60 s, seeds 1-2): torque NRMSE 0.40-0.95 points *better*
+than the paper variant's on every run (the alternatives, each in place of this: the paper's
+:math:`(\dot\phi, \dot\phi^3)` without the dead zone: 0.0002-0.005 points worse on every run;
+:math:`(\dot\phi, \dot\phi^3, \dot\phi^5)`: 0.0004-0.012 better; a smooth sign
+:math:`\tanh(\dot\phi/v_c)`: 0.06-0.16 better at :math:`v_c = 0.05`, 0.19-0.42 at 0.005,
+approaching the sign). The damping and its band do not depend on it.
+
 Uncertainty
 -----------
 ``damping_std`` of the paper variant is :math:`\sqrt{s^2\, v'^T P v'}` with
@@ -137,6 +165,37 @@ Chosen on the project's rig and two variants of it (``vdamp_dash.bench.accuracy`
   >= 82 % of the scored samples of each; :math:`k = 2, f = 0.01` (>= 92 %) leaves a margin for
   rigs not tuned on.
 
+Where the remaining damping error comes from, and what did not remove it (tuning rigs, 60 s,
+seeds 1-2; figures are the worst run's median/p95 in %, exact controller on ``default`` and
+``slow-piezo``, then the mismatch class on both):
+
+- **Exact controller: the piezo lag after a reversal.** The p95 is set by ``slow-piezo``
+  (``force_lag`` 6 ms: 3.3-3.8 % against 1.3-2.1 % on ``default``), in the first 200 ms after
+  the link leaves the dead zone (bias -5 % in the first 50 ms, -3.8 % at 50-100 ms, -1.3 % at
+  100-200 ms, under 0.2 % after), where it accelerates: the commanded force rises with the speed
+  and the lagging force renders less than the static characteristic, which the order-1 chord
+  of the last ~20 samples follows. Tried: not updating ``w`` for 30/60/100 ms after the dead zone
+  (``slow-piezo`` p95 3.76 -> 3.28/3.41/6.65 but ``default`` 2.07 -> 2.16/2.96/5.19 and the
+  mismatch p95 26.2 -> 26.7/28.1/35.8: the estimate from before the reversal is stale);
+  ``v_hold`` 0.25/0.3/0.4 (p95 3.31/3.46/9.22 on ``slow-piezo``, 2.17/2.59/10.83 on
+  ``default``); no covariance wind-up in the dead zone (lambda = 1 there: p95 3.58 on ``slow-piezo``, 2.04 on
+  ``default``, mismatch 26.6); slower forgetting ``lambda_min`` 0.97/0.98 (worse everywhere: the error is lag, not
+  noise) or 0.93 (no change); ``rho`` 1e2/1e4 (no better); the velocity delayed by 1-3 samples
+  against the torque (best delay 2 on ``slow-piezo``, 2.30, but 0 on ``default``: a fixed delay
+  is not right for both) and chosen online among 0-4 samples by the running a-priori error (the
+  error picks 1 sample on ``default``, where 0 is right: p95 3.76 there, 3.10 on
+  ``slow-piezo``); an acceleration regressor
+  (2.07 -> 5.3-22 %); the torque prefiltered by the differentiator's low-pass (2.07 -> 12-27 %).
+- **Mismatch: the chord is not the local slope.** The residual Coulomb offset :math:`a` of the
+  controller's wrong friction model makes the chord :math:`D + a/|\dot\phi|`: bias +16 % at
+  0.3-0.6 rad/s, +6 % at 0.6-1, -1.5 % at 1-2 (the curvature). Subtracting the band monitor's
+  :math:`a/\bar v` (and its curvature term) brings the mismatch p95 from 26 % to 14 % (to 33 %
+  with the curvature) but the exact controller's from 2-4 % to 28 % (71 %): with an exact
+  controller the global characteristic is not a line through the origin either (the force is 0
+  below the minimum speed of eq. 27 and clamped at its maximum), so a global offset is not the
+  local one. The torque model's slope ("Torque prediction") as the damping: median 7-15 %, p95 35-50 %
+  (slope and offset cannot be told apart within one stroke at lambda 0.95-0.995).
+
 References
 ----------
 N. Kashiri et al., "Real-Time Damping Estimation for Variable Impedance Actuators", IIT
@@ -172,7 +231,9 @@ class Estimate:
     Attributes
     ----------
     damping : D(i) = v'(i)^T w(i), eq. 5, in N·m·s/rad.
-    torque_est : v(i)^T w(i), the model's dissipation torque after the update, in N·m.
+    torque_est : the model's dissipation torque after the update, in N·m: v(i)^T w(i) (variant
+        "paper"), the torque model's h(i)^T w_tau(i) (variant "robust"; module docstring,
+        "Torque prediction").
     weights : w(i), n coefficients per joint (shape (..., n)); w_j in N·m·(s/rad)^(2j-1).
     forgetting : lambda(i), eq. 19 (1.0 where the sample did not update the estimator).
     error : epsilon(i), the a-priori prediction error of eq. 11, in N·m.
@@ -211,19 +272,33 @@ class EstimatorState:
     #: curvature, the upper triangle of their covariance, the innovation variance;
     #: their covariance P11, P10, P00, the innovation variance; None: start it afresh
     band: FloatArray | None = None
+    #: the torque model's state (module docstring, "Torque prediction"), shape (J, 6): its two
+    #: coefficients (slope, Coulomb offset), the upper triangle of their covariance (00, 01, 11),
+    #: its error energy; None: start it afresh
+    torque: FloatArray | None = None
 
     def to_dict(self) -> dict[str, list]:
         out = {name: getattr(self, name).tolist() for name in _STATE_FIELDS}
-        if self.band is not None:
-            out["band"] = self.band.tolist()
+        for name in _AUX_FIELDS:
+            value = getattr(self, name)
+            if value is not None:
+                out[name] = value.tolist()
         return out
 
 
 _STATE_FIELDS = ("weights", "covariance", "sigma", "last_v")
+#: the optional parts of the state (robust variant): the band monitor and the torque model
+_AUX_FIELDS = ("band", "torque")
+#: the torque model's state size: w (2), the upper triangle of P (3), sigma
+_TORQUE_SIZE = 6
+#: faster samples (rad/s; possible only with v_max above it) leave the torque model untouched:
+#: h^T P h would overflow
+_TORQUE_V_MAX = 1e100
 #: the band monitor's initial state: theta = 0, covariance diag(10, 1, 1), innovation variance 1
 _BAND0 = (0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0)
 _BAND_SIZE = len(_BAND0)
-#: where element (a, b) of the band monitor's covariance is in its state
+#: where element (a, b) of the band monitor's covariance is in its state (the kernel writes
+#: these indices out)
 _BAND_IDX = np.array([[3, 4, 5], [4, 6, 7], [5, 7, 8]])
 #: its random walks per sample: slope (N m s/rad)^2, offset (N m)^2, curvature
 #: (N m s^2/rad^2)^2; and the forgetting factor of its innovation variance
@@ -255,8 +330,9 @@ _KERNEL_PARAMS = (
 # ("python") raises ZeroDivisionError from the middle of the block, leaving the state half
 # updated, and again at every later sample.
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
-    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v, band).
+def _rls_block(vel, tau, w, P, sigma, last_v, band, tmod, prm, out, out_w, out_u):
+    """Run the recursion over a (T, J) block in place on the state (w, P, sigma, last_v, band,
+    tmod: the torque model's).
 
     ``prm`` holds the parameters in the order of :data:`_KERNEL_PARAMS` (``robust`` as 1.0 or
     0.0); the outputs go to ``out`` (5, T, J: damping, torque_est, forgetting, error,
@@ -276,8 +352,6 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
     vp = np.empty(n)
     pv = np.empty(n)
     sv = np.empty(n)
-    hb = np.empty(3)
-    gb = np.empty(3)
     peak = 0.0  # the largest |output| (damping, torque_est, weights, error, damping_std)
     outputs = 0.0  # their sum (with the forgetting factors): not finite if one of them is not
     for i in range(T):
@@ -379,37 +453,85 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
                 band[j, 8] += _BAND_Q[2]
                 if use and abs(x) >= band_v_min:
                     sg = 1.0 if x > 0.0 else -1.0
-                    hb[0], hb[1], hb[2] = x, sg, x * abs(x)
-                    e_b = y - (hb[0] * band[j, 0] + hb[1] * band[j, 1] + hb[2] * band[j, 2])
+                    h0, h1, h2 = x, sg, x * abs(x)
+                    e_b = y - (h0 * band[j, 0] + h1 * band[j, 1] + h2 * band[j, 2])
                     if outlier > 0.0:
                         lim = outlier * np.sqrt(band[j, 9])
                         if e_b > lim:
                             e_b = lim
                         elif e_b < -lim:
                             e_b = -lim
-                    S = band[j, 9]
-                    for a in range(3):
-                        acc = 0.0
-                        for b in range(3):
-                            acc += band[j, _BAND_IDX[a, b]] * hb[b]
-                        gb[a] = acc
-                        S += hb[a] * acc
-                    for a in range(3):
-                        band[j, a] += gb[a] / S * e_b
-                    for a in range(3):
-                        for b in range(a, 3):
-                            band[j, _BAND_IDX[a, b]] -= gb[a] * gb[b] / S
-                    for a in range(3):  # keep the diagonal >= 0 (rounding)
-                        if band[j, _BAND_IDX[a, a]] < 0.0:
-                            band[j, _BAND_IDX[a, a]] = 0.0
+                    # (written out: the same operations in the same order as the loops
+                    # over _BAND_IDX, without the index look-ups)
+                    c00, c01, c02 = band[j, 3], band[j, 4], band[j, 5]
+                    c11, c12, c22 = band[j, 6], band[j, 7], band[j, 8]
+                    g0 = c00 * h0 + c01 * h1 + c02 * h2
+                    g1 = c01 * h0 + c11 * h1 + c12 * h2
+                    g2 = c02 * h0 + c12 * h1 + c22 * h2
+                    S = band[j, 9] + h0 * g0 + h1 * g1 + h2 * g2
+                    band[j, 0] += g0 / S * e_b
+                    band[j, 1] += g1 / S * e_b
+                    band[j, 2] += g2 / S * e_b
+                    c00 -= g0 * g0 / S
+                    c11 -= g1 * g1 / S
+                    c22 -= g2 * g2 / S
+                    band[j, 3] = 0.0 if c00 < 0.0 else c00  # keep the diagonal >= 0 (rounding)
+                    band[j, 4] = c01 - g0 * g1 / S
+                    band[j, 5] = c02 - g0 * g2 / S
+                    band[j, 6] = 0.0 if c11 < 0.0 else c11
+                    band[j, 7] = c12 - g1 * g2 / S
+                    band[j, 8] = 0.0 if c22 < 0.0 else c22
                     r_b = _BAND_LAMBDA_R * band[j, 9] + (1.0 - _BAND_LAMBDA_R) * e_b * e_b
                     band[j, 9] = r_b if r_b > _SIGMA_FLOOR else _SIGMA_FLOOR
+            # The torque model (robust; module docstring, "Torque prediction"): eqs. 11-21
+            # with the safeguards on h = (phidot, sign phidot), on every valid sample.
+            sg_t = 0.0
+            if robust:
+                sg_t = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+                if use and abs(x) <= _TORQUE_V_MAX:
+                    e_t = y - (x * tmod[j, 0] + sg_t * tmod[j, 1])
+                    # (the clip compares squares: a square root only where it clips)
+                    b2 = outlier * outlier * (1.0 - lambda_c) * tmod[j, 5]
+                    if outlier > 0.0 and e_t * e_t > b2:
+                        e_t = np.sqrt(b2) if e_t > 0.0 else -np.sqrt(b2)
+                    sig = lambda_c * tmod[j, 5] + e_t * e_t
+                    if sig < _SIGMA_FLOOR:
+                        sig = _SIGMA_FLOOR
+                    tmod[j, 5] = sig
+                    # eq. 19 with 2^L by ldexp (exact, as pow is); 2^L = 0 in float64 for
+                    # L < -1074
+                    lam_t = lambda_min
+                    q_t = np.rint(rho * e_t * e_t / sig)
+                    if q_t <= 1074.0:
+                        lam_t += (1.0 - lambda_min) * math.ldexp(1.0, -int(q_t))
+                    # eqs. 12-14, 17-18 on h = (phidot, sign phidot): unscaled, since |h_2| = 1
+                    # keeps r = h^T P h >= P_22 > 0 from underflowing and |phidot| <=
+                    # _TORQUE_V_MAX keeps it from overflowing; h = 0 at phidot = 0, where only
+                    # delta I is added, as eq. 17 gives for v = 0
+                    if sg_t != 0.0:
+                        q0 = tmod[j, 2] * x + tmod[j, 3] * sg_t
+                        q1 = tmod[j, 3] * x + tmod[j, 4] * sg_t
+                        r = x * q0 + sg_t * q1
+                        inv = 1.0 / (1.0 + r)
+                        tmod[j, 0] += q0 * inv * e_t
+                        tmod[j, 1] += q1 * inv * e_t
+                        if lam_t < 1.0 and tmod[j, 2] + tmod[j, 4] > p_max:
+                            lam_t = 1.0
+                        g = (1.0 - inv / lam_t) / r if r > 0.0 else inv
+                        tmod[j, 2] -= g * q0 * q0
+                        tmod[j, 3] -= g * q0 * q1
+                        tmod[j, 4] -= g * q1 * q1
+                    tmod[j, 2] += delta
+                    tmod[j, 4] += delta
             # Outputs: eq. 5, the a-posteriori torque, the uncertainty.
             d = 0.0
             t_est = 0.0
             for q in range(n):
                 d += vp[q] * w[j, q]
                 t_est += v[q] * w[j, q]
+            if robust:
+                t_est = x * tmod[j, 0] + sg_t * tmod[j, 1]
+            for q in range(n):
                 out_w[i, j, q] = w[j, q]
                 a_w = abs(w[j, q])
                 if a_w > peak:
@@ -447,6 +569,8 @@ def _rls_block(vel, tau, w, P, sigma, last_v, band, prm, out, out_w, out_u):
         total += sigma[j]
         for q in range(_BAND_SIZE):
             total += band[j, q]
+        for q in range(_TORQUE_SIZE):
+            total += tmod[j, q]
         for a in range(n):
             total += w[j, a]
             for b in range(n):
@@ -525,6 +649,7 @@ class DampingEstimator:
         self._sigma = np.full(J, p.sigma0, dtype=np.float64)
         self._last_v = np.zeros(J, dtype=np.float64)
         self._band = np.tile(np.array(_BAND0), (J, 1))
+        self._torque = self._torque0()
         #: whether w, P and sigma are all finite; None: not known (state_is_finite computes it)
         self._finite: bool | None = None
         #: the largest magnitude among the outputs of the last update or run (damping,
@@ -536,35 +661,46 @@ class DampingEstimator:
         """True if every number of w, P and sigma is finite (known from the last run: free)."""
         finite = self._finite
         if finite is None:
-            total = self._w.sum() + self._P.sum() + self._sigma.sum() + self._band.sum()
+            total = self._w.sum() + self._P.sum() + self._sigma.sum()
+            total += self._band.sum() + self._torque.sum()
             finite = self._finite = math.isfinite(total)
         return finite
 
     def get_state(self) -> EstimatorState:
-        """A copy of the state (w, P, sigma, last velocity, band monitor)."""
+        """A copy of the state (w, P, sigma, last velocity, band monitor, torque model)."""
         return EstimatorState(
             self._w.copy(),
             self._P.copy(),
             self._sigma.copy(),
             self._last_v.copy(),
             self._band.copy(),
+            self._torque.copy(),
         )
+
+    def _torque0(self) -> FloatArray:
+        """The torque model's initial state: w = (w0, w0), P = p0 I, sigma = sigma0."""
+        p = self._params
+        row = (p.w0, p.w0, p.p0, 0.0, p.p0, p.sigma0)
+        return np.tile(np.array(row, dtype=np.float64), (self.joints, 1))
 
     def set_state(self, state: EstimatorState | None = None, **arrays: npt.ArrayLike) -> None:
         """Continue from a saved state: an :class:`EstimatorState` or its fields as keywords.
 
         Shapes must fit this estimator's joints and order and every value must be finite, with
         ``sigma > 0``; otherwise ValueError names the field and the state is left as it was.
-        ``band`` (the band monitor, shape (J, 10)) may be left out: it then starts afresh.
+        ``band`` (the band monitor, shape (J, 10)) and ``torque`` (the torque model, shape
+        (J, 6)) may be left out: they then start afresh.
         """
         if state is not None:
             arrays = {name: getattr(state, name) for name in _STATE_FIELDS}
-            if state.band is not None:
-                arrays["band"] = state.band
+            for name in _AUX_FIELDS:
+                if getattr(state, name) is not None:
+                    arrays[name] = getattr(state, name)
         J, n = self.joints, self._params.order
         shapes = {"weights": (J, n), "covariance": (J, n, n), "sigma": (J,), "last_v": (J,)}
-        if "band" in arrays:
-            shapes["band"] = (J, _BAND_SIZE)
+        for name, size in zip(_AUX_FIELDS, (_BAND_SIZE, _TORQUE_SIZE), strict=True):
+            if name in arrays:
+                shapes[name] = (J, size)
         unknown = set(arrays) - set(shapes)
         if unknown:
             raise ValueError(f"{sorted(unknown)[0]}: not an estimator state field")
@@ -580,9 +716,12 @@ class DampingEstimator:
             new[name] = a
         if (new["sigma"] <= 0).any():
             raise ValueError("sigma: must be > 0")
+        if "torque" in new and (new["torque"][:, 5] <= 0).any():
+            raise ValueError("torque: its error energy (column 5) must be > 0")
         self._w, self._P = new["weights"], new["covariance"]
         self._sigma, self._last_v = new["sigma"], new["last_v"]
         self._band = new["band"] if "band" in new else np.tile(np.array(_BAND0), (J, 1))
+        self._torque = new["torque"] if "torque" in new else self._torque0()
         self._finite = True
 
     def set_params(self, params: EstimatorParams | None = None, **changes: object) -> bool:
@@ -669,6 +808,7 @@ class DampingEstimator:
             self._sigma,
             self._last_v,
             self._band,
+            self._torque,
             self._kernel_params[1],
             out,
             out_w,
