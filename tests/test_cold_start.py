@@ -103,6 +103,13 @@ def test_a_cold_demo_compiles_before_its_clock_and_skips_no_sample(tmp_path: Pat
     at_first: list[dict[str, tuple[int, int]]] = []
     lock = threading.Lock()
 
+    sim_counts: list[dict[str, int]] = []
+
+    def on_status(s: zenoh.Sample) -> None:
+        _, _, msg = wire.decode_message(str(s.key_expr), s.payload.to_bytes())
+        if msg.service == "sim":
+            sim_counts.append(dict(msg.counts))
+
     def on_sample(s: zenoh.Sample) -> None:
         _, _, msg = wire.decode_message(str(s.key_expr), s.payload.to_bytes())
         with lock:
@@ -115,6 +122,7 @@ def test_a_cold_demo_compiles_before_its_clock_and_skips_no_sample(tmp_path: Pat
     with (
         zenoh.open(test_config(listen=endpoint)) as session,
         session.declare_subscriber(wire.sample_key("rig1"), on_sample),
+        session.declare_subscriber(wire.status_key("rig1"), on_status),
     ):
         demo = _Demo(tmp_path, cache, endpoint)
         try:
@@ -134,10 +142,13 @@ def test_a_cold_demo_compiles_before_its_clock_and_skips_no_sample(tmp_path: Pat
     out = demo.text()
     assert demo.proc.returncode == 0, out
 
-    # the first sample published is seq 0, and none was skipped
+    # the first sample published is seq 0, and the simulator skipped none: its own count (the
+    # samples it publishes go out with DROP, so that a stalled subscriber never holds its loop:
+    # on a loaded machine the transport may drop one, which the seq gaps here would show)
     assert seqs[0] == 0
-    gaps = [(a, b) for a, b in zip(seqs, seqs[1:], strict=False) if b != a + 1]
-    assert gaps == [], f"samples missing after seq {gaps[0][0]}:\n{out}"
+    assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False)), seqs
+    assert sim_counts and all(c.get("dropped", 0) == 0 for c in sim_counts), sim_counts
+    assert sim_counts[-1]["published"] >= 4 * RATE, sim_counts[-1]
     assert "behind: skipped" not in out, out
     assert "WARNING" not in out and "ERROR" not in out, out
 
