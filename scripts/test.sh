@@ -20,6 +20,9 @@ if ! command -v npm >/dev/null 2>&1; then
 fi
 (cd tests/js && npm install --no-audit --no-fund --silent)
 python3 -m pip install -q -e ".[test]"
-# Two pytest-xdist workers (a 2-core machine's worth; VDAMP_TEST_WORKERS=N for more, 0 for none);
-# --dist loadgroup keeps the tests sharing a module-scoped fixture on one worker (tests/conftest.py)
-python3 -m pytest -n "${VDAMP_TEST_WORKERS:-2}" --dist loadgroup "$@"
+# Three pytest-xdist workers on a 2-core machine: the tests spend much of their time waiting for
+# real processes, Zenoh sessions and a browser (even three workers kept only 1.4 of the 2 cores
+# busy, by /usr/bin/time), so a third worker uses that time (VDAMP_TEST_WORKERS=N for another
+# number, 0 for none); --dist loadgroup keeps the tests
+# sharing a module-scoped fixture on one worker (tests/conftest.py)
+python3 -m pytest -n "${VDAMP_TEST_WORKERS:-3}" --dist loadgroup "$@"

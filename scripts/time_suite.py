@@ -66,7 +66,7 @@ def main() -> int:
     note = f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end"
     results = {
         "commit": commit,
-        "workers": int(os.environ.get("VDAMP_TEST_WORKERS", "2")),
+        "workers": int(os.environ.get("VDAMP_TEST_WORKERS", "3")),
         "runs": runs,
         "run": {"date": now, "note": f"{args.note}; {note}" if args.note else note},
     }
