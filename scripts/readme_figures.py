@@ -31,7 +31,9 @@ def run_bench(name: str, note: str, extra: list[str]) -> None:
     with tempfile.TemporaryDirectory(prefix=f"vdamp-readme-{name}-") as out:
         cmd = [sys.executable, "-m", "vdamp_dash.cli", "bench", name, "--out", out, *extra]
         print("running:", " ".join(cmd), file=sys.stderr)
-        subprocess.run(cmd, check=True)
+        done = subprocess.run(cmd)
+        if done.returncode not in (0, 1):  # (1: the run missed a target; its figures stand)
+            raise SystemExit(f"vdamp bench {name} exited {done.returncode}")
         with open(Path(out) / "results.json") as fh:
             results = json.load(fh)
         now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")

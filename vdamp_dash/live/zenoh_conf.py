@@ -217,6 +217,7 @@ def make_config(
     if not multicast:
         conf.insert_json5("scouting/multicast/enabled", "false")
     _loopback_scouting(conf, mode)
+    _data_queue(conf)
     if config_file is not None:
         _resolve_tls_paths(conf, os.path.dirname(os.path.abspath(config_file)))
     return conf
@@ -237,6 +238,26 @@ def _loopback_scouting(conf: zenoh.Config, mode: str) -> None:
     gossip = json.loads(conf.get_json("scouting/gossip/enabled"))
     if mode == "peer" and gossip is None and not json.loads(conf.get_json("connect/endpoints")):
         conf.insert_json5("scouting/gossip/enabled", "false")
+
+
+#: batches Zenoh's transmission queue holds for data, per link (its default 2; at most 16)
+DATA_QUEUE_BATCHES = 16
+_ZENOH_DEFAULT_DATA_QUEUE = 2
+
+
+def _data_queue(conf: zenoh.Config) -> None:
+    """A deeper transmission queue for data, where the config file did not set one.
+
+    A sample goes out express (not batched: a batch of its own) with ``DROP``: when the queue's
+    batches are all waiting to be sent, Zenoh waits ``wait_before_drop`` (1 ms) and drops it,
+    and says nothing. With Zenoh's 2 batches, a sending thread kept off the CPU for a
+    millisecond or two (a loaded 2-core machine) dropped samples: 4 of 120,000 in 120 s at
+    1 kHz in ``vdamp bench pipeline`` on an idle build VM. 16 batches hold 16 ms of samples at
+    1 kHz before a drop, for 16 x 64 KiB of memory per link at most.
+    """
+    key = "transport/link/tx/queue/size/data"
+    if json.loads(conf.get_json(key)) == _ZENOH_DEFAULT_DATA_QUEUE:
+        conf.insert_json5(key, json.dumps(DATA_QUEUE_BATCHES))
 
 
 def _resolve_tls_paths(conf: zenoh.Config, folder: str) -> None:
