@@ -13,7 +13,7 @@ import pytest
 
 from vdamp_dash.bench import paper, readme
 
-BLOCKS = {"paper", "speed", "soak", "pipeline", "record", "summary"}
+BLOCKS = {"suite", "paper", "speed", "soak", "pipeline", "record", "summary"}
 
 
 def test_every_bench_block_of_the_readme_is_the_rendering_of_its_committed_json():

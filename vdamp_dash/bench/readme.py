@@ -139,17 +139,16 @@ def suite() -> str:
     """How long the README's test command takes, from ``docs/bench/suite.json`` (written by
     ``scripts/time_suite.py``, which runs it)."""
     results = load("suite")
-    runs = results["runs"]
-    pytest_s = ", ".join(_minutes(r["pytest_s"]) for r in runs)
-    total_s = ", ".join(_minutes(r["total_s"]) for r in runs)
-    outcome = ", ".join(
-        f"{r['passed']:,} passed" + (f", {r['failed']:,} failed" if r["failed"] else "")
-        for r in runs
-    )
+    runs = []
+    for r in results["runs"]:
+        outcome = f"{r['passed']:,} passed" + (f", {r['failed']:,} failed" if r["failed"] else "")
+        runs.append(
+            f"{outcome} in {_minutes(r['pytest_s'])} of pytest "
+            f"({_minutes(r['total_s'])} with test.sh's install steps, nothing left to install)"
+        )
     return (
         f"`bash scripts/test.sh` at commit {results['commit']}, {results['workers']} pytest-xdist "
-        f"workers, {results['run']['date']} ({results['run']['note']}): {outcome}; pytest "
-        f"{pytest_s}; with the installs {total_s} ({len(runs)} run{'s' * (len(runs) > 1)}).\n"
+        f"workers, {results['run']['date']} ({results['run']['note']}): " + "; ".join(runs) + ".\n"
     )
 
 
