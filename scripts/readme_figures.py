@@ -14,9 +14,7 @@ The blocks are marked in README.md as ``<!-- bench:NAME -->`` ... ``<!-- /bench:
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -36,11 +34,7 @@ def run_bench(name: str, note: str, extra: list[str]) -> None:
             raise SystemExit(f"vdamp bench {name} exited {done.returncode}")
         with open(Path(out) / "results.json") as fh:
             results = json.load(fh)
-        now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-        load = os.getloadavg()[0]
-        args = f"`vdamp bench {' '.join([name, *extra])}`, {os.cpu_count()} CPUs, load average "
-        args += f"{load:.1f} at the end"
-        results["run"] = {"date": now, "note": f"{args}; {note}" if note else args}
+        results["run"] = readme.run_entry(f"`vdamp bench {' '.join([name, *extra])}`", note)
         with open(readme.RESULTS / f"{name}.json", "w") as fh:
             json.dump(results, fh, indent=2)
             fh.write("\n")

@@ -10,7 +10,6 @@ blocks (``scripts/readme_figures.py``). A run that fails is recorded as it is.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
 import re
@@ -62,13 +61,11 @@ def main() -> int:
         print(f"run {k + 1} of {args.runs}: bash scripts/test.sh", file=sys.stderr, flush=True)
         runs.append(one_run(args.extra))
         print(f"  {runs[-1]}", file=sys.stderr, flush=True)
-    now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    note = f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end"
     results = {
         "commit": commit,
         "workers": int(os.environ.get("VDAMP_TEST_WORKERS", "3")),
         "runs": runs,
-        "run": {"date": now, "note": f"{args.note}; {note}" if args.note else note},
+        "run": readme.run_entry("", args.note),
     }
     with open(readme.RESULTS / "suite.json", "w") as fh:
         json.dump(results, fh, indent=2)

@@ -10,8 +10,10 @@ differs from its rendering.
 
 from __future__ import annotations
 
+import datetime
 import importlib
 import json
+import os
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -37,6 +39,15 @@ BENCHES: dict[str, tuple[str, str, str | None]] = {
 _BLOCK = re.compile(
     r"(<!-- bench:(?P<name>[a-z-]+) -->\n)(?P<body>.*?)(<!-- /bench:(?P=name) -->)", re.S
 )
+
+
+def run_entry(what: str, note: str) -> dict[str, str]:
+    """The ``run`` entry of a result committed to ``docs/bench/``: when it ran (UTC) and where
+    (``what`` ran, with this machine's CPUs and load average at the end, then ``note``)."""
+    now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    where = f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end"
+    where = f"{what}, {where}" if what else where
+    return {"date": now, "note": f"{where}; {note}" if note else where}
 
 
 def load(name: str) -> dict[str, Any]:

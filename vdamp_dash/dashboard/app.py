@@ -1261,10 +1261,14 @@ def _controller_model_of(statuses: dict, joint: int = 0) -> tuple[float, tuple[f
     params = entry.status.params if entry is not None else None
     params = params if isinstance(params, dict) else {}
 
+    def real(value: object) -> bool:
+        return (
+            isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        )
+
     def number(name: str, default: float, positive: bool = True) -> float:
         value = params.get(name)
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
-        ok = ok and math.isfinite(value) and (value > 0 if positive else value > -1)
+        ok = real(value) and (value > 0 if positive else value > -1)
         return float(value) if ok else default
 
     f_max = number("F_max", charts.F_MAX_DEFAULT)
@@ -1274,10 +1278,7 @@ def _controller_model_of(statuses: dict, joint: int = 0) -> tuple[float, tuple[f
     row = law[joint] if isinstance(law, list) and 0 <= joint < len(law) else None
     if isinstance(row, list) and len(row) == 4:
         c_p, c_a = row[0], row[1]
-        if all(
-            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
-            for v in (c_p, c_a)
-        ):
+        if all(real(v) and v >= 0 for v in (c_p, c_a)):
             return f_max, (float(c_p), float(c_a))
     c_p = number("C_p", charts.C_P_DEFAULT) * (1 + number("model_error_C_p", 0.0, False))
     c_a = number("C_a", charts.C_A_DEFAULT) * (1 + number("model_error_C_a", 0.0, False))
