@@ -166,35 +166,29 @@ def test_out_naming_a_file_is_refused_before_running(tmp_path, capsys):
     assert f"--out {file}: is a file" in capsys.readouterr().err
 
 
-def test_the_config_reaches_every_process_of_the_bench(tmp_path):
-    # a namespace: had the config reached the services but not the bench's watcher (or the
-    # other way round), their keys would differ and no sample or estimate arrive. (Not the
-    # low-latency transport of the README's figures: in one full run its estimator received
-    # no sample at all.)
+def test_a_short_run_with_a_config_reaches_every_process_and_writes_the_figure(tmp_path, capsys):
+    # One real run (each takes about 20 s) checks both. The config is a namespace: had it
+    # reached the services but not the bench's watcher (or the other way round), their keys
+    # would differ and no sample or estimate arrive. (Not the low-latency transport of the
+    # README's figures: in one full run its estimator received no sample at all.)
     conf = tmp_path / "namespace.json5"
     conf.write_text('{namespace: "bench-ns"}')
-    out = tmp_path / "r.json"
+    out = tmp_path / "figs"
+    summary = tmp_path / "r.json"
     # (a long warm-up: on a loaded machine the sim takes seconds to start publishing)
     argv = ["bench", "pipeline", "--joints", "1", "--duration", "2", "--warmup", "8"]
-    argv += ["--out", str(tmp_path / "figs")]
-    main([*argv, "--baseline", "0", "--zenoh-config", str(conf), "--json", str(out)])
-    (case,) = json.loads(out.read_text())["cases"]
-    assert case["case"] == "estimator" and case["joints"] == 1
-    assert case["samples"] > 0 and case["estimates"] > 0, case
-    assert "latency_counts" not in case  # --json is what it was
-
-
-def test_a_short_run_writes_the_figure(tmp_path, capsys):
-    out = tmp_path / "figs"
-    argv = ["bench", "pipeline", "--duration", "2", "--warmup", "1", "--baseline", "1"]
-    main([*argv, "--joints", "1", "--out", str(out)])
+    argv += ["--baseline", "1", "--zenoh-config", str(conf), "--json", str(summary)]
+    main([*argv, "--out", str(out)])
     captured = capsys.readouterr()
-    err = captured.err
+    cases = json.loads(summary.read_text())["cases"]
+    assert [(c["case"], c["joints"]) for c in cases] == [("estimator", 1), ("relay", 1)]
+    assert cases[0]["samples"] > 0 and cases[0]["estimates"] > 0, cases[0]
+    assert all("latency_counts" not in c for c in cases)  # --json is what it was
     # what it printed is the rendering of its results.json (the README's block is rendered so)
     results = json.loads((out / "results.json").read_text())
     assert captured.out == render_pipeline(results) + "\n"
     assert [c["case"] for c in results["cases"]] == ["estimator", "relay"]
     png = out / FIGURE
-    assert f"figure: {png}" in err
+    assert f"figure: {png}" in captured.err
     image = assert_png(png)
     assert image.ndim == 3 and image.shape[0] > 300 and image.shape[1] > 1000
