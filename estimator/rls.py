@@ -186,6 +186,17 @@ seeds 1-2; figures are the worst run's median/p95 in %, exact controller on ``de
   error picks 1 sample on ``default``, where 0 is right: p95 3.76 there, 3.10 on
   ``slow-piezo``); an acceleration regressor
   (2.07 -> 5.3-22 %); the torque prefiltered by the differentiator's low-pass (2.07 -> 12-27 %).
+  Session 16 (p95 on ``default`` / ``slow-piezo``, then mismatch): samples weighted by
+  :math:`1/(1 + (\kappa |\dot v_f| / \max(|\dot\phi|, v_{hold}))^2)` in eqs. 13 and 17 (no
+  change up to :math:`\kappa = 50`, worse above: with forgetting, a chord whose ~20 samples are all
+  accelerating is unchanged by weighting them alike; weighting the forgetting too: 2.33-40.9 /
+  4.01-40.9); ``p_max`` 0.3-10 (``slow-piezo`` 3.32-3.75 but ``default`` up to 2.30 and mismatch
+  up to 27.2); a fixed fractional velocity delay of 0.5-1.5 samples (``slow-piezo`` 3.32 -> 2.54
+  but ``default`` 2.17 -> 2.76 and its median towards 1 %); the delay learnt online, by a slow
+  RLS of the lead (drifts: 12.6-24.8) or by nulling, stroke by stroke, the hysteresis a lag
+  leaves between the accelerating and the decelerating leg (tuning rigs 2.09 / 2.81, mismatch
+  unchanged, but held-out no better: exact 1.30/3.83 -> 1.32/3.90 %, mismatch 18.29 -> 17.91 %:
+  the held-out worst runs, ``soft-plates``, learn a delay of 0 and their error is not a lag).
 - **Mismatch: the chord is not the local slope.** The residual Coulomb offset :math:`a` of the
   controller's wrong friction model makes the chord :math:`D + a/|\dot\phi|`: bias +16 % at
   0.3-0.6 rad/s, +6 % at 0.6-1, -1.5 % at 1-2 (the curvature). Subtracting the band monitor's
@@ -195,6 +206,13 @@ seeds 1-2; figures are the worst run's median/p95 in %, exact controller on ``de
   below the minimum speed of eq. 27 and clamped at its maximum), so a global offset is not the
   local one. The torque model's slope ("Torque prediction") as the damping: median 7-15 %, p95 35-50 %
   (slope and offset cannot be told apart within one stroke at lambda 0.95-0.995).
+  Session 16: the local slope :math:`c + |\dot\phi|\,dc/d|\dot\phi|` from a ridge regression of
+  the chord on the speed within each stroke (best: exact 1.20/20.7 %, mismatch 6.91/31.0 %: the
+  fast chord lags the stroke, so its variation with speed is the two legs', not the offset's); a
+  local line :math:`b\dot\phi + a\,\mathrm{sign}\,\dot\phi` whose slope is used only where the
+  offset is significant (t-statistic above 1-30: exact p95 >= 55 %, the kinks where the force is 0
+  or clamped are significant offsets too); increments :math:`\Delta\tau/\Delta\dot\phi` over 10-60
+  samples (mismatch 23.3-24.2 % only where exact goes to 18.8-19.8 %).
 
 References
 ----------
