@@ -17,7 +17,6 @@ import zenoh
 
 from tests.conftest import Demo, open_page, wait_until
 from vdamp_dash import wire
-from vdamp_dash.dashboard.app import CHART_SETTLE_S
 from vdamp_dash.zenoh_conf import test_config
 
 pytestmark = pytest.mark.browser
@@ -317,31 +316,32 @@ def test_html_in_a_status_from_the_wire_is_shown_as_text_not_run(page, on_wire):
     assert page.evaluate("window.__vdampPwned === undefined")
 
 
-#: each chart's first and last x, and its x scale, from viser's test registry of its charts
+#: each chart's first and last x, its x scale, and its first x values, from viser's test
+#: registry of its charts
 X_RANGES = """() => Object.values((window.__viserTestpoints || {}).uplots || {}).map(({chart}) => {
   const x = chart.data[0]; const s = chart.scales.x;
-  return [x[0], x[x.length - 1], s.min, s.max]; })"""
+  return [x[0], x[x.length - 1], s.min, s.max, Array.from(x.slice(0, 5))]; })"""
 
 
-def _whole_windows(page) -> bool:
+def _whole_windows(page, window_s: float = 10.0) -> bool:
+    """Every chart's x scale is the window, ``[-window_s, 0]``, and its data (seconds before
+    the newest sample or estimate) end within a refresh of 0 and span more than a second."""
     ranges = page.evaluate(X_RANGES)
     return len(ranges) >= 6 and all(
-        s0 is not None
-        and s1 is not None
-        and x1 - x0 > 1.0
-        and abs(s0 - x0) < 0.05 * (x1 - x0)
-        and abs(s1 - x1) < 0.05 * (x1 - x0)
-        for x0, x1, s0, s1 in ranges
+        s0 == -window_s and s1 == 0.0 and -0.5 <= x1 <= 0.0 and -window_s - 0.01 <= x0 < -1.0
+        for x0, x1, s0, s1, _ in ranges
     )
 
 
 def test_a_tab_opened_on_a_running_demo_shows_each_charts_whole_window(browser, demo, on_wire):
-    """A tab opened on a demo that has run for seconds shows the whole window in every chart.
+    """A tab opened on a demo that has run for seconds shows the whole window in every chart,
+    and keeps it as the data come.
 
-    viser's uPlot component could keep, for good, an x range of a slice near the data's start
-    (the chart then stood still on a second of data): it did so in 5 of 6 tabs opened 8 s into
-    a demo before the dashboard made the charts anew for a tab that connects and held their
-    data while the page made them (``Dashboard._renew``)."""
+    viser's uPlot component, with an automatic x scale, could keep for good an x range of a
+    slice near the data's start (the chart then stood still on a second of data, or on none):
+    in 5 of 6 tabs opened 8 s into a demo in session 11, and in 1 of about 8 suite runs on a
+    loaded machine in session 16 after a fix that only made it rarer. The x scale is fixed to
+    the window now (``charts.scales``)."""
     wait_until(
         lambda: on_wire.sample is not None and on_wire.sample.seq > 5000,
         60,
@@ -354,11 +354,11 @@ def test_a_tab_opened_on_a_running_demo_shows_each_charts_whole_window(browser, 
             lambda: _whole_windows(page), 60, interval=0.5, what="every chart's x range on its data"
         )
         first = page.evaluate(X_RANGES)
-        # and the ranges follow the data (once the charts' hold after a tab connects is over:
-        # the whole windows can be there before it is, CHART_SETTLE_S)
+        # the data move on (the x scale stays): every chart's first x values change (each is
+        # the time before the newest sample)
         wait_until(
-            lambda: all(b[1] > a[1] for a, b in zip(first, page.evaluate(X_RANGES), strict=True)),
-            CHART_SETTLE_S + 10,
+            lambda: all(a[4] != b[4] for a, b in zip(first, page.evaluate(X_RANGES), strict=True)),
+            30,
             interval=0.25,
             what="every chart's data to move on",
         )

@@ -191,19 +191,23 @@ def _finite(a: np.ndarray) -> np.ndarray:
     return a[np.isfinite(a)]
 
 
+#: the newest sample's time of _device's 30 s: the charts' x is the time before it (charts.scales)
+NEWEST = 29.999
+
+
 def test_without_an_estimator_torque_and_damping_charts_draw_the_samples():
     dev = _device(0.0, 30.0)  # samples only, 30 s at 1 kHz
     win = dev.window(0, 10.0, 1000)
     data = charts.chart_data(win)
     x, measured, estimated = data["torque"]
-    assert x[0] == pytest.approx(20.0, abs=0.01) and x[-1] == pytest.approx(29.999)
+    assert x[0] == pytest.approx(20.0 - NEWEST, abs=0.01) and x[-1] == pytest.approx(0.0)
     tau = 3.0 * np.sin(np.arange(20_000, 30_000) / 200)  # the samples' torque (_sample)
     assert measured.max() == pytest.approx(tau.max()) and measured.min() == pytest.approx(tau.min())
     assert np.isfinite(measured).all()
     # the estimate is absent: one point (no line) so that uPlot keeps the y scale
     assert _finite(estimated).shape[0] == 1
     x, reference, *estimate, aim, sat_low, sat_high = data["damping"]
-    assert x[-1] == pytest.approx(29.999) and np.all(reference == 3.0)
+    assert x[-1] == pytest.approx(0.0) and np.all(reference == 3.0)
     assert all(_finite(s).shape[0] == 1 for s in estimate)
     # the controller's aim comes from the samples too: the reference (the force, 100-106 N, is
     # free), no saturation marker but the one point that keeps the y scale
@@ -211,7 +215,7 @@ def test_without_an_estimator_torque_and_damping_charts_draw_the_samples():
     assert _finite(sat_low).shape[0] == _finite(sat_high).shape[0] == 1
     for name in ("forgetting", "weights"):  # estimates only: no line, but the window's x
         x, *series = data[name]
-        assert x[0] == pytest.approx(20.0, abs=0.01) and x[-1] == pytest.approx(29.999)
+        assert x[0] == pytest.approx(20.0 - NEWEST, abs=0.01) and x[-1] == pytest.approx(0.0)
         assert all(_finite(s).shape[0] == 1 for s in series)
 
 
@@ -219,15 +223,15 @@ def test_when_the_estimator_stops_the_charts_follow_the_samples():
     dev = _device(25.0, 30.0)  # estimates for the first 25 s only
     data = charts.chart_data(dev.window(0, 10.0, 1000))
     for name in ("torque", "damping", "forgetting", "weights"):
-        assert data[name][0][-1] == pytest.approx(29.999), name  # not 24.999
+        assert data[name][0][-1] == pytest.approx(0.0), name  # not 24.999 - NEWEST
     x, measured, estimated = data["torque"]
     assert np.isfinite(measured).all()
-    assert x[np.isfinite(estimated)].max() <= 25.0  # the estimate ends where it stopped
-    assert x[np.isfinite(estimated)].min() == pytest.approx(20.0, abs=0.01)
+    assert x[np.isfinite(estimated)].max() <= 25.0 - NEWEST  # the estimate ends where it stopped
+    assert x[np.isfinite(estimated)].min() == pytest.approx(20.0 - NEWEST, abs=0.01)
     tau_est = 2.9 * np.sin(np.arange(20_000, 25_000) / 200)
     assert _finite(estimated).max() == pytest.approx(tau_est.max())
     x, reference, estimate, lo, hi, *_saturation = data["damping"]
-    assert np.all(reference == 3.0) and x[np.isfinite(estimate)].max() <= 25.0
+    assert np.all(reference == 3.0) and x[np.isfinite(estimate)].max() <= 25.0 - NEWEST
 
 
 # ---------------------------------------------------------------- first points (uPlot's y range)
@@ -268,7 +272,7 @@ def test_a_late_series_starts_flat_at_its_first_value_and_keeps_its_own_points()
     own = np.isfinite(estimated[1:])
     first = 1 + int(np.argmax(own))
     assert estimated[0] == estimated[first]  # its first value, at the window's first point
-    assert x[first] == pytest.approx(25.0, abs=0.02)  # where the estimates really start
+    assert x[first] == pytest.approx(25.0 - NEWEST, abs=0.02)  # where the estimates start
     assert not np.isfinite(estimated[1:first]).any()  # nothing made up in between
     assert np.isfinite(measured).all()
 
@@ -279,12 +283,24 @@ def test_a_late_estimate_keeps_the_charts_y_range_in_the_page(server, browser):
     _assert_y_ranges_in_the_page(server, browser, data, ("torque", "damping"))
 
 
-def test_an_empty_chart_has_an_x_span():
-    """The data of a chart with nothing to draw span x = 0 to 1, not 0 to 0 (viser's uPlot
-    component keeps a chart's x range relative to its data's span, with a special case for a
-    span of 0; see charts._empty)."""
+def test_an_empty_chart_has_two_points_at_the_end_of_its_axis():
+    """uPlot needs two points: a chart with nothing to draw (or one point) gets a flat line
+    from x = -1 to 0, the end of its fixed x axis (charts.scales)."""
     for x, *ys in (charts._empty(3), charts._data(np.array([5.0]), np.zeros((1, 2)))):
-        assert x[-1] - x[0] > 0 and all(y.shape == x.shape for y in ys)
+        assert list(x) == [-1.0, 0.0] and all(list(y) == [0.0, 0.0] for y in ys)
+
+
+def test_the_x_axis_is_fixed_to_the_window_and_the_data_end_at_its_end():
+    """x is seconds before the newest sample, on an x scale fixed to [-window, 0] (a range of
+    numbers: viser's uPlot component then leaves the x scale alone as data come; see
+    charts.scales); every chart of a 30 s device ends at 0 and starts a window before it."""
+    for window_s in (3.0, 10.0, 60.0):
+        assert charts.scales(window_s)["x"]["range"] == (-window_s, 0.0)
+        for name, (x, *_) in charts.chart_data(
+            _device(30.0, 30.0).window(0, window_s, 1000)
+        ).items():
+            assert x[-1] == pytest.approx(0.0), name
+            assert x[0] == pytest.approx(-min(window_s, 30.0) + 0.001, abs=0.02), name
 
 
 # ---------------------------------------------------------------- the controller's aim (issue 22)

@@ -71,9 +71,6 @@ HELP = "the live web dashboard: charts, 3D view and controls of the devices on Z
 
 log = logging.getLogger("vdamp.dash")
 
-#: after a tab connects, the charts are made anew and get no new data for this long, s (see
-#: ``Dashboard._renew``)
-CHART_SETTLE_S = 2.5
 #: slow readouts (text, status, banner, device list) per second
 SLOW_HZ = 3.0
 #: no sample (estimate) for this long (s): the banner says so
@@ -226,10 +223,8 @@ class Dashboard:
         self.refreshes = 0
         self._chart_order = 2
         self._chart_reestimate = False
-        #: a tab connected: the charts are to be made anew (see _renew)
-        self._renew_charts = False
-        self._hold_until = -math.inf
-        self.server.on_client_connect(self._on_client_connect)
+        #: the window the charts' x axes were made for (see _renew)
+        self._chart_window = charts.WINDOW_S
 
     # ---------------------------------------------------------------- lifecycle
     @property
@@ -832,32 +827,16 @@ class Dashboard:
                 except Exception:
                     log.exception("3D view update failed")
 
-    def _on_client_connect(self, client: viser.ClientHandle) -> None:
-        self._renew_charts = True
-
-    def _renew(self, data: dict[str, tuple] | None) -> None:
-        """Every chart made anew, with its series of now and ``data`` (else the data it shows),
-        for a tab that has just connected.
-
-        viser gives a tab that connects each chart as it was added, then its latest data; the
-        page's uPlot component makes its chart once with the data it was added with (for the
-        charts of the page's start, the empty placeholder at x 0 to 1), takes the latest data,
-        and makes the chart again once it knows its width. Its bookkeeping of the x range
-        (kept relative to the data's span, so that a user's zoom survives new data) then
-        compares the first chart's x range with the latest data's, and keeps the result: the
-        chart shows a slice near x 0 for good (in 5 of 6 tabs opened 8 s into a demo, with the
-        code of session 11; with this, in none of 8). Added again with the data they show, the
-        charts come to the new tab with an x range near the latest data's; and no new data is
-        sent to them for :data:`CHART_SETTLE_S`, while the page makes them (twice): the same
-        bookkeeping, run between the making of a chart and its first drawing, takes an x range
-        not set yet as 0 to 1. Every tab's charts are made anew (a zoom in another tab is lost
-        when one connects)."""
-        self._renew_charts = False
+    def _renew(self, data: dict[str, tuple] | None, window_s: float) -> None:
+        """Every chart made anew for a window of ``window_s`` seconds, with its series of now
+        and ``data`` (else the data it shows): a chart's x axis is fixed to its window
+        (``charts.scales``), and viser's uPlot component takes a changed scale only in a chart
+        made anew."""
+        self._chart_window = window_s
         with self.server.atomic():
             for name, old in list(self.gui.charts.items()):
                 arrays = old.data if data is None else data[name]
                 self._replace_chart(name, self._series_of(name), data=arrays)
-        self._hold_until = time.monotonic() + CHART_SETTLE_S
 
     def _series_of(self, name: str) -> tuple:
         """Chart ``name``'s series as the dashboard has them now."""
@@ -870,10 +849,8 @@ class Dashboard:
     def _refresh_charts(self, last_key: tuple | None) -> tuple | None:
         if not self.server.get_clients():  # nobody looks: a tab that connects gets the next one
             return None
-        renew = self._renew_charts
-        if not renew and time.monotonic() < self._hold_until:  # (see _renew)
-            return last_key
         sel = self.selection()
+        renew = sel.window_s != self._chart_window
         model = self.model
         reestimate = (
             sel.source == "replay" and self.recording is not None and self.recording.reestimating
@@ -897,7 +874,7 @@ class Dashboard:
             self._pose = (r.position, r.normal_force)  # sent by the loop, apart from the charts
         if sel.paused:
             if renew:  # with what they show
-                self._renew(None)
+                self._renew(None, sel.window_s)
             return key
         # the re-estimate is drawn once there is one (a chart's series are fixed for its life)
         reestimate = reestimate and bool(np.isfinite(win.e_y[:, 7]).any())
@@ -907,7 +884,7 @@ class Dashboard:
         order = len(data["weights"]) - 1
         if renew:
             self._chart_reestimate, self._chart_order = reestimate, order
-            self._renew(data)
+            self._renew(data, sel.window_s)
             self.refreshes += 1
             return key
         with self.server.atomic():
@@ -930,7 +907,12 @@ class Dashboard:
         old.remove()
         with self.gui.chart_tab:
             self.gui.charts[name] = charts.add_chart(
-                self.server.gui, charts.SPEC_OF[name], series, order=order, data=data
+                self.server.gui,
+                charts.SPEC_OF[name],
+                series,
+                order=order,
+                data=data,
+                window_s=self._chart_window,
             )
 
     def _refresh_slow(self, now: float) -> None:

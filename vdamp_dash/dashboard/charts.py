@@ -7,6 +7,7 @@ same on every chart.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,8 +41,27 @@ def _series(label: str, stroke: str, width: float = 1.5, **extra) -> up.Series:
     return up.Series(label=label, stroke=stroke, width=width, points={"show": False}, **extra)
 
 
-_X = up.Series(label="t (s)")
-_SCALES = {"x": up.Scale(time=False, auto=True)}
+_X = up.Series(label="t − newest (s)")
+#: the charts' window until one is chosen, s (the dashboard's ``--window`` default)
+WINDOW_S = 10.0
+
+
+def scales(window_s: float) -> dict[str, up.Scale]:
+    """The charts' scales for a window of ``window_s`` seconds: x fixed at ``[-window_s, 0]``.
+
+    The x values are seconds before the window's newest sample (:func:`chart_data`), so the
+    data slide through a fixed x axis, like an oscilloscope's. viser's uPlot component takes an
+    x ``range`` given as numbers as the chart's bounds (it pins them when the chart is made and
+    keeps a user's zoom across data; a double click goes back to them) and then leaves the x
+    scale alone. With an automatic x scale (as the charts had until session 16) it kept the x
+    range *relative* to the data's span from update to update, and a chart whose data changed
+    between its making and its first drawing took the range not yet drawn as 0 to 1: that
+    chart showed an empty slice for good (in 1 of about 8 suite runs on a loaded machine, a
+    tab opened on a running demo, with the charts' hold after a connect of 2.5 s).
+    """
+    return {"x": up.Scale(time=False, range=(-float(window_s), 0.0))}
+
+
 _CURSOR = up.Cursor(
     sync=up.Cursor_Sync(key=SYNC_KEY, setSeries=False), drag={"x": True, "y": False}
 )
@@ -132,8 +152,10 @@ def add_chart(
     series: tuple[up.Series, ...] | None = None,
     order: float | None = None,
     data: tuple[np.ndarray, ...] | None = None,
+    window_s: float = WINDOW_S,
 ) -> viser.GuiUplotHandle:
-    """Add one chart (empty, or with ``data``) in the current GUI container.
+    """Add one chart (empty, or with ``data``) for a window of ``window_s`` seconds (its x
+    axis, :func:`scales`) in the current GUI container.
 
     A chart's series are fixed for its life: viser's uPlot does not survive a change of
     ``series`` (it draws nothing afterwards), so a chart whose series change is replaced by a
@@ -144,7 +166,7 @@ def add_chart(
         data=_empty(len(series)) if data is None else data,
         series=(_X, *series),
         bands=spec.bands,
-        scales=_SCALES,
+        scales=scales(window_s),
         axes=_AXES,
         cursor=_CURSOR,
         legend=up.Legend(show=True, live=True),
@@ -154,9 +176,9 @@ def add_chart(
     )
 
 
-def add_charts(gui: viser.GuiApi) -> dict[str, viser.GuiUplotHandle]:
+def add_charts(gui: viser.GuiApi, window_s: float = WINDOW_S) -> dict[str, viser.GuiUplotHandle]:
     """Add the charts (empty) in the current GUI container; returns them by key."""
-    return {spec.key: add_chart(gui, spec) for spec in SPECS}
+    return {spec.key: add_chart(gui, spec, window_s=window_s) for spec in SPECS}
 
 
 SPEC_OF = {spec.key: spec for spec in SPECS}
@@ -211,15 +233,9 @@ def _keep_scale(y: np.ndarray) -> np.ndarray:
 
 
 def _empty(series: int) -> tuple[np.ndarray, ...]:
-    """A chart's data when there is nothing to draw: two points at x = 0 and 1, y = 0.
-
-    Not one x twice: viser's uPlot component keeps the x range *relative* to the data's span
-    and skips its bookkeeping for a span of 0. In one of seven fresh tabs of a demo started
-    with these at x = 0 and 0 (Chromium, machine loaded), every chart then kept the relative
-    range [-0.14, 0.06] of its window for good (a slice of the first second); in none of six
-    with 0 and 1. Too few tabs to be sure this was the cause; a span of 1 keeps the component
-    off its special case."""
-    return (np.array([0.0, 1.0]),) + tuple(np.zeros(2) for _ in range(series))
+    """A chart's data when there is nothing to draw: two points, at x = -1 and 0, of y = 0
+    (uPlot needs two points; on the fixed x axis of :func:`scales`, a flat line at its end)."""
+    return (np.array([-1.0, 0.0]),) + tuple(np.zeros(2) for _ in range(series))
 
 
 def _data(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -338,7 +354,8 @@ def chart_data(
     f_max: float = F_MAX_DEFAULT,
     viscous: tuple[float, float] = (C_P_DEFAULT, C_A_DEFAULT),
 ) -> dict[str, tuple[np.ndarray, ...]]:
-    """The data tuple of every chart for ``win`` (x first); ``reestimate``: with the re-estimate.
+    """The data tuple of every chart for ``win`` (x first, in seconds before ``win.t_end``: the
+    x axis of :func:`scales`); ``reestimate``: with the re-estimate.
 
     The torque and damping charts draw the sample's own series (the measured torque, the
     reference) and the estimate's on one x (:func:`merge_on_one_x`), so without an estimator,
@@ -349,7 +366,10 @@ def chart_data(
     ends with the saturation markers (:func:`saturation_columns`; ``f_max``: the device's
     largest normal force, ``viscous``: its controller's law's ``C_p, C_a``).
     """
-    s_t, s_y, e_t, e_y = win.s_t, win.s_y, win.e_t, win.e_y
+    # x: seconds before the window's newest sample, on the fixed axis of :func:`scales`
+    t_end = win.t_end if math.isfinite(win.t_end) else 0.0
+    s_t, e_t, w_t = win.s_t - t_end, win.e_t - t_end, win.w_t - t_end
+    s_y, e_y = win.s_y, win.e_y
     ends = s_t[[0, -1]] if s_t.shape[0] else s_t
 
     def estimates_only(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -377,5 +397,5 @@ def chart_data(
         "velocity": _data(s_t, s_y[:, [1]]),
         "force": _data(s_t, s_y[:, [2]]),
         "forgetting": estimates_only(e_t, e_y[:, [6]]),
-        "weights": estimates_only(win.w_t, win.w_y),
+        "weights": estimates_only(w_t, win.w_y),
     }
