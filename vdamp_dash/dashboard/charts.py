@@ -361,7 +361,7 @@ def chart_data(
     reference) and the estimate's on one x (:func:`merge_on_one_x`), so without an estimator,
     or after it stopped, they still show the samples. Every chart's x spans the samples' window
     (the forgetting factor and the coefficients, estimates only, get the window's first and
-    last sample times as points with no value), so the charts' x ranges stay the same. The
+    last sample times as points with no value), so every chart's data span the same times. The
     damping chart has the controller's aim (:func:`aim_column`) after the estimate's band and
     ends with the saturation markers (:func:`saturation_columns`; ``f_max``: the device's
     largest normal force, ``viscous``: its controller's law's ``C_p, C_a``).
