@@ -43,7 +43,12 @@ from vdamp_dash.recording.catalogue import (
     validate_upload,
 )
 from vdamp_dash.recording.player import ReplayController
-from vdamp_dash.recording.recorder import Recorder, RecorderError, recordings_folder
+from vdamp_dash.recording.recorder import (
+    Recorder,
+    RecorderError,
+    human_bytes,
+    recordings_folder,
+)
 
 if TYPE_CHECKING:
     from vdamp_dash.dashboard.app import Dashboard
@@ -65,14 +70,6 @@ def isolated_config() -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     return conf
-
-
-def human_bytes(n: float) -> str:
-    for unit in ("B", "kB", "MB", "GB"):
-        if n < 1000 or unit == "GB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000.0
-    return f"{n:.1f} GB"
 
 
 class RecordingControls:

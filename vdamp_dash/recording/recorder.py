@@ -669,7 +669,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
 
 
-def _human_bytes(n: float) -> str:
+def human_bytes(n: float) -> str:
+    """``n`` bytes in decimal units, as a user reads them: ``512 B``, ``1.5 MB``."""
     for unit in ("B", "kB", "MB", "GB"):
         if n < 1000 or unit == "GB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
@@ -822,7 +823,7 @@ def run(args: argparse.Namespace) -> int:
                         s = rec.stats
                         print(
                             f"{lead}{os.path.basename(path)}: "
-                            f"{s.messages:,} messages, {_human_bytes(s.bytes)}, "
+                            f"{s.messages:,} messages, {human_bytes(s.bytes)}, "
                             f"{s.dropped:,} dropped, {s.duration_s:.0f} s",
                             end=tail,
                             file=sys.stderr,
@@ -836,7 +837,7 @@ def run(args: argparse.Namespace) -> int:
         for s, handler in old.items():
             signal.signal(s, handler)
     print(
-        f"wrote {final.path}: {final.messages:,} messages, {_human_bytes(final.bytes)}, "
+        f"wrote {final.path}: {final.messages:,} messages, {human_bytes(final.bytes)}, "
         f"{final.dropped:,} dropped, {final.duration_s:.1f} s",
         file=sys.stderr,
     )
