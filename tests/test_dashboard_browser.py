@@ -173,16 +173,16 @@ def test_estimator_parameter_from_the_page_is_adopted(page, on_wire):
     rev = on_wire.config_rev()
     thumb = row(page, "λ_min").locator("[role=slider]")
     thumb.focus()
-    for _ in range(80):  # a slider moved with the keyboard, 0.001 a step, to 0.93
+    for _ in range(40):  # a slider moved with the keyboard, 0.001 a step, to 0.945
         shown = float(number_box(page, "λ_min").input_value())
-        if abs(shown - 0.93) < 5e-4:
+        if abs(shown - 0.945) < 5e-4:
             break
-        thumb.press("ArrowLeft" if shown > 0.93 else "ArrowRight")
+        thumb.press("ArrowLeft" if shown > 0.945 else "ArrowRight")
         time.sleep(0.05)  # a busy page may take a key late, or drop it
     wait_until(
-        lambda: on_wire.estimator_param("lambda_min") == pytest.approx(0.93),
+        lambda: on_wire.estimator_param("lambda_min") == pytest.approx(0.945),
         60,
-        what="the estimator's status to report lambda_min 0.93 "
+        what="the estimator's status to report lambda_min 0.945 "
         f"(the page shows {number_box(page, 'λ_min').input_value()})",
     )
     assert on_wire.config_rev() > rev  # later estimates carry the new configuration

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -235,12 +236,27 @@ def _estimates(items: list[wire.Estimate]) -> EstimateBlock:
     return block
 
 
+@functools.cache
+def _filler_blocks(k0: int, k1: int) -> tuple[SampleBlock, EstimateBlock]:
+    """The samples and estimates ``k0 .. k1 - 1`` of :func:`_fill`, through the wire's JSON and
+    decoders, made once per process (tens of thousands of messages are most of a chart test's
+    time otherwise); the devices only read them."""
+    ks = range(k0, k1)
+    samples = _samples([_sample(k, math.sin(k / 200)) for k in ks])
+    estimates = _estimates([_estimate(k, math.sin(k / 200)) for k in ks])
+    arrays = [samples.seq, samples.stamp_ns, *samples.fields.values()]
+    arrays += [estimates.seq, estimates.stamp_ns, estimates.config_rev, estimates.weights]
+    for a in [*arrays, *estimates.fields.values()]:
+        a.flags.writeable = False  # shared by every test of the process: a write fails
+    return samples, estimates
+
+
 def _fill(dev: DeviceData, n: int, start: int = 0, estimates: bool = True) -> None:
     for k0 in range(start, start + n, 50):
-        ks = range(k0, min(k0 + 50, start + n))
-        dev.add_samples(_samples([_sample(k, math.sin(k / 200)) for k in ks]), 0.0, T0)
+        samples, estimate_block = _filler_blocks(k0, min(k0 + 50, start + n))
+        dev.add_samples(samples, 0.0, T0)
         if estimates:
-            dev.add_estimates(_estimates([_estimate(k, math.sin(k / 200)) for k in ks]), 0.0)
+            dev.add_estimates(estimate_block, 0.0)
 
 
 def test_device_window_selects_the_last_seconds_and_decimates():

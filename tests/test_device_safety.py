@@ -210,9 +210,13 @@ _READER = (
 )
 
 
-def _longest_publish_with_a_stopped_reader(congestion: zenoh.CongestionControl | None) -> float:
-    """The longest publish() of 8 s of 256-joint samples while the only subscriber, another
-    process, is stopped with SIGSTOP (its queues fill within the first second or two)."""
+def _publish_with_a_stopped_reader(
+    congestion: zenoh.CongestionControl | None, seconds: float, until_blocked: bool = False
+) -> tuple[float, float]:
+    """256-joint samples published for ``seconds`` while the only subscriber, another process,
+    is stopped with SIGSTOP (its queues fill within the first second or two); with
+    ``until_blocked``, only until the first publish() that took 1 s or more. Returns the longest
+    publish() and when the longest one began, in s from the stop."""
     J = wire.MAX_JOINTS
     more = {} if congestion is None else {"congestion_control": congestion}
     with hub() as (h, ep), peer(ep) as s:
@@ -224,23 +228,32 @@ def _longest_publish_with_a_stopped_reader(congestion: zenoh.CongestionControl |
             with DevicePublisher(s, "sf7", J, status_period=None, **more) as pub:
                 assert pub.wait_for_subscriber(TIMEOUT)
                 x = np.linspace(-1, 1, J)
-                longest, n = 0.0, 0
+                longest, began, n = 0.0, 0.0, 0
                 with frozen(reader.pid):
-                    deadline = time.monotonic() + 8.0  # longer than the 5 s BLOCK waits
-                    while time.monotonic() < deadline:
+                    start = time.monotonic()
+                    while time.monotonic() < start + seconds:
                         t0 = time.monotonic()
                         pub.publish(x, x, x)
-                        longest = max(longest, time.monotonic() - t0)
+                        took = time.monotonic() - t0
+                        if took > longest:
+                            longest, began = took, t0 - start
                         n += 1
+                        if until_blocked and took >= 1.0:
+                            break
         finally:
             reader.kill()
             reader.wait()
     print(f"{congestion or 'default'}: {n} samples, the longest publish() {longest:.3f} s")
-    return longest
+    return longest, began
 
 
 def test_a_stopped_subscriber_does_not_hold_up_publish():
-    """The device's default (DROP) never waits for a subscriber that stopped reading; the
-    control experiment, BLOCK, shows the set-up does fill the queues (it waits for seconds)."""
-    assert _longest_publish_with_a_stopped_reader(None) < 2.5  # well before the 5 s timeout
-    assert _longest_publish_with_a_stopped_reader(zenoh.CongestionControl.BLOCK) >= 1.0
+    """The device's default (DROP) never waits for a subscriber that stopped reading. The control
+    experiment, BLOCK, shows that the set-up does fill the queues: a publish() then waits for
+    seconds (Zenoh's 5 s timeout); DROP is given twice as long as BLOCK took to get there."""
+    blocked, filled = _publish_with_a_stopped_reader(
+        zenoh.CongestionControl.BLOCK, 20.0, until_blocked=True
+    )
+    assert blocked >= 1.0
+    longest, _ = _publish_with_a_stopped_reader(None, max(2.0 * filled, 3.0))
+    assert longest < 2.5  # well before the 5 s timeout
