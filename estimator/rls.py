@@ -197,6 +197,54 @@ seeds 1-2; figures are the worst run's median/p95 in %, exact controller on ``de
   leaves between the accelerating and the decelerating leg (tuning rigs 2.09 / 2.81, mismatch
   unchanged, but held-out no better: exact 1.30/3.83 -> 1.32/3.90 %, mismatch 18.29 -> 17.91 %:
   the held-out worst runs, ``soft-plates``, learn a delay of 0 and their error is not a lag).
+- **Exact controller: the median is a hysteresis of two lags of opposite sign** (session 17;
+  development rigs ``velocity_tau`` 0.012 s, ``torque_noise`` 0.05, and the same with
+  ``v_stribeck`` 0.1, ``force_lag`` 4 ms: 0.83/2.51 and 0.74/2.46, mismatch 26.4/26.2). The error
+  is not noise (the bias is -0.1 to -0.2 %, slower forgetting is worse) but odd in the
+  acceleration: above 1 rad/s the estimate is +0.6 to +0.9 % while the link accelerates and -0.6 to
+  -1.0 % while it decelerates (``default``, the 12 ms rig), at 0.3-0.6 rad/s on ``slow-piezo`` -1.6
+  to -1.8 / +1.1 to +1.2 %. The plant's viscous torque :math:`C(F_n)\dot\phi` acts on the true
+  velocity, which the differentiator's output lags by :math:`2\tau_v`, and the Coulomb term on the
+  force, which lags the command by :math:`\tau_F`; to first order the torque is
+  :math:`D\,(\dot\phi + \kappa(\dot\phi)\,\ddot\phi)` with
+  :math:`\kappa = 2\tau_v\,s - \tau_F\,(1 - s)`, :math:`s = \rho|\dot\phi| / (1 + \rho|\dot\phi|)`
+  the viscous share of the rendered torque, :math:`\rho = C_a/\mu_a` (0.23 s/rad, Table I), and the
+  order-1 chord is :math:`D\,(1 + 2\tau_v \bar u_1 - \tau_F \bar u_2)`,
+  :math:`\bar u_{1,2} = \sum \lambda^k \dot\phi\,\ddot\phi\,(s, 1 - s) / \sum \lambda^k \dot\phi^2`.
+  Fitted per run against the rendered damping, :math:`2\tau_v` and :math:`\tau_F` come out as the
+  rigs' own (20 samples at ``velocity_tau`` 10 ms, 24.6 at 12 ms; 2.6 at ``force_lag`` 3 ms, 5.3 at
+  6 ms), and removing the term would bring ``constant`` from 0.44/1.32 to 0.12/0.48, ``slow-piezo``
+  ``eq31`` from 0.62/3.25 to 0.44/1.43, the 12 ms rig's ``eq31`` from 0.75/2.14 to 0.42/1.57. Not
+  errors-in-variables: the velocity noise is 2-5e-6 of :math:`\dot\phi^2` (a bias of 5e-4 %), and
+  an instrumental-variable chord (instrument :math:`\dot\phi(i-d)`, d = 0-5) is unchanged
+  (0.70/2.07, 0.72/3.77-3.79). What did not turn it into a correction: the regressor
+  :math:`\dot\phi + \kappa\,(\dot\phi(i) - \dot\phi(i-1))` in eqs. 11-17 with fixed lags
+  :math:`(2\tau_v, \tau_F)` = (20, 3) samples: 0.50/1.79, 0.83/3.07, mismatch 27.0/25.9; (20, 4):
+  0.62/2.37, 0.67/2.31, mismatch 27.5/26.3, the 12 ms rig 0.77/2.93; :math:`\rho` 0.15 or 0.36
+  instead of Table I's: 0.92/3.10 on ``default`` or 1.06/3.38 on ``slow-piezo``; held out, (20, 4)
+  run once: exact 1.30/3.83 -> 1.34/3.66 (``stiff-plates`` p95 1.73 -> 2.46), mismatch 18.29 ->
+  17.49: the correction is right only with the rig's own lags and :math:`\rho`: with each tuning
+  rig's own lags (20, 3) and (20, 6) it gives 0.50/1.79 and 0.54/1.91, the 12 ms rigs with (24, 3)
+  and (24, 4) 0.50/1.89 and 0.52/1.99, but the mismatch p95 27.0-27.3 (from 25.4-26.4); not taken:
+  the estimator would need the rig's lags as parameters, and the mismatch is worse. The lags learnt
+  online: the fast chord absorbs the hysteresis, so only the chord's variation with :math:`\bar u`
+  shows them, and it is confounded with changes of the damping and, under mismatch, with its speed
+  dependence: an RLS of the estimate on :math:`(1, D\bar u_1, D\bar u_2)` at forgetting
+  0.9995-0.9999 (:math:`2\tau_v` learnt -137 to +25 samples; 1.46-1.57/6.8-8.2); a slope on
+  :math:`\bar u` per speed band (``constant`` 0.44/1.32 -> 0.19/0.89 but ``eq31``, ``steps`` and
+  ``holds`` worse: worst 0.79-1.12/4.0-6.8); the relative deviation from a 0.3-1 s low-pass
+  (1.13-1.63/8.0-9.5); a Kalman filter with the level as a random walk and the mismatch's speed
+  terms :math:`D/|\dot\phi|, D|\dot\phi|` (:math:`2\tau_v` -42 to +43 samples; 0.80-1.20/3.2-5.6);
+  the lags chosen from a grid by the a-priori error (least at :math:`2\tau_v = 0` on every run: the
+  differenced velocity adds noise to the regressor). A fixed lead, the torque delayed by 1/2
+  samples: 0.64/2.30, 0.84/4.80 / 0.66/3.08, 1.02/5.84 (the lead the differentiator wants at speed
+  is the wrong sign where the piezo lag dominates).
+- **Several forgetting factors in parallel** (session 17): order-1 chords at ``lambda_min`` (0.9,
+  0.95, 0.98) or (0.93, 0.95, 0.97), chosen or blended (softmax of the log error) by their running
+  a-priori squared error (forgetting 0.99 or 0.999, penalty 0-5 % per slower chord):
+  0.69-0.73/2.05-2.19, 0.66-0.75/3.74-3.95, mismatch 25.8-26.2/25.3-25.8, no change: the a-priori
+  error is set by the noise and the reversals, not by which chord is right (slower forgetting alone
+  is worse everywhere: 0.97 gives 0.78/3.08, 0.87/4.64).
 - **Mismatch: the chord is not the local slope.** The residual Coulomb offset :math:`a` of the
   controller's wrong friction model makes the chord :math:`D + a/|\dot\phi|`: bias +16 % at
   0.3-0.6 rad/s, +6 % at 0.6-1, -1.5 % at 1-2 (the curvature). Subtracting the band monitor's
