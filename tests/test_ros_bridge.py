@@ -54,7 +54,11 @@ class Robot:
         self.token_text = node.topic_token("MP", 1, "/joint_states", JS, h, rz.qos_chunk())
         self.token = session.liveliness().declare_token(self.token_text)
         self.gid = rz.gid_of(self.token_text)
-        self.pub = session.declare_publisher(rz.data_key(0, "/joint_states", JS, h))
+        # BLOCK: the tests count every message the bridge gets; a loaded machine's transport
+        # may drop samples sent with the default (DROP), and then the counts are not exact
+        self.pub = session.declare_publisher(
+            rz.data_key(0, "/joint_states", JS, h), congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self.keyed = keyed
         self.seq = 0
 
@@ -151,6 +155,7 @@ def test_bridge_forwards_joint_states_and_publishes_the_damping_to_ros(router, d
 
             assert _wait(three_tokens)
             assert _wait(lambda: bridge.core.ignored)
+            assert _wait(lambda: bridge.core.attachments["unreadable"] == 1)  # the last one
             core = bridge.core
         sub.undeclare()
         echo.undeclare()
