@@ -175,8 +175,8 @@ def test_a_short_run_with_a_config_reaches_every_process_and_writes_the_figure(t
     conf.write_text('{namespace: "bench-ns"}')
     out = tmp_path / "figs"
     summary = tmp_path / "r.json"
-    # (a long warm-up: on a loaded machine the sim takes seconds to start publishing)
-    argv = ["bench", "pipeline", "--joints", "1", "--duration", "2", "--warmup", "8"]
+    # (the warm-up counts from the first sample, however long a loaded machine's sim takes)
+    argv = ["bench", "pipeline", "--joints", "1", "--duration", "2", "--warmup", "1"]
     argv += ["--baseline", "1", "--zenoh-config", str(conf), "--json", str(summary)]
     main([*argv, "--out", str(out)])
     captured = capsys.readouterr()

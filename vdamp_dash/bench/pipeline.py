@@ -5,7 +5,7 @@ For each number of joints J the bench opens a Zenoh router on a free loopback po
 off, so nothing else on the machine interferes), and watches the wire from this third process:
 it subscribes to ``vdamp/D/sample`` and ``vdamp/D/estimate`` and timestamps every arrival.
 
-Reported per J, over ``--duration`` seconds after a ``--warmup``:
+Reported per J, over ``--duration`` seconds after a ``--warmup`` (counted from the first sample):
 
 - loss: samples and estimates missing from the ``seq`` range seen (and the services' own
   ``dropped`` / ``missing`` / ``late`` counts);
@@ -78,7 +78,10 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (default 1000)")
     parser.add_argument(
-        "--warmup", type=float, default=3.0, help="seconds before measuring (default 3)"
+        "--warmup",
+        type=float,
+        default=3.0,
+        help="seconds from the first sample to the start of the measurement (default 3)",
     )
     parser.add_argument(
         "--no-truth", action="store_true", help="the simulator leaves the ground truth out"
@@ -209,9 +212,11 @@ class _Arrivals:
         self.seq = array("q")
         self.t = array("q")
         self.recording = False
+        self.first = threading.Event()  # set by the first arrival
 
     def __call__(self, sample: zenoh.Sample) -> None:
         now = time.monotonic_ns()
+        self.first.set()
         if self.recording:
             self.seq.append(_seq_of(sample.payload.to_bytes()))
             self.t.append(now)
@@ -300,6 +305,14 @@ def run_case(
             if not truth:
                 sim_args.append("--no-truth")
             sim_proc = subprocess.Popen(_vdamp("sim", *sim_args, *net))
+            # the warm-up counts from the first sample: a loaded machine's sim takes seconds
+            # to start publishing, which is not the pipeline's warm-up
+            deadline = time.monotonic() + START_S
+            while not samples.first.wait(0.1):
+                if sim_proc.poll() is not None:
+                    raise RuntimeError("vdamp sim exited before its first sample")
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"no sample from vdamp sim in {START_S:g} s")
             time.sleep(warmup)
             if sim_proc.poll() is not None or est.poll() is not None:
                 raise RuntimeError("a service exited during the warm-up")
