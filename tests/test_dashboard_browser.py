@@ -12,6 +12,7 @@ import threading
 import time
 from collections.abc import Iterator
 
+import mcap.reader
 import pytest
 import zenoh
 
@@ -240,7 +241,7 @@ def test_record_then_replay_from_the_page(page, demo):
     record.wait_for(state="visible")
     record.click(force=True)
     page.get_by_text("● recording").first.wait_for(timeout=60_000)
-    page.wait_for_timeout(4000)  # a few seconds of the live demo
+    page.wait_for_timeout(2000)  # two seconds of the live demo
     page.get_by_role("button", name="Stop recording").click(force=True)
     page.get_by_text("saved ").first.wait_for(timeout=60_000)
     files = list(demo.recordings.glob("*.mcap"))
@@ -268,23 +269,23 @@ def test_record_then_replay_from_the_page(page, demo):
         60,
         what="the browser to select the new recording",
     )
+    # the charts show the live window (10 s, the demo has run longer), then the replay: the
+    # recording's seconds at most
+    with open(files[0], "rb") as fh:
+        stats = mcap.reader.make_reader(fh).get_summary().statistics
+    recorded_s = (stats.message_end_time - stats.message_start_time) / 1e9
+
+    def spans() -> list[float]:
+        return [x1 - x0 for x0, x1, *_ in page.evaluate(X_RANGES)]
+
+    assert recorded_s < 8.0 and min(spans()) > recorded_s + 1.0, (recorded_s, spans())
     page.get_by_role("button", name="Play", exact=True).click(force=True)
     page.get_by_text("Replay", exact=True).first.wait_for(timeout=60_000)
-    # the charts now show the replay: its session time starts again near 0 s
-
-    def x_at_right_edge() -> float:
-        """Hover the velocity chart's right edge: uPlot's legend shows the time there."""
-        over = page.locator(".uplot .u-over").nth(2)
-        box = over.bounding_box()
-        page.mouse.move(box["x"] + box["width"] - 3, box["y"] + box["height"] / 2)
-        text = page.locator(".uplot").nth(2).locator(".u-legend .u-value").first.text_content()
-        try:
-            return float(text.replace(",", ""))
-        except ValueError:
-            return float("inf")
-
     wait_until(
-        lambda: x_at_right_edge() < 15, 60, interval=0.5, what="the charts to show the replay"
+        lambda: max(spans()) <= recorded_s + 0.5,
+        60,
+        interval=0.5,
+        what=f"the charts to show the replay ({recorded_s:.1f} s recorded)",
     )
     page.get_by_role("button", name="Back to live").click(force=True)
     wait_until(
