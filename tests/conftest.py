@@ -175,65 +175,17 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
         (tmp / "demo.log").write_text(d.text())
 
 
-#: the niceness of the tests' Chromium (every thread of it): below the services it drives
-BROWSER_NICE = 10
-
-
-def _descendants(root: int) -> list[int]:
-    """The pids of every process under ``root`` (from /proc)."""
-    children: dict[int, list[int]] = {}
-    for name in os.listdir("/proc"):
-        if name.isdigit():
-            try:
-                with open(f"/proc/{name}/stat") as fh:
-                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue
-            children.setdefault(ppid, []).append(int(name))
-    out, todo = [], [root]
-    while todo:
-        for c in children.get(todo.pop(), []):
-            out.append(c)
-            todo.append(c)
-    return out
-
-
-def _nice_browser(stop: threading.Event) -> None:
-    """Keep every thread of this process's Chromium at :data:`BROWSER_NICE`.
-
-    A tab of the dashboard takes whatever CPU it is given (software WebGL and compositing draw
-    as many frames as they can: more than a core of a 2-core machine), and Chromium raises some
-    of its threads' priority itself (its GPU process runs at -8 as root), so on a small machine it
-    starves the services under test. Niceness is per thread, and Chromium makes threads as it
-    goes, so the threads are looked at again every half second."""
-    while not stop.wait(0.5):
-        for pid in _descendants(os.getpid()):
-            try:
-                with open(f"/proc/{pid}/cmdline", "rb") as fh:
-                    if not fh.read().startswith(b"/usr/lib/chromium/"):
-                        continue
-                for tid in os.listdir(f"/proc/{pid}/task"):
-                    if os.getpriority(os.PRIO_PROCESS, int(tid)) < BROWSER_NICE:
-                        os.setpriority(os.PRIO_PROCESS, int(tid), BROWSER_NICE)
-            except (OSError, ValueError):
-                continue  # a process or thread that has ended
-
-
 @pytest.fixture(scope="session")
 def browser():
-    """Headless Chromium from /usr/bin/chromium, driven by Playwright, at low priority."""
+    """Headless Chromium from /usr/bin/chromium, driven by Playwright."""
     if not os.path.exists(CHROMIUM):
         pytest.skip(f"{CHROMIUM} is not installed")
     sync_api = pytest.importorskip("playwright.sync_api")
-    stop = threading.Event()
-    nicer = threading.Thread(target=_nice_browser, args=(stop,), daemon=True)
     with sync_api.sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        nicer.start()
         try:
             yield b
         finally:
-            stop.set()
             b.close()
 
 
