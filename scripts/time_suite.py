@@ -39,6 +39,9 @@ def one_run(extra: list[str]) -> dict[str, float | int]:
         raise SystemExit(f"scripts/test.sh exited {done.returncode} with no pytest summary")
     counts = {m["what"]: int(m["n"]) for m in _COUNT.finditer(last["counts"])}
     failed = counts.get("failed", 0) + counts.get("error", 0) + counts.get("errors", 0)
+    for line in done.stdout.splitlines():  # a run that failed says what failed
+        if line.startswith(("FAILED ", "ERROR ")):
+            sys.stderr.write(f"  {line}\n")
     return {
         "passed": counts.get("passed", 0),
         "failed": failed,
