@@ -216,7 +216,8 @@ class _Arrivals:
 
     def __call__(self, sample: zenoh.Sample) -> None:
         now = time.monotonic_ns()
-        self.first.set()
+        if not self.first.is_set():  # (a flag read: set() takes a lock at every sample)
+            self.first.set()
         if self.recording:
             self.seq.append(_seq_of(sample.payload.to_bytes()))
             self.t.append(now)
