@@ -52,6 +52,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from vdamp_dash.dashboard.web_flags import WINDOW_S
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = (
     "--headless",
@@ -97,7 +99,9 @@ def add_dash_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=float, default=8.0, help="seconds before measuring (8)")
     parser.add_argument("--rate", type=float, default=1000.0, help="sample rate, Hz (1000)")
     parser.add_argument("--joints", type=int, default=1, help="joints of the simulated rig (1)")
-    parser.add_argument("--window", type=float, default=10.0, help="chart window, s (10)")
+    parser.add_argument(
+        "--window", type=float, default=WINDOW_S, help=f"chart window, s ({WINDOW_S:g})"
+    )
     parser.add_argument("--refresh", type=float, default=None, help="dashboard refresh, Hz")
     parser.add_argument("--max-points", type=int, default=None, help="points per series")
     parser.add_argument("--scene-hz", type=float, default=None, help="3D view updates per second")

@@ -60,6 +60,7 @@ from vdamp_dash.dashboard.web_flags import (  # (their home: light enough for ev
     MAX_POINTS,
     REFRESH_HZ,
     SCENE_HZ,
+    WINDOW_S,
     add_web_arguments,
     check_port_free,
     check_web_arguments,
@@ -90,7 +91,7 @@ class Selection:
 
     device: str | None = None
     joint: int = 0
-    window_s: float = 10.0
+    window_s: float = WINDOW_S
     paused: bool = False
     #: "live" (the Zenoh network) or "replay" (the replay's private bus)
     source: str = "live"
@@ -140,7 +141,7 @@ class Dashboard:
         refresh_hz: float = REFRESH_HZ,
         scene_hz: float = SCENE_HZ,
         max_points: int = MAX_POINTS,
-        window_s: float = 10.0,
+        window_s: float = WINDOW_S,
         title: str = "vdamp",
         recordings: str | None = None,
         token: str | None = None,
@@ -224,7 +225,7 @@ class Dashboard:
         self._chart_order = 2
         self._chart_reestimate = False
         #: the window the charts' x axes were made for (see _renew)
-        self._chart_window = charts.WINDOW_S
+        self._chart_window = WINDOW_S
 
     # ---------------------------------------------------------------- lifecycle
     @property

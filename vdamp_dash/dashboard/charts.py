@@ -15,6 +15,7 @@ import viser
 import viser.uplot as up
 
 from vdamp_dash.dashboard.model import Window
+from vdamp_dash.dashboard.web_flags import WINDOW_S
 
 SYNC_KEY = "vdamp"
 #: chart height, px
@@ -42,8 +43,6 @@ def _series(label: str, stroke: str, width: float = 1.5, **extra) -> up.Series:
 
 
 _X = up.Series(label="t − newest (s)")
-#: the charts' window until one is chosen, s (the dashboard's ``--window`` default)
-WINDOW_S = 10.0
 
 
 def scales(window_s: float) -> dict[str, up.Scale]:

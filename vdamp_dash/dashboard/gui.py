@@ -22,6 +22,7 @@ from estimator.params import BOUNDS, EstimatorParams
 from vdamp_dash import wire
 from vdamp_dash.dashboard import charts
 from vdamp_dash.dashboard.model import WINDOW_MAX_S, WINDOW_MIN_S
+from vdamp_dash.dashboard.web_flags import WINDOW_S
 
 #: reference profile parameters: profile -> name -> (label, min, max, step, initial)
 PROFILE_SLIDERS: dict[str, dict[str, tuple[str, float, float, float, float]]] = {
@@ -144,7 +145,7 @@ def build_gui(server: viser.ViserServer, title: str = "vdamp") -> Gui:
         device = gui.add_dropdown("device", ("—",), hint="devices heard on vdamp/**")
         joint = gui.add_dropdown("joint", ("0",), visible=False)
         window = gui.add_slider(
-            "window (s)", WINDOW_MIN_S, WINDOW_MAX_S, 1.0, 10.0, hint="time shown by the charts"
+            "window (s)", WINDOW_MIN_S, WINDOW_MAX_S, 1.0, WINDOW_S, hint="time shown by the charts"
         )
         pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE, hint="data keep arriving")
         readouts = gui.add_markdown("*waiting for data…*")

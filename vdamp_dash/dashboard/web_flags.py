@@ -22,6 +22,8 @@ REFRESH_HZ = 25.0
 SCENE_HZ = 20.0
 #: points per chart series at most
 MAX_POINTS = 1000
+#: the charts' window at start, s
+WINDOW_S = 10.0
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
 
@@ -104,9 +106,9 @@ def add_web_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--window",
         type=float,
-        default=10.0,
+        default=WINDOW_S,
         metavar="S",
-        help="initial chart window, 2 to 60 s (default 10)",
+        help=f"initial chart window, 2 to 60 s (default {WINDOW_S:g})",
     )
     g.add_argument(
         "--recordings",
