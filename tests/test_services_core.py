@@ -227,7 +227,8 @@ def test_estimate_encoder_writes_any_number_as_the_wire_module(values, exponent)
     """Shortest-exact floats in every notation (1e-07, 1e+22, ...), and the bound."""
     from estimator.rls import Estimate
 
-    x = np.array(values) * 10.0**exponent
+    with np.errstate(over="ignore"):  # a product beyond float64 is not a case (assumed away)
+        x = np.array(values) * 10.0**exponent
     assume(np.isfinite(x).all())
     out = Estimate(
         damping=x[0:1],
