@@ -151,8 +151,12 @@ def test_reference_from_the_page_reaches_the_wire_and_the_number_box_works(page,
     # a value typed into the slider's number box takes effect like a slider move
     type_number(page, "D_d (N m s/rad)", 5.5)
     wait_until(lambda: on_wire.damping_ref() == 5.5, 60, what="damping_ref 5.5 on the wire")
-    # another tab shows the same (server-level) controls; a reload comes back to them
-    other = open_page(page.context.browser, page.url)
+    # a new tab shows the same (server-level) controls; a reload comes back to them. The first
+    # tab leaves first: two software-rendered tabs of the demo starved each other on a loaded
+    # 2-core CI machine (the second showed no controls in 60 s)
+    url = page.url
+    page.goto("about:blank")
+    other = open_page(page.context.browser, url)
     try:
         wait_until(
             lambda: number_box(other, "D_d (N m s/rad)").input_value() == "5.5",
