@@ -56,8 +56,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     """Under pytest-xdist (``-n N --dist loadgroup``, what ``scripts/test.sh`` runs), the tests
     of a module sharing a module-scoped fixture (a demo process, a recording made once) run on
     one worker, so that the fixture is made once; the other tests go to whichever worker is
-    free."""
+    free. The tests that drive a browser (marked ``browser``) all run on one worker, one tab
+    at a time: a software-rendered tab of the demo takes 1.3-1.6 cores, and three at once (one
+    per worker) starved each other on a loaded 2-core CI machine."""
     for item in items:
+        if item.get_closest_marker("browser") is not None:
+            item.add_marker(pytest.mark.xdist_group("browser"))
+            continue
         defs = getattr(item, "_fixtureinfo", None)
         if defs is None:
             continue
