@@ -24,5 +24,6 @@ python3 -m pip install -q -e ".[test]"
 # real processes, Zenoh sessions and a browser (even three workers kept only 1.4 of the 2 cores
 # busy, by /usr/bin/time), so a third worker uses that time (VDAMP_TEST_WORKERS=N for another
 # number, 0 for none); --dist loadgroup keeps the tests
-# sharing a module-scoped fixture on one worker (tests/conftest.py)
+# sharing a module-scoped fixture on one worker, and the browser tests on one worker, one tab at
+# a time (tests/conftest.py)
 python3 -m pytest -n "${VDAMP_TEST_WORKERS:-3}" --dist loadgroup "$@"
