@@ -15,7 +15,8 @@ opens its page. After a warm-up, over ``--duration`` s:
   Several redraws between two frames show as one;
 - also: the animation frames, uPlot redraws per chart, and the WebSocket frames received by
   the page that carry new uPlot data (Playwright's ``framereceived``, each frame decoded:
-  viser's zstd + msgpack wire format), all per second.
+  viser's zstd + msgpack wire format), all per second, and the bytes of all the frames the
+  page received (as sent: compressed), in kB/s: what one tab takes of the network.
   Without a GPU, Chromium renders WebGL in software, and viser redraws the 3D view after every
   batch of messages; on a small machine that is what limits the page's frame rate
   (``--hide-3d`` hides the 3D canvas to show it).
@@ -217,6 +218,7 @@ class Result:
     raf_hz: float = float("nan")
     shown_hz: float = float("nan")
     chromium_cpu: float = float("nan")
+    ws_kbytes_s: float = float("nan")
     probe_ms: tuple[float, float] = (float("nan"), float("nan"))
     timeline: Timeline | None = None
 
@@ -326,11 +328,12 @@ def _with_browser(args: argparse.Namespace, proc: subprocess.Popen, url: str) ->
     from playwright.sync_api import sync_playwright
 
     width, height = (int(v) for v in args.viewport.lower().split("x"))
-    frames = {"all": 0, "plot": 0}
+    frames = {"all": 0, "plot": 0, "bytes": 0}
 
     def on_ws(ws: Any) -> None:
         def on_frame(payload: Any) -> None:
             frames["all"] += 1
+            frames["bytes"] += len(payload)
             if _plot_update(payload):
                 frames["plot"] += 1
 
@@ -371,6 +374,7 @@ def _with_browser(args: argparse.Namespace, proc: subprocess.Popen, url: str) ->
         raf_hz=(c1[1] - c0[1]) / dt,
         shown_hz=(c1[2] - c0[2]) / dt,
         chromium_cpu=100.0 * (g1 - g0) / dt,
+        ws_kbytes_s=(f1["bytes"] - f0["bytes"]) / dt / 1000.0,
         timeline=line,
     )
 
@@ -453,6 +457,7 @@ def render_dash(results: dict[str, Any]) -> str:
         row("  uPlot redraws in the page (Hz, per chart)", f"{results['redraws_hz']:.1f}")
         row("  plot updates received by the page (Hz)", f"{results['plot_hz']:.1f}")
         row("  WebSocket frames received (Hz)", f"{results['frames_hz']:.1f}")
+        row("  WebSocket data received (kB/s, compressed)", f"{results['ws_kbytes_s']:.0f}")
         row("  headless Chromium CPU (% of one core)", f"{results['chromium_cpu']:.1f}")
     row("machine load average (1, 5, 15 min)", " ".join(f"{x:.1f}" for x in results["load"]))
     row("cores", str(results["cores"]))
