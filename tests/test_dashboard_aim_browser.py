@@ -94,7 +94,8 @@ def test_the_damping_chart_shows_the_controllers_aim_with_its_learned_parameters
     assert all(aim[i] == ref[i] for i in free)  # where the force is free: the reference
     assert all(aim[i] == low[i] for i in at_zero)  # at the clamp: the marker's value
     # at F_n = 0 exactly it is the law's C_p: one of those the sim's status carried (the
-    # identified one), not the nominal C_p 50 % off
+    # identified one, as the charts send it: charts.WIRE_DTYPE), not the nominal C_p 50 % off
     c_p = min(aim[i] for i in at_zero)
-    assert any(math.isclose(c_p, x, rel_tol=1e-12) for x in c_ps), (c_p, c_ps[-5:])
+    sent = [float(charts.WIRE_DTYPE(x)) for x in c_ps]
+    assert c_p in sent, (c_p, sent[-5:])
     assert abs(c_p - nominal_c_p) > 0.2 * nominal_c_p, (c_p, nominal_c_p)

@@ -41,19 +41,21 @@ def _queued(server: viser.ViserServer, handle, assign) -> list:
     return [m for m in seen if type(m).__name__ == "GuiUpdateMessage"]
 
 
-def test_set_data_stores_and_queues_what_the_setter_does(server):
+def test_set_data_stores_and_queues_what_the_setter_does_in_float32(server):
     spec = ({"label": "t"}, {"label": "a"}, {"label": "b"})
     by_setter = server.gui.add_uplot(data=(np.zeros(2),) * 3, series=spec)
     by_helper = server.gui.add_uplot(data=(np.zeros(2),) * 3, series=spec)
     t = np.linspace(0.0, 1.0, 50)
-    arrays = (t, np.sin(t), np.arange(50, dtype=np.int64))  # an int array is cast to float64
+    arrays = (t, np.sin(t), np.arange(50, dtype=np.int64))  # an int array is cast too
     m1 = _queued(server, by_setter, lambda: setattr(by_setter, "data", arrays))
     m2 = _queued(server, by_helper, lambda: charts.set_data(by_helper, arrays))
     assert len(m1) == len(m2) == 1
     sent1, sent2 = m1[0].updates["data"], m2[0].updates["data"]
     for a, b, stored in zip(sent1, sent2, by_helper._impl.props.data, strict=True):
-        assert b.dtype == np.float64 and stored.dtype == np.float64
-        np.testing.assert_array_equal(a, b)
+        assert a.dtype == np.float64  # (the setter's)
+        assert b.dtype == np.float32 and stored.dtype == np.float32
+        np.testing.assert_array_equal(a.astype(np.float32), b)
+        np.testing.assert_allclose(b, a, rtol=1e-7)  # float32 keeps 7 significant digits
         np.testing.assert_array_equal(stored, b)
     t[:] = -1.0  # the caller reuses its buffer: neither the stored nor the queued data change
     assert sent2[0][0] == 0.0 and by_helper._impl.props.data[0][0] == 0.0
@@ -106,12 +108,15 @@ def test_chart_data_is_rangeable_for_any_float(velocity):
         x, y = data[name]
         assert x.shape == y.shape == velocity.shape
         assert _rangeable(y), (name, y[:4])
+        # and what the page gets (set_data's float32): no inf, no value flushed to 0
+        sent = y.astype(charts.WIRE_DTYPE)
+        assert not np.isinf(sent).any() and np.array_equal(sent == 0, y == 0), (name, sent[:4])
 
 
 def test_plottable_keeps_ordinary_values_and_flushes_only_the_unrangeable():
-    y = np.array([SUBNORMAL, -1e-310, 1e-300, -1e-20, 0.0, 3.0, np.nan, 2e300, -np.inf])
+    y = np.array([SUBNORMAL, -1e-310, 1e-31, 1e-30, -1e-20, 0.0, 3.0, np.nan, 2e300, -np.inf])
     out = charts.plottable(y)
-    expected = [0.0, 0.0, 1e-300, -1e-20, 0.0, 3.0, np.nan, 1e300, np.nan]
+    expected = [0.0, 0.0, 0.0, 1e-30, -1e-20, 0.0, 3.0, np.nan, 1e30, np.nan]
     np.testing.assert_array_equal(out, expected)
     assert y[0] == SUBNORMAL  # the caller's array is not changed
     ordinary = np.array([1.0, -2.5, np.nan])
@@ -119,16 +124,18 @@ def test_plottable_keeps_ordinary_values_and_flushes_only_the_unrangeable():
 
 
 @pytest.mark.browser
-def test_subnormal_data_keep_the_charts_y_range_finite_in_the_page(server, browser):
-    """The fake device of the walkthrough: velocity 6.4e-323 and normal force 5e-324 through
-    chart_data and set_data, into the page's uPlot; its y scale must be finite and not empty."""
-    data = charts.chart_data(_window(np.full(50, 6.4e-323), np.full(50, SUBNORMAL)))
+def test_subnormal_and_huge_data_keep_the_charts_y_range_finite_in_the_page(server, browser):
+    """The fake device of the walkthrough: normal force 5e-324, and a velocity near the
+    largest double, through chart_data and set_data (float32), into the page's uPlot; its y
+    scale must be finite and not empty."""
+    data = charts.chart_data(_window(np.tile([1.7e308, -1.7e308], 25), np.full(50, SUBNORMAL)))
     _assert_y_ranges_in_the_page(server, browser, data, ("velocity", "force"))
 
 
 def _assert_y_ranges_in_the_page(server, browser, data, keys) -> None:
     """Put ``data[key]`` into a chart of each of ``keys`` on a page: every chart's uPlot y
-    scale must be finite and not empty once the page has the data."""
+    scale must be finite and not empty once the page has the data, which it holds as float32
+    (``Float32Array``: :data:`charts.WIRE_DTYPE`)."""
     from tests.conftest import open_page
 
     handles = {k: charts.add_chart(server.gui, charts.SPEC_OF[k]) for k in keys}
@@ -144,7 +151,8 @@ def _assert_y_ranges_in_the_page(server, browser, data, keys) -> None:
             """(n) => {
                 const charts = Object.values(window.__viserTestpoints.uplots).map(u => u.chart);
                 const ok = charts.every(c => n.includes(c.data[0].length));
-                return ok && charts.map(c => [c.scales.y.min, c.scales.y.max]);
+                return ok && charts.map(c => [c.scales.y.min, c.scales.y.max,
+                                              c.data.map(a => a.constructor.name)]);
             }""",
             arg=sorted({len(data[k][0]) for k in keys}),
             timeout=30_000,
@@ -152,9 +160,10 @@ def _assert_y_ranges_in_the_page(server, browser, data, keys) -> None:
     finally:
         page.close()
     assert len(scales) == len(keys)
-    for lo, hi in scales:
+    for lo, hi, kinds in scales:
         assert lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi)
         assert lo < hi
+        assert set(kinds) == {"Float32Array"}, kinds
 
 
 # ---------------------------------------------------------------- sample-borne series

@@ -183,10 +183,18 @@ def add_charts(gui: viser.GuiApi, window_s: float = WINDOW_S) -> dict[str, viser
 SPEC_OF = {spec.key: spec for spec in SPECS}
 
 
-#: magnitudes uPlot can range: a chart whose values are all below about 1e-307 (subnormal floats
-#: such as 5e-324) gets a NaN y range and draws nothing (its padding step, a power of ten below
-#: the data, underflows to 0); one with values above about 1e307 gets an infinite one
-TINY, HUGE = 1e-300, 1e300
+#: the charts' data go to the page as float32 (:func:`set_data`): 4 bytes a value, not 8. The
+#: page shows 3-4 significant digits (the cursor's legend 3 decimals) and float32 keeps 7; an x
+#: value (seconds before the newest point, at most the 60 s of the longest window) is kept to
+#: 4 us, against 1 ms between samples at 1 kHz. Every refresh sends six charts' whole windows:
+#: float32 halves what a tab receives (``vdamp bench dash`` prints it)
+WIRE_DTYPE = np.float32
+
+#: magnitudes uPlot can range and float32 holds: a chart whose values are all below about
+#: 1e-307 (subnormal doubles such as 5e-324) gets a NaN y range and draws nothing (its padding
+#: step, a power of ten below the data, underflows to 0); one with values above about 1e307 an
+#: infinite one; float32 turns magnitudes above 3.4e38 into inf and below 1.4e-45 into 0
+TINY, HUGE = 1e-30, 1e30
 
 
 def plottable(y: np.ndarray) -> np.ndarray:
@@ -279,16 +287,18 @@ def merge_on_one_x(groups: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndar
 
 
 def set_data(handle: viser.GuiUplotHandle, arrays: tuple[np.ndarray, ...]) -> None:
-    """``handle.data = arrays``, without viser's type cast at every assignment.
+    """``handle.data = arrays`` as :data:`WIRE_DTYPE`, without viser's type cast.
 
-    viser (1.x) casts an assigned uPlot ``data`` by comparing its type hint with
-    ``npt.NDArray[np.float16]``, ``[np.float32]`` and ``[np.float64]``, for the tuple and for
-    each array; each such subscription of a typing alias costs about 20 us on Python 3.11 (on
-    the build VM), so the six charts' 17 arrays cost 2.5 ms per refresh: 5-6 % of a core at 20
-    refreshes a second. This does what the setter does after its cast: each array as a float64
-    copy (so the message queued for the page aliases nothing that changes later), stored on the
-    handle and queued as an update. A handle without the internals this relies on (another
-    viser version), or a removed one, goes through the setter.
+    viser (1.x) casts an assigned uPlot ``data`` to its type hint, float64, by comparing that
+    hint with ``npt.NDArray[np.float16]``, ``[np.float32]`` and ``[np.float64]``, for the tuple
+    and for each array; each such subscription of a typing alias costs about 20 us on Python
+    3.11 (on the build VM), so the six charts' 17 arrays cost 2.5 ms per refresh: 5-6 % of a
+    core at 20 refreshes a second. This does what the setter does after its cast, in float32:
+    each array as a copy (so the message queued for the page aliases nothing that changes
+    later), stored on the handle and queued as an update. viser sends an array with its dtype
+    and the page reads it as a typed array of that dtype (a ``Float32Array``), which uPlot
+    takes as it takes a ``Float64Array``. A handle without the internals this relies on
+    (another viser version), or a removed one, goes through the setter (float64).
     """
     impl = getattr(handle, "_impl", None)
     queue = getattr(handle, "_queue_update", None)
@@ -296,7 +306,7 @@ def set_data(handle: viser.GuiUplotHandle, arrays: tuple[np.ndarray, ...]) -> No
     if queue is None or not hasattr(props, "data") or getattr(impl, "removed", True):
         handle.data = arrays
         return
-    data = tuple(np.array(a, dtype=np.float64) for a in arrays)
+    data = tuple(np.array(a, dtype=WIRE_DTYPE) for a in arrays)
     props.data = data
     queue("data", data)
 
