@@ -20,17 +20,8 @@ from pathlib import Path
 
 import pytest
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from vdamp_dash.bench.dash import CHROMIUM, CHROMIUM_ARGS  # the bench's browser set-up
+
 #: how long a demo may take to print its URL (first start compiles numba kernels)
 DEMO_START_S = 90.0
 
