@@ -115,10 +115,11 @@ def summary() -> str:
     # met where both were measured: a run whose CPU was not recorded does not count as met
     ok = [r for r in runs if r["shown_hz"] >= refresh_budget
           and r["demo_cpu_pct"] is not None and r["demo_cpu_pct"] <= cpu_budget]  # fmt: skip
+    missing = f" (not recorded in {len(runs) - len(cpu)})" if len(cpu) < len(runs) else ""
     rows.append(
         f"| `vdamp bench dash`, {len(runs)} runs | demo CPU ≤ {cpu_budget:g} % of a "
         f"core; ≥ {refresh_budget:g} chart refreshes shown a second | demo "
-        f"{_pct(min(cpu), max(cpu))} % (not recorded in {len(runs) - len(cpu)}); {_pct(min(shown), max(shown))}"
+        f"{_pct(min(cpu), max(cpu))} %{missing}; {_pct(min(shown), max(shown))}"
         f" shown | in {len(ok)} of {len(runs)} runs |"
     )
     cases = rec["cases"]
