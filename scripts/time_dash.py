@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -20,6 +21,11 @@ import tempfile
 from pathlib import Path
 
 from vdamp_dash.bench import readme
+
+
+def _rounded(x: float, digits: int) -> float | None:
+    """``x`` to ``digits`` decimals; None (JSON null) where not measured (NaN: no tab)."""
+    return None if math.isnan(x) else round(x, digits or None)
 
 
 def one_run(out: Path, extra: list[str]) -> dict:
@@ -53,9 +59,9 @@ def main() -> int:
                 {
                     "what": f"vdamp bench dash {' '.join(args.extra)}".strip()
                     + f", code of commit {commit}",
-                    "demo_cpu_pct": round(r["cpu"], 1),
-                    "shown_hz": round(r["shown_hz"], 1),
-                    "ws_kbytes_s": round(r.get("ws_kbytes_s", float("nan"))),
+                    "demo_cpu_pct": _rounded(r["cpu"], 1),
+                    "shown_hz": _rounded(r["shown_hz"], 1),
+                    "ws_kbytes_s": _rounded(r.get("ws_kbytes_s", math.nan), 0),
                     "probe_ms": [round(x) for x in r["probe_ms"]],
                 }
             )
