@@ -125,9 +125,9 @@ def test_plottable_keeps_ordinary_values_and_flushes_only_the_unrangeable():
 
 @pytest.mark.browser
 def test_subnormal_and_huge_data_keep_the_charts_y_range_finite_in_the_page(server, browser):
-    """The fake device of the walkthrough: normal force 5e-324, and a velocity near the
-    largest double, through chart_data and set_data (float32), into the page's uPlot; its y
-    scale must be finite and not empty."""
+    """A normal force of 5e-324 (the walkthrough's fake device sent it, with a velocity of
+    6.4e-323) and a velocity near the largest double, through chart_data and set_data
+    (float32), into the page's uPlot: each y scale must be finite and not empty."""
     data = charts.chart_data(_window(np.tile([1.7e308, -1.7e308], 25), np.full(50, SUBNORMAL)))
     _assert_y_ranges_in_the_page(server, browser, data, ("velocity", "force"))
 
