@@ -14,9 +14,7 @@ The blocks are marked in README.md as ``<!-- bench:NAME -->`` ... ``<!-- /bench:
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -27,17 +25,9 @@ from vdamp_dash.bench import readme
 def run_bench(name: str, note: str, extra: list[str]) -> None:
     _, _, png = readme.BENCHES[name]
     with tempfile.TemporaryDirectory(prefix=f"vdamp-readme-{name}-") as out:
-        cmd = [sys.executable, "-m", "vdamp_dash.cli", "bench", name, "--out", out, *extra]
-        print("running:", " ".join(cmd), file=sys.stderr)
-        done = subprocess.run(cmd)
-        if done.returncode not in (0, 1):  # (1: the run missed a target; its figures stand)
-            raise SystemExit(f"vdamp bench {name} exited {done.returncode}")
-        with open(Path(out) / "results.json") as fh:
-            results = json.load(fh)
+        results = readme.bench_results(name, out, extra)
         results["run"] = readme.run_entry(f"`vdamp bench {' '.join([name, *extra])}`", note)
-        with open(readme.RESULTS / f"{name}.json", "w") as fh:
-            json.dump(results, fh, indent=2)
-            fh.write("\n")
+        readme.save(name, results)
         if png is not None:
             shutil.copyfile(Path(out) / png, readme.RESULTS / f"{name}.png")
 

@@ -12,7 +12,6 @@ A run whose budgets are missed is recorded as it is.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shutil
 import subprocess
@@ -28,33 +27,19 @@ def _rounded(x: float, digits: int) -> float | None:
     return None if math.isnan(x) else round(x, digits or None)
 
 
-def one_run(out: Path, extra: list[str]) -> dict:
-    """One ``vdamp bench dash`` into ``out``; its ``results.json``."""
-    cmd = [sys.executable, "-m", "vdamp_dash.cli", "bench", "dash", "--out", str(out), *extra]
-    done = subprocess.run(cmd, capture_output=True, text=True, cwd=readme.ROOT)
-    results = out / "results.json"
-    if not results.exists():
-        sys.stderr.write(done.stdout[-4000:] + done.stderr[-4000:])
-        raise SystemExit(f"vdamp bench dash exited {done.returncode} and wrote no results.json")
-    with open(results) as fh:
-        return json.load(fh)
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=5, help="how many runs (default 5)")
     parser.add_argument("--note", default="", help="where and how it ran, kept in the JSON")
     parser.add_argument("extra", nargs="*", help="arguments for vdamp bench dash (after --)")
     args = parser.parse_args()
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=readme.ROOT
-    ).stdout.strip()
+    commit = readme.head_commit()
     runs = []
     with tempfile.TemporaryDirectory(prefix="vdamp-time-dash-") as tmp:
         for k in range(args.runs):
             print(f"run {k + 1} of {args.runs}: vdamp bench dash", file=sys.stderr, flush=True)
             out = Path(tmp) / f"run{k + 1}"
-            r = one_run(out, args.extra)
+            r = readme.bench_results("dash", out, args.extra)
             runs.append(
                 {
                     "what": f"vdamp bench dash {' '.join(args.extra)}".strip()
@@ -77,9 +62,7 @@ def main() -> int:
             f"`vdamp bench dash` {args.runs} times", f"{note}; {args.note}" if args.note else note
         ),
     }
-    with open(readme.RESULTS / "dash.json", "w") as fh:
-        json.dump(results, fh, indent=2)
-        fh.write("\n")
+    readme.save("dash", results)
     return subprocess.run(
         [sys.executable, str(readme.ROOT / "scripts" / "readme_figures.py")]
     ).returncode

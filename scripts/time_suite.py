@@ -10,7 +10,6 @@ blocks (``scripts/readme_figures.py``). A run that fails is recorded as it is.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import subprocess
@@ -56,9 +55,7 @@ def main() -> int:
     parser.add_argument("--note", default="", help="where and how it ran, kept in the JSON")
     parser.add_argument("extra", nargs="*", help="arguments for pytest (after --)")
     args = parser.parse_args()
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=readme.ROOT
-    ).stdout.strip()
+    commit = readme.head_commit()
     runs = []
     for k in range(args.runs):
         print(f"run {k + 1} of {args.runs}: bash scripts/test.sh", file=sys.stderr, flush=True)
@@ -70,9 +67,7 @@ def main() -> int:
         "runs": runs,
         "run": readme.run_entry("", args.note),
     }
-    with open(readme.RESULTS / "suite.json", "w") as fh:
-        json.dump(results, fh, indent=2)
-        fh.write("\n")
+    readme.save("suite", results)
     return subprocess.run(
         [sys.executable, str(readme.ROOT / "scripts" / "readme_figures.py")]
     ).returncode

@@ -15,6 +15,8 @@ import importlib
 import json
 import os
 import re
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -48,6 +50,33 @@ def run_entry(what: str, note: str) -> dict[str, str]:
     where = f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end"
     where = f"{what}, {where}" if what else where
     return {"date": now, "note": f"{where}; {note}" if note else where}
+
+
+def head_commit() -> str:
+    """The checkout's commit, short (what a timing committed to ``docs/bench/`` ran)."""
+    done = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
+    )
+    return done.stdout.strip()
+
+
+def bench_results(name: str, out: str | Path, extra: list[str]) -> dict[str, Any]:
+    """Run ``vdamp bench NAME --out OUT`` (then ``extra``) and return its ``results.json``;
+    exit if it failed (1 is a run that missed a target: its figures stand)."""
+    cmd = [sys.executable, "-m", "vdamp_dash.cli", "bench", name, "--out", str(out), *extra]
+    print("running:", " ".join(cmd), file=sys.stderr, flush=True)
+    done = subprocess.run(cmd, cwd=ROOT)
+    if done.returncode not in (0, 1):
+        raise SystemExit(f"vdamp bench {name} exited {done.returncode}")
+    with open(Path(out) / "results.json") as fh:
+        return json.load(fh)
+
+
+def save(name: str, results: dict[str, Any]) -> None:
+    """Write ``docs/bench/NAME.json``."""
+    with open(RESULTS / f"{name}.json", "w") as fh:
+        json.dump(results, fh, indent=2)
+        fh.write("\n")
 
 
 def load(name: str) -> dict[str, Any]:
