@@ -274,15 +274,24 @@ def test_record_then_replay_from_the_page(page, demo):
         what="the browser to select the new recording",
     )
     # the charts show the live window (10 s, the demo has run longer), then the replay: the
-    # recording's seconds at most
+    # recording's seconds at most. On a loaded machine the two clicks can take seconds, and a
+    # recording as long as the window would not tell them apart: the window is widened then.
     with open(files[0], "rb") as fh:
         stats = mcap.reader.make_reader(fh).get_summary().statistics
     recorded_s = (stats.message_end_time - stats.message_start_time) / 1e9
+    assert 1.0 < recorded_s < 50.0, recorded_s
 
     def spans() -> list[float]:
         return [x1 - x0 for x0, x1, *_ in page.evaluate(X_RANGES)]
 
-    assert recorded_s < 8.0 and min(spans()) > recorded_s + 1.0, (recorded_s, spans())
+    if recorded_s + 1.5 > 10.0:
+        type_number(page, "window (s)", 60)
+    wait_until(
+        lambda: min(spans()) > recorded_s + 1.0,
+        60,
+        interval=0.5,
+        what=f"the live charts to span more than the recording ({recorded_s:.1f} s)",
+    )
     page.get_by_role("button", name="Play", exact=True).click(force=True)
     page.get_by_text("Replay", exact=True).first.wait_for(timeout=60_000)
     wait_until(
@@ -298,6 +307,7 @@ def test_record_then_replay_from_the_page(page, demo):
         interval=0.5,
         what="the replay banner to go",
     )
+    type_number(page, "window (s)", 10)  # the module's later tests see the default window
 
 
 def test_html_in_a_status_from_the_wire_is_shown_as_text_not_run(page, on_wire):
