@@ -688,7 +688,8 @@ def test_a_full_disk_stops_the_recording_and_keeps_what_was_written(peers, tmp_p
             break
     assert wait_until(lambda: rec.error is not None)
     assert "disk is full" in rec.error and path in rec.error
-    assert errors == [rec.error]
+    # on_error runs in the writer thread just after the error is set
+    assert wait_until(lambda: errors) and errors == [rec.error]
     stats = rec.stop()
     assert stats.error == rec.error and not stats.recording
     pub_s.put(wire.sample_key("rig1"), sample(0).to_json())  # the host process is fine
