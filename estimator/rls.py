@@ -261,6 +261,13 @@ seeds 1-2; figures are the worst run's median/p95 in %, exact controller on ``de
   offset is significant (t-statistic above 1-30: exact p95 >= 55 %, the kinks where the force is 0
   or clamped are significant offsets too); increments :math:`\Delta\tau/\Delta\dot\phi` over 10-60
   samples (mismatch 23.3-24.2 % only where exact goes to 18.8-19.8 %).
+  Session 19: the chord's elasticity :math:`e = d\ln c / d\ln|\dot\phi|` learnt slowly
+  (kernel-weighted local line of :math:`\ln c` on :math:`\ln|\dot\phi|` over 24 speed bins,
+  forgotten over 3-10 s, bandwidth 0.2-0.4 in :math:`\ln|\dot\phi|`, with :math:`\ln c` taken
+  relative to its 0.3-1 s low-pass so that the reference's own change is not read as speed
+  dependence) and applied as :math:`D = c\,(1 + e)`: mismatch p95 20.3-20.6 % at best, but the
+  exact controller's 0.71/2.07 -> 7.1/19.2 % (without the low-pass: 10-33/34-51 %): a local slope
+  over a narrow speed range is noisy, and its kernel straddles the clamp at the maximum force.
 
 References
 ----------
