@@ -13,11 +13,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from tests.test_services_util import Vdamp, Watch, hub, status_of, wait_subscribed
+from tests.test_services_util import STOP_BOUND, Vdamp, Watch, hub, status_of, wait_subscribed
 from vdamp_dash import wire
-
-#: a process asked to stop must be gone within this (the requirement is 1 s; machines are busy)
-STOP_BOUND = 3.0
 
 pytestmark = pytest.mark.slow
 
