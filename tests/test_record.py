@@ -21,6 +21,7 @@ import pytest
 import zenoh
 from mcap.reader import NonSeekingReader, make_reader
 
+from tests.conftest import wait_until
 from tests.test_record_fixtures import T0, session_messages, write_session
 from vdamp_dash import cli, mcap_io, wire
 from vdamp_dash.recorder import Recorder, RecorderError, file_name, recordings_folder
@@ -60,15 +61,6 @@ def stream_messages(path) -> tuple[list[tuple[str, bytes, int]], str | None]:
         except Exception as exc:  # the standard reader stops where the file was cut
             ended = type(exc).__name__
     return out, ended
-
-
-def wait_until(predicate, timeout: float = 10.0, step: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step)
-    return predicate()
 
 
 @pytest.fixture(scope="module")
@@ -631,7 +623,10 @@ def test_a_status_nested_too_deep_is_recorded_and_the_recording_goes_on(peers, t
         def put_sample() -> bool:  # True once the recorder has it (the route is up)
             n = rec.stats.messages
             pub_s.put(wire.sample_key("rig1"), sample(n).to_json())
-            return wait_until(lambda: rec.stats.messages > n, timeout=0.5)
+            try:
+                return wait_until(lambda: rec.stats.messages > n, 0.5)
+            except AssertionError:
+                return False
 
         assert wait_until(put_sample)
         pub_s.put(wire.status_key("rig1"), deep)
@@ -858,8 +853,6 @@ def test_a_metadata_value_nested_too_deep_is_kept_as_text(tmp_path, monkeypatch)
     """A session metadata value nested deeper than the JSON parser goes (a crafted file, an
     upload) is kept as its text, as one that is not JSON: the file opens and its messages are
     read (it was refused as 'unreadable MCAP file (RecursionError ...)')."""
-    from tests.test_record_fixtures import session_messages, write_session
-
     path = tmp_path / "deep.mcap"
     s = session_messages(duration=0.5, record_from=0.1)
     deep = "[" * 100_000 + "]" * 100_000
