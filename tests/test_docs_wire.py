@@ -105,3 +105,22 @@ def test_what_the_encoding_section_says_is_rejected(payload, reason):
     # and what it allows: whitespace around, null in a field outside the tables
     ok = b' {"seq":0,"stamp_ns":0,"position":[0],"velocity":[0],"torque":[0],"x":null}\n'
     assert wire.read_sample(ok).seq == 0
+
+
+def test_the_estimator_status_example_reports_todays_default_params():
+    """The example is what ``vdamp estimator`` reports with its defaults: every field of
+    :class:`EstimatorParams`, at its default (it showed ``order`` 2 after the default became 1)."""
+    (status,) = (
+        json.loads(x) for x in EXAMPLES["status"] if json.loads(x)["service"] == "estimator"
+    )
+    assert status["params"] == EstimatorParams().to_dict()
+
+
+def test_every_extension_key_is_in_the_table():
+    """The table of vdamp's own keys lists each of ``wire.EXTENSIONS`` (it missed
+    ``sim/controller``), and says how many there are."""
+    table = DOC.split("vdamp's own processes use", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\| `vdamp/D/([^`]+)`", table, flags=re.M)
+    assert sorted(rows) == sorted(wire.EXTENSIONS.values())
+    words = {3: "three", 4: "four", 5: "five", 6: "six"}
+    assert table.lstrip().startswith(f"{words[len(rows)]} more keys per device")

@@ -20,7 +20,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from estimator import DampingEstimator, EstimatorParams
-from tests.test_record import publish_kinds, sample, wait_until
+from tests.conftest import wait_until
+from tests.test_record import publish_kinds, sample
 from tests.test_record_fixtures import T0, estimator_state, session_messages, write_session
 from vdamp_dash import cli, mcap_io, wire
 from vdamp_dash.mcap_estimate import Reestimator, load_estimates, reestimate

@@ -14,7 +14,7 @@ import zenoh
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader
 
-from tests.test_record import wait_until
+from tests.conftest import wait_until
 from tests.test_record_fixtures import session_messages, write_session
 from vdamp_dash import cli, mcap_io, wire
 from vdamp_dash.estimator_service import EstimatorService
@@ -225,3 +225,16 @@ def test_a_device_publishers_status_seq_is_the_next_samples():
             assert wait_until(lambda: len(got) >= 2)
         sub.undeclare()
     assert [g["seq"] for g in got[:2]] == [0, 4]
+
+
+def test_the_dashboards_estimator_controls_are_all_in_its_doc():
+    """docs/dashboard.md's Estimator control names every parameter the panel has a slider for
+    (it missed the dead zone and the band's two terms), and the page's closed-loop switch."""
+    from vdamp_dash.dashboard.gui import ESTIMATOR_LOG_SLIDERS, ESTIMATOR_SLIDERS
+
+    doc = " ".join((DOCS / "dashboard.md").read_text().split())
+    bullet = doc.split("**Estimator** (`vdamp/D/estimator/config`):", 1)[1].split("- **", 1)[0]
+    symbols = {"lambda_min": "λ_min", "lambda_c": "λ_c", "delta": "δ", "rho": "ρ", "p0": "P(0)"}
+    for name in [*ESTIMATOR_SLIDERS, *ESTIMATOR_LOG_SLIDERS]:
+        assert f"`{name}`" in bullet or symbols.get(name, name) in bullet, name
+    assert "**closed loop** switch (`vdamp/D/sim/controller`" in doc
