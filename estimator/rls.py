@@ -268,6 +268,8 @@ seeds 1-2; figures are the worst run's median/p95 in %, exact controller on ``de
   dependence) and applied as :math:`D = c\,(1 + e)`: mismatch p95 20.3-20.6 % at best, but the
   exact controller's 0.71/2.07 -> 7.1/19.2 % (without the low-pass: 10-33/34-51 %): a local slope
   over a narrow speed range is noisy, and its kernel straddles the clamp at the maximum force.
+  Reporting below 0.4-0.8 rad/s the last estimate from above it (the recursion unchanged):
+  mismatch p95 26.2 -> 26.8-37.7 %, exact 2.07 -> 10.2-63 % (the reference moves on meanwhile).
 
 References
 ----------
