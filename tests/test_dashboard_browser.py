@@ -284,30 +284,34 @@ def test_record_then_replay_from_the_page(page, demo):
     def spans() -> list[float]:
         return [x1 - x0 for x0, x1, *_ in page.evaluate(X_RANGES)]
 
-    if recorded_s + 1.5 > 10.0:
+    widened = recorded_s + 1.5 > 10.0
+    if widened:
         type_number(page, "window (s)", 60)
-    wait_until(
-        lambda: min(spans()) > recorded_s + 1.0,
-        60,
-        interval=0.5,
-        what=f"the live charts to span more than the recording ({recorded_s:.1f} s)",
-    )
-    page.get_by_role("button", name="Play", exact=True).click(force=True)
-    page.get_by_text("Replay", exact=True).first.wait_for(timeout=60_000)
-    wait_until(
-        lambda: max(spans()) <= recorded_s + 0.5,
-        60,
-        interval=0.5,
-        what=f"the charts to show the replay ({recorded_s:.1f} s recorded)",
-    )
-    page.get_by_role("button", name="Back to live").click(force=True)
-    wait_until(
-        lambda: page.get_by_text("Replay", exact=True).count() == 0,
-        60,
-        interval=0.5,
-        what="the replay banner to go",
-    )
-    type_number(page, "window (s)", 10)  # the module's later tests see the default window
+    try:
+        wait_until(
+            lambda: min(spans()) > recorded_s + 1.0,
+            60,
+            interval=0.5,
+            what=f"the live charts to span more than the recording ({recorded_s:.1f} s)",
+        )
+        page.get_by_role("button", name="Play", exact=True).click(force=True)
+        page.get_by_text("Replay", exact=True).first.wait_for(timeout=60_000)
+        wait_until(
+            lambda: max(spans()) <= recorded_s + 0.5,
+            60,
+            interval=0.5,
+            what=f"the charts to show the replay ({recorded_s:.1f} s recorded)",
+        )
+        page.get_by_role("button", name="Back to live").click(force=True)
+        wait_until(
+            lambda: page.get_by_text("Replay", exact=True).count() == 0,
+            60,
+            interval=0.5,
+            what="the replay banner to go",
+        )
+    finally:
+        if widened:  # the module's later tests see the default window
+            type_number(page, "window (s)", 10)
 
 
 def test_html_in_a_status_from_the_wire_is_shown_as_text_not_run(page, on_wire):
