@@ -8,11 +8,7 @@ from __future__ import annotations
 
 import os
 import re
-import signal
-import socket
 import subprocess
-import sys
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -20,7 +16,13 @@ from pathlib import Path
 
 import pytest
 
-from vdamp_dash.bench.dash import CHROMIUM, CHROMIUM_ARGS  # the bench's browser set-up
+from vdamp_dash.bench.dash import (  # the bench's browser and demo set-up
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    start_dashboard_process,
+    stop_process,
+)
+from vdamp_dash.live.zenoh_conf import free_tcp_endpoint, free_tcp_port
 
 #: how long a demo may take to print its URL (first start compiles numba kernels)
 DEMO_START_S = 90.0
@@ -85,13 +87,6 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
     return report
 
 
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port free right now on ``host``."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind((host, 0))
-        return sock.getsockname()[1]
-
-
 @dataclass
 class Demo:
     """A running ``vdamp demo``: its URL, its Zenoh endpoint and its output so far."""
@@ -109,12 +104,10 @@ class Demo:
 
 def start_demo(tmp: Path, *extra: str, device: str = "rig1") -> Demo:
     """Start ``vdamp demo`` on free ports (multicast off) and wait for its URL."""
-    port = free_port()
-    zport = free_port()
-    endpoint = f"tcp/127.0.0.1:{zport}"
+    port = free_tcp_port()
+    endpoint = free_tcp_endpoint()
     recordings = tmp / "recordings"
-    cmd = [
-        sys.executable, "-m", "vdamp_dash.cli", "demo",
+    args = [
         "--device", device,
         "--port", str(port),
         "--no-multicast",
@@ -122,40 +115,8 @@ def start_demo(tmp: Path, *extra: str, device: str = "rig1") -> Demo:
         "--recordings", str(recordings),
         *extra,
     ]  # fmt: skip
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
-    )
-    output: list[str] = []
-    ready = threading.Event()
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            output.append(line)
-            if "dashboard at http" in line:
-                ready.set()
-        ready.set()
-
-    threading.Thread(target=pump, daemon=True).start()
-    ready.wait(DEMO_START_S)
-    text = "".join(output)
-    m = re.search(r"dashboard at (http://\S+)", text)
-    if m is None or proc.poll() is not None:
-        stop_demo(proc)
-        raise RuntimeError(f"vdamp demo did not start:\n{text}")
-    return Demo(proc, m.group(1), endpoint, port, recordings, output)
-
-
-def stop_demo(proc: subprocess.Popen) -> None:
-    """SIGINT (what Ctrl-C sends), then SIGKILL if it does not stop."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    proc, url, output = start_dashboard_process("demo", args, DEMO_START_S)
+    return Demo(proc, url, endpoint, port, recordings, output)
 
 
 @pytest.fixture(scope="module")
@@ -167,7 +128,7 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     try:
         yield d
     finally:
-        stop_demo(d.proc)
+        stop_process(d.proc)
         (tmp / "demo.log").write_text(d.text())
 
 

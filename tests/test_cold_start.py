@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.conftest import open_page, stop_demo, wait_until
+from tests.conftest import open_page, stop_process, wait_until
 from vdamp_dash import wire
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
@@ -138,7 +138,7 @@ def test_a_cold_demo_compiles_before_its_clock_and_skips_no_sample(tmp_path: Pat
             finally:
                 page.close()
         finally:
-            stop_demo(demo.proc)
+            stop_process(demo.proc)
     out = demo.text()
     assert demo.proc.returncode == 0, out
 
@@ -167,6 +167,6 @@ def test_a_cold_demo_compiles_before_its_clock_and_skips_no_sample(tmp_path: Pat
     try:
         again.url()
     finally:
-        stop_demo(again.proc)
+        stop_process(again.proc)
     assert "loaded the estimator and the charts from numba's cache" in again.text(), again.text()
     assert _cache_files(cache) == first_files

@@ -12,7 +12,7 @@ import websockets
 import websockets.sync.client
 import zenoh
 
-from tests.conftest import free_port, open_page, wait_until
+from tests.conftest import free_tcp_port, open_page, wait_until
 from vdamp_dash.dashboard.access import Access, check_origin, check_token, is_loopback_host
 from vdamp_dash.dashboard.app import Dashboard
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
@@ -134,7 +134,7 @@ def test_an_allowed_origin_is_let_in(session):
 
 @pytest.mark.browser
 def test_on_every_interface_only_the_token_url_opens_the_page(session, browser):
-    port = free_port("0.0.0.0")
+    port = free_tcp_port("0.0.0.0")
     dash = Dashboard(session, host="0.0.0.0", port=port, recordings=None).start()
     try:
         token = dash.access.token

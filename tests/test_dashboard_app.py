@@ -22,7 +22,7 @@ import zenoh
 from viser import UploadedFile
 
 from estimator import EstimatorParams
-from tests.conftest import free_port, wait_until
+from tests.conftest import free_tcp_port, wait_until
 from tests.test_record_fixtures import session_messages, write_session
 from vdamp_dash import replay, wire
 from vdamp_dash.dashboard.app import TOUCH_HOLD_S, Dashboard, check_port_free
@@ -762,7 +762,7 @@ def test_an_upload_over_the_limit_is_refused_when_announced_and_its_parts_droppe
 
 
 def test_a_taken_port_is_refused_before_anything_starts():
-    port = free_port()
+    port = free_tcp_port()
     import socket
 
     with socket.socket() as s:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import viser
 
-from tests.conftest import free_port
+from tests.conftest import free_tcp_port
 from tests.test_dashboard_model import _fill
 from vdamp_dash.dashboard import charts
 from vdamp_dash.dashboard.model import DeviceData, Readouts, Window
@@ -17,7 +17,7 @@ from vdamp_dash.dashboard.model import DeviceData, Readouts, Window
 
 @pytest.fixture
 def server():
-    s = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    s = viser.ViserServer(host="127.0.0.1", port=free_tcp_port(), verbose=False)
     yield s
     s.stop()
 

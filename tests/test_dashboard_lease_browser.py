@@ -11,17 +11,20 @@ the lease.
 from __future__ import annotations
 
 import dataclasses
-import os
-import re
 import signal
 import subprocess
-import sys
 import threading
 import time
 
 import pytest
 
-from tests.conftest import DEMO_START_S, free_port, open_page, wait_until
+from tests.conftest import (
+    DEMO_START_S,
+    free_tcp_port,
+    open_page,
+    start_dashboard_process,
+    wait_until,
+)
 from tests.test_dashboard_browser import type_number
 from tests.test_services_util import Vdamp, Watch, hub, status_of
 from vdamp_dash import wire
@@ -34,30 +37,9 @@ START = 2.0
 
 
 def start_dash(endpoint: str) -> tuple[subprocess.Popen, str]:
-    port = free_port()
-    cmd = [sys.executable, "-m", "vdamp_dash.cli", "dash", "--port", str(port)]
-    cmd += ["--connect", endpoint, "--no-multicast"]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
-    )
-    out: list[str] = []
-    ready = threading.Event()
-
-    def pump() -> None:
-        for line in proc.stdout:
-            out.append(line)
-            if "open http" in line:
-                ready.set()
-        ready.set()
-
-    threading.Thread(target=pump, daemon=True).start()
-    ready.wait(DEMO_START_S)
-    m = re.search(r"open (http://\S+)", "".join(out))
-    if m is None or proc.poll() is not None:
-        proc.kill()
-        raise RuntimeError("vdamp dash did not start:\n" + "".join(out))
-    return proc, m.group(1)
+    args = ["--port", str(free_tcp_port()), "--connect", endpoint, "--no-multicast"]
+    proc, url, _ = start_dashboard_process("dash", args, DEMO_START_S)
+    return proc, url
 
 
 def test_a_killed_dashboard_leaves_the_device_on_its_start_profile(browser):

@@ -8,7 +8,7 @@ import threading
 
 import viser
 
-from tests.conftest import free_port
+from tests.conftest import free_tcp_port
 from vdamp_dash.dashboard import viser_fix
 
 
@@ -69,7 +69,7 @@ def test_a_closed_loop_is_no_error():
 
 def test_a_server_made_after_install_wakes_its_tabs_with_loop_events():
     assert viser_fix.install() and viser_fix.install()  # once, and again is harmless
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=free_tcp_port(), verbose=False)
     try:
         buffer = server._websock_server._broadcast_buffer
         assert isinstance(buffer.message_event, viser_fix.LoopEvent)

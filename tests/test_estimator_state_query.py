@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.conftest import free_port, wait_until
+from tests.conftest import free_tcp_port, wait_until
 from vdamp_dash import wire
 from vdamp_dash.recorder import Recorder
 from vdamp_dash.zenoh_conf import make_config
@@ -84,7 +84,7 @@ def _open(conf: zenoh.Config) -> zenoh.Session:
 def test_a_stopped_subscriber_does_not_keep_the_state_from_the_recorder(tmp_path):
     slow = tmp_path / "slow-give-up.json5"
     slow.write_text(json.dumps(SLOW_GIVE_UP))
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     client = ["--mode", "client", "--connect", ep, "--no-multicast"]
     procs = [
         _vdamp(

@@ -255,9 +255,9 @@ def test_the_one_command_serves_the_dashboard(router, tmp_path):
     import re
     import urllib.request
 
-    from tests.conftest import free_port
+    from tests.conftest import free_tcp_port
 
-    port = free_port()
+    port = free_tcp_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "vdamp_dash.cli", "ros-bridge", "--device", "arm3", "--dash",
          "--port", str(port), "--recordings", str(tmp_path), "--connect", router,

@@ -23,7 +23,7 @@ from cryptography import x509
 from cryptography.x509.oid import NameOID
 from mcap.reader import make_reader
 
-from tests.conftest import free_port, wait_until
+from tests.conftest import free_tcp_port, wait_until
 from vdamp_dash import secure, wire
 from vdamp_dash.zenoh_conf import make_config
 
@@ -106,7 +106,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory):
     """``vdamp secure init``, the router, ``vdamp sim`` as the device ``rig1`` and ``vdamp
     estimator``, and an observer's session that collects ``vdamp/**``."""
     folder = tmp_path_factory.mktemp("secure") / "certs"
-    router = f"tls/127.0.0.1:{free_port()}"
+    router = f"tls/127.0.0.1:{free_tcp_port()}"
     r = _vdamp("secure", "init", str(folder), "--router", router, "--hosts", "localhost")
     assert r.returncode == 0, r.stderr
     procs = [Proc("router", "--zenoh-config", str(folder / "router.json5"))]
@@ -413,7 +413,7 @@ def test_vdamp_demo_works_through_the_router_as_demo(setup):
     seen = Collect(setup["session"]("observer"), f"{wire.PREFIX}/dm1/**")
     demo = Proc(
         "demo", "--device", "dm1", "--rate", "100", "--reference", "constant",
-        "--port", str(free_port()), "--zenoh-config", str(setup["folder"] / "demo.json5"),
+        "--port", str(free_tcp_port()), "--zenoh-config", str(setup["folder"] / "demo.json5"),
     )  # fmt: skip
     try:
         for key in (wire.sample_key("dm1"), wire.estimate_key("dm1")):

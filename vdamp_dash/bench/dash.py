@@ -42,18 +42,18 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 from vdamp_dash.dashboard.web_flags import WINDOW_S
+from vdamp_dash.live.zenoh_conf import free_tcp_endpoint, free_tcp_port
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = (
@@ -131,12 +131,6 @@ def add_dash_arguments(parser: argparse.ArgumentParser) -> None:
         help="a query added to the page's address, e.g. fixedDpr=0.5 (viser's 3D view drawn "
         "at half the resolution)",
     )
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -240,26 +234,42 @@ class Timeline:
 
 
 def _start_demo(args: argparse.Namespace, folder: str) -> tuple[subprocess.Popen, str]:
-    cmd = [
-        sys.executable, "-m", "vdamp_dash.cli", "demo",
-        "--port", str(_free_port()),
+    demo_args = [
+        "--port", str(free_tcp_port()),
         "--no-multicast",
-        "--listen", f"tcp/127.0.0.1:{_free_port()}",
+        "--listen", free_tcp_endpoint(),
         "--rate", str(args.rate),
         "--joints", str(args.joints),
         "--window", str(args.window),
         "--recordings", folder,
     ]  # fmt: skip
     if args.refresh is not None:
-        cmd += ["--refresh", str(args.refresh)]
+        demo_args += ["--refresh", str(args.refresh)]
     if args.max_points is not None:
-        cmd += ["--max-points", str(args.max_points)]
+        demo_args += ["--max-points", str(args.max_points)]
     if args.scene_hz is not None:
-        cmd += ["--scene-hz", str(args.scene_hz)]
+        demo_args += ["--scene-hz", str(args.scene_hz)]
+    proc, url, _ = start_dashboard_process("demo", demo_args, 120.0)
+    return proc, url
+
+
+#: what ``vdamp demo`` and ``vdamp dash`` print before their page's URL
+_URL_MARK = {"demo": "dashboard at ", "dash": "open "}
+
+
+def start_dashboard_process(
+    command: str, args: Sequence[str], timeout: float
+) -> tuple[subprocess.Popen, str, list[str]]:
+    """``vdamp COMMAND ARGS`` (``demo`` or ``dash``) as a subprocess (this Python, unbuffered);
+    waits up to ``timeout`` s for the line with its page's URL. Returns the process, the URL and
+    its output, which a thread goes on appending to. If it did not start (or stopped), it is
+    stopped and :class:`RuntimeError` says what it printed. (The tests start theirs with it.)"""
+    cmd = [sys.executable, "-m", "vdamp_dash.cli", command, *args]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )  # fmt: skip
+    url = re.compile(re.escape(f"vdamp {command}: {_URL_MARK[command]}") + r"(http://\S+)")
     lines: list[str] = []
     found = threading.Event()
 
@@ -267,20 +277,21 @@ def _start_demo(args: argparse.Namespace, folder: str) -> tuple[subprocess.Popen
         assert proc.stdout is not None
         for line in proc.stdout:
             lines.append(line)
-            if "dashboard at http" in line:
+            if url.search(line):
                 found.set()
         found.set()
 
     threading.Thread(target=pump, daemon=True).start()
-    found.wait(120)
-    m = re.search(r"dashboard at (http://\S+)", "".join(lines))
-    if m is None:
-        _stop(proc)
-        raise RuntimeError("vdamp demo did not start:\n" + "".join(lines))
-    return proc, m.group(1)
+    found.wait(timeout)
+    m = url.search("".join(lines))
+    if m is None or proc.poll() is not None:
+        stop_process(proc)
+        raise RuntimeError(f"vdamp {command} did not start:\n" + "".join(lines))
+    return proc, m.group(1), lines
 
 
-def _stop(proc: subprocess.Popen) -> None:
+def stop_process(proc: subprocess.Popen) -> None:
+    """SIGINT (what Ctrl-C sends), then SIGKILL if it has not stopped within 15 s."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -399,7 +410,7 @@ def run_dash(args: argparse.Namespace) -> int:
         else:
             res = _with_browser(args, proc, url)
     finally:
-        _stop(proc)
+        stop_process(proc)
         shutil.rmtree(folder, ignore_errors=True)
     res.probe_ms = (probe_before, cpu_probe_ms())
     status = _report(args, res)

@@ -346,16 +346,20 @@ def test_config(
 test_config.__test__ = False  # type: ignore[attr-defined]  # not a pytest test
 
 
-def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
-    """``tcp/<host>:<port>`` with a port that is free right now (for tests).
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that is free right now (for tests and benches).
 
     The port is found by binding port 0 and closing the socket, so another process could take
-    it before zenoh does; on loopback in a test run that does not happen in practice.
+    it before the caller does; on loopback in a test run that does not happen in practice.
     """
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind((host, 0))
-        port = sock.getsockname()[1]
-    return f"tcp/{host}:{port}"
+        return sock.getsockname()[1]
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """``tcp/<host>:<port>`` with a port that is free right now (:func:`free_tcp_port`)."""
+    return f"tcp/{host}:{free_tcp_port(host)}"
 
 
 @contextmanager
