@@ -270,6 +270,10 @@ seeds 1-2; figures are the worst run's median/p95 in %, exact controller on ``de
   over a narrow speed range is noisy, and its kernel straddles the clamp at the maximum force.
   Reporting below 0.4-0.8 rad/s the last estimate from above it (the recursion unchanged):
   mismatch p95 26.2 -> 26.8-37.7 %, exact 2.07 -> 10.2-63 % (the reference moves on meanwhile).
+  The chord taken not through the origin but through an anchor, the mean torque of the latest
+  samples at 0.15-0.35 rad/s of the same direction (the secant, which a Coulomb offset does not
+  bias): mismatch p95 19.7-41.9 %, exact 30-46 % (the anchor sits where the force is 0 or still
+  rising after a reversal, and the speeds near it divide its error).
 
 References
 ----------
