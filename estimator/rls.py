@@ -269,7 +269,8 @@ seeds 1-2; figures are the worst run's median/p95 in %, exact controller on ``de
   exact controller's 0.71/2.07 -> 7.1/19.2 % (without the low-pass: 10-33/34-51 %): a local slope
   over a narrow speed range is noisy, and its kernel straddles the clamp at the maximum force.
   Reporting below 0.4-0.8 rad/s the last estimate from above it (the recursion unchanged):
-  mismatch p95 26.2 -> 26.8-37.7 %, exact 2.07 -> 10.2-63 % (the reference moves on meanwhile).
+  mismatch p95 26.2 -> 26.8-37.7 %, exact 2.07 -> 10.2-63 % (the reference moves on meanwhile);
+  held for 0.1-0.5 s at most: mismatch 24.1-25.6 %, exact 2.13-2.90 / 3.67-3.89 %.
   The chord taken not through the origin but through an anchor, the mean torque of the latest
   samples at 0.15-0.35 rad/s of the same direction (the secant, which a Coulomb offset does not
   bias): mismatch p95 19.7-41.9 %, exact 30-46 % (the anchor sits where the force is 0 or still
