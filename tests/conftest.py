@@ -51,7 +51,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     one worker, so that the fixture is made once; the other tests go to whichever worker is
     free. The tests that drive a browser (marked ``browser``) all run on one worker, one tab
     at a time: a software-rendered tab of the demo takes 1.3-1.6 cores, and three at once (one
-    per worker) starved each other on a loaded 2-core CI machine."""
+    per worker) starved each other on a loaded 2-core CI machine. (Without pytest-xdist, for
+    example ``-p no:xdist``, there are no groups, and no mark it does not know.)"""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
     for item in items:
         if item.get_closest_marker("browser") is not None:
             item.add_marker(pytest.mark.xdist_group("browser"))
