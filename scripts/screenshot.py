@@ -19,7 +19,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.conftest import CHROMIUM, CHROMIUM_ARGS, start_demo, stop_demo  # noqa: E402
+from vdamp_dash.bench.dash import (  # noqa: E402
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    DEMO_START_S,
+    start_dashboard_process,
+    stop_process,
+)
+from vdamp_dash.live.zenoh_conf import free_tcp_endpoint, free_tcp_port  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +41,11 @@ def main(argv: list[str] | None = None) -> int:
     from playwright.sync_api import sync_playwright
 
     with tempfile.TemporaryDirectory() as tmp:
-        demo = start_demo(Path(tmp), "--window", str(args.window))
+        demo_args = ["--port", str(free_tcp_port()), "--no-multicast", "--listen"]
+        demo_args += [free_tcp_endpoint(), "--recordings", str(Path(tmp) / "recordings")]
+        proc, url, _ = start_dashboard_process(
+            "demo", [*demo_args, "--window", str(args.window)], DEMO_START_S
+        )
         try:
             started = time.monotonic()
             with sync_playwright() as pw:
@@ -42,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
                 page = browser.new_page(viewport={"width": width, "height": height})
                 page.route(re.compile(r"^(?!https?://127\.0\.0\.1[:/]).*"), lambda r: r.abort())
                 page.set_default_timeout(120_000)
-                page.goto(demo.url)
+                page.goto(url)
                 page.wait_for_function("document.querySelectorAll('.uplot canvas').length >= 6")
                 page.get_by_text("NRMSE").first.wait_for()
                 left = args.wait - (time.monotonic() - started)
@@ -58,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
                 page.screenshot(path=str(out), timeout=120_000)
                 browser.close()
         finally:
-            stop_demo(demo.proc)
+            stop_process(proc)
     print(f"saved {out}")
     return 0
 

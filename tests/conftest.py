@@ -24,9 +24,6 @@ from vdamp_dash.bench.dash import (  # the bench's browser and demo set-up
 )
 from vdamp_dash.live.zenoh_conf import free_tcp_endpoint, free_tcp_port
 
-#: how long a demo may take to print its URL (first start compiles numba kernels)
-DEMO_START_S = 90.0
-
 
 @pytest.fixture(autouse=True)
 def _restore_vdamp_logging() -> Iterator[None]:
@@ -118,7 +115,7 @@ def start_demo(tmp: Path, *extra: str, device: str = "rig1") -> Demo:
         "--recordings", str(recordings),
         *extra,
     ]  # fmt: skip
-    proc, url, output = start_dashboard_process("demo", args, DEMO_START_S)
+    proc, url, output = start_dashboard_process("demo", args)
     return Demo(proc, url, endpoint, port, recordings, output)
 
 

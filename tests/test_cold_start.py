@@ -23,8 +23,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.conftest import open_page, stop_process, wait_until
+from tests.conftest import open_page, wait_until
 from vdamp_dash import wire
+from vdamp_dash.bench.dash import stop_process
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
 #: at this rate the simulator keeps up on a loaded machine; a compilation on its clock does not

@@ -12,9 +12,10 @@ import websockets
 import websockets.sync.client
 import zenoh
 
-from tests.conftest import free_tcp_port, open_page, wait_until
+from tests.conftest import open_page, wait_until
 from vdamp_dash.dashboard.access import Access, check_origin, check_token, is_loopback_host
 from vdamp_dash.dashboard.app import Dashboard
+from vdamp_dash.live.zenoh_conf import free_tcp_port
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
 TOKEN = "t0ken-for-the-tests-only"

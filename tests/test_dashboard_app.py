@@ -22,11 +22,12 @@ import zenoh
 from viser import UploadedFile
 
 from estimator import EstimatorParams
-from tests.conftest import free_tcp_port, wait_until
+from tests.conftest import wait_until
 from tests.test_record_fixtures import session_messages, write_session
 from vdamp_dash import replay, wire
 from vdamp_dash.dashboard.app import TOUCH_HOLD_S, Dashboard, check_port_free
 from vdamp_dash.errors import CliError
+from vdamp_dash.live.zenoh_conf import free_tcp_port
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
 

@@ -18,6 +18,7 @@ import zenoh
 
 from tests.conftest import Demo, open_page, wait_until
 from vdamp_dash import wire
+from vdamp_dash.dashboard.web_flags import WINDOW_MAX_S, WINDOW_S
 from vdamp_dash.zenoh_conf import test_config
 
 pytestmark = pytest.mark.browser
@@ -273,7 +274,7 @@ def test_record_then_replay_from_the_page(page, demo):
         60,
         what="the browser to select the new recording",
     )
-    # the charts show the live window (10 s, the demo has run longer), then the replay: the
+    # the charts show the live window (WINDOW_S, the demo has run longer), then the replay: the
     # recording's seconds at most. On a loaded machine the two clicks can take seconds, and a
     # recording as long as the window would not tell them apart: the window is widened then.
     with open(files[0], "rb") as fh:
@@ -284,9 +285,9 @@ def test_record_then_replay_from_the_page(page, demo):
     def spans() -> list[float]:
         return [x1 - x0 for x0, x1, *_ in page.evaluate(X_RANGES)]
 
-    widened = recorded_s + 1.5 > 10.0
+    widened = recorded_s + 1.5 > WINDOW_S
     if widened:
-        type_number(page, "window (s)", 60)
+        type_number(page, "window (s)", WINDOW_MAX_S)
     try:
         wait_until(
             lambda: min(spans()) > recorded_s + 1.0,
@@ -311,7 +312,7 @@ def test_record_then_replay_from_the_page(page, demo):
         )
     finally:
         if widened:  # the module's later tests see the default window
-            type_number(page, "window (s)", 10)
+            type_number(page, "window (s)", WINDOW_S)
 
 
 def test_html_in_a_status_from_the_wire_is_shown_as_text_not_run(page, on_wire):

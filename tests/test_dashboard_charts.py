@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import viser
 
-from tests.conftest import free_tcp_port
 from tests.test_dashboard_model import _fill
 from vdamp_dash.dashboard import charts
 from vdamp_dash.dashboard.model import DeviceData, Readouts, Window
+from vdamp_dash.live.zenoh_conf import free_tcp_port
 
 
 @pytest.fixture

@@ -18,17 +18,13 @@ import time
 
 import pytest
 
-from tests.conftest import (
-    DEMO_START_S,
-    free_tcp_port,
-    open_page,
-    start_dashboard_process,
-    wait_until,
-)
+from tests.conftest import open_page, wait_until
 from tests.test_dashboard_browser import type_number
 from tests.test_services_util import Vdamp, Watch, hub, status_of
 from vdamp_dash import wire
+from vdamp_dash.bench.dash import start_dashboard_process
 from vdamp_dash.dashboard.control import LEASE_S
+from vdamp_dash.live.zenoh_conf import free_tcp_port
 
 pytestmark = pytest.mark.browser
 
@@ -38,7 +34,7 @@ START = 2.0
 
 def start_dash(endpoint: str) -> tuple[subprocess.Popen, str]:
     args = ["--port", str(free_tcp_port()), "--connect", endpoint, "--no-multicast"]
-    proc, url, _ = start_dashboard_process("dash", args, DEMO_START_S)
+    proc, url, _ = start_dashboard_process("dash", args)
     return proc, url
 
 

@@ -8,8 +8,8 @@ import threading
 
 import viser
 
-from tests.conftest import free_tcp_port
 from vdamp_dash.dashboard import viser_fix
+from vdamp_dash.live.zenoh_conf import free_tcp_port
 
 
 def _loop_in_a_thread() -> tuple[asyncio.AbstractEventLoop, threading.Thread]:

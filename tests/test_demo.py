@@ -12,9 +12,10 @@ import urllib.request
 import pytest
 import zenoh
 
-from tests.conftest import Demo, free_tcp_port, wait_until
+from tests.conftest import Demo, wait_until
 from vdamp_dash import demo as demo_cmd
 from vdamp_dash import sim_service, wire
+from vdamp_dash.live.zenoh_conf import free_tcp_endpoint
 from vdamp_dash.safety import SafetyLimits
 from vdamp_dash.zenoh_conf import test_config
 
@@ -66,7 +67,7 @@ def _run(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
 
 def test_a_port_in_use_is_a_clear_error(demo: Demo):
     r = _run("demo", "--port", str(demo.port), "--no-multicast", "--listen",
-             f"tcp/127.0.0.1:{free_tcp_port()}")  # fmt: skip
+             free_tcp_endpoint())  # fmt: skip
     assert r.returncode == 2
     assert f"port {demo.port} on 127.0.0.1 is already in use" in r.stderr
     assert "--port 0" in r.stderr

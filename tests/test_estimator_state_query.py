@@ -26,8 +26,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.conftest import free_tcp_port, wait_until
+from tests.conftest import wait_until
 from vdamp_dash import wire
+from vdamp_dash.live.zenoh_conf import free_tcp_port
 from vdamp_dash.recorder import Recorder
 from vdamp_dash.zenoh_conf import make_config
 

@@ -255,7 +255,7 @@ def test_the_one_command_serves_the_dashboard(router, tmp_path):
     import re
     import urllib.request
 
-    from tests.conftest import free_tcp_port
+    from vdamp_dash.live.zenoh_conf import free_tcp_port
 
     port = free_tcp_port()
     proc = subprocess.Popen(

@@ -23,8 +23,9 @@ from cryptography import x509
 from cryptography.x509.oid import NameOID
 from mcap.reader import make_reader
 
-from tests.conftest import free_tcp_port, wait_until
+from tests.conftest import wait_until
 from vdamp_dash import secure, wire
+from vdamp_dash.live.zenoh_conf import free_tcp_port
 from vdamp_dash.zenoh_conf import make_config
 
 pytestmark = pytest.mark.slow

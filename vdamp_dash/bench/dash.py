@@ -48,7 +48,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -249,25 +249,32 @@ def _start_demo(args: argparse.Namespace, folder: str) -> tuple[subprocess.Popen
         demo_args += ["--max-points", str(args.max_points)]
     if args.scene_hz is not None:
         demo_args += ["--scene-hz", str(args.scene_hz)]
-    proc, url, _ = start_dashboard_process("demo", demo_args, 120.0)
+    proc, url, _ = start_dashboard_process("demo", demo_args)
     return proc, url
 
 
+#: how long a demo or dashboard may take to print its URL: the first start on a machine compiles
+#: the numba kernels (the cold-start test allows as much)
+DEMO_START_S = 180.0
 #: what ``vdamp demo`` and ``vdamp dash`` print before their page's URL
 _URL_MARK = {"demo": "dashboard at ", "dash": "open "}
 
 
 def start_dashboard_process(
-    command: str, args: Sequence[str], timeout: float
+    command: str,
+    args: Sequence[str],
+    timeout: float = DEMO_START_S,
+    env: Mapping[str, str] | None = None,
 ) -> tuple[subprocess.Popen, str, list[str]]:
     """``vdamp COMMAND ARGS`` (``demo`` or ``dash``) as a subprocess (this Python, unbuffered);
-    waits up to ``timeout`` s for the line with its page's URL. Returns the process, the URL and
+    waits up to ``timeout`` s for the line with its page's URL. ``env`` is added to this
+    process's environment. Returns the process, the URL and
     its output, which a thread goes on appending to. If it did not start (or stopped), it is
     stopped and :class:`RuntimeError` says what it printed. (The tests start theirs with it.)"""
     cmd = [sys.executable, "-m", "vdamp_dash.cli", command, *args]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
     )  # fmt: skip
     url = re.compile(re.escape(f"vdamp {command}: {_URL_MARK[command]}") + r"(http://\S+)")
     lines: list[str] = []

@@ -22,7 +22,7 @@ its baseline alike, and the best of many short loops is one that nothing interru
 The target: the validating decoders (decode, new path, and read) cost no more than
 ``json.loads`` of the same bytes (ratio <= 1).
 
-Output, into ``--out`` (default ``out/bench-wire``): the table printed, ``wire.json`` (every
+Output, into ``--out`` (default ``out/bench-wire``): the table printed, ``results.json`` (every
 time, in microseconds per message, and every ratio) and ``wire.png``, the ratios as horizontal
 bars on a log axis with the baseline at 1 (:func:`wire_figure`).
 """
@@ -69,7 +69,7 @@ def add_wire_arguments(parser: argparse.ArgumentParser) -> None:
         "--repeats", type=int, default=40, help="best of N loops (interleaved with the others)"
     )
     parser.add_argument(
-        "--out", default="out/bench-wire", metavar="DIR", help="folder for wire.png, wire.json"
+        "--out", default="out/bench-wire", metavar="DIR", help="folder for wire.png, results.json"
     )
 
 

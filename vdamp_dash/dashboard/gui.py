@@ -21,8 +21,7 @@ import viser
 from estimator.params import BOUNDS, EstimatorParams
 from vdamp_dash import wire
 from vdamp_dash.dashboard import charts
-from vdamp_dash.dashboard.model import WINDOW_MAX_S, WINDOW_MIN_S
-from vdamp_dash.dashboard.web_flags import WINDOW_S
+from vdamp_dash.dashboard.web_flags import WINDOW_MAX_S, WINDOW_MIN_S, WINDOW_S
 
 #: reference profile parameters: profile -> name -> (label, min, max, step, initial)
 PROFILE_SLIDERS: dict[str, dict[str, tuple[str, float, float, float, float]]] = {

@@ -39,6 +39,7 @@ from vdamp_dash.dashboard.decode import (
     decode_estimates,
     decode_samples,
 )
+from vdamp_dash.dashboard.web_flags import WINDOW_MAX_S, WINDOW_MIN_S
 from vdamp_dash.limits import DASH_BUFFER_BYTES
 
 FloatArray = npt.NDArray[np.float64]
@@ -47,8 +48,6 @@ FloatArray = npt.NDArray[np.float64]
 DEFAULT_CAPACITY = 1 << 16
 #: bound on the floats a device's buffers may hold (capacity shrinks for devices with many joints)
 MAX_FLOATS_PER_DEVICE = 12_000_000
-#: displayed window, s
-WINDOW_MIN_S, WINDOW_MAX_S = 2.0, 60.0
 #: a time step back larger than this (s) starts a new session
 RESTART_BACK_S = 0.5
 #: a fixed session origin (a replay's start) is taken by a device whose first sample is

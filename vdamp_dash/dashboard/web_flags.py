@@ -24,6 +24,8 @@ SCENE_HZ = 20.0
 MAX_POINTS = 1000
 #: the charts' window at start, s
 WINDOW_S = 10.0
+#: the charts' window, s: the shortest and the longest (``--window`` and the page's slider)
+WINDOW_MIN_S, WINDOW_MAX_S = 2.0, 60.0
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
 
@@ -153,5 +155,5 @@ def check_web_arguments(args: argparse.Namespace) -> None:
         raise CliError(f"--scene-hz {args.scene_hz}: must be in [0.5, 60] Hz")
     if not 100 <= args.max_points <= 100_000:
         raise CliError(f"--max-points {args.max_points}: must be in [100, 100000]")
-    if not (math.isfinite(args.window) and 2.0 <= args.window <= 60.0):
-        raise CliError(f"--window {args.window}: must be in [2, 60] s")
+    if not (math.isfinite(args.window) and WINDOW_MIN_S <= args.window <= WINDOW_MAX_S):
+        raise CliError(f"--window {args.window}: must be in [{WINDOW_MIN_S:g}, {WINDOW_MAX_S:g}] s")
