@@ -14,9 +14,6 @@ folder shows that nothing was compiled once the clock had started.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
@@ -25,7 +22,7 @@ import zenoh
 
 from tests.conftest import open_page, wait_until
 from vdamp_dash import wire
-from vdamp_dash.bench.dash import stop_process
+from vdamp_dash.bench.dash import start_dashboard_process, stop_process
 from vdamp_dash.zenoh_conf import free_tcp_endpoint, test_config
 
 #: at this rate the simulator keeps up on a loaded machine; a compilation on its clock does not
@@ -47,11 +44,11 @@ def _cache_files(folder: Path) -> dict[str, tuple[int, int]]:
 
 
 class _Demo:
-    """``vdamp demo`` at :data:`RATE` connected to the test's session, its output collected."""
+    """``vdamp demo`` at :data:`RATE` connected to the test's session, its output collected;
+    made once it has printed its URL (which a cold start prints after compiling)."""
 
     def __init__(self, tmp: Path, cache: Path, endpoint: str) -> None:
-        cmd = [
-            sys.executable, "-m", "vdamp_dash.cli", "demo",
+        args = [
             "--rate", str(RATE),
             "--max-points", "100",  # the charts decimate (the kernel) from 1 s of samples on
             "--port", "0",
@@ -61,32 +58,12 @@ class _Demo:
             "--recordings", str(tmp / "recordings"),
             "--log-level", "info",
         ]  # fmt: skip
-        env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONUNBUFFERED": "1"}
-        self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+        self.proc, self.url, self.lines = start_dashboard_process(
+            "demo", args, START_S, env={"NUMBA_CACHE_DIR": str(cache)}
         )
-        self.lines: list[str] = []
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line)
 
     def text(self) -> str:
         return "".join(self.lines)
-
-    def url(self) -> str:
-        line = wait_until(
-            lambda: (
-                next((s for s in self.lines if "dashboard at http" in s), None)
-                or self.proc.poll() is not None
-            ),
-            START_S,
-            what="the demo's URL",
-        )
-        assert isinstance(line, str), f"the demo stopped:\n{self.text()}"
-        return line.split("dashboard at ")[1].split()[0]
 
     def index(self, fragment: str) -> int:
         """The number of the first output line that holds ``fragment``."""
@@ -127,7 +104,7 @@ def test_a_cold_demo_compiles_before_its_clock_and_skips_no_sample(tmp_path: Pat
     ):
         demo = _Demo(tmp_path, cache, endpoint)
         try:
-            page = open_page(browser, demo.url())
+            page = open_page(browser, demo.url)
             try:
                 page.wait_for_function(
                     "document.querySelectorAll('.uplot canvas').length >= 6", timeout=60_000
@@ -165,9 +142,6 @@ def test_a_cold_demo_compiles_before_its_clock_and_skips_no_sample(tmp_path: Pat
 
     # a second start loads the kernels from the cache: nothing compiled again
     again = _Demo(tmp_path, cache, free_tcp_endpoint())
-    try:
-        again.url()
-    finally:
-        stop_process(again.proc)
+    stop_process(again.proc)
     assert "loaded the estimator and the charts from numba's cache" in again.text(), again.text()
     assert _cache_files(cache) == first_files
