@@ -252,27 +252,19 @@ def test_float64_multi_array_and_the_command_from_a_fresh_process(router, tmp_pa
 
 def test_the_one_command_serves_the_dashboard(router, tmp_path):
     """``vdamp ros-bridge --dash``: the bridge, the estimator and the dashboard in one process."""
-    import re
     import urllib.request
 
+    from vdamp_dash.bench.dash import start_dashboard_process, stop_process
     from vdamp_dash.live.zenoh_conf import free_tcp_port
 
     port = free_tcp_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "vdamp_dash.cli", "ros-bridge", "--device", "arm3", "--dash",
-         "--port", str(port), "--recordings", str(tmp_path), "--connect", router,
-         "--no-multicast", "--listen", free_tcp_endpoint()],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    args = ["--device", "arm3", "--dash", "--port", str(port), "--recordings", str(tmp_path)]
+    args += ["--connect", router, "--no-multicast", "--listen", free_tcp_endpoint()]
+    proc, url, lines = start_dashboard_process("ros-bridge", args, 120)
     try:
-        assert _wait(lambda: any("dashboard at" in x for x in lines), 120), "".join(lines)
-        url = re.search(r"dashboard at (\S+)", "".join(lines)).group(1)
         assert url == f"http://127.0.0.1:{port}"
         with urllib.request.urlopen(url, timeout=30) as r:
             assert r.status == 200 and b"<html" in r.read().lower()
         assert _wait(lambda: any("damping on /vdamp/damping" in x for x in lines), 30)
     finally:
-        proc.terminate()
-        proc.wait(20)
+        stop_process(proc)

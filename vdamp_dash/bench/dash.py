@@ -256,8 +256,9 @@ def _start_demo(args: argparse.Namespace, folder: str) -> tuple[subprocess.Popen
 #: how long a demo or dashboard may take to print its URL: the first start on a machine compiles
 #: the numba kernels (the cold-start test allows as much)
 DEMO_START_S = 180.0
-#: what ``vdamp demo`` and ``vdamp dash`` print before their page's URL
-_URL_MARK = {"demo": "dashboard at ", "dash": "open "}
+#: what ``vdamp demo``, ``vdamp dash`` and ``vdamp ros-bridge --dash`` print before their page's
+#: URL
+_URL_MARK = {"demo": "dashboard at ", "dash": "open ", "ros-bridge": "dashboard at "}
 
 
 def start_dashboard_process(
@@ -266,7 +267,7 @@ def start_dashboard_process(
     timeout: float = DEMO_START_S,
     env: Mapping[str, str] | None = None,
 ) -> tuple[subprocess.Popen, str, list[str]]:
-    """``vdamp COMMAND ARGS`` (``demo`` or ``dash``) as a subprocess (this Python, unbuffered);
+    """``vdamp COMMAND ARGS`` (``demo``, ``dash``, ``ros-bridge --dash``) as a subprocess (this Python, unbuffered);
     waits up to ``timeout`` s for the line with its page's URL. ``env`` is added to this
     process's environment. Returns the process, the URL and
     its output, which a thread goes on appending to. If it did not start (or stopped), it is
