@@ -52,7 +52,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from vdamp_dash.dashboard.web_flags import WINDOW_S
+from vdamp_dash.dashboard.web_flags import URL_LINE, WINDOW_S
 from vdamp_dash.live.zenoh_conf import free_tcp_endpoint, free_tcp_port
 
 CHROMIUM = "/usr/bin/chromium"
@@ -256,9 +256,6 @@ def _start_demo(args: argparse.Namespace, folder: str) -> tuple[subprocess.Popen
 #: how long a demo or dashboard may take to print its URL: the first start on a machine compiles
 #: the numba kernels (the cold-start test allows as much)
 DEMO_START_S = 180.0
-#: what ``vdamp demo``, ``vdamp dash`` and ``vdamp ros-bridge --dash`` print before their page's
-#: URL
-_URL_MARK = {"demo": "dashboard at ", "dash": "open ", "ros-bridge": "dashboard at "}
 
 
 def start_dashboard_process(
@@ -277,7 +274,7 @@ def start_dashboard_process(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
     )  # fmt: skip
-    url = re.compile(re.escape(f"vdamp {command}: {_URL_MARK[command]}") + r"(http://\S+)")
+    url = re.compile(re.escape(URL_LINE[command]) + r"(http://\S+)")
     lines: list[str] = []
     found = threading.Event()
 

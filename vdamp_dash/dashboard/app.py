@@ -60,6 +60,7 @@ from vdamp_dash.dashboard.web_flags import (  # (their home: light enough for ev
     MAX_POINTS,
     REFRESH_HZ,
     SCENE_HZ,
+    URL_LINE,
     WINDOW_S,
     add_web_arguments,
     check_port_free,
@@ -1382,7 +1383,7 @@ def run(args: argparse.Namespace) -> int:
         with dashboard_from_args(session, args) as dash:
             settle()  # (the final garbage collection then takes no second of the stop)
             print(
-                f"vdamp dash: open {dash.url}  (listening to vdamp/**; Ctrl-C to stop)\n"
+                f"{URL_LINE['dash']}{dash.url}  (listening to vdamp/**; Ctrl-C to stop)\n"
                 f"  {recordings_note(args)}",
                 flush=True,
             )

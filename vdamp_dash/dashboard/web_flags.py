@@ -28,6 +28,13 @@ WINDOW_S = 10.0
 WINDOW_MIN_S, WINDOW_MAX_S = 2.0, 60.0
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
+#: what each command that serves the page prints just before its URL (tests and benches find
+#: the URL by it)
+URL_LINE = {
+    "demo": "vdamp demo: dashboard at ",
+    "dash": "vdamp dash: open ",
+    "ros-bridge": "vdamp ros-bridge: dashboard at ",
+}
 
 
 def check_port_free(host: str, port: int) -> None:

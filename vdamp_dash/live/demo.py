@@ -124,7 +124,7 @@ def simulator(session: zenoh.Session, args: argparse.Namespace) -> SimService:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdamp_dash.dashboard.web_flags import check_port_free, recordings_note
+    from vdamp_dash.dashboard.web_flags import URL_LINE, check_port_free, recordings_note
 
     check_arguments(args)
     check_port_free(args.host, args.port)  # before anything starts, and before the slow imports
@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
                 settle()  # (the final garbage collection then takes no second of the stop)
                 joints = f"{args.joints} joint{'s' if args.joints > 1 else ''}"
                 print(
-                    f"vdamp demo: dashboard at {dash.url}  (device {args.device}, {joints} at "
+                    f"{URL_LINE['demo']}{dash.url}  (device {args.device}, {joints} at "
                     f"{args.rate:g} Hz; Ctrl-C to stop)\n  {recordings_note(args)}",
                     flush=True,
                 )

@@ -127,7 +127,11 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"--joints {args.joints!r}: distinct joint names, comma-separated")
     domain = _domain(args)
     if args.dash:
-        from vdamp_dash.dashboard.web_flags import check_port_free, check_web_arguments
+        from vdamp_dash.dashboard.web_flags import (
+            URL_LINE,
+            check_port_free,
+            check_web_arguments,
+        )
 
         check_web_arguments(args)
         check_port_free(args.host, args.port)
@@ -162,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
             from vdamp_dash.dashboard.app import dashboard_from_args
 
             dash = stack.enter_context(dashboard_from_args(session, args, title="vdamp ros-bridge"))
-            print(f"vdamp ros-bridge: dashboard at {dash.url}", flush=True)
+            print(f"{URL_LINE['ros-bridge']}{dash.url}", flush=True)
         stack.enter_context(bridge)
         print(
             f"vdamp ros-bridge: {args.joint_states} as device {args.device}, damping on "
