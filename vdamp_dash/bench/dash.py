@@ -264,11 +264,12 @@ def start_dashboard_process(
     timeout: float = DEMO_START_S,
     env: Mapping[str, str] | None = None,
 ) -> tuple[subprocess.Popen, str, list[str]]:
-    """``vdamp COMMAND ARGS`` (``demo``, ``dash``, ``ros-bridge --dash``) as a subprocess (this Python, unbuffered);
-    waits up to ``timeout`` s for the line with its page's URL. ``env`` is added to this
-    process's environment. Returns the process, the URL and
-    its output, which a thread goes on appending to. If it did not start (or stopped), it is
-    stopped and :class:`RuntimeError` says what it printed. (The tests start theirs with it.)"""
+    """``vdamp COMMAND ARGS`` (``demo``, ``dash``, ``ros-bridge --dash``) as a subprocess of
+    this Python, unbuffered, with ``env`` added to this process's environment; waits up to
+    ``timeout`` s for the line with its page's URL (:data:`URL_LINE`). Returns the process, the
+    URL and its output, which a thread goes on appending to. If it did not start (or stopped),
+    it is stopped and :class:`RuntimeError` says what it printed. (The tests start theirs with
+    it.)"""
     cmd = [sys.executable, "-m", "vdamp_dash.cli", command, *args]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

@@ -117,7 +117,7 @@ def add_web_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=WINDOW_S,
         metavar="S",
-        help=f"initial chart window, 2 to 60 s (default {WINDOW_S:g})",
+        help=f"initial chart window, {WINDOW_MIN_S:g} to {WINDOW_MAX_S:g} s (default {WINDOW_S:g})",
     )
     g.add_argument(
         "--recordings",
