@@ -1,4 +1,4 @@
-"""Shared fixtures: free ports, ``vdamp demo`` as a subprocess, headless Chromium (Playwright).
+"""Shared fixtures: ``vdamp demo`` as a subprocess on free ports, headless Chromium (Playwright).
 
 Browser tests are marked ``@pytest.mark.browser``; they need Debian's ``/usr/bin/chromium`` and
 the ``playwright`` package (no browser download: Playwright drives the system Chromium).
